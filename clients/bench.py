@@ -6,6 +6,7 @@ mismatch rate.
     sncm-bench --bundle runs/demo/bundle --out runs/bench/mine       # starts sncm-serve itself
     sncm-bench compare runs/bench/expert/results.json runs/bench/mine/results.json
     sncm-bench report runs/bench/mine/results.json                   # redraw the Markdown and PNGs
+    sncm-bench junctions --bundle runs/demo/bundle --out runs/junctions/mine   # the junction test
 
 ``--out DIR`` receives ``episodes.jsonl`` (one line per finished episode; running the same command
 again resumes), ``results.json``, ``report.md``, ``success.png`` and ``confusion.png`` (and
@@ -38,7 +39,7 @@ REPORT_FILE = "report.md"
 SUCCESS_PNG = "success.png"
 CONFUSION_PNG = "confusion.png"
 BENCH_SERVE_ARGS = ("--max-wait-ms", "0")  # agents step one at a time: waiting for a batch only adds latency
-SUBCOMMANDS = ("run", "compare", "report")
+SUBCOMMANDS = ("run", "compare", "report", "junctions")
 
 
 def _csv(choices: tuple[str, ...]):
@@ -57,7 +58,7 @@ def run_parser() -> argparse.ArgumentParser:
                                 "(success, completion, km per infraction, command mismatch rate).",
                                 epilog="Also: 'sncm-bench compare A.json B.json [--out FILE.md]' prints two results side "
                                 "by side with the differences; 'sncm-bench report results.json' redraws report.md and the "
-                                "PNGs. Running the same command again resumes from --out/episodes.jsonl.")  # fmt: skip
+                                "PNGs; 'sncm-bench junctions ...' runs the junction test (--help there). Running the same command again resumes from --out/episodes.jsonl.")  # fmt: skip
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--url", help="base URL of a running sncm-serve (drives through POST /act)")
     src.add_argument("--bundle", type=Path, help="bundle folder: start sncm-serve on a free loopback port for the run")
@@ -99,7 +100,7 @@ def served_policy_info(url: str) -> dict:
         model = client.monitor().get("model", {})
     return {"kind": "served", "url": url, "model_name": model.get("model_name"),
             "model_version": model.get("model_version"), "source_checkpoint_sha256": model.get("source_checkpoint_sha256"),
-            "bundle": model.get("bundle")}  # fmt: skip
+            "bundle": model.get("bundle"), "int8": model.get("int8")}  # fmt: skip
 
 
 def build_result(records: list[dict], protocol: Protocol, policy: dict, stats: RunStats, workers: int,
@@ -133,6 +134,23 @@ def write_outputs(result: dict, out: Path) -> dict[str, Path]:
     return paths
 
 
+def run_key(spec: DriverSpec, info: dict | None, **settings) -> str:
+    """A digest of every setting besides the episode specs that changes outcomes: the driver kind,
+    post-processing (brake threshold, speed cap), the wire form, the served bundle's identity
+    (source checkpoint sha256, int8, version) and ``settings`` (nocrash, traffic scale, ...)."""
+    import hashlib
+
+    info = info or {}
+    doc = {
+        "kind": spec.kind,
+        "post": spec.post.to_dict() if spec.kind == "http" else None,
+        "wire": [spec.binary, spec.image_format] if spec.kind == "http" else None,
+        "model": [info.get("source_checkpoint_sha256"), info.get("int8"), info.get("model_version")],
+        **settings,
+    }
+    return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
 def benchmark(protocol: Protocol, spec: DriverSpec, out: Path, *, info: dict | None = None, workers: int = 2,
               restart: bool = False, progress: bool = True) -> dict:  # fmt: skip
     """Run (or resume) the benchmark with the driver ``spec`` and write its outputs to ``out``."""
@@ -141,8 +159,9 @@ def benchmark(protocol: Protocol, spec: DriverSpec, out: Path, *, info: dict | N
     if restart and episodes_path.exists():
         episodes_path.unlink()
     specs = build_episodes(protocol)
+    key = run_key(spec, info, nocrash=protocol.nocrash, traffic_scale=protocol.traffic_scale)
     records, stats = run_episodes(specs, spec, policy=spec.name, results_path=episodes_path, workers=workers,
-                                  nocrash=protocol.nocrash, progress=progress)  # fmt: skip
+                                  nocrash=protocol.nocrash, progress=progress, run_key=key)  # fmt: skip
     info = {**(info or {"kind": spec.kind}), "name": spec.name}
     result = build_result(records, protocol, info, stats, workers, spec.post if spec.kind == "http" else None,
                           len(specs))  # fmt: skip
@@ -241,6 +260,10 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] in SUBCOMMANDS:
         cmd, rest = argv[0], argv[1:]
+        if cmd == "junctions":
+            from sncm.clients.junction_bench import main as junctions
+
+            return junctions(rest)
         return {"run": _run, "compare": _compare, "report": _report}[cmd](rest)
     return _run(argv)
 

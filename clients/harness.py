@@ -100,6 +100,7 @@ def run_episode(spec: EpisodeSpec, driver: Driver, scene: Scene, *, nocrash: boo
     sim = scene.simulator(spec.town)
     obs = sim.reset(seed=spec.seed, start=spec.start, goal=spec.goal, n_vehicles=spec.n_vehicles,
                     n_pedestrians=spec.n_pedestrians, weather=spec.weather)  # fmt: skip
+    planned = sum(j.at_junction for j in sim.world.route.junctions)  # T/X junctions of the planned route
     driver.begin(sim)
     max_steps = int(np.ceil(spec.time_budget_s / sim.world.cfg.dt))
     ended = TIMEOUT
@@ -116,12 +117,20 @@ def run_episode(spec: EpisodeSpec, driver: Driver, scene: Scene, *, nocrash: boo
     else:
         if obs.info["distance_to_goal"] <= GOAL_RADIUS_M:  # reached on the very last step within the budget
             ended = GOAL
-    return episode_record(spec, driver.name, obs.info, ended, time.perf_counter() - t0)
+    pending = sim.world.junctions.pending(sim.world.time)  # ended inside a junction area: a passage with no exit
+    return episode_record(spec, driver.name, obs.info, ended, time.perf_counter() - t0, planned_junctions=planned,
+                          pending=pending)  # fmt: skip
 
 
-def episode_record(spec: EpisodeSpec, policy: str, info: dict, ended: str, wall_s: float) -> dict:
-    """The stored result of one finished episode."""
+def episode_record(spec: EpisodeSpec, policy: str, info: dict, ended: str, wall_s: float, *,
+                   planned_junctions: int | None = None, pending=None) -> dict:  # fmt: skip
+    """The stored result of one finished episode.
+
+    ``junctions`` lists every passage (an episode that ends inside a junction area adds one with exit
+    ``no_exit``); ``planned_junctions`` counts the T/X junctions of the route planned at the start
+    (the coverage denominator)."""
     success = ended == GOAL
+    passages = [*info["junctions"], *([pending] if pending is not None else [])]
     return {
         "id": spec.id,
         "fingerprint": spec.fingerprint(),
@@ -143,7 +152,8 @@ def episode_record(spec: EpisodeSpec, policy: str, info: dict, ended: str, wall_
         "collisions": {k: int(v) for k, v in info["collisions"].items()},
         "infractions": {k: int(v) for k, v in info["infractions"].items()},
         "junctions": [{"node": j.node_name, "kind": j.kind, "command": j.command.label, "exit": j.exit.value}
-                      for j in info["junctions"]],  # fmt: skip
+                      for j in passages],  # fmt: skip
+        "planned_junctions": planned_junctions,
         "replans": int(info["replans"]),
         "wall_s": round(wall_s, 3),
     }

@@ -7,10 +7,14 @@ Per cell (condition x task), and pooled by condition, by task and overall:
 - ``km_per_infraction``: kilometres driven per infraction of each kind (``None`` when there was
   none: then ``km_driven`` is the lower bound), as CoRL2017's "average distance between
   infractions";
-- ``mismatch_rate``: among junction passages whose command named an exit (left, right,
-  straight), the share where the car left by another exit; ``confusion`` counts
-  command x exit taken (a ``follow_lane`` row is kept for passages without a turn command, which
-  do not count in the rate).
+- ``mismatch_rate``: among T/X junction passages whose command named an exit (left, right,
+  straight), the share where the car left by another exit, left onto the sidewalk or grass
+  (``off_road``) or never left (``no_exit``: stall, time-out); ``confusion`` counts command x exit
+  taken at T/X junctions (corners stay out; a ``follow_lane`` row is kept for passages without a
+  turn command, which do not count in the rate). Exits are decided by the simulator's rule: the
+  arm the car left by, if it left onto the road.
+- ``coverage``: measured T/X passages with a turn command / T/X junctions on the routes planned at
+  the start (below 1 when episodes end early or re-plan around junctions).
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ INFRACTION_LABELS = {"collision_vehicle": "vehicle", "collision_pedestrian": "pe
                      "collision_other": "static", "opposite_lane": "opposite lane", "off_road": "off road"}  # fmt: skip
 TURN_COMMANDS: tuple[str, ...] = ("left", "right", "straight")
 CONFUSION_ROWS: tuple[str, ...] = (*TURN_COMMANDS, "follow_lane")
-EXITS: tuple[str, ...] = ("left", "right", "straight", "u_turn")
+EXITS: tuple[str, ...] = ("left", "right", "straight", "u_turn", "off_road", "no_exit")
 
 
 def infraction_counts(record: dict) -> dict[str, int]:
@@ -48,6 +52,8 @@ def confusion_of(records: Iterable[dict]) -> dict[str, dict[str, int]]:
     table = empty_confusion()
     for r in records:
         for j in r.get("junctions", []):
+            if j.get("kind") == "corner":
+                continue
             if j["command"] in table and j["exit"] in table[j["command"]]:
                 table[j["command"]][j["exit"]] += 1
     return table
@@ -80,6 +86,7 @@ def cell_metrics(records: list[dict]) -> dict:
     conf = confusion_of(records)
     total, wrong, rate = mismatch_of(conf)
     successes = sum(bool(r["success"]) for r in records)
+    planned = [r["planned_junctions"] for r in records if r.get("planned_junctions") is not None]
     return {
         "episodes": n,
         "successes": successes,
@@ -92,6 +99,8 @@ def cell_metrics(records: list[dict]) -> dict:
         "mismatches": wrong,
         "mismatch_rate": rate,
         "mismatch_by_command": per_command_mismatch(conf),
+        "planned_junctions": sum(planned) if planned else None,
+        "coverage": total / sum(planned) if planned and sum(planned) else None,
         "confusion": conf,
         "episodes_per_s": n / s if (s := sum(float(r.get("wall_s", 0.0)) for r in records)) > 0 else None,
     }

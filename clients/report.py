@@ -94,8 +94,16 @@ def confusion_table(confusion: dict[str, dict[str, int]]) -> str:
             mis = _fmt(100 * (n - row[c]) / n, 1, " %") if n else "–"
         else:
             mis = "(not counted)"
-        lines.append("| " + " | ".join([c, *[str(row[e]) for e in EXITS], str(n), mis]) + " |")
+        lines.append("| " + " | ".join([c, *[str(row.get(e, 0)) for e in EXITS], str(n), mis]) + " |")
     return "\n".join(lines)
+
+
+def _coverage_line(o: dict) -> str:
+    cov, planned = o.get("coverage"), o.get("planned_junctions")
+    if planned is None:
+        return "Coverage: not recorded (results from before the coverage count)."
+    return (f"Coverage: {o['junctions_commanded']} measured passages with a turn command / {planned} T/X junctions on "
+            f"the routes planned at the start = {_fmt(None if cov is None else 100 * cov, 0, ' %')}.")
 
 
 def markdown_report(result: dict) -> str:
@@ -131,9 +139,14 @@ def markdown_report(result: dict) -> str:
         "",
         condition_task_table(result, "mismatch_rate"),
         "",
-        "### Command x exit taken, all episodes",
+        "### Command x exit taken at T/X junctions, all episodes",
+        "",
+        "An exit is the arm the car left the junction area by, onto the road; `off_road`: it left onto the "
+        "sidewalk or grass; `no_exit`: the episode ended inside the junction area. Corners are left out.",
         "",
         confusion_table(o["confusion"]),
+        "",
+        _coverage_line(o),
         "",
         f"## Kilometres per infraction, all episodes ({o['km_driven']:.2f} km driven; '> x': none in x km)",
         "",
@@ -204,7 +217,7 @@ def plot_confusion(result: dict, path: str | Path) -> Path:
     panels += [(SHORT[c], s["by_condition"][c]["confusion"]) for c in conds if c in s["by_condition"]]
     fig, axes = plt.subplots(1, len(panels), figsize=(3.6 * len(panels), 3.6), squeeze=False)
     for ax, (title, conf) in zip(axes[0], panels, strict=True):
-        counts = np.array([[conf[c][e] for e in EXITS] for c in CONFUSION_ROWS], dtype=float)
+        counts = np.array([[conf[c].get(e, 0) for e in EXITS] for c in CONFUSION_ROWS], dtype=float)
         shares = counts / np.maximum(counts.sum(axis=1, keepdims=True), 1)
         ax.imshow(shares, cmap="Blues", vmin=0, vmax=1)
         for i in range(len(CONFUSION_ROWS)):

@@ -18,7 +18,6 @@ from pathlib import Path
 
 from sncm.clients.agent import DrivingAgent, HttpPolicy, PostProcessConfig
 from sncm.clients.harness import AgentDriver, Driver, ExpertDriver, Scene, run_episode
-from sncm.clients.protocol import EpisodeSpec
 from tqdm import tqdm
 
 from sncm.errors import InvalidInputError
@@ -32,22 +31,29 @@ class ResultsFileError(InvalidInputError):
 class DriverSpec:
     """A picklable recipe for a driver, built once in each worker process."""
 
-    kind: str  # "expert" or "http"
+    kind: str  # "expert", "http" or "scripted"
     name: str
     url: str | None = None
+    script: str | None = None  # scripted drivers: straight, left, right, stop (sncm.clients.scripted)
     binary: bool = True
     image_format: str = "raw"
     post: PostProcessConfig = field(default_factory=PostProcessConfig)
 
     def __post_init__(self) -> None:
-        if self.kind not in ("expert", "http"):
-            raise ValueError(f"DriverSpec.kind must be 'expert' or 'http', got {self.kind!r}")
+        if self.kind not in ("expert", "http", "scripted"):
+            raise ValueError(f"DriverSpec.kind must be 'expert', 'http' or 'scripted', got {self.kind!r}")
+        if self.kind == "scripted" and not self.script:
+            raise ValueError("a scripted driver needs a script name")
         if self.kind == "http" and not self.url:
             raise ValueError("an http driver needs a url")
 
     def __call__(self) -> Driver:
         if self.kind == "expert":
             return ExpertDriver()
+        if self.kind == "scripted":
+            from sncm.clients.scripted import scripted_driver
+
+            return scripted_driver(self.script)
         from sncm.clients.client import ActClient
 
         client = ActClient(self.url, binary=self.binary, image_format=self.image_format, timeout=60.0,
@@ -82,7 +88,7 @@ def repair_tail(path: Path) -> None:
         path.write_bytes(data[: data.rfind(b"\n") + 1])
 
 
-def resume_state(path: Path, specs: list[EpisodeSpec], policy: str) -> dict[str, dict]:
+def resume_state(path: Path, specs: list, policy: str, run_key: str | None = None) -> dict[str, dict]:
     """The finished records of ``path`` that belong to ``specs``, by id; refuses foreign ones."""
     by_id = {s.id: s for s in specs}
     done: dict[str, dict] = {}
@@ -94,6 +100,11 @@ def resume_state(path: Path, specs: list[EpisodeSpec], policy: str) -> dict[str,
             raise ResultsFileError(
                 f"episode {rec['id']} was run with another protocol or seed (fingerprint {rec.get('fingerprint')}, "
                 f"now {spec.fingerprint()}); use another --out or --restart", where=str(path))  # fmt: skip
+        if run_key is not None and rec.get("run_key") != run_key:
+            raise ResultsFileError(
+                f"episode {rec['id']} was run with other settings (run key {rec.get('run_key')}, now {run_key}: "
+                "post-processing, nocrash, traffic or the served bundle differ); use another --out or --restart",
+                where=str(path))  # fmt: skip
         if rec.get("policy") != policy:
             raise ResultsFileError(
                 f"episode {rec['id']} was driven by {rec.get('policy')!r}, this run drives {policy!r}; "
@@ -104,25 +115,27 @@ def resume_state(path: Path, specs: list[EpisodeSpec], policy: str) -> dict[str,
 
 # -- worker processes ---------------------------------------------------------------------------
 _worker: dict = {}
+EpisodeFn = Callable[..., dict]  # (spec, driver, scene, *, nocrash) -> record: run_episode, junctions.run_probe
 
 
-def _init_worker(factory: Callable[[], Driver], nocrash: bool) -> None:
+def _init_worker(factory: Callable[[], Driver], nocrash: bool, episode_fn: EpisodeFn) -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    _worker.update(driver=factory(), scene=Scene(), nocrash=nocrash)
+    _worker.update(driver=factory(), scene=Scene(), nocrash=nocrash, episode_fn=episode_fn)
 
 
-def _run_one(spec: EpisodeSpec) -> dict:
-    return run_episode(spec, _worker["driver"], _worker["scene"], nocrash=_worker["nocrash"])
+def _run_one(spec) -> dict:
+    return _worker["episode_fn"](spec, _worker["driver"], _worker["scene"], nocrash=_worker["nocrash"])
 
 
-def _episodes(todo: list[EpisodeSpec], factory: Callable[[], Driver], workers: int, nocrash: bool) -> Iterable[dict]:
+def _episodes(todo: list, factory: Callable[[], Driver], workers: int, nocrash: bool,
+              episode_fn: EpisodeFn = run_episode) -> Iterable[dict]:  # fmt: skip
     if workers <= 1:
         driver, scene = factory(), Scene()
         for spec in todo:
-            yield run_episode(spec, driver, scene, nocrash=nocrash)
+            yield episode_fn(spec, driver, scene, nocrash=nocrash)
         return
     ctx = mp.get_context("spawn")  # fresh interpreters: no inherited sockets, threads or onnxruntime state
-    with ctx.Pool(workers, initializer=_init_worker, initargs=(factory, nocrash)) as pool:
+    with ctx.Pool(workers, initializer=_init_worker, initargs=(factory, nocrash, episode_fn)) as pool:
         yield from pool.imap_unordered(_run_one, todo, chunksize=1)
 
 
@@ -144,28 +157,36 @@ class RunStats:
         return self.steps / self.wall_s if self.steps and self.wall_s > 0 else None
 
 
-def run_episodes(specs: list[EpisodeSpec], factory: Callable[[], Driver], *, policy: str, results_path: Path,
-                 workers: int = 1, nocrash: bool = False, progress: bool = True) -> tuple[list[dict], RunStats]:  # fmt: skip
-    """Run every spec not yet in ``results_path``; returns all records in spec order and the stats."""
+def run_episodes(specs: list, factory: Callable[[], Driver], *, policy: str, results_path: Path,
+                 workers: int = 1, nocrash: bool = False, progress: bool = True, run_key: str | None = None,
+                 episode_fn: EpisodeFn = run_episode, desc: str = "sncm-bench") -> tuple[list[dict], RunStats]:  # fmt: skip
+    """Run every spec not yet in ``results_path``; returns all records in spec order and the stats.
+
+    ``specs``: ``EpisodeSpec``s (``episode_fn`` = ``run_episode``) or junction probes (``run_probe``);
+    anything with ``id``, ``fingerprint()`` and ``time_budget_s``. ``run_key``: a digest of every
+    setting that changes outcomes besides the spec (post-processing, nocrash, the served bundle);
+    a record with another key is refused, so a changed setting never reuses old results."""
     results_path.parent.mkdir(parents=True, exist_ok=True)
-    done = resume_state(results_path, specs, policy)
+    done = resume_state(results_path, specs, policy, run_key)
     repair_tail(results_path)
     todo = [s for s in specs if s.id not in done]
     # Long episodes first, so no worker is left with one long one at the end.
     todo.sort(key=lambda s: -s.time_budget_s)
     stats = RunStats(resumed=len(done))
     t0 = time.perf_counter()
-    bar = tqdm(total=len(specs), initial=len(done), desc=f"sncm-bench {policy}", unit="ep", disable=not progress,
+    bar = tqdm(total=len(specs), initial=len(done), desc=f"{desc} {policy}", unit="ep", disable=not progress,
                dynamic_ncols=True)  # fmt: skip
-    successes = sum(bool(r["success"]) for r in done.values())
+    successes = sum(bool(r.get("success", r.get("followed"))) for r in done.values())
     with results_path.open("a") as fh:
-        for rec in _episodes(todo, factory, workers, nocrash):
+        for rec in _episodes(todo, factory, workers, nocrash, episode_fn):
+            if run_key is not None:
+                rec["run_key"] = run_key
             fh.write(json.dumps(rec) + "\n")
             fh.flush()
             done[rec["id"]] = rec
             stats.ran += 1
             stats.steps += int(rec["steps"])
-            successes += bool(rec["success"])
+            successes += bool(rec.get("success", rec.get("followed")))
             bar.update(1)
             bar.set_postfix(success=f"{100 * successes / len(done):.0f}%")
     bar.close()

@@ -16,7 +16,7 @@ from sncm.simulator.kinematics import CAR_LENGTH, CAR_WIDTH, VehicleState
 from sncm.simulator.lanes import Turn, turn_between
 from sncm.simulator.layout import Layout
 from sncm.simulator.pedestrians import PEDESTRIAN_RADIUS
-from sncm.simulator.roadmap import RoadMap
+from sncm.simulator.roadmap import SIDEWALK, RoadMap
 
 from sncm.commands import Command
 
@@ -161,8 +161,8 @@ class JunctionEvent:
 
     @property
     def mismatch(self) -> bool | None:
-        """True if the command named an exit (left/right/straight) and the car took another one;
-        None when the command named none (follow_lane)."""
+        """True if the command named an exit (left/right/straight) and the car took another one (an
+        off-road exit and no exit included); None when the command named none (follow_lane)."""
         if self.command is Command.FOLLOW_LANE:
             return None
         return self.exit.command is not self.command
@@ -197,14 +197,26 @@ class JunctionTracker:
             self._inside = (node, np.array([x, y]), command, t)
         return event
 
+    def pending(self, t: float) -> JunctionEvent | None:
+        """The passage under way, as a ``NO_EXIT`` event (an episode that ends inside a junction area)."""
+        if self._inside is None:
+            return None
+        n, entry, cmd, t0 = self._inside
+        return JunctionEvent(n, self.layout.node_names[n], self._kind(n), cmd, Turn.NO_EXIT, t0, t)
+
+    def _kind(self, n: int) -> str:
+        return {2: "corner", 3: "T", 4: "X"}[self.layout.degree(n)]
+
     def _event(self, n: int, entry: np.ndarray, exit_: np.ndarray, cmd: Command, t0: float, t1: float) -> JunctionEvent:
+        """The exit is the arm the car left by, decided by the surface it left onto: a lane or
+        junction tarmac counts as that arm; sidewalk or grass is ``OFF_ROAD`` (no arm)."""
         c = self.layout.nodes[n]
         arms = [d for _, d in self.layout.arms(n)]
         a_in = max(arms, key=lambda a: float((entry - c) @ a))
         a_out = max(arms, key=lambda a: float((exit_ - c) @ a))
-        degree = len(arms)
-        kind = {2: "corner", 3: "T", 4: "X"}[degree]
-        return JunctionEvent(n, self.layout.node_names[n], kind, cmd, turn_between(-a_in, a_out), t0, t1)
+        on_road = int(self.roadmap.label_at(np.array([exit_[0]]), np.array([exit_[1]]))[0]) > SIDEWALK
+        turn = turn_between(-a_in, a_out) if on_road else Turn.OFF_ROAD
+        return JunctionEvent(n, self.layout.node_names[n], self._kind(n), cmd, turn, t0, t1)
 
 
 class Infractions:

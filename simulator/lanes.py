@@ -28,12 +28,18 @@ SPAWN_MARGIN_END = 12.0  # [m] before a lane's end (clear of the stop line)
 
 
 class Turn(Enum):
-    """The manoeuvre a connector makes, or the exit a vehicle took at a junction."""
+    """The manoeuvre a connector makes, or the exit a vehicle took at a junction.
+
+    ``OFF_ROAD`` and ``NO_EXIT`` are outcomes of a passage only, never a connector's turn: the car
+    left the junction area onto the sidewalk or grass (e.g. straight over the kerb at a T's stem),
+    or it never left the area (stall, collision, time-out)."""
 
     STRAIGHT = "straight"
     LEFT = "left"
     RIGHT = "right"
     U_TURN = "u_turn"
+    OFF_ROAD = "off_road"
+    NO_EXIT = "no_exit"
 
     @property
     def command(self) -> Command | None:

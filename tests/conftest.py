@@ -67,7 +67,7 @@ def _train_tiny_policy(data_dir, steps=TINY_TRAIN_STEPS, seed=0):
     commands = torch.tensor([int(from_cil_code(c)) for c in targets[:, cil.COMMAND]])
     actions = torch.from_numpy(targets[:, list(cil.EXPERT_ACTION)].copy())
     torch.manual_seed(seed)
-    model = SNCMPolicy(ModelConfig(feature_dim=64, dropout=0.0))
+    model = SNCMPolicy(ModelConfig.no_dropout(feature_dim=64))
     opt = torch.optim.Adam(model.parameters(), lr=2e-3)
     gen = torch.Generator().manual_seed(seed)
     model.train()

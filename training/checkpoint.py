@@ -34,6 +34,19 @@ def checkpoint_path(run_dir: str | Path, step: int) -> Path:
     return Path(run_dir) / CHECKPOINT_DIR / f"{_STEP_PREFIX}{step:07d}{_STEP_SUFFIX}"
 
 
+BEST_NAME = "best.pt"  # checkpoints/best.pt: the lowest validation action MSE so far (never pruned)
+
+
+def best_checkpoint_path(run_dir: str | Path) -> Path:
+    return Path(run_dir) / CHECKPOINT_DIR / BEST_NAME
+
+
+def best_or_latest(run_dir: str | Path) -> Path:
+    """``checkpoints/best.pt`` of a run folder where there is one, else its newest checkpoint."""
+    best = best_checkpoint_path(run_dir)
+    return best if Path(run_dir).is_dir() and best.is_file() else latest_checkpoint(run_dir)
+
+
 def list_checkpoints(run_dir: str | Path) -> list[tuple[int, Path]]:
     """(step, path) of every checkpoint in a run folder, oldest first (temp files ignored)."""
     found = []
@@ -93,6 +106,6 @@ def load_checkpoint(path: str | Path, map_location: str = "cpu") -> dict[str, An
 
 def model_from_checkpoint(ckpt: dict[str, Any]) -> SNCMPolicy:
     """Rebuild the policy from a loaded checkpoint, in eval mode."""
-    model = SNCMPolicy(ModelConfig(**ckpt["model_config"]))
+    model = SNCMPolicy(ModelConfig.from_dict(ckpt["model_config"]))
     model.load_state_dict(ckpt["model"])
     return model.eval()

@@ -16,6 +16,7 @@ from sncm.training.loss import LossConfig
 from sncm.training.model import ModelConfig
 
 CIL_LR_DECAY_EVERY = 50_000  # [steps] CIL halved its learning rate this often
+PRECISIONS = ("auto", "fp32", "bf16", "fp16")
 
 
 @dataclass(frozen=True)
@@ -95,6 +96,10 @@ class TrainConfig:
     progress: bool = True  # tqdm bar on rank 0
     device: str = "cpu"  # "cpu" or "cuda" (CUDA untested on the CPU-only build machines)
     threads: int = 0  # torch intra-op threads; 0 = torch's default
+    max_minutes: float = 0.0  # wall-clock budget of the training loop (summed over resumes); 0 = none
+    precision: str = "auto"  # "fp32", "bf16" (autocast for the model; loss, histogram, optimizer fp32) or "auto"
+    sync_batchnorm: bool = False  # under DDP: SyncBatchNorm (normalise over the global batch)
+    channels_last: bool = False  # memory format of the conv input (CUDA: faster with autocast)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "out_dir", Path(self.out_dir))
@@ -106,10 +111,14 @@ class TrainConfig:
         for name in ("val_every", "ckpt_every", "keep_checkpoints", "threads", "seed"):
             if getattr(self, name) < 0:
                 raise ValueError(f"TrainConfig.{name} must be >= 0, got {getattr(self, name)}")
+        if self.max_minutes < 0:
+            raise ValueError(f"TrainConfig.max_minutes must be >= 0, got {self.max_minutes}")
         if self.prior_pseudo_count < 0:
             raise ValueError(f"TrainConfig.prior_pseudo_count must be >= 0, got {self.prior_pseudo_count}")
         if self.device not in ("cpu", "cuda"):
             raise ValueError(f"TrainConfig.device must be 'cpu' or 'cuda', got {self.device!r}")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"TrainConfig.precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
 
     def replace(self, **changes: Any) -> TrainConfig:
         return dataclasses.replace(self, **changes)
@@ -126,7 +135,7 @@ class TrainConfig:
             data["augment"] = AugmentConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in data["augment"].items()})
         return cls(
             data=DataConfig(**data),
-            model=ModelConfig(**d.pop("model")),
+            model=ModelConfig.from_dict(d.pop("model")),
             loss=LossConfig(**d.pop("loss")),
             optim=OptimConfig(**d.pop("optim")),
             **d,
@@ -134,7 +143,8 @@ class TrainConfig:
 
 
 # Fields that change what a run computes: a resumed run must agree on all of them.
-RESUME_MUST_MATCH = ("batch_size", "seed", "model", "loss", "optim", "data.balanced", "data.augment", "prior_pseudo_count")
+RESUME_MUST_MATCH = ("batch_size", "seed", "model", "loss", "optim", "data.balanced", "data.augment", "prior_pseudo_count",
+                     "precision", "sync_batchnorm")
 
 
 def resume_mismatches(saved: dict[str, Any], now: TrainConfig) -> list[str]:
@@ -161,7 +171,15 @@ def _plain(x: Any) -> Any:
 
 
 _PRESETS: dict[str, dict[str, Any]] = {
-    "default": {},
+    # The seed's settings (batch 64, Adam lr 1e-4, memory units of 1000) with CIL's recipe on:
+    # command-balanced batches, CIL's augmentations, CIL's per-layer dropout (ModelConfig's defaults)
+    # and a step decay of the learning rate (halved every 50 000 steps as CIL; shorter runs pass
+    # --lr-decay-every). bf16 autocast where the hardware has it.
+    "default": {
+        "data": {"balanced": True, "augment": AugmentConfig()},
+        "optim": OptimConfig(lr_decay_every=CIL_LR_DECAY_EVERY),
+        "precision": "auto",
+    },
     # About a minute on 2 CPU cores: small batches, few steps, frequent logs. Tests and the demo use it.
     "tiny": {
         "steps": 200,
@@ -174,6 +192,8 @@ _PRESETS: dict[str, dict[str, Any]] = {
         # One thread: on a loaded 2-core machine two torch threads wait on each other (200 steps took
         # 4.5 min with 2 threads, 32 s with 1, same machine and load; training/README.md).
         "threads": 1,
+        # fp32: the tests compare runs bit for bit and against hand-computed values.
+        "precision": "fp32",
     },
 }
 PRESET_NAMES = tuple(_PRESETS)

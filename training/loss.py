@@ -35,6 +35,8 @@ MEMORY_CAPACITY = 1000  # [samples] per command (seed sec. 4.1)
 MEMORY_SAMPLE = 64  # [samples] drawn from each unit per step: "a batch of data" (seed Fig. 5)
 BANDWIDTH = 0.02  # [steer units] kernel std = 2 bins; training/README.md "Kernel"
 MATCHING_WEIGHT = 0.1  # w_a; training/README.md "Choosing w_a"
+MATCHING_PASSES = ("clean", "dropout")  # which outputs the matching term sees (training/README.md "Matching pass")
+CIL_SPEED_WEIGHT = 0.05  # CIL's loss weight of the speed-prediction head (0.95 on the branches)
 _SQRT_EPS = 1e-30  # keeps d sqrt(p*y) finite where y underflows to 0 (float64)
 
 Gather = Callable[[torch.Tensor], torch.Tensor]
@@ -49,6 +51,10 @@ class LossConfig:
     memory_sample_size: int = MEMORY_SAMPLE  # [samples] drawn from each unit per step
     bandwidth: float = BANDWIDTH  # [steer units] std of the soft-histogram kernel
     action_weights: tuple[float, float, float] = ACTION_WEIGHTS
+    # "clean": the matching term (and the memory units) see a dropout-free pass of the FC stack, the
+    # outputs the deployed policy gives; "dropout": the train-mode outputs the action loss sees.
+    matching_pass: str = "clean"
+    speed_weight: float = CIL_SPEED_WEIGHT  # weight of the speed head's MSE (only with ModelConfig.speed_head)
 
     def __post_init__(self) -> None:
         if not self.matching_weight >= 0:
@@ -63,6 +69,10 @@ class LossConfig:
         if len(w) != 3 or min(w) < 0 or sum(w) <= 0:
             raise ValueError(f"LossConfig.action_weights must be 3 non-negative numbers, not all 0, got {w}")
         object.__setattr__(self, "action_weights", tuple(float(x) for x in w))
+        if self.matching_pass not in MATCHING_PASSES:
+            raise ValueError(f"LossConfig.matching_pass must be one of {', '.join(MATCHING_PASSES)}, got {self.matching_pass!r}")
+        if not self.speed_weight >= 0:
+            raise ValueError(f"LossConfig.speed_weight must be >= 0, got {self.speed_weight}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -162,6 +172,7 @@ class LossOutput:
     action: torch.Tensor
     matching: torch.Tensor
     per_command: torch.Tensor  # (4,) D_B per command, NaN where absent from the batch
+    speed: torch.Tensor | None = None  # the speed head's MSE (normalised speed), when there is one
 
 
 def _identity(t: torch.Tensor) -> torch.Tensor:
@@ -202,12 +213,26 @@ class SNCMLoss:
         self.memory.push(all_steer, all_cmd)
         return torch.stack(terms).mean(), per_command
 
-    def __call__(self, pred: torch.Tensor, target: torch.Tensor, command: torch.Tensor, generator: torch.Generator):
-        """pred, target (B, 3) on the commanded branch; command (B,) branch indices -> ``LossOutput``."""
+    def __call__(self, pred: torch.Tensor, target: torch.Tensor, command: torch.Tensor, generator: torch.Generator,
+                 *, match_pred: torch.Tensor | None = None, speed_pred: torch.Tensor | None = None,
+                 speed_target: torch.Tensor | None = None):
+        """pred, target (B, 3) on the commanded branch; command (B,) branch indices -> ``LossOutput``.
+
+        ``match_pred`` (B, 3): the outputs the matching term sees (a dropout-free pass); ``pred`` when
+        None. ``speed_pred``, ``speed_target`` (B, 1), both normalised: the speed head's MSE is added
+        with ``speed_weight``. Everything is computed in float32 whatever the model's precision.
+        """
+        pred, target = pred.float(), target.float()
         act = action_loss(pred, target, self.cfg.action_weights)
         w = self.cfg.matching_weight
+        steer = (pred if match_pred is None else match_pred.float())[:, STEER]
         with torch.set_grad_enabled(w > 0 and torch.is_grad_enabled()):
-            match, per_command = self.matching(pred[:, STEER], command, generator)
+            match, per_command = self.matching(steer, command, generator)
         # DDP averages gradients over ranks; the matching term is global, so undo that average.
         total = act + (w * self.world_size) * match.to(act.dtype) if w > 0 else act
-        return LossOutput(total, act.detach(), match.detach(), per_command)
+        speed = None
+        if speed_pred is not None and speed_target is not None:
+            speed = ((speed_pred.float() - speed_target.float()) ** 2).mean()
+            total = total + self.cfg.speed_weight * speed
+            speed = speed.detach()
+        return LossOutput(total, act.detach(), match.detach(), per_command, speed)

@@ -35,6 +35,7 @@ import torch
 import torch.distributed as dist
 from sncm.training import distributed
 from sncm.training.checkpoint import (
+    best_checkpoint_path,
     checkpoint_path,
     latest_checkpoint,
     list_checkpoints,
@@ -53,6 +54,7 @@ from tqdm import tqdm
 
 from sncm.commands import COMMAND_NAMES, COMMANDS
 from sncm.errors import CheckpointError
+from sncm.frame import MAX_SPEED_MS
 from sncm.steering import bhattacharyya_distance, histogram
 
 log = logging.getLogger(__name__)
@@ -79,10 +81,42 @@ class Run:
     metrics: dict[str, dict[str, float]] = field(default_factory=lambda: {"train": {}, "val": {}})
     data_summary: dict[str, int] = field(default_factory=dict)
     window: list[dict[str, float]] = field(default_factory=list)  # train rows since the last log boundary
+    precision: str = "fp32"  # resolved: fp32, bf16 or fp16
+    scaler: torch.amp.GradScaler | None = None  # fp16 only
+    best: dict[str, float] = field(default_factory=dict)  # {"step", "action"} of best.pt (lowest val action MSE)
+    train_seconds: float = 0.0  # wall time spent in the loop, summed over resumes
+    stopped_by_budget: bool = False
 
 
 def _to_device(batch: dict[str, torch.Tensor], device: torch.device) -> dict[str, torch.Tensor]:
     return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+
+
+def resolve_precision(precision: str, device: torch.device) -> str:
+    """``auto`` -> ``bf16`` where the device computes it natively (a CPU with AVX-512-BF16 or AMX, a
+    CUDA GPU with bf16), else ``fp32``; named precisions are checked against the device."""
+    if precision == "auto":
+        if device.type == "cuda":
+            return "bf16" if torch.cuda.is_bf16_supported() else "fp32"
+        return "bf16" if cpu_has_bf16() else "fp32"
+    if precision == "fp16" and device.type != "cuda":
+        raise ValueError("precision fp16 needs a CUDA device (on CPU use bf16)")
+    return precision
+
+
+def cpu_has_bf16() -> bool:
+    """Whether this CPU has native bf16 arithmetic (AVX-512-BF16 or AMX-BF16 in /proc/cpuinfo)."""
+    try:
+        flags = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return False
+    return " avx512_bf16" in flags or " amx_bf16" in flags
+
+
+def autocast(precision: str, device: torch.device):
+    """The model's autocast context for a resolved precision (a no-op for fp32)."""
+    dtype = {"bf16": torch.bfloat16, "fp16": torch.float16}.get(precision)
+    return torch.autocast(device_type=device.type, dtype=dtype or torch.float32, enabled=dtype is not None)
 
 
 def train_step(
@@ -93,18 +127,37 @@ def train_step(
     *,
     lr: float,
     generator: torch.Generator,
+    precision: str = "fp32",
+    scaler: torch.amp.GradScaler | None = None,
 ) -> dict[str, float]:
-    """One update: forward the commanded branch, action + w_a * matching, backward, Adam step."""
+    """One update: the commanded branch's action (with dropout), its dropout-free twin for the
+    matching term (``LossConfig.matching_pass`` = "clean"), the speed head if any; action + w_a *
+    matching (+ speed), backward, Adam step. The model runs under ``precision``'s autocast; the loss,
+    the soft histograms and the optimizer stay float32."""
     net.train()
     for group in optimizer.param_groups:
         group["lr"] = lr
-    pred = net(batch[IMAGE], batch[SPEED], batch[COMMAND])  # (B, 3) of each sample's branch
-    out = loss_fn(pred, batch[ACTION], batch[COMMAND], generator)
+    cfg = loss_fn.cfg
+    clean = cfg.matching_pass == "clean"
+    image, speed, command, action = batch[IMAGE], batch[SPEED], batch[COMMAND], batch[ACTION]
+    with autocast(precision, image.device):
+        out_m = net(image, speed, command, clean=clean, clean_grad=cfg.matching_weight > 0)
+    speed_target = speed.float() / MAX_SPEED_MS if out_m.speed is not None else None
+    out = loss_fn(out_m.action, action, command, generator, match_pred=out_m.clean, speed_pred=out_m.speed,
+                  speed_target=speed_target)
     optimizer.zero_grad(set_to_none=True)
-    out.total.backward()
-    optimizer.step()
-    row = {"loss": float(out.action + loss_fn.cfg.matching_weight * out.matching), "action": float(out.action)}
-    row["matching"] = float(out.matching)
+    if scaler is not None:
+        scaler.scale(out.total).backward()
+        scaler.step(optimizer)
+        scaler.update()
+    else:
+        out.total.backward()
+        optimizer.step()
+    loss = float(out.action + cfg.matching_weight * out.matching)
+    row = {"loss": loss, "action": float(out.action), "matching": float(out.matching)}
+    if out.speed is not None:
+        row["speed"] = float(out.speed)
+        row["loss"] = loss + cfg.speed_weight * row["speed"]
     row.update({f"db_{n}": float(v) for n, v in zip(COMMAND_NAMES, out.per_command, strict=True)})
     return row
 
@@ -115,7 +168,8 @@ def _val_indices(n: int, max_frames: int) -> np.ndarray:
 
 @torch.no_grad()
 def validate(run: Run) -> tuple[dict[str, float], np.ndarray]:
-    """Per-branch weighted MSE and per-command D_B of the outputs' histogram vs the prior.
+    """Per-branch weighted MSE, eval-mode output std and D_B of the outputs' hard histogram vs the
+    prior per command (the statistic the service's monitor computes), always in float32.
 
     ``db_expert_*`` is the D_B of the val frames' expert steer: the reference a perfect policy
     would reach with this many frames.
@@ -149,6 +203,7 @@ def validate(run: Run) -> tuple[dict[str, float], np.ndarray]:
         s = np.concatenate(steers[c]) if steers[c] else np.zeros(0)
         metrics[f"mse_{c.label}"] = sum(sq_err[c]) / len(s) if len(s) else float("nan")
         metrics[f"db_{c.label}"] = metrics[f"db_expert_{c.label}"] = float("nan")
+        metrics[f"std_{c.label}"] = float(np.std(s)) if len(s) else float("nan")  # eval-mode spread
         if len(s):
             hists[c] = histogram(s)
             dbs.append(float(bhattacharyya_distance(run.priors[c], hists[c])))
@@ -199,12 +254,21 @@ def build_run(cfg: TrainConfig) -> Run:
     train_ds = CILDataset(cfg.data.train_dir, augment=cfg.data.augment, skip_bad_files=cfg.data.skip_bad_files)
     val_ds = CILDataset(cfg.data.val_dir, skip_bad_files=cfg.data.skip_bad_files) if cfg.data.val_dir else None
     priors = _resolve_priors(cfg, train_ds, ckpt)
+    precision = resolve_precision(cfg.precision, device)
     torch.manual_seed(cfg.seed)  # identical initial weights on every rank (DDP also broadcasts rank 0's)
     model = SNCMPolicy(cfg.model).to(device)
+    if cfg.channels_last:
+        model = model.to(memory_format=torch.channels_last)
+    if cfg.sync_batchnorm and info.distributed:
+        if device.type != "cuda":
+            raise ValueError("sync_batchnorm needs CUDA devices: torch's SyncBatchNorm has no CPU (gloo) implementation")
+        model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.optim.lr, betas=cfg.optim.betas, weight_decay=cfg.optim.weight_decay)
     gather = distributed.all_gather_variable if info.distributed else (lambda t: t)
     loss_fn = SNCMLoss(cfg.loss, torch.as_tensor(priors, device=device), gather=gather, world_size=info.world_size)
     run = Run(cfg, info, device, model, model, optimizer, loss_fn, priors, train_ds, val_ds)
+    run.precision = precision
+    run.scaler = torch.amp.GradScaler("cuda") if precision == "fp16" else None
     run.data_summary = train_ds.summary()
     if ckpt is not None:
         model.load_state_dict(ckpt["model"])
@@ -213,38 +277,62 @@ def build_run(cfg: TrainConfig) -> Run:
         run.step = int(ckpt["step"])
         run.metrics = {k: dict(v) for k, v in ckpt.get("metrics", {}).items()} or run.metrics
         run.window = [dict(r) for r in ckpt.get("train_window", [])]
+        run.best = dict(ckpt.get("best", {}))
+        run.train_seconds = float(ckpt.get("train_seconds", 0.0))
+        if run.scaler is not None and "scaler" in ckpt:
+            run.scaler.load_state_dict(ckpt["scaler"])
         torch.set_rng_state(ckpt["rng"]["torch"])
     if info.distributed:
         run.net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
     return run
 
 
+def _payload(run: Run) -> dict[str, Any]:
+    payload = {
+        "model": run.model.state_dict(),
+        "model_config": run.cfg.model.to_dict(),
+        "priors": torch.as_tensor(run.priors, dtype=torch.float64),
+        "memory": run.loss_fn.memory.state_dict(),
+        "config": run.cfg.to_dict(),
+        "step": run.step,
+        "optimizer": run.optimizer.state_dict(),
+        "rng": {"torch": torch.get_rng_state(), "seed": run.cfg.seed, "scheme": RNG_SCHEME},
+        "metrics": run.metrics,
+        "train_window": run.window,  # so a resumed run's first log row averages what one run's would
+        "data_summary": run.data_summary,
+        "world_size": run.dist.world_size,
+        "precision": run.precision,
+        "best": run.best,
+        "train_seconds": run.train_seconds,
+        "stopped_by_budget": run.stopped_by_budget,
+    }
+    if run.scaler is not None:
+        payload["scaler"] = run.scaler.state_dict()
+    return payload
+
+
 def save(run: Run) -> Path:
     """Checkpoint the run at its current step (rank 0 writes; every rank gets the path)."""
     path = checkpoint_path(run.cfg.out_dir, run.step)
     if run.dist.is_main:
-        save_checkpoint(
-            path,
-            {
-                "model": run.model.state_dict(),
-                "model_config": run.cfg.model.to_dict(),
-                "priors": torch.as_tensor(run.priors, dtype=torch.float64),
-                "memory": run.loss_fn.memory.state_dict(),
-                "config": run.cfg.to_dict(),
-                "step": run.step,
-                "optimizer": run.optimizer.state_dict(),
-                "rng": {"torch": torch.get_rng_state(), "seed": run.cfg.seed, "scheme": RNG_SCHEME},
-                "metrics": run.metrics,
-                "train_window": run.window,  # so a resumed run's first log row averages what one run's would
-                "data_summary": run.data_summary,
-                "world_size": run.dist.world_size,
-            },
-        )
+        save_checkpoint(path, _payload(run))
         if run.cfg.keep_checkpoints:
             for _, old in list_checkpoints(run.cfg.out_dir)[: -run.cfg.keep_checkpoints]:
                 old.unlink(missing_ok=True)
     distributed.barrier(run.dist)
     return path
+
+
+def _save_if_best(run: Run) -> None:
+    """After a validation: ``checkpoints/best.pt`` when the validation action MSE is the lowest so far.
+
+    The criterion is the action MSE alone, for every matching weight, so choosing the checkpoint
+    does not itself favour the matching loss when SNCM and CIL runs are compared."""
+    val = run.metrics.get("val", {}).get("action", float("nan"))
+    if not np.isfinite(val) or (run.best and val >= run.best["action"]):
+        return
+    run.best = {"step": run.step, "action": float(val)}
+    save_checkpoint(best_checkpoint_path(run.cfg.out_dir), _payload(run))
 
 
 def _write_run_files(run: Run) -> None:
@@ -263,6 +351,7 @@ def _validate_and_log(run: Run, logger: MetricsLogger) -> None:
     metrics, hists = validate(run)
     run.metrics["val"] = metrics
     logger.log("val", run.step, metrics)
+    _save_if_best(run)
     plot_priors(run.priors, run.cfg.out_dir / "val_steering.png", hists, title=f"validation outputs at step {run.step}")
 
 
@@ -293,10 +382,10 @@ def _graceful_stop():
             signal.signal(s, h)
 
 
-def _should_stop(run: Run, flag: _StopFlag) -> bool:
+def _should_stop(run: Run, requested: bool) -> bool:
     if not run.dist.distributed:
-        return flag.requested
-    t = torch.tensor([int(flag.requested)])
+        return requested
+    t = torch.tensor([int(requested)])
     dist.all_reduce(t, op=dist.ReduceOp.MAX)  # every rank stops at the same step
     return bool(t.item())
 
@@ -340,12 +429,15 @@ def _loop(run: Run) -> Path:
     )
     bar = tqdm(total=cfg.steps, initial=run.step, disable=not (main and cfg.progress), desc="sncm-train", unit="step")
     last, timed, t0 = None, 0, time.perf_counter()
+    budget_s = cfg.max_minutes * 60.0
     with _graceful_stop() as stop:
+        tick = time.perf_counter()
         for batch in make_loader(run.train_ds, sampler, cfg.data.num_workers):
             torch.manual_seed(derive_seed(cfg.seed, run.step, run.dist.rank, _DROPOUT_STREAM))
             gen = torch.Generator().manual_seed(derive_seed(cfg.seed, run.step, _MEMORY_STREAM))  # same on all ranks
             batch = _to_device(batch, run.device)
-            run.window.append(train_step(run.net, batch, run.loss_fn, run.optimizer, lr=cfg.optim.lr_at(run.step), generator=gen))
+            run.window.append(train_step(run.net, batch, run.loss_fn, run.optimizer, lr=cfg.optim.lr_at(run.step),
+                                         generator=gen, precision=run.precision, scaler=run.scaler))
             run.step, timed = run.step + 1, timed + 1
             bar.update(1)
             if run.step % cfg.log_every == 0 or run.step == cfg.steps:
@@ -354,14 +446,24 @@ def _loop(run: Run) -> Path:
                 timed, t0 = 0, time.perf_counter()
                 if run.step % cfg.log_every == 0:  # a final partial window stays open for a resume
                     run.window = []
-            if (cfg.val_every and run.step % cfg.val_every == 0) or run.step == cfg.steps:
+            now = time.perf_counter()
+            run.train_seconds, tick = run.train_seconds + (now - tick), now
+            over_budget = _should_stop(run, bool(budget_s) and run.train_seconds >= budget_s)
+            validated = False
+            if (cfg.val_every and run.step % cfg.val_every == 0) or run.step == cfg.steps or over_budget:
                 _validate_and_log(run, logger)
                 distributed.barrier(run.dist)
-            stopping = _should_stop(run, stop)
+                validated = True
+            if over_budget:
+                run.stopped_by_budget = True
+                log.info("time budget of %.1f min reached at step %d", cfg.max_minutes, run.step)
+            stopping = _should_stop(run, stop.requested) or over_budget
             if (cfg.ckpt_every and run.step % cfg.ckpt_every == 0) or run.step == cfg.steps or stopping:
                 last = save(run)
             if stopping:
                 break
+            if validated:
+                tick = time.perf_counter()  # validation and checkpoint time are not training time
     bar.close()
     logger.close()
     return last if last is not None else save(run)

@@ -1,0 +1,241 @@
+"""``sncm-bench junctions``: the junction test (``sncm.clients.junctions``) as a command.
+
+    sncm-bench junctions --policy expert --out runs/junctions/expert
+    sncm-bench junctions --bundle runs/demo/bundle --out runs/junctions/demo --conditions training
+    sncm-bench junctions --policy straight --out runs/junctions/straight       # scripted reference
+
+``--out DIR`` receives ``probes.jsonl`` (one line per finished probe; the same command again
+resumes, refusing probes run with other settings), ``junctions.json`` (format
+``sncm-junctions/1``), ``junctions.md`` and ``junctions.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from sncm.clients.agent import CIL_BRAKE_THRESHOLD, CIL_SPEED_CAP
+from sncm.clients.bench import BENCH_SERVE_ARGS, _csv, run_key, served_spec
+from sncm.clients.errors import ActClientError
+from sncm.clients.junctions import (
+    DEFAULT_CONDITIONS,
+    EXIT_COLUMNS,
+    KIND_LABELS,
+    KINDS,
+    PROBE_COMMANDS,
+    build_probes,
+    run_probe,
+    summarise_probes,
+)
+from sncm.clients.protocol import condition
+from sncm.clients.runner import DriverSpec, run_episodes
+from sncm.clients.scripted import SCRIPTED
+from sncm.clients.serve import ServeProcess
+
+from sncm.errors import SNCMError
+
+JUNCTION_FORMAT = "sncm-junctions/1"
+PROBES_FILE, RESULT_FILE, REPORT_FILE, PNG_FILE = "probes.jsonl", "junctions.json", "junctions.md", "junctions.png"
+
+
+def junction_test(spec: DriverSpec, out: Path, *, conditions=DEFAULT_CONDITIONS, weathers=None, info: dict | None = None,
+                  workers: int = 2, restart: bool = False, progress: bool = True) -> dict:  # fmt: skip
+    """Run (or resume) the junction test with ``spec``; writes and returns ``junctions.json``'s document."""
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / PROBES_FILE
+    if restart and path.exists():
+        path.unlink()
+    probes = build_probes(tuple(conditions), None if weathers is None else tuple(weathers))
+    if not probes:
+        raise ValueError("no probes: the chosen conditions and weathers do not overlap")
+    key = run_key(spec, info, test="junctions", script=spec.script)
+    t0 = time.perf_counter()
+    records, stats = run_episodes(probes, spec, policy=spec.name, results_path=path, workers=workers, progress=progress,
+                                  run_key=key, episode_fn=run_probe, desc="junctions")  # fmt: skip
+    result = {
+        "format": JUNCTION_FORMAT,
+        "created_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "policy": {**(info or {"kind": spec.kind}), "name": spec.name},
+        "conditions": list(conditions),
+        "weathers": None if weathers is None else list(weathers),
+        "post_process": spec.post.to_dict() if spec.kind == "http" else None,
+        "probes_total": len(probes),
+        "finished": len(records),
+        "resumed": stats.resumed,
+        "workers": workers,
+        "wall_s": round(time.perf_counter() - t0, 2),
+        "summary": summarise_probes(records),
+    }
+    write_outputs(result, out)
+    return result
+
+
+def write_outputs(result: dict, out: Path) -> dict[str, Path]:
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"json": out / RESULT_FILE, "markdown": out / REPORT_FILE, "png": out / PNG_FILE}
+    paths["json"].write_text(json.dumps(result, indent=1))
+    paths["markdown"].write_text(markdown(result))
+    plot(result, paths["png"])
+    return paths
+
+
+def _rate(m: dict | None) -> str:
+    if not m or not m["probes"]:
+        return "–"
+    lo, hi = m["follow_ci95"]
+    return f"{100 * m['follow_rate']:.0f} [{100 * lo:.0f}–{100 * hi:.0f}] ({m['followed']}/{m['probes']})"
+
+
+def _table(head: list[str], rows: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(head) + " |", "|" + "---|" * len(head), *("| " + " | ".join(r) + " |" for r in rows)]
+
+
+def markdown(result: dict) -> str:
+    s = result["summary"]
+    name = result["policy"].get("name", "policy")
+    conds = ", ".join(f"{c} ({condition(c).town}, weathers {', '.join(map(str, condition(c).weathers))})"
+                      for c in result["conditions"])  # fmt: skip
+    lines = [
+        f"# Junction test: {name}",
+        "",
+        f"Every junction approach (X from each arm, T from its stem and each side, corners from both roads) with each "
+        f"command the junction allows; start 40 m before the junction at the expert's speed there, no traffic, end "
+        f"25 m past it. Conditions: {conds}"
+        + (f"; weathers limited to {result['weathers']}" if result.get("weathers") else "") + ".",
+        f"Probes: {result['finished']} of {result['probes_total']}; wall time {result['wall_s']:.0f} s over "
+        f"{result['workers']} worker process(es)"
+        + (f"; {result['resumed']} probes resumed from an earlier run" if result.get("resumed") else "") + ".",
+        "",
+        "Command following [%] with the 95 % Wilson interval and (followed / probes).",
+        "",
+        "## Per condition and command",
+        "",
+    ]
+    rows = []
+    for c, block in [*s["by_condition"].items(), ("all", s["all"])]:
+        rows.append([c, *[_rate(block["by_command"].get(k)) for k in PROBE_COMMANDS], _rate(block["turns"]),
+                     f"{100 * block['overall']['lane_kept_rate']:.0f} %"])  # fmt: skip
+    lines += _table(["condition", *PROBE_COMMANDS, "turn commands", "lane kept"], rows)
+    lines += ["", "## Per command and junction kind, all conditions", ""]
+    rows = []
+    for c in PROBE_COMMANDS:
+        cells = [_rate(s["all"]["by_command_kind"].get(f"{c}/{k}")) for k in KINDS]
+        if any(x != "–" for x in cells):
+            rows.append([c, *cells])
+    lines += _table(["command", *[KIND_LABELS[k] for k in KINDS]], rows)
+    lines += ["", "## Command x exit taken, all conditions", "",
+              "`off_road`: left the junction onto the sidewalk or grass, or off the road 25 m later (no arm); "
+              "`no_exit`: never left the junction area (stall, collision, time-out).", ""]  # fmt: skip
+    conf = s["all"]["confusion"]
+    lines += _table(["command \\ exit", *EXIT_COLUMNS, "probes"],
+                    [[c, *[str(row[e]) for e in EXIT_COLUMNS], str(sum(row.values()))] for c, row in conf.items()])
+    return "\n".join(lines) + "\n"
+
+
+def plot(result: dict, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    s = result["summary"]["all"]
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(13, 4.6), gridspec_kw={"width_ratios": [1.5, 1]})
+    width = 0.8 / len(KINDS)
+    for i, k in enumerate(KINDS):
+        xs, ys, err = [], [], [[], []]
+        for j, c in enumerate(PROBE_COMMANDS):
+            m = s["by_command_kind"].get(f"{c}/{k}")
+            if not m:
+                continue
+            lo, hi = m["follow_ci95"]
+            xs.append(j + (i - (len(KINDS) - 1) / 2) * width)
+            ys.append(100 * m["follow_rate"])
+            err[0].append(max(0.0, 100 * (m["follow_rate"] - lo)))
+            err[1].append(max(0.0, 100 * (hi - m["follow_rate"])))
+        if xs:
+            ax.bar(xs, ys, width, yerr=err, capsize=3, label=KIND_LABELS[k])
+    ax.set_xticks(range(len(PROBE_COMMANDS)), PROBE_COMMANDS)
+    ax.set_ylim(0, 105)
+    ax.set_ylabel("command followed [%] (95 % interval)")
+    ax.set_title(f"junction test: {result['policy'].get('name', 'policy')}")
+    ax.legend(fontsize=8, loc="lower left")
+    rows = [c for c in PROBE_COMMANDS if c in s["confusion"]]
+    counts = np.array([[s["confusion"][c][e] for e in EXIT_COLUMNS] for c in rows], dtype=float)
+    share = counts / np.maximum(counts.sum(axis=1, keepdims=True), 1)
+    ax2.imshow(share, cmap="Blues", vmin=0, vmax=1)
+    for i in range(len(rows)):
+        for j in range(len(EXIT_COLUMNS)):
+            ax2.text(j, i, str(int(counts[i, j])), ha="center", va="center", color="white" if share[i, j] > 0.6 else "black")
+    ax2.set_xticks(range(len(EXIT_COLUMNS)), EXIT_COLUMNS, rotation=30)
+    ax2.set_yticks(range(len(rows)), rows)
+    ax2.set_xlabel("exit taken")
+    ax2.set_ylabel("command")
+    ax2.set_title("command x exit (all probes)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="sncm-bench junctions", description="The junction test: command following at "
+                                "every junction approach, each allowed command, over /act or with a reference driver.")  # fmt: skip
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--url", help="base URL of a running sncm-serve")
+    src.add_argument("--bundle", type=Path, help="bundle folder: start sncm-serve on a free loopback port")
+    src.add_argument("--policy", choices=("expert", *SCRIPTED), help="the expert or a scripted reference driver")
+    p.add_argument("--out", type=Path, required=True, help="output folder (probes.jsonl, junctions.json/.md/.png)")
+    p.add_argument("--name", default=None, help="policy name in the report")
+    p.add_argument("--conditions", type=_csv(DEFAULT_CONDITIONS), default=DEFAULT_CONDITIONS,
+                   help=f"comma list of {', '.join(DEFAULT_CONDITIONS)} (their towns and weathers)")  # fmt: skip
+    p.add_argument("--weathers", default=None, help="comma list of weather ids to keep (default: all of each condition)")
+    p.add_argument("--workers", type=int, default=2, help="probe worker processes (default 2)")
+    p.add_argument("--restart", action="store_true", help="discard the probes already in --out")
+    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--json-body", action="store_true", help="send /act as JSON with base64 (default: the binary body)")
+    p.add_argument("--image-format", choices=("raw", "png", "jpeg"), default="raw", help="frame encoding (default raw)")
+    p.add_argument("--no-post-process", action="store_true", help="the raw network output, without CIL's rules")
+    p.add_argument("--brake-threshold", type=float, default=CIL_BRAKE_THRESHOLD, help="brake below this -> 0 (CIL 0.1)")
+    p.add_argument("--speed-cap", type=float, default=CIL_SPEED_CAP, help="[m/s] no throttle above this unless braking "
+                   "(CIL 10; <= 0 disables)")  # fmt: skip
+    return p
+
+
+def main(argv: list[str]) -> int:
+    args = parser().parse_args(argv)
+    try:
+        if args.workers < 1:
+            raise ValueError(f"--workers must be >= 1, got {args.workers}")
+        weathers = None
+        if args.weathers:
+            weathers = tuple(int(w) for w in args.weathers.split(","))
+        common = {"conditions": args.conditions, "weathers": weathers, "workers": args.workers,
+                  "restart": args.restart, "progress": not args.no_progress}  # fmt: skip
+        if args.policy == "expert":
+            result = junction_test(DriverSpec("expert", args.name or "expert"), args.out, **common)
+        elif args.policy:
+            spec = DriverSpec("scripted", args.name or f"scripted-{args.policy}", script=args.policy)
+            result = junction_test(spec, args.out, **common)
+        elif args.url:
+            spec, info = served_spec(args.url, args)
+            result = junction_test(spec, args.out, info=info, **common)
+        else:
+            args.out.mkdir(parents=True, exist_ok=True)
+            with ServeProcess(args.bundle, log_path=args.out / "serve.log", extra_args=BENCH_SERVE_ARGS) as server:
+                spec, info = served_spec(server.url, args)
+                result = junction_test(spec, args.out, info=info, **common)
+    except (SNCMError, ActClientError, ValueError, RuntimeError) as exc:
+        print(f"sncm-bench junctions: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"sncm-bench junctions: interrupted; finished probes are in {args.out / PROBES_FILE} (run again to resume)",
+              file=sys.stderr)  # fmt: skip
+        return 130
+    print(markdown(result))
+    print(f"written: {args.out / RESULT_FILE}, {args.out / REPORT_FILE}, {args.out / PNG_FILE}")
+    return 0
+
