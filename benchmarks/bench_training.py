@@ -4,6 +4,8 @@
     python benchmarks/bench_training.py --grad-norms     # |grad action| vs |grad matching|
     python benchmarks/bench_training.py --scan-weight    # short trainings for several w_a
     python benchmarks/bench_training.py --scan-kernel    # toy: bandwidth vs reach and resolution
+    python benchmarks/bench_training.py --precision [--data DIR --val DIR]   # fp32 vs bf16: samples/s
+                                                          # and validation action MSE after the same steps
 
 Throughput: batches are read once (real CIL files generated in a temp folder) and kept in memory,
 then ``train_step`` runs in alternating blocks of w_a = 0 and w_a > 0 so both see the same machine
@@ -78,6 +80,48 @@ def throughput(args, train_dir: Path) -> None:
     per_call = (time.perf_counter() - t0) / n
     step = args.batch / rate[MATCHING_WEIGHT]
     print(f"  matching term alone: {1e3 * per_call:.2f} ms per step = {100 * per_call / step:.1f} % of a {1e3 * step:.0f} ms step")
+
+
+def precision_compare(args, train_dir: Path, val_dir: Path, root: Path) -> None:
+    """fp32 vs bf16 autocast: step throughput in alternating blocks (same batches, same load), then
+    the validation action MSE (evaluated in fp32, as the exported graphs run) after the same number of
+    steps of the default recipe from the same initial weights."""
+    batches = _batches(train_dir, args.batch, args.steps)
+    priors = torch.from_numpy(priors_from_steers(read_steer_by_command(train_dir)))
+    precisions = ("fp32", "bf16")
+    models, opts, losses = {}, {}, {}
+    for p in precisions:
+        torch.manual_seed(0)
+        models[p] = SNCMPolicy()
+        opts[p] = torch.optim.Adam(models[p].parameters(), lr=1e-4)
+        losses[p] = SNCMLoss(LossConfig(), priors)
+    times = {p: [] for p in precisions}
+    gen = torch.Generator().manual_seed(0)
+    for rnd in range(args.rounds + 1):  # round 0 warms up
+        for p in precisions:
+            t0 = time.perf_counter()
+            for b in batches[: args.steps]:
+                train_step(models[p], b, losses[p], opts[p], lr=1e-4, generator=gen, precision=p)
+            if rnd:
+                times[p].append(time.perf_counter() - t0)
+    ms = {p: 1e3 * np.median(times[p]) / args.steps for p in precisions}
+    print(f"batch {args.batch}, torch threads {torch.get_num_threads()}, {args.rounds} rounds x {args.steps} steps each")
+    for p in precisions:
+        print(f"  {p}: {ms[p]:6.1f} ms/step, {1e3 * args.batch / ms[p]:6.1f} samples/s")
+    print(f"  bf16 speed-up: {ms['fp32'] / ms['bf16']:.2f}x")
+    print(f"accuracy: the default recipe for {args.acc_steps} steps of {args.batch} from the same weights, "
+          f"validated in fp32 on {val_dir}")
+    vals = {}
+    for p in precisions:
+        cfg = preset("default", data=DataConfig(train_dir=train_dir, val_dir=val_dir, val_max_frames=args.val_frames),
+                     out_dir=root / f"prec-{p}", steps=args.acc_steps, batch_size=args.batch, precision=p)
+        cfg = cfg.replace(progress=False, val_every=0, ckpt_every=0, log_every=max(args.acc_steps // 10, 1),
+                          threads=torch.get_num_threads())
+        t0 = time.perf_counter()
+        ckpt = torch.load(train(cfg), weights_only=True)
+        vals[p] = ckpt["metrics"]["val"]["action"]
+        print(f"  {p}: val action MSE {vals[p]:.5f} ({time.perf_counter() - t0:.0f} s)")
+    print(f"  bf16 / fp32 val action MSE: {vals['bf16'] / vals['fp32']:.3f}")
 
 
 def _grad_norm(model: torch.nn.Module, loss: torch.Tensor) -> float:
@@ -167,14 +211,21 @@ def main() -> None:
     p.add_argument("--scan-steps", type=int, default=300)
     p.add_argument("--scan-kernel", action="store_true")
     p.add_argument("--bandwidths", type=float, nargs="+", default=[0.01, 0.02, 0.05])
+    p.add_argument("--precision", action="store_true", help="fp32 vs bf16: throughput and accuracy")
+    p.add_argument("--acc-steps", type=int, default=300, help="steps of each accuracy run (--precision)")
+    p.add_argument("--val-frames", type=int, default=2000, help="validation frames (--precision)")
+    p.add_argument("--data", type=Path, default=None, help="CIL training folder (default: synthetic files)")
+    p.add_argument("--val", type=Path, default=None, help="CIL validation folder (with --data)")
     args = p.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.scan_kernel:
         return scan_kernel(args)
     with tempfile.TemporaryDirectory() as tmp:
-        train_dir, val_dir = _data(Path(tmp))
-        if args.grad_norms:
+        train_dir, val_dir = (args.data, args.val or args.data) if args.data else _data(Path(tmp))
+        if args.precision:
+            precision_compare(args, train_dir, val_dir, Path(tmp))
+        elif args.grad_norms:
             grad_norms(args, train_dir)
         elif args.scan_weight:
             scan_weight(args, train_dir, val_dir, Path(tmp))

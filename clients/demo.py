@@ -1,7 +1,8 @@
 """``sncm demo``: the whole system end to end on one machine, every artefact in one run folder.
 
-    collect (sncm-sim collect) -> train (sncm.training, SNCM loss) -> export (sncm.export)
-      -> serve (sncm-serve subprocess) -> drive a reduced benchmark through /act -> report
+    collect (sncm-sim collect) -> train (sncm.training, the default recipe, SNCM loss, bf16 where the
+      CPU has it) -> export best.pt (sncm.export) -> serve (sncm-serve subprocess) -> drive a reduced
+      benchmark and the junction test through /act -> report
 
 The run folder (``--out``) ends up holding::
 
@@ -11,6 +12,7 @@ The run folder (``--out``) ends up holding::
     bench/policy/             the served policy's benchmark: episodes.jsonl, results.json, report.md,
                               success.png, confusion.png, serve.log
     bench/expert/             the expert through the same harness (upper reference)
+    bench/junctions/          the junction test of the served policy: probes.jsonl, junctions.json/.md/.png
     compare.md                expert vs policy, cell by cell
     monitor.json              the service's /monitor after the drive (per-command drift verdicts)
     demo.json                 settings, stage timings, paths
@@ -45,14 +47,19 @@ VAL_SEED_OFFSET = 10_000
 class DemoConfig:
     """What the demo does at each stage. Counts of episodes are simulator episodes."""
 
-    train_episodes: int = 48  # expert episodes recorded for training (town01, training weathers): ~26k frames
-    val_episodes: int = 6  # recorded for validation, drift calibration and int8
+    train_episodes: int = 48  # expert episodes recorded for training (town01, training weathers): ~29k frames
+    val_episodes: int = 6  # recorded for validation, best.pt, drift calibration and int8
     weathers: tuple[int, ...] = (1, 3, 6, 8)  # CoRL2017's training weathers
     town: str = "town01"
-    train_steps: int = 4000  # about 6 minutes on 2 free cores (~11 steps/s at batch 16)
-    batch_size: int = 16
+    train_steps: int = 3000  # upper bound; the time budget below usually ends training first
+    train_minutes: float = 8.0  # wall-clock budget of the training loop (~1700 bf16 steps of 64 on 2 cores)
+    batch_size: int = 64  # the default recipe's (seed: 64)
+    preset: str = "default"  # the trainer's recipe: seed + CIL (balanced batches, augmentations, dropout)
     matching_weight: float | None = None  # None: the trainer's default
     bench: Protocol = field(default_factory=lambda: Protocol(episodes=1))
+    junction_conditions: tuple[str, ...] = ("training", "new_town")  # the junction test, in weather 1 only
+    junction_weathers: tuple[int, ...] = (1,)
+    junction_kinds: tuple[str, ...] = ("X", "T_stem", "T_side", "corner")
     bench_workers: int = 2
     seed: int = 0
     threads: int = 2  # torch threads while training
@@ -61,6 +68,8 @@ class DemoConfig:
         for name in ("train_episodes", "val_episodes", "train_steps", "batch_size", "bench_workers", "threads"):
             if getattr(self, name) < 1:
                 raise ValueError(f"DemoConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.train_minutes < 0:
+            raise ValueError(f"DemoConfig.train_minutes must be >= 0, got {self.train_minutes}")
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -69,8 +78,9 @@ class DemoConfig:
 
 
 # A smoke run of about two minutes on 2 cores: every stage runs, on toy amounts.
-QUICK = DemoConfig(train_episodes=2, val_episodes=2, weathers=(1,), train_steps=12, batch_size=8,
-                   bench=Protocol(tasks=("straight",), conditions=("new_town_weather",), episodes=1), bench_workers=1)  # fmt: skip
+QUICK = DemoConfig(train_episodes=2, val_episodes=2, weathers=(1,), train_steps=12, train_minutes=0.0, batch_size=8,
+                   preset="tiny", bench=Protocol(tasks=("straight",), conditions=("new_town_weather",), episodes=1),
+                   bench_workers=1, junction_conditions=("new_town",), junction_kinds=("T_stem",))  # fmt: skip
 DEFAULT = DemoConfig()
 
 
@@ -137,26 +147,31 @@ def collect(run: Path, cfg: DemoConfig) -> tuple[Path, Path]:
 
 
 def train(run: Path, cfg: DemoConfig, train_dir: Path, val_dir: Path) -> Path:
-    """Brief SNCM training with the trainer's Python API (the ``tiny`` preset, ``train_steps``)."""
+    """Brief SNCM training with the trainer's Python API (``cfg.preset``, up to ``train_steps`` or
+    ``train_minutes``); returns ``best.pt`` (lowest validation action MSE) where there is one."""
     import dataclasses
 
+    from sncm.training.checkpoint import best_or_latest
     from sncm.training.config import DataConfig, preset
     from sncm.training.trainer import train as run_training
 
-    every = max(cfg.train_steps // 2, 1)
-    tcfg = preset("tiny", data=DataConfig(train_dir=train_dir, val_dir=val_dir, val_max_frames=400),
+    every = max(min(cfg.train_steps // 2, 250), 1)
+    tcfg = preset(cfg.preset, data=DataConfig(train_dir=train_dir, val_dir=val_dir, val_max_frames=600, num_workers=1),
                   out_dir=run / "train", steps=cfg.train_steps, batch_size=cfg.batch_size, seed=cfg.seed,
-                  val_every=every, ckpt_every=every, log_every=max(min(10, cfg.train_steps // 4), 1),
-                  threads=cfg.threads)  # fmt: skip
+                  val_every=every, ckpt_every=every, log_every=max(min(25, cfg.train_steps // 4), 1),
+                  threads=cfg.threads, max_minutes=cfg.train_minutes)  # fmt: skip
     if cfg.matching_weight is not None:
         tcfg = tcfg.replace(loss=dataclasses.replace(tcfg.loss, matching_weight=cfg.matching_weight))
-    return run_training(tcfg)
+    run_training(tcfg)
+    return best_or_latest(tcfg.out_dir)
 
 
 def export(run: Path, checkpoint: Path, val_dir: Path, cfg: DemoConfig) -> Path:
     from sncm.export import ExportConfig, export_bundle
+    from sncm.training.checkpoint import load_checkpoint
 
-    ecfg = ExportConfig(name="sncm-demo", version=f"demo-step{cfg.train_steps}", progress=True, force=True)
+    step = int(load_checkpoint(checkpoint)["step"])
+    ecfg = ExportConfig(name="sncm-demo", version=f"demo-step{step}", progress=True, force=True)
     return export_bundle(checkpoint, run / "bundle", val_dir=val_dir, config=ecfg)
 
 
@@ -182,20 +197,27 @@ def _num(v) -> str:
     return "–" if v is None else f"{float(v):.3f}"
 
 
-def drive(run: Path, cfg: DemoConfig, bundle: Path, progress: bool) -> tuple[dict, dict, dict]:
-    """Serve the bundle, drive the reduced benchmark through /act, read /monitor; the expert too."""
+def drive(run: Path, cfg: DemoConfig, bundle: Path, progress: bool) -> tuple[dict, dict, dict, dict]:
+    """Serve the bundle, drive the reduced benchmark and the junction test through /act, read
+    /monitor; the expert through the same benchmark."""
+    from sncm.clients.junction_bench import junction_test
+
     bench = run / "bench"
     with ServeProcess(bundle, log_path=bench / "serve.log", extra_args=BENCH_SERVE_ARGS) as server:
-        name = f"SNCM demo ({cfg.train_steps} steps)"
-        spec = DriverSpec("http", name, url=server.url)
         info = served_policy_info(server.url)
+        name = f"SNCM demo ({info.get('model_version')})"
+        spec = DriverSpec("http", name, url=server.url)
         policy = benchmark(cfg.bench, spec, bench / "policy", info=info, workers=cfg.bench_workers,
                            progress=progress)  # fmt: skip
         with ActClient(server.url) as client:
             monitor = client.monitor()
+        junctions = junction_test(spec, bench / "junctions", conditions=cfg.junction_conditions,
+                                  weathers=cfg.junction_weathers, kinds=cfg.junction_kinds, info=info,
+                                  workers=cfg.bench_workers,
+                                  progress=progress)  # fmt: skip
     expert = benchmark(cfg.bench, DriverSpec("expert", "expert"), bench / "expert", workers=cfg.bench_workers,
                        progress=progress)  # fmt: skip
-    return policy, expert, monitor
+    return policy, expert, monitor, junctions
 
 
 def prepare(out: Path, force: bool) -> Path:
@@ -223,13 +245,16 @@ def run_demo(out: str | Path, cfg: DemoConfig = DEFAULT, *, force: bool = False,
     bundle = export(run, ckpt, val_dir, cfg)
     stages.end("export", str(bundle))
     stages.begin("serve and drive")
-    policy, expert, monitor = drive(run, cfg, bundle, progress)
+    policy, expert, monitor, junctions = drive(run, cfg, bundle, progress)
     stages.end("serve and drive", f"{policy['finished']} + {expert['finished']} episodes")
     stages.begin("report")
     comparison = compare(expert, policy)
     (run / "compare.md").write_text(comparison)
     (run / "monitor.json").write_text(json.dumps(monitor, indent=1))
     print(comparison)
+    from sncm.clients.junction_bench import markdown as junction_markdown
+
+    print(junction_markdown(junctions))
     print("Drift verdicts of the service (/monitor) after the drive:")
     print("\n".join(drift_verdicts(monitor)))
     stages.end("report")
@@ -240,12 +265,14 @@ def run_demo(out: str | Path, cfg: DemoConfig = DEFAULT, *, force: bool = False,
         "paths": {"train_data": str(train_dir), "val_data": str(val_dir), "checkpoint": str(ckpt),
                   "bundle": str(bundle), "policy_results": str(run / "bench" / "policy" / "results.json"),
                   "expert_results": str(run / "bench" / "expert" / "results.json"),
-                  "compare": str(run / "compare.md"), "monitor": str(run / "monitor.json")},  # fmt: skip
+                  "compare": str(run / "compare.md"), "monitor": str(run / "monitor.json"),
+                  "junctions": str(run / "bench" / "junctions" / "junctions.md")},  # fmt: skip
         "success_pct": {"policy": policy["summary"]["overall"]["success_pct"],
                         "expert": expert["summary"]["overall"]["success_pct"]},  # fmt: skip
         "mismatch_rate": {"policy": policy["summary"]["overall"]["mismatch_rate"],
                           "expert": expert["summary"]["overall"]["mismatch_rate"]},  # fmt: skip
         "drifting": [n for n, c in monitor.get("commands", {}).items() if c.get("drifting")],
+        "junction_follow_rate": junctions["summary"]["all"]["turns"]["follow_rate"],
     }
     (run / "demo.json").write_text(json.dumps(summary, indent=1))
     print(f"\nsncm demo: done in {stages.total_s:.0f} s; everything is in {run}")

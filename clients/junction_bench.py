@@ -41,14 +41,14 @@ JUNCTION_FORMAT = "sncm-junctions/1"
 PROBES_FILE, RESULT_FILE, REPORT_FILE, PNG_FILE = "probes.jsonl", "junctions.json", "junctions.md", "junctions.png"
 
 
-def junction_test(spec: DriverSpec, out: Path, *, conditions=DEFAULT_CONDITIONS, weathers=None, info: dict | None = None,
-                  workers: int = 2, restart: bool = False, progress: bool = True) -> dict:  # fmt: skip
+def junction_test(spec: DriverSpec, out: Path, *, conditions=DEFAULT_CONDITIONS, weathers=None, kinds=KINDS,
+                  info: dict | None = None, workers: int = 2, restart: bool = False, progress: bool = True) -> dict:  # fmt: skip
     """Run (or resume) the junction test with ``spec``; writes and returns ``junctions.json``'s document."""
     out.mkdir(parents=True, exist_ok=True)
     path = out / PROBES_FILE
     if restart and path.exists():
         path.unlink()
-    probes = build_probes(tuple(conditions), None if weathers is None else tuple(weathers))
+    probes = build_probes(tuple(conditions), None if weathers is None else tuple(weathers), tuple(kinds))
     if not probes:
         raise ValueError("no probes: the chosen conditions and weathers do not overlap")
     key = run_key(spec, info, test="junctions", script=spec.script)
@@ -61,6 +61,7 @@ def junction_test(spec: DriverSpec, out: Path, *, conditions=DEFAULT_CONDITIONS,
         "policy": {**(info or {"kind": spec.kind}), "name": spec.name},
         "conditions": list(conditions),
         "weathers": None if weathers is None else list(weathers),
+        "kinds": list(kinds),
         "post_process": spec.post.to_dict() if spec.kind == "http" else None,
         "probes_total": len(probes),
         "finished": len(records),

@@ -18,9 +18,9 @@ from pathlib import Path
 
 from sncm.clients.agent import DrivingAgent, HttpPolicy, PostProcessConfig
 from sncm.clients.harness import AgentDriver, Driver, ExpertDriver, Scene, run_episode
-from tqdm import tqdm
 
 from sncm.errors import InvalidInputError
+from sncm.progress import bar as progress_bar
 
 
 class ResultsFileError(InvalidInputError):
@@ -174,7 +174,7 @@ def run_episodes(specs: list, factory: Callable[[], Driver], *, policy: str, res
     todo.sort(key=lambda s: -s.time_budget_s)
     stats = RunStats(resumed=len(done))
     t0 = time.perf_counter()
-    bar = tqdm(total=len(specs), initial=len(done), desc=f"{desc} {policy}", unit="ep", disable=not progress,
+    bar = progress_bar(total=len(specs), initial=len(done), desc=f"{desc} {policy}", unit="ep", disable=not progress,
                dynamic_ncols=True)  # fmt: skip
     successes = sum(bool(r.get("success", r.get("followed"))) for r in done.values())
     with results_path.open("a") as fh:

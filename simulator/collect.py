@@ -22,6 +22,7 @@ from sncm.simulator.weather import get_weather
 from sncm.simulator.world import WorldConfig
 
 from sncm.errors import InvalidInputError
+from sncm.progress import bar as progress_bar
 
 # CoRL2017's traffic: 20 cars and 50 pedestrians in Town01, 15 and 50 in Town02.
 DEFAULT_TRAFFIC = {"town01": (20, 50), "town02": (15, 50)}
@@ -118,11 +119,10 @@ class CollectSummary:
 
 def collect(config: CollectConfig, out_dir: str | Path, progress: bool = True) -> CollectSummary:
     """Record ``config.episodes`` episodes into ``out_dir`` (``data_00000.h5``, ...)."""
-    from tqdm import tqdm
 
     writer = CILWriter(out_dir)
     jobs = [(config, i) for i in range(config.episodes)]
-    bar = tqdm(total=config.episodes, unit="episode", disable=not progress, desc=f"collect {config.town}")
+    bar = progress_bar(total=config.episodes, unit="episode", disable=not progress, desc=f"collect {config.town}")
     goals, hits = 0, {"vehicle": 0, "pedestrian": 0, "other": 0}
     if config.workers == 1:
         results = map(_worker, jobs)

@@ -50,11 +50,11 @@ from sncm.training.model import SNCMPolicy
 from sncm.training.priors import load_priors, plot_priors, priors_from_steers, save_priors_json
 from sncm.training.reader import read_steer_by_command
 from sncm.training.sampling import StepBatchSampler, derive_seed
-from tqdm import tqdm
 
 from sncm.commands import COMMAND_NAMES, COMMANDS
 from sncm.errors import CheckpointError
 from sncm.frame import MAX_SPEED_MS
+from sncm.progress import bar as progress_bar
 from sncm.steering import bhattacharyya_distance, histogram
 
 log = logging.getLogger(__name__)
@@ -427,7 +427,7 @@ def _loop(run: Run) -> Path:
         rank=run.dist.rank, world_size=run.dist.world_size, balanced=cfg.data.balanced,
         commands=None if table is None else table.command,
     )
-    bar = tqdm(total=cfg.steps, initial=run.step, disable=not (main and cfg.progress), desc="sncm-train", unit="step")
+    bar = progress_bar(total=cfg.steps, initial=run.step, disable=not (main and cfg.progress), desc="sncm-train", unit="step")
     last, timed, t0 = None, 0, time.perf_counter()
     budget_s = cfg.max_minutes * 60.0
     with _graceful_stop() as stop:

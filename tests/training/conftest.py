@@ -40,6 +40,7 @@ def tiny_config(train_dir: Path, out_dir: Path, val_dir: Path | None = None, **o
         keep_checkpoints=0,
         progress=False,
         threads=1,
+        precision="fp32",  # bit-exact comparisons; the bf16 path has its own tests
         loss=LossConfig(matching_weight=0.1, memory_capacity=16, memory_sample_size=8),
     )
     fields.update(overrides)

@@ -29,7 +29,7 @@ from sncm.training.model import ModelConfig
 from sncm.training.trainer import train
 train(TrainConfig(
     data=DataConfig(train_dir=sys.argv[1]), out_dir=sys.argv[2], steps=3, batch_size=int(sys.argv[3]), log_every=1,
-    ckpt_every=0, progress=False, threads=1, model=ModelConfig.no_dropout(batch_norm=False),
+    ckpt_every=0, progress=False, threads=1, precision="fp32", model=ModelConfig.no_dropout(batch_norm=False),
     loss=LossConfig(matching_weight=1.0, memory_capacity=20, memory_sample_size=6),
 ))
 """
@@ -38,7 +38,7 @@ train(TrainConfig(
 def _config(train_dir: Path, out: Path, batch: int) -> TrainConfig:
     return TrainConfig(
         data=DataConfig(train_dir=train_dir), out_dir=out, steps=3, batch_size=batch, log_every=1, ckpt_every=0,
-        progress=False, threads=1, model=ModelConfig.no_dropout(batch_norm=False),
+        progress=False, threads=1, precision="fp32", model=ModelConfig.no_dropout(batch_norm=False),
         loss=LossConfig(matching_weight=1.0, memory_capacity=20, memory_sample_size=6),
     )  # fmt: skip
 
