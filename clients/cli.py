@@ -2,6 +2,8 @@
 
     sncm demo --out runs/demo            # about 15 minutes on 2 cores
     sncm demo --quick --out runs/quick   # a smoke run of about 2 minutes
+    sncm study --out runs/study          # SNCM against CIL (see sncm.clients.study)
+    sncm study report runs/study         # merge finished study runs into the report
 """
 
 from __future__ import annotations
@@ -28,11 +30,21 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--workers", type=int, default=None, help="worker processes for collecting and driving")
     d.add_argument("--matching-weight", type=float, default=None, help="SNCM's w_a (0 = plain CIL)")
     d.add_argument("--no-progress", action="store_true", help="no progress bars while driving")
+    from sncm.clients.study import add_parser
+
+    add_parser(sub)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:2] == ["study", "report"]:
+        from sncm.clients.study_report import main as report
+
+        return report(argv[2:])
     args = build_parser().parse_args(argv)
+    if args.command == "study":
+        return _study(args)
     from dataclasses import replace
 
     from sncm.clients.demo import config_for, run_demo
@@ -53,6 +65,21 @@ def main(argv: list[str] | None = None) -> int:
         print("sncm demo: interrupted", file=sys.stderr)
         return 130
     return 0
+
+
+def _study(args) -> int:
+    from sncm.clients.study import main as study
+
+    from sncm.errors import SNCMError
+
+    try:
+        return study(args)
+    except (SNCMError, ValueError, RuntimeError, OSError) as exc:
+        print(f"sncm study: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("sncm study: interrupted; run the same command again to continue", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -1,0 +1,419 @@
+"""``sncm study report``: the study's tables, intervals and figures from finished run folders.
+
+Intervals are from a two-level bootstrap (``N_BOOT`` resamples): seeds with replacement, then the
+episodes (or junction probes) of each drawn seed with replacement. A paired difference B - A
+resamples the same seeds and the same episode ids for both arms (seed k of one arm is paired with
+seed k of the other: the same initial weights and data order), so it carries the pairing. With 3
+seeds the seed level dominates: the intervals are honest about how few trainings there are.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from sncm.clients.junctions import KIND_LABELS, KINDS, PROBE_COMMANDS
+from sncm.clients.report import SHORT, TABLE3_ORDER, TASK_SHORT
+from sncm.clients.runner import read_results
+from sncm.clients.study import DONE_FILE, SETTINGS_FILE, Arm, load_settings
+
+N_BOOT = 2000
+REPORT_FORMAT = "sncm-study-report/1"
+
+
+def load_runs(dirs: list[Path]) -> dict[str, dict[int, dict]]:
+    """arm -> seed -> {episodes, probes, monitor, folder, done} of every finished job under ``dirs``."""
+    runs: dict[str, dict[int, dict]] = {}
+    for d in dirs:
+        for done_path in sorted(Path(d).glob(f"runs/*/{DONE_FILE}")):
+            folder = done_path.parent
+            done = json.loads(done_path.read_text())
+            runs.setdefault(done["arm"], {})[int(done["seed"])] = {
+                "done": done,
+                "folder": folder,
+                "episodes": {r["id"]: r for r in read_results(folder / "bench" / "episodes.jsonl")},
+                "probes": {r["id"]: r for r in read_results(folder / "junctions" / "probes.jsonl")},
+                "monitor": json.loads((folder / "monitor.json").read_text()) if (folder / "monitor.json").exists() else {},
+            }
+    return runs
+
+
+def _boot(values: list[np.ndarray], rng: np.random.Generator) -> tuple[float, float, float] | None:
+    """Mean over seeds of the per-seed means, and its two-level bootstrap 95 % interval."""
+    values = [np.asarray(v, float) for v in values if len(v)]
+    if not values:
+        return None
+    mean = float(np.mean([v.mean() for v in values]))
+    stats = np.empty(N_BOOT)
+    for b in range(N_BOOT):
+        picks = rng.integers(len(values), size=len(values))
+        stats[b] = np.mean([values[k][rng.integers(len(values[k]), size=len(values[k]))].mean() for k in picks])
+    lo, hi = np.percentile(stats, [2.5, 97.5])
+    return mean, float(lo), float(hi)
+
+
+def _boot_paired(a: list[np.ndarray], b: list[np.ndarray], rng: np.random.Generator) -> tuple[float, float, float] | None:
+    """Mean of b - a over paired seeds and items, with the paired two-level bootstrap interval."""
+    pairs = [(np.asarray(x, float), np.asarray(y, float)) for x, y in zip(a, b, strict=True) if len(x) and len(x) == len(y)]
+    if not pairs:
+        return None
+    diff = [y - x for x, y in pairs]
+    return _boot(diff, rng)
+
+
+def _aligned(runs: dict[int, dict], key: str, ids: list[str], value) -> list[np.ndarray]:
+    """Per seed (sorted), the values of items ``ids`` (present in that seed's run)."""
+    return [np.array([value(runs[s][key][i]) for i in ids if i in runs[s][key]]) for s in sorted(runs)]
+
+
+def _common_ids(runs_by_arm: dict[str, dict[int, dict]], key: str, pred) -> list[str]:
+    sets = [set(k for k, r in run[key].items() if pred(r)) for arm in runs_by_arm.values() for run in arm.values()]
+    return sorted(set.intersection(*sets)) if sets else []
+
+
+def _fmt(ci: tuple[float, float, float] | None, scale: float = 100.0, digits: int = 1) -> str:
+    if ci is None:
+        return "–"
+    m, lo, hi = (scale * v for v in ci)
+    return f"{m:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
+
+
+def _verdict(ci: tuple[float, float, float] | None, what: str, unit: str = "points") -> str:
+    if ci is None:
+        return f"{what}: not measured."
+    m, lo, hi = (100 * v for v in ci)
+    if lo > 0:
+        return f"{what}: B is ahead by {m:.1f} {unit} (95 % interval {lo:.1f} to {hi:.1f}, excludes zero)."
+    if hi < 0:
+        return f"{what}: B is behind by {-m:.1f} {unit} (95 % interval {lo:.1f} to {hi:.1f}, excludes zero)."
+    return (f"{what}: no measurable difference (B - A = {m:.1f} {unit}, 95 % interval {lo:.1f} to {hi:.1f} "
+            "includes zero).")  # fmt: skip
+
+
+def analyse(runs: dict[str, dict[int, dict]], arm_order: list[str], seed: int = 0) -> dict:
+    rng = np.random.default_rng(seed)
+    arms = [a for a in arm_order if a in runs]
+    ep_ids = _common_ids(runs, "episodes", lambda r: True)
+    pr_ids = _common_ids(runs, "probes", lambda r: True)
+    turn_ids = [i for i in pr_ids if all(runs[a][s]["probes"][i]["command"] != "follow_lane"
+                                         for a in arms for s in runs[a])]  # fmt: skip
+    any_run = next(iter(runs[arms[0]].values()))
+    episodes = any_run["episodes"]
+    probes = any_run["probes"]
+    conds = [c for c in TABLE3_ORDER if any(episodes[i]["condition"] == c for i in ep_ids)]
+    tasks = [t for t in TASK_SHORT if any(episodes[i]["task"] == t for i in ep_ids)]
+    out: dict = {"arms": arms, "seeds": {a: sorted(runs[a]) for a in arms}, "episodes": len(ep_ids),
+                 "probes": len(pr_ids), "conditions": conds, "tasks": tasks}  # fmt: skip
+    success = lambda r: float(r["success"])  # noqa: E731
+    followed = lambda r: float(r["followed"])  # noqa: E731
+    mismatch = lambda r: 1.0 - float(r["followed"])  # noqa: E731
+    out["success"] = {a: {"all": _boot(_aligned(runs[a], "episodes", ep_ids, success), rng)} for a in arms}
+    for a in arms:
+        for c in conds:
+            for t in tasks:
+                ids = [i for i in ep_ids if episodes[i]["condition"] == c and episodes[i]["task"] == t]
+                out["success"][a][f"{c}/{t}"] = _boot(_aligned(runs[a], "episodes", ids, success), rng)
+    out["junction"] = {}
+    for a in arms:
+        j = {"turn_mismatch": _boot(_aligned(runs[a], "probes", turn_ids, mismatch), rng)}
+        for c in PROBE_COMMANDS:
+            ids = [i for i in pr_ids if probes[i]["command"] == c]
+            j[f"follow/{c}"] = _boot(_aligned(runs[a], "probes", ids, followed), rng)
+        for k in KINDS:
+            ids = [i for i in pr_ids if probes[i]["kind"] == k]
+            j[f"follow/{k}"] = _boot(_aligned(runs[a], "probes", ids, followed), rng)
+        out["junction"][a] = j
+    out["confusion"] = {a: _confusion(runs[a]) for a in arms}
+    out["corl_mismatch"] = {a: _corl_mismatch(runs[a]) for a in arms}
+    out["monitor_db"] = {a: {c: _mean([runs[a][s]["monitor"].get("commands", {}).get(c, {}).get("distance")
+                                       for s in runs[a]]) for c in PROBE_COMMANDS} for a in arms}  # fmt: skip
+    out["paired"] = {}
+    if len(arms) >= 2:
+        base = arms[0]
+        for b in arms[1:]:
+            shared = sorted(set(runs[base]) & set(runs[b]))
+            ra, rb = {s: runs[base][s] for s in shared}, {s: runs[b][s] for s in shared}
+            p = {"success/all": _boot_paired(_aligned(ra, "episodes", ep_ids, success),
+                                             _aligned(rb, "episodes", ep_ids, success), rng),
+                 "junction_turn_mismatch": _boot_paired(_aligned(ra, "probes", turn_ids, mismatch),
+                                                        _aligned(rb, "probes", turn_ids, mismatch), rng)}  # fmt: skip
+            for c in conds:
+                for t in tasks:
+                    ids = [i for i in ep_ids if episodes[i]["condition"] == c and episodes[i]["task"] == t]
+                    p[f"success/{c}/{t}"] = _boot_paired(_aligned(ra, "episodes", ids, success),
+                                                         _aligned(rb, "episodes", ids, success), rng)  # fmt: skip
+            out["paired"][f"{b} - {base}"] = p
+    return out
+
+
+def _mean(xs) -> float | None:
+    xs = [float(x) for x in xs if x is not None]
+    return float(np.mean(xs)) if xs else None
+
+
+def _confusion(arm_runs: dict[int, dict]) -> dict[str, dict[str, int]]:
+    from sncm.clients.junctions import EXIT_COLUMNS
+
+    table = {c: dict.fromkeys(EXIT_COLUMNS, 0) for c in PROBE_COMMANDS}
+    for run in arm_runs.values():
+        for r in run["probes"].values():
+            table[r["command"]][r["exit"]] += 1
+    return {c: row for c, row in table.items() if sum(row.values())}
+
+
+def _corl_mismatch(arm_runs: dict[int, dict]) -> dict:
+    from sncm.clients.metrics import cell_metrics
+
+    m = cell_metrics([r for run in arm_runs.values() for r in run["episodes"].values()])
+    return {"rate": m["mismatch_rate"], "passages": m["junctions_commanded"], "by_command": m["mismatch_by_command"],
+            "coverage": m.get("coverage")}  # fmt: skip
+
+
+# -- figures ---------------------------------------------------------------------------------------
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_curves(runs: dict[str, dict[int, dict]], path: Path) -> Path:
+    """Training curves of every run: action loss, matching term (train), validation D_B and action MSE."""
+    from sncm.training.metrics import read_csv
+
+    plt = _plt()
+    fig, axes = plt.subplots(1, 4, figsize=(16, 3.6))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    styles = ["-", "--", ":", "-."]
+    for ai, (arm, seeds) in enumerate(runs.items()):
+        for s, run in seeds.items():
+            tr = read_csv(run["folder"] / "train" / "train.csv")
+            va = read_csv(run["folder"] / "train" / "val.csv")
+            kw = {"color": colours[ai % len(colours)], "ls": styles[s % len(styles)], "lw": 1.2,
+                  "label": f"{arm} seed {s}"}  # fmt: skip
+            axes[0].plot([r["step"] for r in tr], [r["action"] for r in tr], **kw)
+            axes[1].plot([r["step"] for r in tr], [r["matching"] for r in tr], **kw)
+            axes[2].plot([r["step"] for r in va], [r["matching"] for r in va], marker=".", **kw)
+            axes[3].plot([r["step"] for r in va], [r["action"] for r in va], marker=".", **kw)
+    for ax, title in zip(axes, ("train action loss", "train matching term (D_B)", "validation D_B (eval outputs, mean)",
+                                "validation action MSE"), strict=True):  # fmt: skip
+        ax.set_title(title, fontsize=9)
+        ax.set_xlabel("step")
+        ax.set_yscale("log")
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def plot_summary(res: dict, path: Path) -> Path:
+    plt = _plt()
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 3.8))
+    arms = res["arms"]
+    for ax, key, title in ((a1, lambda a: res["success"][a]["all"], "CoRL2017 success [%] (all cells)"),
+                           (a2, lambda a: res["junction"][a]["turn_mismatch"], "junction test: turn commands not followed [%]")):  # fmt: skip
+        vals = [key(a) for a in arms]
+        m = [100 * v[0] if v else 0 for v in vals]
+        err = [[100 * (v[0] - v[1]) if v else 0 for v in vals], [100 * (v[2] - v[0]) if v else 0 for v in vals]]
+        ax.bar(arms, m, yerr=err, capsize=5, color=["tab:gray", "tab:blue", "tab:orange", "tab:green"][: len(arms)])
+        ax.set_title(title + " — mean over seeds, 95 % bootstrap interval", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def fig6_cases(runs: dict[str, dict[int, dict]], a: str, b: str, limit: int = 3) -> list[tuple[str, int]]:
+    """Probe ids (and a seed) where arm ``a`` took a wrong exit and ``b`` followed, most seeds first."""
+    scores: dict[str, list[int]] = {}
+    for s in sorted(set(runs[a]) & set(runs[b])):
+        for pid, r in runs[a][s]["probes"].items():
+            rb = runs[b][s]["probes"].get(pid)
+            if rb is not None and r["command"] != "follow_lane" and not r["followed"] and rb["followed"]:
+                scores.setdefault(pid, []).append(s)
+    ranked = sorted(scores.items(), key=lambda kv: (-len(kv[1]), kv[0]))
+    return [(pid, seeds[0]) for pid, seeds in ranked[:limit]]
+
+
+def record_probe_frames(bundle: Path, probe_id: str, every: int = 6, count: int = 8) -> list[tuple[np.ndarray, str]]:
+    """Re-drive one probe with a served bundle, keeping every ``every``-th frame and its command."""
+    from sncm.clients.agent import DrivingAgent, HttpPolicy
+    from sncm.clients.bench import BENCH_SERVE_ARGS
+    from sncm.clients.client import ActClient
+    from sncm.clients.harness import AgentDriver, Scene
+    from sncm.clients.junctions import build_probes, run_probe
+    from sncm.clients.serve import ServeProcess
+
+    cond = probe_id.split("/")[0]
+    probe = next(p for p in build_probes((cond,)) if p.id == probe_id)
+    kept: list[tuple[np.ndarray, str]] = []
+
+    class Recording(AgentDriver):
+        def control(self, obs):
+            self.k = getattr(self, "k", -1) + 1
+            if self.k % every == 0 and len(kept) < count:
+                kept.append((obs.frame.copy(), str(getattr(obs.command, "label", obs.command))))
+            return super().control(obs)
+
+    with ServeProcess(bundle, extra_args=BENCH_SERVE_ARGS) as server, ActClient(server.url) as client:
+        run_probe(probe, Recording(DrivingAgent(HttpPolicy(client)), "record"), Scene())
+    return kept
+
+
+def plot_fig6(cases: list[dict], path: Path) -> Path:
+    """Rows of camera strips (one per arm per case), the command drawn on each frame."""
+    plt = _plt()
+    rows = [(c["title"], arm, frames) for c in cases for arm, frames in c["strips"].items()]
+    n = max(len(f) for _, _, f in rows)
+    fig, axes = plt.subplots(len(rows), n, figsize=(1.9 * n, 1.05 * len(rows) + 0.3), squeeze=False)
+    for i, (title, arm, frames) in enumerate(rows):
+        for j in range(n):
+            ax = axes[i, j]
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if j < len(frames):
+                frame, cmd = frames[j]
+                ax.imshow(frame)
+                ax.text(3, 12, cmd, color="yellow", fontsize=7, weight="bold")
+        axes[i, 0].set_ylabel(f"{arm}", fontsize=7)
+        if i == 0 or rows[i - 1][0] != title:  # one title per case, over its first strip
+            axes[i, n // 2].set_title(title, fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+# -- the report ------------------------------------------------------------------------------------
+def markdown(res: dict, settings: dict, figures: dict[str, str]) -> str:
+    arms, conds, tasks = res["arms"], res["conditions"], res["tasks"]
+    L = [
+        "# sncm study: SNCM against CIL",
+        "",
+        f"Arms {', '.join(arms)}; seeds {res['seeds']}; the same data, budget, batch and seeds in every arm. Training: "
+        f"preset `{settings.get('preset')}`, batch {settings.get('batch_size')}, at most {settings.get('steps')} steps or "
+        f"{settings.get('train_minutes')} minutes per run; best.pt (lowest validation action MSE) exported and served. "
+        f"Evaluation over /act: the junction test ({res['probes']} probes per run) and CoRL2017 at "
+        f"{settings.get('bench_episodes')} episodes per task and weather ({res['episodes']} episodes per run). "
+        f"Settings fixed in study.json when the study started ({settings.get('created_at', '?')}).",
+        "",
+        "Figures are means over seeds with a 95 % two-level bootstrap interval (seeds, then episodes or probes).",
+        "",
+        "## Table 2 layout: average success rate [%]",
+        "",
+        "| Method | Success rate |",
+        "|---|---|",
+        *[f"| {a} | {_fmt(res['success'][a]['all'])} |" for a in arms],
+        "",
+        "## Table 3 layout: success rate [%] per condition and task",
+        "",
+        "| Method | " + " | ".join(f"{SHORT[c]} {TASK_SHORT[t]}" for c in conds for t in tasks) + " |",
+        "|" + "---|" * (1 + len(conds) * len(tasks)),
+        *[f"| {a} | " + " | ".join(_fmt(res["success"][a].get(f"{c}/{t}"), digits=0) for c in conds for t in tasks) + " |"
+          for a in arms],  # fmt: skip
+        "",
+    ]
+    for name, p in res["paired"].items():
+        L += [f"## Paired difference {name} (B - A)", "", _verdict(p["success/all"], "Average CoRL success"),
+              _verdict(p["junction_turn_mismatch"], "Junction-test mismatch rate (turn commands; negative = B "
+                       "mismatches less)"), "",
+              "| cell | B - A success [points, 95 %] |", "|---|---|"]  # fmt: skip
+        L += [f"| {SHORT[c]} {TASK_SHORT[t]} | {_fmt(p.get(f'success/{c}/{t}'), digits=0)} |" for c in conds for t in tasks]
+        L.append("")
+    L += ["## Command following in the junction test [%]", "",
+          "| arm | " + " | ".join(PROBE_COMMANDS) + " | " + " | ".join(KIND_LABELS[k] for k in KINDS) + " | turn mismatch |",
+          "|" + "---|" * (2 + len(PROBE_COMMANDS) + len(KINDS))]  # fmt: skip
+    for a in arms:
+        j = res["junction"][a]
+        L.append(f"| {a} | " + " | ".join(_fmt(j[f"follow/{c}"], digits=0) for c in PROBE_COMMANDS) + " | "
+                 + " | ".join(_fmt(j[f"follow/{k}"], digits=0) for k in KINDS) + f" | {_fmt(j['turn_mismatch'])} |")
+    L += ["", "### Command x exit, all seeds and probes", ""]
+    for a in arms:
+        conf = res["confusion"][a]
+        cols = list(next(iter(conf.values())).keys()) if conf else []
+        L += [f"**{a}**", "", "| command \\ exit | " + " | ".join(cols) + " |", "|" + "---|" * (1 + len(cols)),
+              *[f"| {c} | " + " | ".join(str(row[e]) for e in cols) + " |" for c, row in conf.items()], ""]  # fmt: skip
+    L += ["## CoRL2017 command mismatch (T/X junctions, all seeds pooled)", "", "| arm | mismatch | left | right | "
+          "straight | passages | coverage |", "|---|---|---|---|---|---|---|"]  # fmt: skip
+    for a in arms:
+        m = res["corl_mismatch"][a]
+        pct = lambda v: "–" if v is None else f"{100 * v:.1f} %"  # noqa: E731
+        L.append(f"| {a} | {pct(m['rate'])} | {pct(m['by_command']['left'])} | {pct(m['by_command']['right'])} | "
+                 f"{pct(m['by_command']['straight'])} | {m['passages']} | {pct(m['coverage'])} |")
+    L += ["", "## D_B of the served steering against the priors (the service's /monitor after each run's drive; mean "
+          "over seeds)", "", "| arm | " + " | ".join(PROBE_COMMANDS) + " |", "|" + "---|" * (1 + len(PROBE_COMMANDS))]  # fmt: skip
+    for a in arms:
+        L.append(f"| {a} | " + " | ".join("–" if res["monitor_db"][a][c] is None else f"{res['monitor_db'][a][c]:.3f}"
+                                         for c in PROBE_COMMANDS) + " |")  # fmt: skip
+    L += ["", "## Figures", ""] + [f"- {k}: ![{k}]({v})" for k, v in figures.items()]
+    return "\n".join(L) + "\n"
+
+
+def write_report(dirs: list[Path], out: Path, *, figures: bool = True) -> dict[str, Path]:
+    """Merge the finished runs of ``dirs`` and write report.md, results.json and the PNGs into ``out``."""
+    dirs = [Path(d) for d in dirs]
+    settings = json.loads((dirs[0] / SETTINGS_FILE).read_text())
+    st = load_settings(dirs[0])
+    runs = load_runs(dirs)
+    if not runs:
+        raise ValueError(f"no finished runs (runs/*/{DONE_FILE}) under {', '.join(map(str, dirs))}")
+    order = [Arm.parse(a).name for a in st.arms] + sorted(a for a in runs if a not in {Arm.parse(x).name for x in st.arms})
+    res = analyse(runs, order)
+    out.mkdir(parents=True, exist_ok=True)
+    figs: dict[str, str] = {}
+    if figures:
+        figs["training curves"] = plot_curves(runs, out / "training_curves.png").name
+        figs["summary"] = plot_summary(res, out / "summary.png").name
+        if len(res["arms"]) >= 2:
+            figs.update(_case_figures(runs, res["arms"][0], res["arms"][1], out))
+    res["figures"] = figs
+    paths = {"json": out / "results.json", "markdown": out / "report.md"}
+    paths["json"].write_text(json.dumps({"format": REPORT_FORMAT, "created_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                                         "settings": settings, **res}, indent=1, default=str))  # fmt: skip
+    paths["markdown"].write_text(markdown(res, settings, figs))
+    return paths
+
+
+def _case_figures(runs: dict, a: str, b: str, out: Path) -> dict[str, str]:
+    """Fig. 6 style strips (a wrong, b right; and the reverse) and Fig. 7 style heatmaps on their frames."""
+    from sncm.clients.visualize import bundle_activations, heatmaps, plot_grid
+
+    figs: dict[str, str] = {}
+    frames_for_fig7 = []
+    for first, second, name in ((a, b, "fig6_cases.png"), (b, a, "fig6_reverse.png")):
+        cases = []
+        for pid, seed in fig6_cases(runs, first, second):
+            strips = {f"{arm} s{seed}": record_probe_frames(runs[arm][seed]["folder"] / "bundle", pid)
+                      for arm in (first, second)}  # fmt: skip
+            cases.append({"title": f"{pid}: {first} mismatched, {second} followed", "strips": strips})
+            frames_for_fig7 += [f for f, _ in strips[f"{first} s{seed}"][2:6:2]]
+        if cases:
+            figs[f"Fig. 6 style ({first} wrong, {second} right)"] = plot_fig6(cases, out / name).name
+    if frames_for_fig7:
+        frames = np.stack(frames_for_fig7[:6])
+        maps = {arm: heatmaps(bundle_activations(runs[arm][min(runs[arm])]["folder"] / "bundle", frames))
+                for arm in (a, b)}  # fmt: skip
+        figs["Fig. 7 style first-layer heatmaps"] = plot_grid(frames, maps, out / "fig7_heatmaps.png").name
+    return figs
+
+
+def main(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="sncm study report", description="Merge finished study runs; write the report.")
+    p.add_argument("dirs", nargs="+", type=Path, help="study folders (the first one's study.json gives the settings)")
+    p.add_argument("--out", type=Path, default=None, help="where to write (default: the first folder)")
+    p.add_argument("--no-figures", action="store_true", help="tables only (no re-driven probes, no PNGs)")
+    args = p.parse_args(argv)
+    try:
+        paths = write_report(args.dirs, args.out or args.dirs[0], figures=not args.no_figures)
+    except (ValueError, OSError, KeyError) as exc:
+        print(f"sncm study report: error: {exc}", file=sys.stderr)
+        return 2
+    print(paths["markdown"].read_text())
+    return 0

@@ -1,0 +1,110 @@
+"""``sncm study`` end to end on a tiny config (2 arms x 1 seed, a few steps, a few probes), killed
+and resumed; the report's layout and intervals; ``sncm-visualize`` on a checkpoint and a bundle."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from sncm.clients.cli import main as sncm_main
+from sncm.clients.study import Arm, StudySettings, init_study, parse_only
+from sncm.clients.study_report import _boot, _boot_paired, _verdict
+from sncm.clients.visualize import heatmaps, load_frames
+from sncm.clients.visualize import main as visualize
+
+
+def _study_args(out, data, val):
+    return ["study", "--out", str(out), "--preset", "tiny", "--seeds", "1", "--steps", "4", "--train-minutes", "0",
+            "--batch-size", "8", "--data", str(data), "--val", str(val), "--junction-conditions", "new_town",
+            "--junction-weathers", "1", "--junction-kinds", "T_stem", "--bench-episodes", "1", "--bench-tasks",
+            "straight", "--bench-conditions", "new_town_weather", "--jobs", "1", "--eval-workers", "1",
+            "--no-progress"]  # fmt: skip
+
+
+def test_arms_and_settings(tmp_path):
+    assert Arm.parse("cil").loss == {"matching_weight": 0.0} and Arm.parse("sncm").loss == {}
+    arm = Arm.parse("sncm:w=1,bw=0.01,pass=dropout")
+    assert arm.loss == {"matching_weight": 1.0, "bandwidth": 0.01, "matching_pass": "dropout"} and ":" not in arm.name
+    with pytest.raises(ValueError, match="base must be"):
+        Arm.parse("bc")
+    with pytest.raises(ValueError, match="options are"):
+        Arm.parse("sncm:lr=1")
+    with pytest.raises(ValueError, match="go together"):
+        StudySettings(data="x")
+    st = init_study(tmp_path, StudySettings(seeds=2))
+    assert parse_only("arm=cil,seed=1", st) == (Arm.parse("cil"), 1)
+    with pytest.raises(ValueError, match="seed=<0..1>"):
+        parse_only("arm=cil,seed=2", st)
+    with pytest.raises(ValueError, match="other settings"):  # the settings are fixed once the study exists
+        init_study(tmp_path, StudySettings(seeds=3))
+
+
+def test_bootstrap_intervals():
+    rng = np.random.default_rng(0)
+    m, lo, hi = _boot([np.ones(20), np.ones(20)], rng)
+    assert (m, lo, hi) == (1.0, 1.0, 1.0)
+    a = [rng.random(200) < 0.5 for _ in range(3)]
+    b = [rng.random(200) < 0.9 for _ in range(3)]
+    d = _boot_paired(a, b, rng)
+    assert 0.3 < d[0] < 0.5 and d[1] > 0 and "ahead" in _verdict(d, "x")
+    same = _boot_paired(a, a, rng)
+    assert same == (0.0, 0.0, 0.0) and "no measurable difference" in _verdict(same, "x")
+
+
+def test_study_end_to_end_killed_and_resumed(tmp_path, tiny_data_dir, tiny_val_dir):
+    out = tmp_path / "study"
+    cmd = [sys.executable, "-m", "sncm.clients.cli", *_study_args(out, tiny_data_dir, tiny_val_dir)]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    first = out / "runs" / "cil-s0" / "done.json"
+    deadline = time.monotonic() + 240
+    while not first.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.5)
+    assert first.exists(), "the first job did not finish"
+    os.killpg(proc.pid, signal.SIGKILL)  # the study dies in the middle of its second job
+    proc.wait()
+    stamp = first.stat().st_mtime_ns
+    assert not (out / "report.md").exists()
+
+    assert sncm_main(_study_args(out, tiny_data_dir, tiny_val_dir)) == 0  # the same command continues
+    assert first.stat().st_mtime_ns == stamp  # the finished job was kept, not rerun
+    for job in ("cil-s0", "sncm-s0"):
+        d = out / "runs" / job
+        assert (d / "bundle" / "manifest.json").exists() and (d / "monitor.json").exists()
+        assert (d / "junctions" / "junctions.json").exists() and (d / "bench" / "results.json").exists()
+    res = json.loads((out / "results.json").read_text())
+    assert res["arms"] == ["cil", "sncm"] and res["probes"] == 8 and res["episodes"] == 2
+    assert "sncm - cil" in res["paired"]
+    md = (out / "report.md").read_text()
+    assert "## Table 2 layout" in md and "| Method | New town & weather T1 |" in md
+    assert "## Paired difference sncm - cil (B - A)" in md and "95 % interval" in md
+    assert (out / "training_curves.png").stat().st_size > 10_000 and (out / "summary.png").exists()
+    # the report merges run folders: the same folder again gives the same tables
+    assert sncm_main(["study", "report", str(out), "--out", str(tmp_path / "merged"), "--no-figures"]) == 0
+    assert json.loads((tmp_path / "merged" / "results.json").read_text())["success"] == res["success"]
+
+
+def test_visualize_checkpoint_and_bundle(tmp_path, tiny_checkpoint, tiny_bundle, tiny_val_dir, capsys):
+    h5 = sorted(tiny_val_dir.rglob("*.h5"))[0]
+    frames = load_frames(h5, count=3)
+    assert frames.shape == (3, 88, 200, 3) and frames.dtype == np.uint8
+    out = tmp_path / "heat.png"
+    assert visualize(["--checkpoint", str(tiny_checkpoint), "--bundle", str(tiny_bundle), "--frames", str(h5),
+                      "--count", "3", "--out", str(out)]) == 0  # fmt: skip
+    assert out.stat().st_size > 10_000
+    from sncm.clients.visualize import bundle_activations, checkpoint_activations
+
+    a_b, a_c = bundle_activations(tiny_bundle, frames), checkpoint_activations(tiny_checkpoint, frames)
+    assert a_b.shape == a_c.shape and a_b.shape[:2] == (3, 32)  # the first conv block's 32 channels
+    assert np.allclose(a_b, a_c, atol=1e-3)  # BN folded into the ONNX conv: the same activations
+    m = heatmaps(a_b)
+    assert m.shape == (3, 88, 200) and m.min() >= 0 and m.max() <= 1
+    capsys.readouterr()
+    assert visualize(["--bundle", str(tiny_bundle), "--frames", str(tmp_path / "none.npy"), "--out", str(out)]) == 2
+    assert "sncm-visualize: error" in capsys.readouterr().err
