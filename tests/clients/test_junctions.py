@@ -147,3 +147,24 @@ def test_corl_passage_that_never_exits_is_counted(scene):
     assert conf[rec["junctions"][-1]["command"]]["no_exit"] == 1  # counted, as a mismatch
     ok = run_episode(spec, ExpertDriver(), scene)
     assert all(j["exit"] not in ("no_exit", "off_road") for j in ok["junctions"])
+
+
+def test_bench_resume_key_refuses_other_settings(tmp_path):
+    """Episodes run with one outcome-changing setting are never reused under another."""
+    from sncm.clients.agent import PostProcessConfig
+    from sncm.clients.bench import benchmark, run_key
+    from sncm.clients.protocol import Protocol
+
+    proto = Protocol(tasks=("straight",), conditions=("new_town_weather",), episodes=1)
+    benchmark(proto, DriverSpec("expert", "expert"), tmp_path, workers=1, progress=False)
+    again = benchmark(proto, DriverSpec("expert", "expert"), tmp_path, workers=1, progress=False)
+    assert again["resumed"] == again["finished"] == 2
+    with pytest.raises(ResultsFileError, match="other settings"):
+        benchmark(Protocol(tasks=("straight",), conditions=("new_town_weather",), episodes=1, nocrash=True),
+                  DriverSpec("expert", "expert"), tmp_path, workers=1, progress=False)  # fmt: skip
+    http = DriverSpec("http", "p", url="http://127.0.0.1:1")
+    capped = DriverSpec("http", "p", url="http://127.0.0.1:1", post=PostProcessConfig(speed_cap=5.0))
+    info = {"source_checkpoint_sha256": "a" * 64, "int8": False, "model_version": "1"}
+    keys = {run_key(http, info), run_key(capped, info), run_key(http, {**info, "source_checkpoint_sha256": "b" * 64}),
+            run_key(http, {**info, "int8": True}), run_key(http, info, traffic_scale=0.5)}
+    assert len(keys) == 5  # speed cap, bundle sha256, int8 and traffic scale each change the key
