@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.sncm-installed
 OUT ?= runs/demo
 
-.PHONY: install test lint system-deps demo demo-quick bench clean
+.PHONY: install test test-fast lint system-deps demo demo-quick bench clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -27,6 +27,10 @@ system-deps:
 
 test: install lint system-deps
 	$(PY) -m pytest -q
+
+# The suite without the tests marked slow (end-to-end runs): for a developer's edit-test loop.
+test-fast: install lint
+	$(PY) -m pytest -q -m "not slow"
 
 demo: install
 	$(VENV)/bin/sncm demo --out $(OUT)

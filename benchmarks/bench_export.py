@@ -21,15 +21,15 @@ from pathlib import Path
 
 import numpy as np
 import torch
+
 from sncm.export import export_bundle
-from sncm.export.runtime import GraphRunner
+from sncm.frame import FRAME_SHAPE
+from sncm.manifest import load_bundle_manifest
+from sncm.runtime import BundleRunner, RuntimeOptions
+from sncm.steering import smoothed_prior
 from sncm.training.checkpoint import load_checkpoint, model_from_checkpoint, save_checkpoint
 from sncm.training.model import ModelConfig, SNCMPolicy
 from sncm.training.synthetic import STEER_BY_COMMAND, SyntheticSpec, write_synthetic_dataset
-
-from sncm.frame import FRAME_SHAPE
-from sncm.manifest import load_bundle_manifest
-from sncm.steering import smoothed_prior
 
 
 def _random_checkpoint(path: Path) -> Path:
@@ -53,10 +53,10 @@ def _time(fn: Callable[[], object], seconds: float) -> list[float]:
 
 
 def _backends(model: SNCMPolicy, bundle: Path, threads: int, int8: bool) -> dict[str, Callable]:
-    fp32 = GraphRunner.from_bundle(bundle, threads=threads)
+    fp32 = BundleRunner.load(bundle, RuntimeOptions(intra_op_threads=threads))
     runners = {"onnxruntime fp32": fp32}
     if int8:
-        runners["onnxruntime int8"] = GraphRunner.from_bundle(bundle, int8=True, threads=threads)
+        runners["onnxruntime int8"] = BundleRunner.load(bundle, RuntimeOptions(intra_op_threads=threads, int8=True))
 
     def torch_act(images, speeds, commands):
         """Perception once, then each sample's commanded branch only: the same work the runner does."""

@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+
 from sncm.training.augment import AugmentConfig
 from sncm.training.data import CILDataset, make_loader
 from sncm.training.reader import read_steer_by_command

@@ -32,6 +32,7 @@ NAMES = ("follow_lane", "left", "right", "straight")
 
 def _train(job: tuple[str, str, str, str, float, int]) -> str:
     import torch
+
     from sncm.training.checkpoint import best_or_latest, list_checkpoints
     from sncm.training.config import DataConfig, preset
     from sncm.training.trainer import train

@@ -1,11 +1,11 @@
-"""sncm-serve under load: /act over loopback against a bare onnxruntime loop on the same bundle.
+"""sncm-serve under load: /act over loopback against a bare loop of the same bundle runner.
 
     .venv/bin/python benchmarks/bench_service.py [--bundle DIR] [--seconds 5] [--clients 1 8 32]
 
 Without ``--bundle`` it exports one from a freshly initialised full-size checkpoint (feature_dim 512;
 needs torch, which only this set-up step uses). Then, in one run:
 
-1. the bare loop: the bundle's graphs in onnxruntime in this process, no HTTP, one frame per call
+1. the bare loop: ``sncm.runtime.BundleRunner.act`` (what the service runs) in this process, no HTTP, one frame per call
    (and batches of 8 and 32 for reference): frames/s, per-call p50/p99, CPU-seconds per 1000 frames;
 2. ``sncm-serve`` as its own process, and a load generator as another process (asyncio, one
    keep-alive HTTP/1.1 connection per client, the binary /act form with raw frames; also the JSON
@@ -45,11 +45,11 @@ def cpu_seconds(pid: int) -> float:
 def make_bundle(out: Path) -> Path:
     """Export a bundle from a freshly initialised full-size policy (random weights, smoothed priors)."""
     import torch
+
     from sncm.export import export_bundle
+    from sncm.steering import smoothed_prior
     from sncm.training.checkpoint import save_checkpoint
     from sncm.training.model import ModelConfig, SNCMPolicy
-
-    from sncm.steering import smoothed_prior
 
     torch.manual_seed(0)
     model = SNCMPolicy(ModelConfig()).eval()
@@ -67,25 +67,17 @@ def frames(n: int, seed: int = 0) -> np.ndarray:
     return np.random.default_rng(seed).integers(0, 256, (n, 88, 200, 3), dtype=np.uint8)
 
 
-# -- bare onnxruntime loop ---------------------------------------------------------------------
+# -- bare loop: the bundle runner the service uses, called directly -----------------------------
 def bare_loop(bundle: Path, batch: int, seconds: float, threads: int) -> dict:
-    import onnxruntime as ort
+    from sncm.runtime import BundleRunner, RuntimeOptions
 
-    from sncm.commands import COMMAND_NAMES
-    from sncm.manifest import graph_file
-
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = threads
-    so.inter_op_num_threads = 1
-    perception = ort.InferenceSession(str(bundle / graph_file("perception")), so)
-    branches = [ort.InferenceSession(str(bundle / graph_file(n)), so) for n in COMMAND_NAMES]
+    runner = BundleRunner.load(bundle, RuntimeOptions(intra_op_threads=threads))
     imgs = frames(64)
     lat, n, i = [], 0, 0
 
     def step(k):
         idx = np.arange(k, k + batch) % len(imgs)
-        feats = perception.run(["features"], {"image": imgs[idx], "speed": np.full((batch, 1), 5.0, np.float32)})[0]
-        return branches[k % 4].run(["action"], {"features": feats})[0]
+        return runner.act(imgs[idx], np.full(batch, 5.0, np.float32), np.full(batch, k % 4))
 
     end = time.perf_counter() + WARMUP_S
     while time.perf_counter() < end:
@@ -240,7 +232,7 @@ def main(argv=None) -> int:
         proc.terminate()
         proc.wait(10)
     base = bare[0]
-    print("\nbare onnxruntime loop (same bundle, this process, no HTTP)")
+    print("\nbare loop: BundleRunner.act (same bundle, this process, no HTTP)")
     print(f"{'batch':>5} {'frames/s':>9} {'p50 ms':>7} {'p99 ms':>7} {'CPU s/1000':>10}")
     for b in bare:
         print(f"{b['batch']:>5} {b['frames_per_s']:>9.1f} {b['p50_ms']:>7.2f} {b['p99_ms']:>7.2f} {b['cpu_s_per_1000']:>10.2f}")

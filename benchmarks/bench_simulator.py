@@ -19,6 +19,7 @@ import time
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
+
 from sncm.simulator.collect import DEFAULT_TRAFFIC  # noqa: E402
 from sncm.simulator.expert import Expert  # noqa: E402
 from sncm.simulator.renderer import Renderer  # noqa: E402

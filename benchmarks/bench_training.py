@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
+
+from sncm import steering
 from sncm.training.config import DataConfig, preset
 from sncm.training.data import ACTION, COMMAND, IMAGE, SPEED, CILDataset, make_loader
 from sncm.training.loss import MATCHING_WEIGHT, LossConfig, SNCMLoss, action_loss
@@ -31,8 +33,6 @@ from sncm.training.reader import read_steer_by_command
 from sncm.training.sampling import StepBatchSampler
 from sncm.training.synthetic import SyntheticSpec, write_synthetic_dataset
 from sncm.training.trainer import train, train_step
-
-from sncm import steering
 
 
 def _data(root: Path, n_train: int = 4, n_val: int = 2) -> tuple[Path, Path]:

@@ -20,8 +20,8 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
-from sncm.clients.client import ActClient
 
+from sncm.clients.client import ActClient
 from sncm.commands import Command, parse_command
 
 CIL_BRAKE_THRESHOLD = 0.1  # brakes below this are noise (CIL)

@@ -29,7 +29,6 @@ from sncm.clients.protocol import CONDITION_NAMES, DEFAULT_EPISODES, TASKS, Prot
 from sncm.clients.report import compare, markdown_report, plot_confusion, plot_success
 from sncm.clients.runner import DriverSpec, RunStats, run_episodes
 from sncm.clients.serve import ServeProcess
-
 from sncm.errors import SNCMError
 
 RESULT_FORMAT = "sncm-bench/1"

@@ -25,8 +25,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from sncm.clients.agent import Action, DrivingAgent, HttpPolicy, PostProcessConfig
 
+from sncm.clients.agent import Action, DrivingAgent, HttpPolicy, PostProcessConfig
 from sncm.commands import Command, from_road_option
 from sncm.frame import FRAME_HEIGHT, FRAME_WIDTH
 

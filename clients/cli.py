@@ -48,7 +48,6 @@ def main(argv: list[str] | None = None) -> int:
     from dataclasses import replace
 
     from sncm.clients.demo import config_for, run_demo
-
     from sncm.errors import SNCMError
 
     try:
@@ -69,7 +68,6 @@ def main(argv: list[str] | None = None) -> int:
 
 def _study(args) -> int:
     from sncm.clients.study import main as study
-
     from sncm.errors import SNCMError
 
     try:

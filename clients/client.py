@@ -19,6 +19,7 @@ import time
 from dataclasses import dataclass
 
 import httpx
+
 from sncm.clients import wire
 from sncm.clients.errors import (
     ActClientError,

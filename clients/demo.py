@@ -35,7 +35,6 @@ from sncm.clients.protocol import Protocol
 from sncm.clients.report import compare
 from sncm.clients.runner import DriverSpec
 from sncm.clients.serve import ServeProcess
-
 from sncm.commands import COMMAND_NAMES
 
 MIN_VAL_FRAMES = 60  # per command: the export's drift calibration needs a few windows of them

@@ -13,6 +13,7 @@ import time
 from typing import Protocol
 
 import numpy as np
+
 from sncm.clients.agent import DrivingAgent
 from sncm.clients.protocol import GOAL_RADIUS_M, EpisodeSpec
 from sncm.simulator.kinematics import Control

@@ -34,7 +34,6 @@ from sncm.clients.protocol import condition
 from sncm.clients.runner import DriverSpec, run_episodes
 from sncm.clients.scripted import SCRIPTED
 from sncm.clients.serve import ServeProcess
-
 from sncm.errors import SNCMError
 
 JUNCTION_FORMAT = "sncm-junctions/1"

@@ -30,15 +30,15 @@ import zlib
 from dataclasses import asdict, dataclass
 
 import numpy as np
+
 from sncm.clients.harness import Scene
 from sncm.clients.protocol import BUDGET_EXTRA_S, CONDITIONS, TARGET_SPEED_KMH, condition
+from sncm.commands import Command
 from sncm.simulator.expert import ExpertConfig, speed_profile
 from sncm.simulator.lanes import SPAWN_MARGIN_START, Turn
 from sncm.simulator.planner import plan_route
 from sncm.simulator.roadmap import SIDEWALK
 from sncm.simulator.town import Town, load_town
-
-from sncm.commands import Command
 
 APPROACH_M = 40.0  # [m] start this far before the junction area (along the lane)
 EXIT_M = 25.0  # [m] a probe ends this far past the junction area

@@ -18,7 +18,6 @@ from pathlib import Path
 
 from sncm.clients.agent import DrivingAgent, HttpPolicy, PostProcessConfig
 from sncm.clients.harness import AgentDriver, Driver, ExpertDriver, Scene, run_episode
-
 from sncm.errors import InvalidInputError
 from sncm.progress import bar as progress_bar
 

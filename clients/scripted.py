@@ -13,6 +13,7 @@ as ``Driver``s (``sncm-bench junctions --policy straight`` and the tests use the
 from __future__ import annotations
 
 import numpy as np
+
 from sncm.simulator.expert import Expert
 from sncm.simulator.kinematics import Control
 from sncm.simulator.lanes import Turn

@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+
 from sncm.clients.junctions import KIND_LABELS, KINDS, PROBE_COMMANDS
 from sncm.clients.report import SHORT, TABLE3_ORDER, TASK_SHORT
 from sncm.clients.runner import read_results
@@ -183,10 +184,19 @@ def _plt():
     return plt
 
 
+def read_csv(path: Path) -> list[dict[str, float]]:
+    """A trainer metrics CSV (train.csv / val.csv) as rows of floats (empty cells NaN); no torch needed."""
+    import csv
+    import math
+
+    if not Path(path).exists():
+        return []
+    with open(path, newline="") as f:
+        return [{k: float(v) if v != "" else math.nan for k, v in row.items()} for row in csv.DictReader(f)]
+
+
 def plot_curves(runs: dict[str, dict[int, dict]], path: Path) -> Path:
     """Training curves of every run: action loss, matching term (train), validation D_B and action MSE."""
-    from sncm.training.metrics import read_csv
-
     plt = _plt()
     fig, axes = plt.subplots(1, 4, figsize=(16, 3.6))
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]

@@ -71,6 +71,7 @@ def bundle_activations(bundle: Path, frames: np.ndarray) -> np.ndarray:
 def checkpoint_activations(checkpoint: Path, frames: np.ndarray) -> np.ndarray:
     """(N, C, h, w) after the first conv block's ReLU of a checkpoint's model (torch, eval mode)."""
     import torch
+
     from sncm.training.checkpoint import load_checkpoint, model_from_checkpoint
 
     model = model_from_checkpoint(load_checkpoint(checkpoint))

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
+
 from sncm.clients.errors import (
     ClientInputError,
     HTTPStatusError,
@@ -29,7 +30,6 @@ from sncm.clients.errors import (
     ResponseDecodingError,
     ServerError,
 )
-
 from sncm.commands import Command, parse_command
 from sncm.errors import SNCMError
 from sncm.frame import FRAME_SHAPE, INPUT_IMAGE, INPUT_SPEED, OUTPUT_ACTION, validate_frame, validate_speed

@@ -12,6 +12,10 @@ from typing import Any
 
 import numpy as np
 import torch
+from tqdm import tqdm
+
+from sncm.commands import COMMAND_NAMES, N_COMMANDS
+from sncm.errors import InvalidInputError
 from sncm.export.calibration import CalibrationConfig, calibrate
 from sncm.export.errors import ExportError
 from sncm.export.frames import ValidationFrames, read_validation_frames
@@ -19,15 +23,11 @@ from sncm.export.graphs import DEFAULT_OPSET, EXPORTER, MIN_OPSET, export_graphs
 from sncm.export.parity import check_parity
 from sncm.export.plot import plot_calibration
 from sncm.export.quantize import quantize_bundle
-from sncm.export.runtime import GraphRunner
-from sncm.training.checkpoint import load_checkpoint, model_from_checkpoint
-from sncm.training.priors import validate_priors
-from tqdm import tqdm
-
-from sncm.commands import COMMAND_NAMES, N_COMMANDS
-from sncm.errors import InvalidInputError
 from sncm.frame import STEER
 from sncm.manifest import Manifest, load_bundle_manifest, sha256_file, verify_bundle_files, write_manifest
+from sncm.runtime import BundleRunner, RuntimeOptions
+from sncm.training.checkpoint import load_checkpoint, model_from_checkpoint
+from sncm.training.priors import validate_priors
 
 DEFAULT_MEMORY_CAPACITY = 1000  # DESIGN.md / seed, used only when the checkpoint's config does not say
 PLOT_FILE = "drift_calibration.png"
@@ -127,7 +127,7 @@ def _move_into_place(tmp: Path, out_dir: Path) -> None:
         shutil.rmtree(old, ignore_errors=True)
 
 
-def steering_by_command(runner: GraphRunner, val: ValidationFrames) -> list[np.ndarray]:
+def steering_by_command(runner: BundleRunner, val: ValidationFrames) -> list[np.ndarray]:
     """The bundle's own steering on each validation frame, grouped by the frame's command."""
     actions = runner.act_batched(val.images, val.speeds, val.commands)
     return [actions[val.commands == i, STEER] for i in range(N_COMMANDS)]
@@ -202,7 +202,7 @@ def _build(checkpoint_path: Path, tmp: Path, cfg: ExportConfig, val_dir: str | P
         with stage("onnx export"):
             graphs = export_graphs(model, tmp, cfg.opset)
         with stage("parity"):
-            runner = GraphRunner(tmp, threads=cfg.threads)
+            runner = BundleRunner.from_graphs(tmp, RuntimeOptions(intra_op_threads=cfg.threads))
             parity = check_parity(model, runner, cfg.tolerance, val)
         with stage("drift calibration"):
             outputs = steering_by_command(runner, val) if val is not None else None

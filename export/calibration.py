@@ -24,9 +24,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from sncm.export.errors import ExportError
 
 from sncm.commands import COMMAND_NAMES
+from sncm.export.errors import ExportError
 from sncm.manifest import CommandThreshold, DriftCalibration
 from sncm.steering import N_BINS, bhattacharyya_distance, histogram, steer_to_bin
 

@@ -11,10 +11,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from sncm.training.reader import CILIndex
 
 from sncm.commands import N_COMMANDS
 from sncm.frame import STEER
+from sncm.training.reader import CILIndex
 
 
 @dataclass(frozen=True)

@@ -16,13 +16,13 @@ from pathlib import Path
 
 import onnx
 import torch
-from sncm.export.errors import ExportError
-from sncm.training.model import SNCMPolicy
 from torch import nn
 
 from sncm.commands import COMMAND_NAMES
+from sncm.export.errors import ExportError
 from sncm.frame import FEATURES, FRAME_SHAPE, INPUT_IMAGE, INPUT_SPEED, OUTPUT_ACTION
 from sncm.manifest import PERCEPTION, GraphSpec, TensorSpec, graph_file, sha256_file
+from sncm.training.model import SNCMPolicy
 
 DEFAULT_OPSET = 18  # onnxscript's torchlib is written for 18; lower opsets go through a version converter
 # Below 16 the exporter's version converter has no adapter for this graph and silently keeps 18;

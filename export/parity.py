@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from sncm.export.errors import ParityError
-from sncm.export.frames import ValidationFrames
-from sncm.export.runtime import GraphRunner
-from sncm.training.model import SNCMPolicy
 
 from sncm.commands import COMMAND_NAMES
+from sncm.export.errors import ParityError
+from sncm.export.frames import ValidationFrames
 from sncm.frame import FRAME_SHAPE, MAX_SPEED_MS
 from sncm.manifest import PERCEPTION, GraphParity, ParityReport
+from sncm.runtime import BundleRunner
+from sncm.training.model import SNCMPolicy
 
 RANDOM_BATCHES = (1, 17, 14)  # odd sizes on purpose: the batch dimension must be dynamic
 MAX_VAL_PARITY_FRAMES = 256
@@ -25,7 +25,7 @@ def _torch_outputs(model: SNCMPolicy, images: np.ndarray, speeds: np.ndarray) ->
     return feats.numpy(), actions.numpy()
 
 
-def _compare(model: SNCMPolicy, runner: GraphRunner, images: np.ndarray, speeds: np.ndarray) -> tuple[dict, float]:
+def _compare(model: SNCMPolicy, runner: BundleRunner, images: np.ndarray, speeds: np.ndarray) -> tuple[dict, float]:
     """Largest |ONNX - torch| per graph (branches fed torch's features) and end to end."""
     t_feats, t_actions = _torch_outputs(model, images, speeds)
     o_feats = runner.features(images, speeds)
@@ -51,7 +51,7 @@ def random_inputs(batch: int, rng: np.random.Generator) -> tuple[np.ndarray, np.
 
 
 def check_parity(
-    model: SNCMPolicy, runner: GraphRunner, tolerance: float, val: ValidationFrames | None = None, seed: int = 0
+    model: SNCMPolicy, runner: BundleRunner, tolerance: float, val: ValidationFrames | None = None, seed: int = 0
 ) -> ParityReport:
     """Measure parity; raise ``ParityError`` naming the graph when any difference exceeds ``tolerance``."""
     rng = np.random.default_rng(seed)

@@ -16,14 +16,14 @@ from onnxruntime.quantization import (
     quantize_static,
 )
 from onnxruntime.quantization.shape_inference import quant_pre_process
+
+from sncm.commands import COMMAND_NAMES
 from sncm.export.errors import ExportError
 from sncm.export.frames import ValidationFrames
 from sncm.export.graphs import branch_io, describe_graph, perception_io
-from sncm.export.runtime import GraphRunner
-
-from sncm.commands import COMMAND_NAMES
 from sncm.frame import FEATURES, INPUT_IMAGE, INPUT_SPEED, STEER
 from sncm.manifest import PERCEPTION, GraphSpec, Int8Report, graph_file
+from sncm.runtime import BundleRunner, RuntimeOptions
 
 MAX_CALIBRATION_FRAMES = 512
 CALIBRATION_BATCH = 32
@@ -59,7 +59,7 @@ def _batches(n: int) -> list[slice]:
     return [slice(i, min(i + CALIBRATION_BATCH, n)) for i in range(0, n, CALIBRATION_BATCH)]
 
 
-def quantize_bundle(folder: Path, val: ValidationFrames, fp32: GraphRunner, threads: int = 1) -> Int8Report:
+def quantize_bundle(folder: Path, val: ValidationFrames, fp32: BundleRunner, threads: int = 1) -> Int8Report:
     """Write ``*.int8.onnx`` twins of the five graphs in ``folder`` and measure int8 against fp32."""
     if val is None or len(val) == 0:
         raise ExportError("int8 quantization needs validation frames", where="--val")
@@ -79,7 +79,7 @@ def quantize_bundle(folder: Path, val: ValidationFrames, fp32: GraphRunner, thre
             dst = folder / graph_file(name, int8=True)
             _quantize(folder / graph_file(name), dst, branch_feeds, Path(work))
             specs[name] = _spec(dst, name, *branch_io(feats.shape[1]))
-    int8 = GraphRunner(folder, int8=True, threads=threads)
+    int8 = BundleRunner.from_graphs(folder, RuntimeOptions(intra_op_threads=threads, int8=True))
     steer_err, action_err = 0.0, 0.0
     for s in _batches(n):
         want = fp32.act(images[s], speeds[s], commands[s])

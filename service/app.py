@@ -18,15 +18,15 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 from prometheus_client import CollectorRegistry
-from sncm.service.dataplane import DataPlane
-from sncm.service.errors import PayloadTooLargeError, ValidationFailedError
-from sncm.service.policy import Policy
-from sncm.service.routes import ACT_ROUTES, STATIC_DIR, build_router
-from sncm.service.settings import Settings
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from sncm import __version__
 from sncm.errors import SNCMError
+from sncm.runtime import BundleRunner
+from sncm.service.dataplane import DataPlane
+from sncm.service.errors import PayloadTooLargeError, ValidationFailedError
+from sncm.service.routes import ACT_ROUTES, STATIC_DIR, build_router
+from sncm.service.settings import Settings
 
 log = logging.getLogger("sncm.service")
 DRAIN_FACTOR = 4  # read and drop up to this many times the body limit so the client sees its 413
@@ -158,7 +158,7 @@ async def _initial_load(plane: DataPlane) -> None:
 
 
 def create_app(
-    settings: Settings | None = None, policy: Policy | None = None, registry: CollectorRegistry | None = None
+    settings: Settings | None = None, policy: BundleRunner | None = None, registry: CollectorRegistry | None = None
 ) -> FastAPI:
     """The service. Without ``policy`` it loads ``settings.bundle`` in the background at startup and
     answers not-ready until that is done; metrics go on ``registry`` (a fresh one when ``None``)."""

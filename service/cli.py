@@ -10,10 +10,10 @@ import typing
 from pathlib import Path
 
 from pydantic import SecretStr, ValidationError
-from sncm.service.settings import Settings
 
 from sncm.errors import SNCMError
 from sncm.manifest import load_bundle_manifest
+from sncm.service.settings import Settings
 
 
 def _base_type(annotation):
@@ -71,6 +71,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"sncm-serve: {exc}", file=sys.stderr)
             return 2
     import uvicorn
+
     from sncm.service.app import create_app
 
     logging.basicConfig(level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")

@@ -18,12 +18,16 @@ from pathlib import Path
 
 import numpy as np
 from prometheus_client import CollectorRegistry
+
+from sncm.commands import COMMAND_NAMES, Command, parse_command
+from sncm.errors import InvalidInputError, SNCMError
+from sncm.frame import FRAME_SHAPE, validate_speed
+from sncm.runtime import BundleRunner, RuntimeOptions
 from sncm.service.batcher import BatcherConfig, Job, MicroBatcher
 from sncm.service.decode import decode_base64, decode_frame
 from sncm.service.errors import NotReadyError, ReloadFailedError
 from sncm.service.metrics import Metrics
 from sncm.service.monitor import SteeringMonitor
-from sncm.service.policy import Policy, RuntimeOptions
 from sncm.service.schemas import (
     MAX_REQUEST_SPEED_MS,
     ActBatchRequest,
@@ -34,10 +38,6 @@ from sncm.service.schemas import (
 )
 from sncm.service.settings import Settings
 
-from sncm.commands import COMMAND_NAMES, Command, parse_command
-from sncm.errors import InvalidInputError, SNCMError
-from sncm.frame import FRAME_SHAPE, validate_speed
-
 log = logging.getLogger("sncm.service")
 TRAFFIC_WINDOW_S = 10.0  # [s] over which the dashboard's request rate and latency percentiles are taken
 
@@ -46,7 +46,7 @@ TRAFFIC_WINDOW_S = 10.0  # [s] over which the dashboard's request rate and laten
 class Deployment:
     """A verified policy and the monitor built from its manifest; swapped as one."""
 
-    policy: Policy
+    policy: BundleRunner
     monitor: SteeringMonitor
     loaded_at: float
 
@@ -75,7 +75,7 @@ def _command_labels(frames: list) -> list[str]:
 class DataPlane:
     """Owns the deployment, the batcher, the metrics and the request log the dashboard reads."""
 
-    def __init__(self, settings: Settings, registry: CollectorRegistry, policy: Policy | None = None) -> None:
+    def __init__(self, settings: Settings, registry: CollectorRegistry, policy: BundleRunner | None = None) -> None:
         self.settings = settings
         self.metrics = Metrics(registry, self.state)
         cfg = BatcherConfig(
@@ -112,7 +112,7 @@ class DataPlane:
             raise NotReadyError(f"no bundle is loaded{why}")
         return dep
 
-    def _deploy(self, policy: Policy) -> Deployment:
+    def _deploy(self, policy: BundleRunner) -> Deployment:
         monitor = SteeringMonitor.from_manifest(
             policy.manifest,
             history_points=self.settings.history_points,
@@ -122,7 +122,7 @@ class DataPlane:
 
     def _load(self, path: Path) -> Deployment:
         opts = RuntimeOptions(self.settings.intra_op_threads, self.settings.inter_op_threads, self.settings.int8)
-        return self._deploy(Policy.load(path, opts))
+        return self._deploy(BundleRunner.load(path, opts))
 
     async def reload(self, bundle: str | Path | None = None) -> dict:
         """Load and verify ``bundle`` (default: the configured one) beside the old, then swap atomically."""

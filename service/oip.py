@@ -14,12 +14,12 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from sncm.service.schemas import MAX_REQUEST_SPEED_MS, Frames
 
 from sncm import __version__
 from sncm.commands import from_cil_code
 from sncm.errors import InvalidInputError
 from sncm.frame import FRAME_SHAPE, INPUT_IMAGE, INPUT_SPEED, OUTPUT_ACTION
+from sncm.service.schemas import MAX_REQUEST_SPEED_MS, Frames
 
 MODEL_NAME = "sncm"  # the OIP model name: /v2/models/sncm
 INPUT_COMMAND = "command"

@@ -9,6 +9,8 @@ from pathlib import Path
 from fastapi import APIRouter, Header, Query, Request
 from fastapi.responses import FileResponse, JSONResponse, Response
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
+
+from sncm.errors import InvalidInputError
 from sncm.service import oip
 from sncm.service.dataplane import DataPlane
 from sncm.service.decode import MEDIA_TYPES, media_type_format
@@ -28,8 +30,6 @@ from sncm.service.schemas import (
     validate_body,
 )
 from sncm.service.settings import Settings
-
-from sncm.errors import InvalidInputError
 
 JSON = "application/json"
 STATIC_DIR = Path(__file__).parent / "static"

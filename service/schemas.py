@@ -6,10 +6,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
-from sncm.service.decode import ImageFormat
-from sncm.service.errors import ValidationFailedError
 
 from sncm.commands import parse_command
+from sncm.service.decode import ImageFormat
+from sncm.service.errors import ValidationFailedError
 
 MAX_AGENT_ID = 128  # [chars]
 # [m/s] = 360 km/h: anything faster is a unit or encoding bug, and it would overflow float32 long before

@@ -11,9 +11,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from sncm.simulator.expert import NoiseConfig
-
 from sncm.errors import SNCMError
+from sncm.simulator.expert import NoiseConfig
 
 
 def _collect(args: argparse.Namespace) -> int:

@@ -14,15 +14,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from sncm.errors import InvalidInputError
+from sncm.progress import bar as progress_bar
 from sncm.simulator.expert import NoiseConfig, SteerNoise
 from sncm.simulator.recorder import CILWriter, targets_row
 from sncm.simulator.routes import time_budget
 from sncm.simulator.simulator import Simulator
 from sncm.simulator.weather import get_weather
 from sncm.simulator.world import WorldConfig
-
-from sncm.errors import InvalidInputError
-from sncm.progress import bar as progress_bar
 
 # CoRL2017's traffic: 20 cars and 50 pedestrians in Town01, 15 and 50 in Town02.
 DEFAULT_TRAFFIC = {"town01": (20, 50), "town02": (15, 50)}

@@ -14,11 +14,11 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-from sncm.simulator.routes import time_budget
-from sncm.simulator.simulator import Observation, Simulator
 
 from sncm.commands import N_COMMANDS
 from sncm.frame import ACTION_HIGH, ACTION_LOW, FRAME_SHAPE, MAX_SPEED_MS
+from sncm.simulator.routes import time_budget
+from sncm.simulator.simulator import Observation, Simulator
 
 RESET_OPTIONS = ("start", "goal", "n_vehicles", "n_pedestrians", "weather")
 

@@ -11,14 +11,14 @@ import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
+
+from sncm.commands import Command
 from sncm.simulator.decor import POLE_RADIUS, TREE_TRUNK_RADIUS, Decor
 from sncm.simulator.kinematics import CAR_LENGTH, CAR_WIDTH, VehicleState
 from sncm.simulator.lanes import Turn, turn_between
 from sncm.simulator.layout import Layout
 from sncm.simulator.pedestrians import PEDESTRIAN_RADIUS
 from sncm.simulator.roadmap import SIDEWALK, RoadMap
-
-from sncm.commands import Command
 
 EGO_MASS = 1500.0  # [kg]
 VEHICLE, PEDESTRIAN, OTHER = "vehicle", "pedestrian", "other"

@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
 from sncm.simulator.kinematics import CAR_LENGTH, CAR_WIDTH, Control, angle_to_steer, clip
 from sncm.simulator.planner import Route
 from sncm.simulator.traffic import STOP_LINE_OFFSET

@@ -17,9 +17,9 @@ from dataclasses import dataclass
 from enum import Enum
 
 import numpy as np
-from sncm.simulator.layout import Layout
 
 from sncm.commands import Command
+from sncm.simulator.layout import Layout
 
 SAMPLE_STEP = 0.5  # [m] spacing of sampled centre-line points
 CONFLICT_DISTANCE = 2.5  # [m] connectors closer than this somewhere cannot be used at once

@@ -12,10 +12,10 @@ import heapq
 from dataclasses import dataclass
 
 import numpy as np
-from sncm.simulator.lanes import SAMPLE_STEP, LaneGraph, LanePose, Turn
 
 from sncm.commands import Command
 from sncm.errors import InvalidInputError
+from sncm.simulator.lanes import SAMPLE_STEP, LaneGraph, LanePose, Turn
 
 COMMAND_DISTANCE = 20.0  # [m] before a junction's connector where its turn command starts
 

@@ -12,10 +12,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from sncm.simulator.kinematics import Control
 
 from sncm import cil
 from sncm.frame import KMH_PER_MS
+from sncm.simulator.kinematics import Control
 
 CENTRE_CAMERA = 1.0  # CIL's camera id column: 1 for the centre camera, the only one here
 

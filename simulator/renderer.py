@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from sncm.simulator.camera import CameraRig, ground_rays
 from sncm.simulator.decor import POLE_HEIGHT, POLE_RADIUS, TREE_CROWN_RADIUS
 from sncm.simulator.kinematics import CAR_HEIGHT, CAR_LENGTH, CAR_WIDTH

@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
 from sncm.simulator.layout import Layout
 
 GRASS, SIDEWALK, JUNCTION, LANE_E, LANE_W, LANE_N, LANE_S = range(7)

@@ -11,11 +11,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+from sncm.errors import InvalidInputError
 from sncm.simulator.lanes import LanePose
 from sncm.simulator.planner import plan_route
 from sncm.simulator.town import Town, load_town
-
-from sncm.errors import InvalidInputError
 
 
 @dataclass(frozen=True)

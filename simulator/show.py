@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
 from sncm.simulator.kinematics import Control
 from sncm.simulator.roadmap import GRASS, JUNCTION, LANE_E, LANE_N, LANE_S, LANE_W, SIDEWALK
 

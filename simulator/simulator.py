@@ -15,14 +15,14 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
+
+from sncm.commands import Command
 from sncm.simulator.camera import CameraRig
 from sncm.simulator.expert import Expert, ExpertConfig
 from sncm.simulator.renderer import Renderer
 from sncm.simulator.town import Town, load_town
 from sncm.simulator.weather import Weather, get_weather
 from sncm.simulator.world import PoseLike, World, WorldConfig
-
-from sncm.commands import Command
 
 
 class Observation(NamedTuple):

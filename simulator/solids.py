@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from sncm.simulator.camera import CameraRig
 from sncm.simulator.weather import Weather
 

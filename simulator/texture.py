@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
 from sncm.simulator.layout import Layout
 from sncm.simulator.pedestrians import CROSSWALK_START, CROSSWALK_WIDTH
 from sncm.simulator.roadmap import JUNCTION, SIDEWALK, Grid, _rect, _road_box, rasterize_labels

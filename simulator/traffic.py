@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
 from sncm.simulator.kinematics import CAR_LENGTH, CAR_WIDTH
 from sncm.simulator.lanes import LaneGraph, LanePose
 

@@ -13,6 +13,9 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from sncm.commands import Command
+from sncm.errors import InvalidInputError
 from sncm.simulator.events import (
     COLLISION_KINDS,
     CollisionChecker,
@@ -36,9 +39,6 @@ from sncm.simulator.pedestrians import PEDESTRIAN_RADIUS, PedestrianConfig, Pede
 from sncm.simulator.planner import COMMAND_DISTANCE, Route, RouteJunction, plan_route
 from sncm.simulator.town import Town, load_town
 from sncm.simulator.traffic import EGO, EgoClaim, Traffic, TrafficConfig
-
-from sncm.commands import Command
-from sncm.errors import InvalidInputError
 
 GOAL_RADIUS = 2.0  # [m] CoRL2017: an episode succeeds within 2 m of the goal
 STREAMS = ("episode", "traffic", "pedestrians", "noise", "render")

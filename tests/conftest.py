@@ -54,12 +54,12 @@ def _train_tiny_policy(data_dir, steps=TINY_TRAIN_STEPS, seed=0):
     """A few seconds of real torch steps: plain MSE on each frame's commanded branch."""
     import numpy as np
     import torch
-    from sncm.training.model import ModelConfig, SNCMPolicy
 
     from sncm import cil
     from sncm.commands import from_cil_code
     from sncm.frame import cil_speed_to_ms
     from sncm.steering import smoothed_prior
+    from sncm.training.model import ModelConfig, SNCMPolicy
 
     rgb, targets = _read_cil_arrays(data_dir)
     images = torch.from_numpy(rgb)
@@ -97,6 +97,7 @@ def tiny_val_dir(tmp_path_factory):
 def tiny_checkpoint(tmp_path_factory, tiny_data_dir):
     """Path of a briefly trained SNCMPolicy checkpoint (see the block comment above)."""
     import torch
+
     from sncm.training.checkpoint import save_checkpoint
 
     threads = torch.get_num_threads()

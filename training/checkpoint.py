@@ -18,9 +18,9 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from sncm.training.model import ModelConfig, SNCMPolicy
 
 from sncm.errors import CheckpointError
+from sncm.training.model import ModelConfig, SNCMPolicy
 
 CHECKPOINT_FORMAT = "sncm-checkpoint"
 CHECKPOINT_VERSION = 1

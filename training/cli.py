@@ -18,11 +18,10 @@ import os
 import sys
 from pathlib import Path
 
+from sncm.errors import SNCMError
 from sncm.training.augment import AugmentConfig
 from sncm.training.config import CIL_LR_DECAY_EVERY, PRECISIONS, PRESET_NAMES, DataConfig, preset
 from sncm.training.loss import MATCHING_PASSES
-
-from sncm.errors import SNCMError
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -26,6 +26,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch.utils.data import DataLoader, Dataset
+
+from sncm.frame import INPUT_IMAGE, INPUT_SPEED, OUTPUT_ACTION
 from sncm.training.augment import AugmentConfig, augment
 from sncm.training.reader import (
     DEFAULT_MAX_OPEN_FILES,
@@ -36,9 +39,6 @@ from sncm.training.reader import (
     read_steer_by_command,
 )
 from sncm.training.sampling import StepBatchSampler
-from torch.utils.data import DataLoader, Dataset
-
-from sncm.frame import INPUT_IMAGE, INPUT_SPEED, OUTPUT_ACTION
 
 __all__ = [
     "ACTION",

@@ -33,6 +33,12 @@ from typing import Any
 import numpy as np
 import torch
 import torch.distributed as dist
+
+from sncm.commands import COMMAND_NAMES, COMMANDS
+from sncm.errors import CheckpointError
+from sncm.frame import MAX_SPEED_MS
+from sncm.progress import bar as progress_bar
+from sncm.steering import bhattacharyya_distance, histogram
 from sncm.training import distributed
 from sncm.training.checkpoint import (
     best_checkpoint_path,
@@ -50,12 +56,6 @@ from sncm.training.model import SNCMPolicy
 from sncm.training.priors import load_priors, plot_priors, priors_from_steers, save_priors_json
 from sncm.training.reader import read_steer_by_command
 from sncm.training.sampling import StepBatchSampler, derive_seed
-
-from sncm.commands import COMMAND_NAMES, COMMANDS
-from sncm.errors import CheckpointError
-from sncm.frame import MAX_SPEED_MS
-from sncm.progress import bar as progress_bar
-from sncm.steering import bhattacharyya_distance, histogram
 
 log = logging.getLogger(__name__)
 

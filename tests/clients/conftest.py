@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from sncm.clients.serve import ServeProcess
 
 
@@ -17,10 +18,10 @@ def served(tiny_bundle, tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def in_process(tiny_bundle):
-    """The same bundle run directly in this process (the service's ``Policy``, onnxruntime)."""
-    from sncm.service.policy import Policy
+    """The same bundle run directly in this process (the one bundle runner, onnxruntime)."""
+    from sncm.runtime import BundleRunner
 
-    return Policy.load(tiny_bundle)
+    return BundleRunner.load(tiny_bundle)
 
 
 @pytest.fixture

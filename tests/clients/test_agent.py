@@ -6,10 +6,10 @@ import math
 
 import numpy as np
 import pytest
-from sncm.clients.agent import Action, DrivingAgent, PostProcessConfig, post_process
-from sncm.simulator.kinematics import Control
 
+from sncm.clients.agent import Action, DrivingAgent, PostProcessConfig, post_process
 from sncm.commands import Command
+from sncm.simulator.kinematics import Control
 
 CIL = PostProcessConfig()
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 import pytest
+
 from sncm.clients.agent import DrivingAgent, PostProcessConfig
 from sncm.clients.bench import main
 from sncm.clients.harness import AgentDriver, Scene, run_episode

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from sncm.clients.agent import Action
 from sncm.clients.carla_agent import (
     CIL_CROP_ROWS,
@@ -17,7 +18,6 @@ from sncm.clients.carla_agent import (
     stretch_turn_commands,
     time_budget_s,
 )
-
 from sncm.commands import Command
 from sncm.errors import UnknownCommandError
 

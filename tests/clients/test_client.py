@@ -11,6 +11,7 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 import numpy as np
 import pytest
+
 import sncm.clients as clients
 from sncm.clients import (
     ActClient,
@@ -22,7 +23,6 @@ from sncm.clients import (
     ServerError,
 )
 from sncm.clients.serve import ServeProcess, free_port
-
 from sncm.commands import Command
 
 COMMANDS = ["follow_lane", "left", "right", "straight"]

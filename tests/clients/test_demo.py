@@ -8,7 +8,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 
+
+@pytest.mark.slow
 def test_quick_demo_from_a_clean_folder(tmp_path):
     exe = Path(sys.executable).with_name("sncm")
     out = tmp_path / "run"

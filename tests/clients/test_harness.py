@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+
 from sncm.clients.harness import ExpertDriver, Scene, run_episode
 from sncm.clients.metrics import cell_metrics, summarise
 from sncm.clients.protocol import EpisodeSpec, Protocol, build_episodes, condition, pose_pairs, time_budget_s

@@ -8,6 +8,7 @@ import json
 from collections import Counter
 
 import pytest
+
 from sncm.clients.bench import main
 from sncm.clients.harness import ExpertDriver, Scene, run_episode
 from sncm.clients.junctions import approaches, build_probes, run_probe, summarise_probes, wilson

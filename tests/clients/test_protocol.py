@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 import pytest
+
 from sncm.clients.protocol import (
     CONDITIONS,
     TRAFFIC,

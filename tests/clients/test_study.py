@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 import pytest
+
 from sncm.clients.cli import main as sncm_main
 from sncm.clients.study import Arm, StudySettings, init_study, parse_only
 from sncm.clients.study_report import _boot, _boot_paired, _verdict
@@ -57,6 +58,7 @@ def test_bootstrap_intervals():
     assert same == (0.0, 0.0, 0.0) and "no measurable difference" in _verdict(same, "x")
 
 
+@pytest.mark.slow
 def test_study_end_to_end_killed_and_resumed(tmp_path, tiny_data_dir, tiny_val_dir):
     out = tmp_path / "study"
     cmd = [sys.executable, "-m", "sncm.clients.cli", *_study_args(out, tiny_data_dir, tiny_val_dir)]

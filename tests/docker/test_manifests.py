@@ -16,6 +16,7 @@ import kubernetes_validate
 import pytest
 import yaml
 from dockertest import DOCKER, REPO, dockerfile_instructions, http
+
 from sncm.service.settings import Settings
 
 K8S = DOCKER / "k8s"

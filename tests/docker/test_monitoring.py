@@ -18,9 +18,9 @@ import pytest
 import yaml
 from dockertest import DOCKER, free_port, http, raw_frame
 from prometheus_client.parser import text_string_to_metric_families
-from sncm.service.metrics import METRIC_NAMES
 
 from sncm.commands import COMMAND_NAMES
+from sncm.service.metrics import METRIC_NAMES
 
 DASHBOARD = DOCKER / "grafana/dashboards/sncm.json"
 RULES = DOCKER / "prometheus/rules/sncm.yml"

@@ -19,6 +19,7 @@ from dockertest import (
     http,
     venv_bin,
 )
+
 from sncm.service.settings import Settings
 
 

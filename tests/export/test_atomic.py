@@ -3,9 +3,9 @@
 import shutil
 
 import pytest
+
 from sncm.export import ExportError, ParityError, export_bundle
 from sncm.export.cli import main
-
 from sncm.manifest import MANIFEST_FILE, load_bundle_manifest, sha256_file, verify_bundle_files
 
 

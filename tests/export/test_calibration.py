@@ -5,15 +5,15 @@ import math
 
 import numpy as np
 import pytest
+
+from sncm.commands import COMMAND_NAMES, Command
 from sncm.export import ExportError
 from sncm.export.calibration import CalibrationConfig, calibrate, wilson_upper, window_distances
 from sncm.export.frames import read_validation_frames
-from sncm.export.runtime import GraphRunner
-from sncm.training.synthetic import SyntheticSpec, write_synthetic_dataset
-
-from sncm.commands import COMMAND_NAMES, Command
 from sncm.manifest import load_bundle_manifest
+from sncm.runtime import BundleRunner
 from sncm.steering import bhattacharyya_distance, histogram
+from sncm.training.synthetic import SyntheticSpec, write_synthetic_dataset
 
 WINDOWS = 2000
 
@@ -35,7 +35,7 @@ def fresh_outputs(tiny_bundle, tmp_path_factory):
     folder = tmp_path_factory.mktemp("fresh")
     write_synthetic_dataset(folder, SyntheticSpec(n_files=8, frames_per_file=200, seed=7))
     val = read_validation_frames(folder, max_frames=1600)
-    runner = GraphRunner.from_bundle(tiny_bundle)
+    runner = BundleRunner.load(tiny_bundle)
     return val, runner
 
 

@@ -1,10 +1,10 @@
 """--int8: static quantization calibrated on validation frames, its error against fp32 in the manifest."""
 
 import numpy as np
-from sncm.export.frames import read_validation_frames
-from sncm.export.runtime import GraphRunner
 
+from sncm.export.frames import read_validation_frames
 from sncm.manifest import GRAPH_KEYS, graph_file, load_bundle_manifest, verify_bundle_files
+from sncm.runtime import BundleRunner, RuntimeOptions
 
 
 def test_int8_graphs_are_verified_and_close_to_fp32(tiny_int8_bundle, tiny_val_dir):
@@ -16,8 +16,8 @@ def test_int8_graphs_are_verified_and_close_to_fp32(tiny_int8_bundle, tiny_val_d
         # int8 weights: the file is much smaller than its fp32 twin
         assert (tiny_int8_bundle / spec.file).stat().st_size < 0.5 * (tiny_int8_bundle / graph_file(key)).stat().st_size
     val = read_validation_frames(tiny_val_dir)
-    fp32 = GraphRunner.from_bundle(tiny_int8_bundle)
-    int8 = GraphRunner.from_bundle(tiny_int8_bundle, int8=True)
+    fp32 = BundleRunner.load(tiny_int8_bundle)
+    int8 = BundleRunner.load(tiny_int8_bundle, RuntimeOptions(int8=True))
     n = m.int8.calibration_frames
     a32 = fp32.act_batched(val.images[:n], val.speeds[:n], val.commands[:n])
     a8 = int8.act_batched(val.images[:n], val.speeds[:n], val.commands[:n])

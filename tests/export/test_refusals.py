@@ -4,12 +4,12 @@ import json
 import shutil
 
 import pytest
-from sncm.export import export_bundle
-from sncm.export.cli import main
-from sncm.export.runtime import GraphRunner
 
 from sncm.errors import BundleError, CheckpointError, DatasetError
+from sncm.export import export_bundle
+from sncm.export.cli import main
 from sncm.manifest import MANIFEST_FILE, graph_file, load_bundle_manifest, sha256_file, verify_bundle_files
+from sncm.runtime import BundleRunner
 
 
 @pytest.fixture()
@@ -31,7 +31,7 @@ def test_corrupted_graph_is_refused_by_hash(bundle):
     data[len(data) // 2] ^= 0xFF
     path.write_bytes(bytes(data))
     with pytest.raises(BundleError, match="sha256 mismatch") as exc:
-        GraphRunner.from_bundle(bundle)
+        BundleRunner.load(bundle)
     assert str(path) in str(exc.value)
 
 
@@ -40,7 +40,7 @@ def test_corrupted_graph_with_matching_hash_is_refused_by_onnxruntime(bundle):
     path.write_bytes(path.read_bytes()[:5000])  # truncated, and the manifest updated to match
     _edit_manifest(bundle, lambda m: m["graphs"]["perception"].update(sha256=sha256_file(path)))
     with pytest.raises(BundleError, match="onnxruntime cannot load") as exc:
-        GraphRunner.from_bundle(bundle)
+        BundleRunner.load(bundle)
     assert str(path) in str(exc.value)
 
 

@@ -5,12 +5,12 @@ import json
 import numpy as np
 import pytest
 import torch
-from sncm.export.runtime import GraphRunner
-from sncm.training.checkpoint import load_checkpoint, model_from_checkpoint
 
 from sncm.commands import COMMAND_NAMES
 from sncm.frame import FRAME_SHAPE
 from sncm.manifest import GRAPH_KEYS, graph_file, load_bundle_manifest, verify_bundle_files
+from sncm.runtime import BundleRunner
+from sncm.training.checkpoint import load_checkpoint, model_from_checkpoint
 
 
 @pytest.fixture(scope="module")
@@ -20,7 +20,7 @@ def model(tiny_checkpoint):
 
 @pytest.fixture(scope="module")
 def runner(tiny_bundle):
-    return GraphRunner.from_bundle(tiny_bundle)
+    return BundleRunner.load(tiny_bundle)
 
 
 @pytest.mark.parametrize("batch", [1, 17])

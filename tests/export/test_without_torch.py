@@ -6,10 +6,10 @@ import textwrap
 
 import numpy as np
 import torch
-from sncm.training.checkpoint import load_checkpoint, model_from_checkpoint
 
 from sncm.frame import FRAME_SHAPE
 from sncm.manifest import load_bundle_manifest
+from sncm.training.checkpoint import load_checkpoint, model_from_checkpoint
 
 CHILD = textwrap.dedent(
     """
@@ -30,11 +30,11 @@ CHILD = textwrap.dedent(
         raise SystemExit("the torch blocker did not work")
 
     import numpy as np
-    from sncm.export.runtime import GraphRunner
+    from sncm.runtime import BundleRunner, RuntimeOptions
 
     bundle, inputs, out = sys.argv[1:4]
     data = np.load(inputs)
-    runner = GraphRunner.from_bundle(bundle)
+    runner = BundleRunner.load(bundle)
     actions = np.stack([runner.act(data["images"], data["speeds"], np.full(len(data["speeds"]), i)) for i in range(4)], 1)
     assert not any(m == "torch" or m.startswith("torch.") for m in sys.modules), "torch got imported"
     np.save(out, actions)

@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 import uvicorn
 from prometheus_client import CollectorRegistry
+
 from sncm.service import Settings, create_app
 
 ADMIN_TOKEN = "test-token-5b1c"
@@ -109,24 +110,17 @@ def b64(data: bytes) -> str:
 
 
 class DirectBundle:
-    """The bundle run straight in onnxruntime, without any service code: the reference for parity."""
+    """The parity reference: the bundle runner's graphs called one sample at a time, without any
+    service code (no parsing, batching or grouping by command)."""
 
     def __init__(self, bundle_dir) -> None:
-        import onnxruntime as ort
+        from sncm.runtime import BundleRunner
 
-        from sncm.commands import COMMAND_NAMES
-        from sncm.manifest import graph_file
-
-        so = ort.SessionOptions()
-        so.intra_op_num_threads = 1
-        self._perception = ort.InferenceSession(str(bundle_dir / graph_file("perception")), so)
-        self._branches = [ort.InferenceSession(str(bundle_dir / graph_file(n)), so) for n in COMMAND_NAMES]
+        self._runner = BundleRunner.load(bundle_dir)
 
     def act(self, images: np.ndarray, speeds, commands) -> np.ndarray:
-        speeds = np.asarray(speeds, dtype=np.float32).reshape(-1, 1)
-        feats = self._perception.run(["features"], {"image": images, "speed": speeds})[0]
-        return np.stack([self._branches[c].run(["action"], {"features": feats[i : i + 1]})[0][0]
-                         for i, c in enumerate(commands)])  # fmt: skip
+        feats = self._runner.features(images, np.asarray(speeds, dtype=np.float32))
+        return np.stack([self._runner.branch(int(c), feats[i : i + 1])[0] for i, c in enumerate(commands)])
 
 
 @pytest.fixture(scope="session")

@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 from prometheus_client.parser import text_string_to_metric_families
-from sncm.service import METRIC_NAMES
 
 from sncm.commands import COMMAND_NAMES
+from sncm.service import METRIC_NAMES
 
 from .conftest import b64, jpeg_bytes, png_bytes, road_frames
 

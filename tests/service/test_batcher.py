@@ -6,6 +6,7 @@ import asyncio
 import threading
 
 import pytest
+
 from sncm.service.batcher import BatcherConfig, MicroBatcher
 from sncm.service.errors import QueueFullError
 

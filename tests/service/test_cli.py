@@ -11,6 +11,7 @@ import time
 import httpx
 import pytest
 from pydantic import ValidationError
+
 from sncm.service.cli import build_parser, main, settings_from_args
 from sncm.service.settings import Settings
 

@@ -9,10 +9,10 @@ import zlib
 import numpy as np
 import pytest
 from PIL import Image
-from sncm.service.decode import decode_base64, decode_frame, media_type_format, sniff_format
 
 from sncm.errors import InvalidInputError
 from sncm.frame import FRAME_NBYTES, FRAME_SHAPE
+from sncm.service.decode import decode_base64, decode_frame, media_type_format, sniff_format
 
 from .conftest import jpeg_bytes, png_bytes
 

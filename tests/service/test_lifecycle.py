@@ -7,7 +7,8 @@ import time
 
 import httpx
 import numpy as np
-from sncm.service.policy import Policy, RuntimeOptions
+
+from sncm.runtime import BundleRunner, RuntimeOptions
 
 from .conftest import ADMIN_TOKEN, b64, copy_bundle, road_frames, serve, settings_for
 
@@ -89,7 +90,7 @@ def test_reload_under_load_loses_no_request(tiny_bundle, tmp_path):
     assert all(v is not None and -1 <= st <= 1 for _, v, st in results)
 
 
-class GatedPolicy(Policy):
+class GatedPolicy(BundleRunner):
     """The real policy, whose ``act`` waits for a gate: lets a test hold the worker mid-batch."""
 
     gate: threading.Event | None = None  # None while loading: the load's own smoke test runs freely

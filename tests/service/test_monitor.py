@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from sncm.service.monitor import CommandWindow, SteeringMonitor, consistency_table
 
 from sncm.commands import N_COMMANDS
+from sncm.service.monitor import CommandWindow, SteeringMonitor, consistency_table
 from sncm.steering import bhattacharyya_distance, histogram, smoothed_prior
 
 MEANS = (0.0, -0.45, 0.45, 0.0)

@@ -1,4 +1,4 @@
-"""Policy loading refuses bundles whose files, tensors or schema do not match; int8 falls back honestly."""
+"""The bundle runner (``sncm.runtime``) as the service loads it: loading refuses bundles whose files, tensors or schema do not match; int8 falls back honestly."""
 
 from __future__ import annotations
 
@@ -6,10 +6,11 @@ import json
 
 import numpy as np
 import pytest
-from sncm.service.policy import Policy, RuntimeOptions
 
 from sncm.errors import BundleError
 from sncm.manifest import MANIFEST_FILE
+from sncm.runtime import BundleRunner as Policy
+from sncm.runtime import RuntimeOptions
 
 from .conftest import copy_bundle, road_frames
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+
 from sncm.simulator.town import town_from_dict
 
 

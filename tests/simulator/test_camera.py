@@ -8,12 +8,12 @@ import math
 
 import numpy as np
 import pytest
+
+from sncm.frame import FRAME_SHAPE
 from sncm.simulator.camera import CameraRig
 from sncm.simulator.renderer import Renderer
 from sncm.simulator.weather import PRESETS, TEST_WEATHERS, TRAIN_WEATHERS
 from sncm.simulator.world import World
-
-from sncm.frame import FRAME_SHAPE
 
 from .test_planner import pose
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import h5py
 import numpy as np
 from PIL import Image
-from sncm.simulator.cli import main
 
 from sncm import cil
+from sncm.simulator.cli import main
 
 
 def test_collect_writes_cil_files_with_two_workers(tmp_path, capsys):

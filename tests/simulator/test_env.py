@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
+
 from sncm.simulator.env import DrivingEnv
 from sncm.simulator.routes import episode_routes
 

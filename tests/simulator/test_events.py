@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
+from sncm.commands import Command
 from sncm.simulator.expert import Expert
 from sncm.simulator.kinematics import Control, VehicleState
 from sncm.simulator.lanes import Turn
@@ -11,8 +13,6 @@ from sncm.simulator.pedestrians import crosswalk_distance
 from sncm.simulator.planner import plan_route
 from sncm.simulator.traffic import Traffic
 from sncm.simulator.world import World
-
-from sncm.commands import Command
 
 from .test_planner import pose
 

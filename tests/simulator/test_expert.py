@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from sncm.simulator.expert import Expert, NoiseConfig, SteerNoise
 from sncm.simulator.kinematics import Control
 from sncm.simulator.routes import episode_routes, time_budget

@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+
+from sncm.errors import InvalidInputError
 from sncm.simulator.kinematics import (
     DT,
     Control,
@@ -17,8 +19,6 @@ from sncm.simulator.kinematics import (
     step_vehicle,
     turn_radius,
 )
-
-from sncm.errors import InvalidInputError
 
 FREE = VehicleParams(rolling=0.0, drag=0.0)  # no resistances, so constant speed is exact
 

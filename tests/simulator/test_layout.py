@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
+
 from sncm.simulator.layout import LayoutError, available_towns, layout_from_dict, load_layout
 from sncm.simulator.town import load_town
 

@@ -6,12 +6,12 @@ import heapq
 
 import numpy as np
 import pytest
+
+from sncm.commands import Command
 from sncm.simulator.expert import Expert
 from sncm.simulator.lanes import Turn
 from sncm.simulator.planner import COMMAND_DISTANCE, plan_route
 from sncm.simulator.world import World
-
-from sncm.commands import Command
 
 
 def lane(town, a: str, b: str) -> int:

@@ -5,11 +5,11 @@ from __future__ import annotations
 import h5py
 import numpy as np
 import pytest
-from sncm.simulator.collect import CollectConfig, collect, run_episode
-from sncm.simulator.expert import NoiseConfig
 
 from sncm import cil
 from sncm.commands import from_cil_code
+from sncm.simulator.collect import CollectConfig, collect, run_episode
+from sncm.simulator.expert import NoiseConfig
 
 CFG = CollectConfig(town="town02", weathers=(1, 14), episodes=2, seed=3, n_vehicles=5, n_pedestrians=10,
                     noise=NoiseConfig(rate=0.5), min_route_length=80.0, max_frames=260)

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import pytest
-from sncm.simulator.routes import TASKS, episode_routes, time_budget
-from sncm.simulator.weather import PRESETS, TEST_WEATHERS, TRAIN_WEATHERS, get_weather, parse_weathers
 
 from sncm.errors import InvalidInputError
+from sncm.simulator.routes import TASKS, episode_routes, time_budget
+from sncm.simulator.weather import PRESETS, TEST_WEATHERS, TRAIN_WEATHERS, get_weather, parse_weathers
 
 
 def test_presets_carry_carla_ids_and_names():

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 import torch
+
 from sncm.training.config import DataConfig, TrainConfig
 from sncm.training.loss import LossConfig
 from sncm.training.synthetic import SyntheticSpec, write_synthetic_dataset

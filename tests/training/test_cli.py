@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 from PIL import Image
+
 from sncm.training.checkpoint import load_checkpoint
 from sncm.training.cli import main
 from sncm.training.metrics import read_csv

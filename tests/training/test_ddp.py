@@ -13,7 +13,9 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import torch
+
 from sncm.training.checkpoint import load_checkpoint
 from sncm.training.config import DataConfig, TrainConfig
 from sncm.training.loss import LossConfig
@@ -43,6 +45,7 @@ def _config(train_dir: Path, out: Path, batch: int) -> TrainConfig:
     )  # fmt: skip
 
 
+@pytest.mark.slow
 def test_two_process_torchrun_equals_one_process(synth_train, tmp_path):
     script = tmp_path / "ddp_train.py"
     script.write_text(SCRIPT)

@@ -7,6 +7,10 @@ import math
 import numpy as np
 import pytest
 import torch
+
+from sncm import steering
+from sncm.commands import Command
+from sncm.steering import BIN_CENTERS, N_BINS
 from sncm.training.loss import (
     LossConfig,
     MemoryBank,
@@ -17,10 +21,6 @@ from sncm.training.loss import (
     smooth_distribution,
     soft_histogram,
 )
-
-from sncm import steering
-from sncm.commands import Command
-from sncm.steering import BIN_CENTERS, N_BINS
 
 
 def _gen(seed: int = 0) -> torch.Generator:

@@ -8,15 +8,15 @@ import h5py
 import numpy as np
 import pytest
 import torch
-from sncm.training.augment import AugmentConfig, augment
-from sncm.training.data import ACTION, COMMAND, IMAGE, SPEED, CILDataset
-from sncm.training.reader import CILIndex, read_steer_by_command
 from torch.utils.data import DataLoader
 
 from sncm import cil
 from sncm.commands import Command
 from sncm.errors import DatasetError
 from sncm.frame import FRAME_SHAPE
+from sncm.training.augment import AugmentConfig, augment
+from sncm.training.data import ACTION, COMMAND, IMAGE, SPEED, CILDataset
+from sncm.training.reader import CILIndex, read_steer_by_command
 
 # Per row: speed km/h, CIL command, steer/gas/brake (clean), steer/gas/brake (noise), noise flag
 ROWS = [

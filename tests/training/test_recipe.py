@@ -8,6 +8,10 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
+from torch import nn
+
+from sncm.commands import N_COMMANDS
+from sncm.steering import N_BINS
 from sncm.training.checkpoint import (
     best_checkpoint_path,
     best_or_latest,
@@ -20,10 +24,6 @@ from sncm.training.loss import LossConfig, SNCMLoss
 from sncm.training.metrics import read_csv
 from sncm.training.model import ModelConfig, SNCMPolicy
 from sncm.training.trainer import cpu_has_bf16, resolve_precision, train, train_step
-from torch import nn
-
-from sncm.commands import N_COMMANDS
-from sncm.steering import N_BINS
 
 
 def _drop_ps(module: nn.Module) -> list[float]:

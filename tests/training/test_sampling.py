@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from sncm.training.sampling import StepBatchSampler
 
 

@@ -12,6 +12,9 @@ import time
 import numpy as np
 import pytest
 import torch
+
+from sncm.errors import CheckpointError
+from sncm.steering import N_BINS
 from sncm.training.augment import AugmentConfig
 from sncm.training.checkpoint import list_checkpoints, load_checkpoint, model_from_checkpoint
 from sncm.training.cli import build_parser, config_from_args
@@ -19,9 +22,6 @@ from sncm.training.config import OptimConfig, TrainConfig
 from sncm.training.metrics import read_csv
 from sncm.training.priors import save_priors_json
 from sncm.training.trainer import train
-
-from sncm.errors import CheckpointError
-from sncm.steering import N_BINS
 
 CKPT_KEYS = {"format", "version", "model", "model_config", "priors", "memory", "config", "step", "optimizer", "rng", "metrics"}
 
@@ -53,6 +53,7 @@ def test_resume_equals_one_run(synth_train, tmp_path, make_config):
     assert [r["loss"] for r in rows_two if r["step"] != 3] == [r["loss"] for r in rows_one]
 
 
+@pytest.mark.slow
 def test_interrupted_by_signal_then_resumed(synth_train, tmp_path):
     """A real sncm-train process stopped by SIGTERM checkpoints where it is; resuming gives the one-run weights."""
     argv = ["--data", str(synth_train), "--config", "tiny", "--steps", "20", "--batch-size", "4", "--ckpt-every", "2",
