@@ -28,22 +28,28 @@ import numpy as np
 
 from sncm.clients.agent import Action, DrivingAgent, HttpPolicy, PostProcessConfig
 from sncm.commands import Command, from_road_option
-from sncm.frame import FRAME_HEIGHT, FRAME_WIDTH
+from sncm.corl import goal_reached, time_budget_s  # noqa: F401 (time_budget_s: part of this module's API)
+from sncm.frame import (
+    FRAME_HEIGHT,
+    FRAME_WIDTH,
+    RIG_CROP_ROWS,
+    RIG_FORWARD_M,
+    RIG_FOV_DEG,
+    RIG_HEIGHT_M,
+    RIG_PITCH_DEG,
+    RIG_SOURCE_HEIGHT,
+    RIG_SOURCE_WIDTH,
+)
 
-# The CIL rig of CoRL2017 (CARLA 0.8), kept for 0.9: 800x600, FOV 100, 2 m ahead, 1.4 m up, 15 deg down.
-CAMERA_WIDTH = 800  # [px]
-CAMERA_HEIGHT = 600  # [px]
-CAMERA_FOV = 100.0  # [deg]
-CAMERA_X = 2.0  # [m] ahead of the car's centre
-CAMERA_Z = 1.4  # [m] above the ground
-CAMERA_PITCH = -15.0  # [deg]
-CIL_CROP_ROWS = (115, 510)  # rows of the 600-row image CIL kept (image_cut) before resizing
+# The CIL rig of CoRL2017 (CARLA 0.8), kept for 0.9 (sncm.frame, the same rig the embedded simulator renders).
+CAMERA_WIDTH, CAMERA_HEIGHT = RIG_SOURCE_WIDTH, RIG_SOURCE_HEIGHT  # [px]
+CAMERA_FOV = RIG_FOV_DEG  # [deg]
+CAMERA_X, CAMERA_Z = RIG_FORWARD_M, RIG_HEIGHT_M  # [m] ahead of the car's centre, above the ground
+CAMERA_PITCH = RIG_PITCH_DEG  # [deg]
+CIL_CROP_ROWS = RIG_CROP_ROWS  # rows of the 600-row image CIL kept (image_cut) before resizing
 STRETCH_BEFORE_M = 20.0  # [m] a turn command starts this far before the junction's first waypoint
 STRETCH_AFTER_M = 5.0  # [m] and lasts this far past its last one
 FIXED_DELTA_S = 0.1  # [s] 10 Hz, as the embedded simulator and CIL's data
-TARGET_SPEED_KMH = 10.0  # CoRL2017 time budget: the route at 10 km/h ...
-BUDGET_EXTRA_S = 10.0  # [s] ... plus this
-GOAL_RADIUS_M = 2.0  # [m]
 ROUTE_RESOLUTION_M = 2.0  # [m] between route waypoints
 
 
@@ -166,11 +172,6 @@ class RouteTracker:
         return float(seg.sum())
 
 
-def time_budget_s(route_length_m: float) -> float:
-    """CoRL2017: the route at 10 km/h plus 10 s [s]."""
-    return route_length_m / (TARGET_SPEED_KMH / 3.6) + BUDGET_EXTRA_S
-
-
 # -- CARLA (untested here: no server) -----------------------------------------------------------
 def _import_carla():
     try:
@@ -237,7 +238,7 @@ class CarlaEpisode:
         for step in range(steps):
             self.world.tick()
             loc = self.vehicle.get_location()
-            if loc.distance(self.goal) <= GOAL_RADIUS_M:
+            if goal_reached(loc.distance(self.goal)):
                 return self._result(True, step)
             if self._frame is None:
                 continue

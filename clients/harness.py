@@ -15,7 +15,8 @@ from typing import Protocol
 import numpy as np
 
 from sncm.clients.agent import DrivingAgent
-from sncm.clients.protocol import GOAL_RADIUS_M, EpisodeSpec
+from sncm.clients.protocol import EpisodeSpec
+from sncm.corl import goal_reached
 from sncm.simulator.kinematics import Control
 from sncm.simulator.simulator import Observation, Simulator
 from sncm.simulator.town import Town
@@ -106,7 +107,7 @@ def run_episode(spec: EpisodeSpec, driver: Driver, scene: Scene, *, nocrash: boo
     max_steps = int(np.ceil(spec.time_budget_s / sim.world.cfg.dt))
     ended = TIMEOUT
     for _ in range(max_steps):
-        if obs.info["distance_to_goal"] <= GOAL_RADIUS_M:
+        if goal_reached(obs.info["distance_to_goal"]):
             ended = GOAL
             break
         if driver.needs_frames:
@@ -116,7 +117,7 @@ def run_episode(spec: EpisodeSpec, driver: Driver, scene: Scene, *, nocrash: boo
             ended = COLLISION
             break
     else:
-        if obs.info["distance_to_goal"] <= GOAL_RADIUS_M:  # reached on the very last step within the budget
+        if goal_reached(obs.info["distance_to_goal"]):  # reached on the very last step within the budget
             ended = GOAL
     pending = sim.world.junctions.pending(sim.world.time)  # ended inside a junction area: a passage with no exit
     return episode_record(spec, driver.name, obs.info, ended, time.perf_counter() - t0, planned_junctions=planned,

@@ -32,8 +32,9 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from sncm.clients.harness import Scene
-from sncm.clients.protocol import BUDGET_EXTRA_S, CONDITIONS, TARGET_SPEED_KMH, condition
+from sncm.clients.protocol import CONDITIONS, condition
 from sncm.commands import Command
+from sncm.corl import time_budget_s
 from sncm.simulator.expert import ExpertConfig, speed_profile
 from sncm.simulator.lanes import SPAWN_MARGIN_START, Turn
 from sncm.simulator.planner import plan_route
@@ -130,7 +131,7 @@ def town_probes(town_name: str, weathers: tuple[int, ...], condition_name: str) 
         route = plan_route(lanes, start, goal)
         speed = float(speed_profile(route, cruise)[0])
         length = route.length
-        budget = round(length / (TARGET_SPEED_KMH / 3.6) + BUDGET_EXTRA_S, 3)
+        budget = round(time_budget_s(length), 3)
         turn: Turn = ap["turn"]
         command = "follow_lane" if ap["kind"] == "corner" else turn.command.label
         for w in weathers:

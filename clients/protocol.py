@@ -26,38 +26,26 @@ import json
 import zlib
 from dataclasses import asdict, dataclass
 
+from sncm.corl import (  # noqa: F401 (re-exported: the protocol's public names)
+    BUDGET_EXTRA_S,
+    CONDITION_NAMES,
+    CONDITIONS,
+    GOAL_RADIUS_M,
+    TARGET_SPEED_KMH,
+    TASK_LABELS,
+    TASKS,
+    Condition,
+    time_budget_s,
+)
 from sncm.simulator.collect import DEFAULT_TRAFFIC
 from sncm.simulator.routes import TASKS as ROUTE_TASKS
-from sncm.simulator.routes import EpisodeRoute, episode_routes, time_budget
+from sncm.simulator.routes import EpisodeRoute, episode_routes
 from sncm.simulator.town import Town, load_town
 
-TASKS: tuple[str, ...] = ("straight", "one_turn", "navigation", "navigation_dynamic")
-TASK_LABELS = {"straight": "T1 straight", "one_turn": "T2 one turn", "navigation": "T3 navigation",
-               "navigation_dynamic": "T4 nav. dynamic"}  # fmt: skip
-TARGET_SPEED_KMH = 10.0  # the time budget's speed along the shortest route
-BUDGET_EXTRA_S = 10.0  # [s] added to it
-GOAL_RADIUS_M = 2.0  # [m]
 DEFAULT_EPISODES = 25  # per task and weather
 TRAFFIC = DEFAULT_TRAFFIC  # (vehicles, pedestrians) in navigation_dynamic, per town
 
 
-@dataclass(frozen=True)
-class Condition:
-    """A town and the weathers (CARLA ids) it is driven in."""
-
-    name: str
-    town: str
-    weathers: tuple[int, ...]
-    label: str
-
-
-CONDITIONS: tuple[Condition, ...] = (
-    Condition("training", "town01", (1, 3, 6, 8), "Training conditions"),
-    Condition("new_weather", "town01", (4, 14), "New weather"),
-    Condition("new_town", "town02", (1, 3, 6, 8), "New town"),
-    Condition("new_town_weather", "town02", (4, 14), "New town & weather"),
-)
-CONDITION_NAMES = tuple(c.name for c in CONDITIONS)
 _BY_NAME = {c.name: c for c in CONDITIONS}
 
 
@@ -65,11 +53,6 @@ def condition(name: str) -> Condition:
     if name not in _BY_NAME:
         raise ValueError(f"unknown condition {name!r}: expected one of {', '.join(CONDITION_NAMES)}")
     return _BY_NAME[name]
-
-
-def time_budget_s(route_length_m: float) -> float:
-    """CoRL2017's time budget [s]: the shortest route at 10 km/h, plus 10 s."""
-    return time_budget(route_length_m, TARGET_SPEED_KMH, BUDGET_EXTRA_S)
 
 
 def route_task(task: str) -> str:

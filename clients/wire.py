@@ -19,7 +19,6 @@ import base64
 import io
 import json
 from dataclasses import dataclass, field
-from typing import Literal
 
 import numpy as np
 
@@ -33,15 +32,18 @@ from sncm.clients.errors import (
 from sncm.commands import Command, parse_command
 from sncm.errors import SNCMError
 from sncm.frame import FRAME_SHAPE, INPUT_IMAGE, INPUT_SPEED, OUTPUT_ACTION, validate_frame, validate_speed
+from sncm.wire import (  # noqa: F401 (re-exported as the client's wire names)
+    IMAGE_FORMATS,
+    JSON_TYPE,
+    MEDIA_TYPES,
+    OIP_COMMAND,
+    OIP_CONSISTENCY,
+    OIP_HEADER_LENGTH,
+    OIP_MODEL,
+    ImageFormat,
+)
 
-ImageFormat = Literal["raw", "png", "jpeg"]
-IMAGE_FORMATS: tuple[str, ...] = ("raw", "png", "jpeg")
-MEDIA_TYPES: dict[str, str] = {"raw": "application/octet-stream", "png": "image/png", "jpeg": "image/jpeg"}
-JSON_TYPE = "application/json"
-OIP_MODEL = "sncm"  # /v2/models/sncm
-OIP_COMMAND = "command"  # INT32 [B] CIL codes
-OIP_CONSISTENCY = "consistency"  # FP32 [B]
-HEADER_LENGTH = "Inference-Header-Content-Length"
+HEADER_LENGTH = OIP_HEADER_LENGTH
 JPEG_QUALITY = 95
 
 
@@ -235,7 +237,7 @@ def infer_request(images: object, speeds: object, commands: object, *, binary: b
     path = f"/v2/models/{OIP_MODEL}/infer"
     if not binary:
         return Prepared("POST", path, head, {"Content-Type": JSON_TYPE})
-    headers = {"Content-Type": "application/octet-stream", HEADER_LENGTH: str(len(head))}
+    headers = {"Content-Type": MEDIA_TYPES["raw"], HEADER_LENGTH: str(len(head))}
     return Prepared("POST", path, head + b"".join(blobs), headers)
 
 

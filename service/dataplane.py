@@ -21,7 +21,7 @@ from prometheus_client import CollectorRegistry
 
 from sncm.commands import COMMAND_NAMES, Command, parse_command
 from sncm.errors import InvalidInputError, SNCMError
-from sncm.frame import FRAME_SHAPE, validate_speed
+from sncm.frame import BRAKE, FRAME_SHAPE, STEER, THROTTLE, validate_speed
 from sncm.runtime import BundleRunner, RuntimeOptions
 from sncm.service.batcher import BatcherConfig, Job, MicroBatcher
 from sncm.service.decode import decode_base64, decode_frame
@@ -209,8 +209,8 @@ class DataPlane:
         speeds = np.concatenate([f.speeds for f in frames])  # (B,)
         commands = np.concatenate([f.commands for f in frames])  # (B,)
         actions = dep.policy.act(images, speeds, commands)  # (B, 3)
-        consistency, posterior = dep.monitor.consistency(commands, actions[:, 0])
-        dep.monitor.observe(commands, actions[:, 0])
+        consistency, posterior = dep.monitor.consistency(commands, actions[:, STEER])
+        dep.monitor.observe(commands, actions[:, STEER])
         out, start = [], 0
         for f in frames:
             s = slice(start, start + len(f))
@@ -239,9 +239,9 @@ class DataPlane:
         r = await self.infer(frames)
         return [
             ActResponse(
-                steer=float(r.actions[i, 0]),
-                throttle=float(r.actions[i, 1]),
-                brake=float(r.actions[i, 2]),
+                steer=float(r.actions[i, STEER]),
+                throttle=float(r.actions[i, THROTTLE]),
+                brake=float(r.actions[i, BRAKE]),
                 command=COMMAND_NAMES[c],
                 command_code=Command(c).cil_code,
                 branch=c,

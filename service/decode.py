@@ -17,18 +17,11 @@ from PIL import Image, UnidentifiedImageError
 
 from sncm.errors import InvalidInputError
 from sncm.frame import FRAME_HEIGHT, FRAME_NBYTES, FRAME_SHAPE, FRAME_WIDTH
+from sncm.wire import FORMAT_OF_MEDIA_TYPE, IMAGE_FORMATS, JPEG_SIGNATURE, PNG_SIGNATURE, ImageFormat
 
-ImageFormat = Literal["png", "jpeg", "raw"]
-IMAGE_FORMATS: tuple[str, ...] = ("png", "jpeg", "raw")
-PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-JPEG_SIGNATURE = b"\xff\xd8\xff"
 PIL_FORMATS = {"png": "PNG", "jpeg": "JPEG"}
-# Media types of the binary /act form and the format each one means.
-MEDIA_TYPES: dict[str, ImageFormat] = {
-    "application/octet-stream": "raw",
-    "image/png": "png",
-    "image/jpeg": "jpeg",
-}
+# Media types of the binary /act form and the format each one means (the wire contract: sncm.wire).
+MEDIA_TYPES: dict[str, ImageFormat] = FORMAT_OF_MEDIA_TYPE
 
 
 def decode_base64(text: str, where: str = "image") -> bytes:

@@ -44,6 +44,8 @@ METRICS: tuple[tuple[str, str, tuple[str, ...], str], ...] = (
 )  # fmt: skip
 METRIC_NAMES: tuple[str, ...] = tuple(m[0] for m in METRICS)
 OUTCOMES = ("ok", "invalid", "rejected", "error")
+_SPECS = {m[0]: m for m in METRICS}  # every name, type, label set and help below comes from METRICS
+_PER_COMMAND = tuple(m[0] for m in METRICS if m[1] == "gauge" and m[2] == ("command",))
 
 
 class _StateCollector(Collector):
@@ -57,17 +59,14 @@ class _StateCollector(Collector):
         yield _gauge("sncm_ready", float(s["ready"]))
         yield _gauge("sncm_queue_frames", float(s["queue_frames"]))
         yield _gauge("sncm_queue_capacity_frames", float(s["queue_capacity"]))
-        labels = ["model_name", "model_version", "source_checkpoint_sha256", "int8"]
+        labels = list(_SPECS["sncm_model_info"][2])
         info = GaugeMetricFamily("sncm_model_info", _help("sncm_model_info"), labels=labels)
         if s.get("model") is not None:
             m = s["model"]
             info.add_metric([str(m[k]).lower() if k == "int8" else str(m[k]) for k in labels], 1.0)
         yield info
         commands = s.get("commands") or []
-        fams = {
-            name: GaugeMetricFamily(name, _help(name), labels=["command"])
-            for name in ("sncm_steering_distance", "sncm_drift_threshold", "sncm_drift", "sncm_monitor_samples")
-        }
+        fams = {name: GaugeMetricFamily(name, _help(name), labels=["command"]) for name in _PER_COMMAND}
         for c in commands:
             lab = [c["command"]]
             d = c["distance"]
@@ -84,7 +83,19 @@ class _StateCollector(Collector):
 
 
 def _help(name: str) -> str:
-    return next(m[3] for m in METRICS if m[0] == name)
+    return _SPECS[name][3]
+
+
+def _counter(name: str, registry: CollectorRegistry) -> Counter:
+    _, kind, labels, text = _SPECS[name]
+    assert kind == "counter" and name.endswith("_total"), name
+    return Counter(name.removesuffix("_total"), text, list(labels), registry=registry)  # the client appends _total
+
+
+def _histogram(name: str, buckets: tuple, registry: CollectorRegistry) -> Histogram:
+    _, kind, labels, text = _SPECS[name]
+    assert kind == "histogram", name
+    return Histogram(name, text, list(labels), buckets=buckets, registry=registry)
 
 
 def _gauge(name: str, value: float) -> GaugeMetricFamily:
@@ -96,24 +107,13 @@ class Metrics:
 
     def __init__(self, registry: CollectorRegistry, state: Callable[[], dict]) -> None:
         self.registry = registry
-        # prometheus_client appends _total itself; give it the stem
-        self.requests = Counter("sncm_requests", _help("sncm_requests_total"), ["command", "outcome"], registry=registry)
-        self.http = Counter("sncm_http_requests", _help("sncm_http_requests_total"), ["route", "code"], registry=registry)
-        self.latency = Histogram(
-            "sncm_request_duration_seconds", _help("sncm_request_duration_seconds"), ["route"],
-            buckets=LATENCY_BUCKETS, registry=registry,
-        )  # fmt: skip
-        self.inference = Histogram(
-            "sncm_inference_duration_seconds", _help("sncm_inference_duration_seconds"),
-            buckets=LATENCY_BUCKETS, registry=registry,
-        )  # fmt: skip
-        self.queue_wait = Histogram(
-            "sncm_queue_wait_seconds", _help("sncm_queue_wait_seconds"), buckets=LATENCY_BUCKETS, registry=registry
-        )
-        self.batch_size = Histogram(
-            "sncm_batch_size_frames", _help("sncm_batch_size_frames"), buckets=BATCH_BUCKETS, registry=registry
-        )
-        self.reloads = Counter("sncm_reloads", _help("sncm_reloads_total"), ["outcome"], registry=registry)
+        self.requests = _counter("sncm_requests_total", registry)
+        self.http = _counter("sncm_http_requests_total", registry)
+        self.latency = _histogram("sncm_request_duration_seconds", LATENCY_BUCKETS, registry)
+        self.inference = _histogram("sncm_inference_duration_seconds", LATENCY_BUCKETS, registry)
+        self.queue_wait = _histogram("sncm_queue_wait_seconds", LATENCY_BUCKETS, registry)
+        self.batch_size = _histogram("sncm_batch_size_frames", BATCH_BUCKETS, registry)
+        self.reloads = _counter("sncm_reloads_total", registry)
         registry.register(_StateCollector(state))
 
     def count_frames(self, commands: list[str], outcome: str) -> None:

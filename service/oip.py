@@ -20,12 +20,19 @@ from sncm.commands import from_cil_code
 from sncm.errors import InvalidInputError
 from sncm.frame import FRAME_SHAPE, INPUT_IMAGE, INPUT_SPEED, OUTPUT_ACTION
 from sncm.service.schemas import MAX_REQUEST_SPEED_MS, Frames
+from sncm.wire import (
+    JSON_TYPE,
+    MEDIA_TYPES,
+    OIP_COMMAND,
+    OIP_CONSISTENCY,
+    OIP_EXTENSIONS,
+    OIP_HEADER_LENGTH,
+    OIP_MODEL,
+)
 
-MODEL_NAME = "sncm"  # the OIP model name: /v2/models/sncm
-INPUT_COMMAND = "command"
-OUTPUT_CONSISTENCY = "consistency"
-HEADER_LENGTH = "Inference-Header-Content-Length"
-EXTENSIONS = ("binary_tensor_data",)
+# The names of the wire contract (sncm.wire), as this module calls them.
+MODEL_NAME, INPUT_COMMAND, OUTPUT_CONSISTENCY = OIP_MODEL, OIP_COMMAND, OIP_CONSISTENCY
+HEADER_LENGTH, EXTENSIONS = OIP_HEADER_LENGTH, OIP_EXTENSIONS
 PLATFORM = "onnxruntime_onnx"
 # OIP datatype -> numpy dtype (little-endian, as the binary extension requires)
 DTYPES: dict[str, np.dtype] = {
@@ -237,5 +244,5 @@ def infer_response(
         doc["id"] = req.request_id
     head = json.dumps(doc, separators=(",", ":")).encode()
     if not blobs:
-        return head, {"Content-Type": "application/json"}
-    return head + b"".join(blobs), {"Content-Type": "application/octet-stream", HEADER_LENGTH: str(len(head))}
+        return head, {"Content-Type": JSON_TYPE}
+    return head + b"".join(blobs), {"Content-Type": MEDIA_TYPES["raw"], HEADER_LENGTH: str(len(head))}

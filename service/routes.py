@@ -30,8 +30,9 @@ from sncm.service.schemas import (
     validate_body,
 )
 from sncm.service.settings import Settings
+from sncm.wire import JSON_TYPE
 
-JSON = "application/json"
+JSON = JSON_TYPE
 STATIC_DIR = Path(__file__).parent / "static"
 ACT_ROUTES = ("/act", "/act/batch", "/v2/models/{model_name}/infer", "/v2/models/{model_name}/versions/{version}/infer")
 ERRORS = {code: {"model": ErrorResponse} for code in (401, 403, 404, 409, 413, 415, 422, 503)}

@@ -16,7 +16,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sncm.frame import FRAME_HEIGHT, FRAME_WIDTH
+from sncm.frame import (
+    FRAME_HEIGHT,
+    FRAME_WIDTH,
+    RIG_CROP_ROWS,
+    RIG_FORWARD_M,
+    RIG_FOV_DEG,
+    RIG_HEIGHT_M,
+    RIG_PITCH_DEG,
+    RIG_SOURCE_HEIGHT,
+    RIG_SOURCE_WIDTH,
+)
 
 
 @dataclass(frozen=True)
@@ -26,16 +36,16 @@ class CameraRig:
     the output size. Defaults are CIL's CARLA rig: 800x600, FOV 100 deg, 2.0 m ahead of the car's
     centre, 1.4 m up, pitched 15 deg down, rows 115:510 kept."""
 
-    fov_deg: float = 100.0
-    height: float = 1.4  # [m] above the ground
-    pitch_deg: float = -15.0  # negative looks down
+    fov_deg: float = RIG_FOV_DEG
+    height: float = RIG_HEIGHT_M  # [m] above the ground
+    pitch_deg: float = RIG_PITCH_DEG  # negative looks down
     yaw_deg: float = 0.0  # positive looks left
-    forward: float = 2.0  # [m] ahead of the car's centre
+    forward: float = RIG_FORWARD_M  # [m] ahead of the car's centre
     lateral: float = 0.0  # [m] left of the car's centre
-    source_width: int = 800
-    source_height: int = 600
-    crop_top: int = 115
-    crop_bottom: int = 510
+    source_width: int = RIG_SOURCE_WIDTH
+    source_height: int = RIG_SOURCE_HEIGHT
+    crop_top: int = RIG_CROP_ROWS[0]
+    crop_bottom: int = RIG_CROP_ROWS[1]
     out_height: int = FRAME_HEIGHT
     out_width: int = FRAME_WIDTH
 

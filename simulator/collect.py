@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sncm.corl import TRAIN_WEATHERS
 from sncm.errors import InvalidInputError
 from sncm.progress import bar as progress_bar
 from sncm.simulator.expert import NoiseConfig, SteerNoise
@@ -33,7 +34,7 @@ class CollectConfig:
     """What ``collect`` records. ``n_vehicles`` / ``n_pedestrians`` None: the town's CoRL2017 counts."""
 
     town: str = "town01"
-    weathers: tuple[int, ...] = (1, 3, 6, 8)
+    weathers: tuple[int, ...] = TRAIN_WEATHERS
     episodes: int = 4
     seed: int = 0
     n_vehicles: int | None = None

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sncm.corl import BUDGET_EXTRA_S, TARGET_SPEED_KMH, time_budget_s
 from sncm.errors import InvalidInputError
 from sncm.simulator.lanes import LanePose
 from sncm.simulator.planner import plan_route
@@ -86,6 +87,6 @@ def episode_routes(town: str | Town, task: str | RouteTask, n: int, seed: int = 
                             f"after {max_tries} tries", where="task")
 
 
-def time_budget(route_length: float, speed_kmh: float = 10.0, extra: float = 10.0) -> float:
-    """CoRL2017's time limit [s]: the route at ``speed_kmh`` plus ``extra`` seconds."""
-    return route_length / (speed_kmh / 3.6) + extra
+def time_budget(route_length: float, speed_kmh: float = TARGET_SPEED_KMH, extra: float = BUDGET_EXTRA_S) -> float:
+    """CoRL2017's time limit [s]: the route at ``speed_kmh`` plus ``extra`` seconds (``sncm.corl``)."""
+    return time_budget_s(route_length, speed_kmh, extra)

@@ -13,10 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sncm.corl import TEST_WEATHERS, TRAIN_WEATHERS  # noqa: E402,F401 (the CoRL2017 sets live in sncm.corl)
 from sncm.errors import InvalidInputError
-
-TRAIN_WEATHERS = (1, 3, 6, 8)
-TEST_WEATHERS = (4, 14)
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sncm.commands import Command
+from sncm.corl import GOAL_RADIUS_M, goal_reached
 from sncm.errors import InvalidInputError
 from sncm.simulator.events import (
     COLLISION_KINDS,
@@ -40,7 +41,7 @@ from sncm.simulator.planner import COMMAND_DISTANCE, Route, RouteJunction, plan_
 from sncm.simulator.town import Town, load_town
 from sncm.simulator.traffic import EGO, EgoClaim, Traffic, TrafficConfig
 
-GOAL_RADIUS = 2.0  # [m] CoRL2017: an episode succeeds within 2 m of the goal
+GOAL_RADIUS = GOAL_RADIUS_M  # [m] CoRL2017: an episode succeeds within 2 m of the goal (sncm.corl)
 STREAMS = ("episode", "traffic", "pedestrians", "noise", "render")
 PEDESTRIAN_LOOKAHEAD = 1.5  # [s] how far ahead drivers extrapolate a walking pedestrian
 
@@ -316,7 +317,7 @@ class World:
             "distance_to_goal": self.distance_to_goal,
             "route_length": self.route_length,
             "route_remaining": self.route.length - float(self.route.s[self.route_index]),
-            "goal_reached": self.distance_to_goal < self.cfg.goal_radius,
+            "goal_reached": goal_reached(self.distance_to_goal, self.cfg.goal_radius),
             "distance_travelled": self.distance,
             "collided": self._collided,
             "collisions": dict(self.collisions.count),

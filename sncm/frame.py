@@ -15,6 +15,14 @@ FRAME_SHAPE = (FRAME_HEIGHT, FRAME_WIDTH, FRAME_CHANNELS)  # HWC, as CIL's HDF5 
 FRAME_DTYPE = np.uint8
 FRAME_NBYTES = FRAME_HEIGHT * FRAME_WIDTH * FRAME_CHANNELS
 
+# The CIL camera rig of CoRL2017 (CARLA 0.8) that produced these frames: an 800x600 image, FOV 100 deg,
+# 2 m ahead of the car's centre, 1.4 m up, pitched 15 deg down; rows 115..510 kept, resized to 88x200.
+RIG_SOURCE_WIDTH, RIG_SOURCE_HEIGHT = 800, 600  # [px]
+RIG_FOV_DEG = 100.0
+RIG_FORWARD_M, RIG_HEIGHT_M = 2.0, 1.4
+RIG_PITCH_DEG = -15.0  # negative looks down
+RIG_CROP_ROWS = (115, 510)  # CIL's image_cut
+
 KMH_PER_MS = 3.6
 MAX_SPEED_KMH = 90.0  # CIL's data holds a few frames above this; they are clamped on read
 MAX_SPEED_MS = MAX_SPEED_KMH / KMH_PER_MS  # [m/s] = 25

@@ -30,7 +30,7 @@ class InProcess:
 
 
 def _comparable(rec):
-    return {k: v for k, v in rec.items() if k not in ("wall_s", "policy")}
+    return {k: v for k, v in rec.items() if k not in ("wall_s", "policy", "run_key")}
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,24 @@
+"""The HTTP wire contract, written once: the service parses it and ``sncm.clients`` speaks it.
+
+Tensor names (image, speed, features, action) are in ``sncm.frame``; this module holds the rest.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+ImageFormat = Literal["raw", "png", "jpeg"]
+IMAGE_FORMATS: tuple[str, ...] = ("raw", "png", "jpeg")
+# The binary /act form: the body's media type says how the frame is encoded.
+MEDIA_TYPES: dict[ImageFormat, str] = {"raw": "application/octet-stream", "png": "image/png", "jpeg": "image/jpeg"}
+FORMAT_OF_MEDIA_TYPE: dict[str, ImageFormat] = {v: k for k, v in MEDIA_TYPES.items()}
+JSON_TYPE = "application/json"
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+JPEG_SIGNATURE = b"\xff\xd8\xff"
+
+# Open Inference Protocol (KServe v2)
+OIP_MODEL = "sncm"  # /v2/models/sncm
+OIP_COMMAND = "command"  # INT32 or INT64 [B] CIL codes (an input besides image and speed)
+OIP_CONSISTENCY = "consistency"  # FP32 [B]: P(command | steer) from the priors (an output besides action)
+OIP_HEADER_LENGTH = "Inference-Header-Content-Length"  # binary tensor extension: JSON header length
+OIP_EXTENSIONS = ("binary_tensor_data",)
