@@ -9,6 +9,8 @@ from pathlib import Path
 from fastapi import APIRouter, Header, Query, Request
 from fastapi.responses import FileResponse, JSONResponse, Response
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
+
+from sncm.errors import InvalidInputError
 from sncm.service import oip
 from sncm.service.dataplane import DataPlane
 from sncm.service.decode import MEDIA_TYPES, media_type_format
@@ -28,10 +30,9 @@ from sncm.service.schemas import (
     validate_body,
 )
 from sncm.service.settings import Settings
+from sncm.wire import JSON_TYPE
 
-from sncm.errors import InvalidInputError
-
-JSON = "application/json"
+JSON = JSON_TYPE
 STATIC_DIR = Path(__file__).parent / "static"
 ACT_ROUTES = ("/act", "/act/batch", "/v2/models/{model_name}/infer", "/v2/models/{model_name}/versions/{version}/infer")
 ERRORS = {code: {"model": ErrorResponse} for code in (401, 403, 404, 409, 413, 415, 422, 503)}

@@ -14,15 +14,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from sncm.corl import TRAIN_WEATHERS
+from sncm.errors import InvalidInputError
+from sncm.progress import bar as progress_bar
 from sncm.simulator.expert import NoiseConfig, SteerNoise
 from sncm.simulator.recorder import CILWriter, targets_row
 from sncm.simulator.routes import time_budget
 from sncm.simulator.simulator import Simulator
 from sncm.simulator.weather import get_weather
 from sncm.simulator.world import WorldConfig
-
-from sncm.errors import InvalidInputError
-from sncm.progress import bar as progress_bar
 
 # CoRL2017's traffic: 20 cars and 50 pedestrians in Town01, 15 and 50 in Town02.
 DEFAULT_TRAFFIC = {"town01": (20, 50), "town02": (15, 50)}
@@ -33,7 +34,7 @@ class CollectConfig:
     """What ``collect`` records. ``n_vehicles`` / ``n_pedestrians`` None: the town's CoRL2017 counts."""
 
     town: str = "town01"
-    weathers: tuple[int, ...] = (1, 3, 6, 8)
+    weathers: tuple[int, ...] = TRAIN_WEATHERS
     episodes: int = 4
     seed: int = 0
     n_vehicles: int | None = None

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 import pytest
+
 from sncm.clients.agent import DrivingAgent, PostProcessConfig
 from sncm.clients.bench import main
 from sncm.clients.harness import AgentDriver, Scene, run_episode
@@ -29,7 +30,7 @@ class InProcess:
 
 
 def _comparable(rec):
-    return {k: v for k, v in rec.items() if k not in ("wall_s", "policy")}
+    return {k: v for k, v in rec.items() if k not in ("wall_s", "policy", "run_key")}
 
 
 @pytest.fixture(scope="module")
