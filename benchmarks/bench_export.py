@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from sncm.export import export_bundle
+from sncm.export import ExportConfig, export_bundle
 from sncm.frame import FRAME_SHAPE
 from sncm.manifest import load_bundle_manifest
 from sncm.runtime import BundleRunner, RuntimeOptions
@@ -118,7 +118,7 @@ def main() -> None:
             val = tmp / "val"
             write_synthetic_dataset(val, SyntheticSpec(n_files=2, seed=1))
         t0 = time.perf_counter()
-        bundle = export_bundle(ckpt, tmp / "bundle", val_dir=val, int8=not args.no_int8)
+        bundle = export_bundle(ckpt, tmp / "bundle", ExportConfig(val_dir=val, int8=not args.no_int8))
         print(f"export (with{'out' if args.no_int8 else ''} int8) took {time.perf_counter() - t0:.1f} s")
         _report_parity(bundle)
         model = model_from_checkpoint(load_checkpoint(ckpt))

@@ -83,15 +83,15 @@ def main() -> None:
     for n in names:
         bundle = args.out / n / "bundle"
         if not (bundle / "manifest.json").exists():
-            export_bundle(best[n], bundle, val_dir=args.val, config=ExportConfig(name=f"variant-{n}", force=True))
+            export_bundle(best[n], bundle, ExportConfig(val_dir=args.val, name=f"variant-{n}", force=True))
         with ServeProcess(bundle, log_path=args.out / n / "serve.log", extra_args=("--max-wait-ms", "0")) as server:
             res = junction_test(DriverSpec("http", n, url=server.url), args.out / n / "junctions",
                                 conditions=tuple(args.junction_conditions.split(",")), weathers=(1,), workers=2,
                                 progress=False)  # fmt: skip
         ck = load_checkpoint(best[n])
-        val = ck["metrics"]["val"]
+        val = ck.val_metrics
         turns = res["summary"]["all"]["turns"]
-        rows.append({"variant": n, "best_step": ck["step"], "train_min": round(ck["train_seconds"] / 60, 1),
+        rows.append({"variant": n, "best_step": ck.step, "train_min": round(ck.extra["train_seconds"] / 60, 1),
                      "val_action": val["action"], "val_db": {c: val[f"db_{c}"] for c in NAMES},
                      "val_std": {c: val[f"std_{c}"] for c in NAMES}, "junction_turns": turns["follow_rate"],
                      "junction_ci": turns["follow_ci95"], "lane_kept": res["summary"]["all"]["overall"]["lane_kept_rate"]})  # fmt: skip

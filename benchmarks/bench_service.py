@@ -46,7 +46,7 @@ def make_bundle(out: Path) -> Path:
     """Export a bundle from a freshly initialised full-size policy (random weights, smoothed priors)."""
     import torch
 
-    from sncm.export import export_bundle
+    from sncm.export import ExportConfig, export_bundle
     from sncm.steering import smoothed_prior
     from sncm.training.checkpoint import save_checkpoint
     from sncm.training.model import ModelConfig, SNCMPolicy
@@ -60,7 +60,7 @@ def make_bundle(out: Path) -> Path:
     save_checkpoint(ckpt, {"model": model.state_dict(), "model_config": model.cfg.to_dict(),
                            "priors": torch.from_numpy(priors), "step": 0,
                            "config": {"loss": {"memory_capacity": 1000}}, "metrics": {}})  # fmt: skip
-    return export_bundle(ckpt, out / "bundle", version="bench-init", force=True)
+    return export_bundle(ckpt, out / "bundle", ExportConfig(version="bench-init", force=True))
 
 
 def frames(n: int, seed: int = 0) -> np.ndarray:

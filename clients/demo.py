@@ -169,9 +169,9 @@ def export(run: Path, checkpoint: Path, val_dir: Path, cfg: DemoConfig) -> Path:
     from sncm.export import ExportConfig, export_bundle
     from sncm.training.checkpoint import load_checkpoint
 
-    step = int(load_checkpoint(checkpoint)["step"])
-    ecfg = ExportConfig(name="sncm-demo", version=f"demo-step{step}", progress=True, force=True)
-    return export_bundle(checkpoint, run / "bundle", val_dir=val_dir, config=ecfg)
+    step = load_checkpoint(checkpoint).step
+    ecfg = ExportConfig(val_dir=val_dir, name="sncm-demo", version=f"demo-step{step}", progress=True, force=True)
+    return export_bundle(checkpoint, run / "bundle", ecfg)
 
 
 def drift_verdicts(monitor: dict) -> list[str]:

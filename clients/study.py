@@ -225,12 +225,11 @@ def run_job(out: Path, arm: Arm, seed: int, *, threads: int, workers: int) -> di
     bundle = folder / "bundle"
     if not (bundle / "manifest.json").exists():
         _log(folder, f"export {best}")
-        export_bundle(best, bundle, val_dir=val_dir, config=ExportConfig(name=f"study-{arm.name}", version=f"s{seed}",
-                                                                         force=True))  # fmt: skip
+        export_bundle(best, bundle, ExportConfig(val_dir=val_dir, name=f"study-{arm.name}", version=f"s{seed}", force=True))
     summary = evaluate_job(st, arm, seed, bundle, folder, workers)
     ck = load_checkpoint(best)
-    done = {"arm": arm.name, "seed": seed, "best_step": int(ck["step"]), "train_seconds": ck.get("train_seconds"),
-            "val_action": ck["metrics"]["val"].get("action"), **summary}  # fmt: skip
+    done = {"arm": arm.name, "seed": seed, "best_step": ck.step, "train_seconds": ck.extra.get("train_seconds"),
+            "val_action": ck.val_metrics.get("action"), **summary}  # fmt: skip
     (folder / DONE_FILE).write_text(json.dumps(done, indent=1))
     _log(folder, f"done: {done}")
     return done

@@ -11,7 +11,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 from tqdm import tqdm
 
 from sncm.commands import COMMAND_NAMES, N_COMMANDS
@@ -26,10 +25,9 @@ from sncm.export.quantize import quantize_bundle
 from sncm.frame import STEER
 from sncm.manifest import Manifest, load_bundle_manifest, sha256_file, verify_bundle_files, write_manifest
 from sncm.runtime import BundleRunner, RuntimeOptions
-from sncm.training.checkpoint import load_checkpoint, model_from_checkpoint
+from sncm.training.checkpoint import Checkpoint, load_checkpoint, model_from_checkpoint
 from sncm.training.priors import validate_priors
 
-DEFAULT_MEMORY_CAPACITY = 1000  # DESIGN.md / seed, used only when the checkpoint's config does not say
 PLOT_FILE = "drift_calibration.png"
 
 
@@ -37,9 +35,10 @@ PLOT_FILE = "drift_calibration.png"
 class ExportConfig:
     """Everything ``export_bundle`` can be told; validated here so bad values fail before any work."""
 
+    val_dir: Path | None = None  # CIL folder of validation frames: parity on real frames, calibration, int8
     opset: int = DEFAULT_OPSET
     name: str = "sncm"
-    version: str = "0"  # default: the checkpoint's step, set by export_bundle
+    version: str = ""  # "": step-<the checkpoint's step>
     int8: bool = False
     force: bool = False
     tolerance: float = 1e-4
@@ -50,6 +49,10 @@ class ExportConfig:
     progress: bool = False
 
     def __post_init__(self) -> None:
+        if self.val_dir is not None:
+            object.__setattr__(self, "val_dir", Path(self.val_dir))
+        if self.int8 and self.val_dir is None:
+            raise ExportError("--int8 needs --val: static quantization is calibrated on validation frames", where="--int8")
         if not MIN_OPSET <= self.opset <= max_opset():
             raise ExportError(f"opset {self.opset} is outside the supported {MIN_OPSET}..{max_opset()}", where="--opset")
         if not self.tolerance > 0:
@@ -62,46 +65,8 @@ class ExportConfig:
             raise ExportError(f"memory capacity must be >= 1, got {self.memory_capacity}", where="memory_capacity")
 
 
-def _find_key(obj: Any, names: tuple[str, ...]) -> Any:
-    """Depth-first search of nested dicts for the first key in ``names``."""
-    if isinstance(obj, dict):
-        for k in names:
-            if k in obj and not isinstance(obj[k], dict):
-                return obj[k]
-        for v in obj.values():
-            found = _find_key(v, names)
-            if found is not None:
-                return found
-    return None
-
-
-def memory_capacity_of(ckpt: dict[str, Any]) -> int:
-    """The memory units' capacity N: ``memory_capacity`` anywhere in the resolved config, else the
-    memory state's ``capacity``, else the seed's 1000."""
-    found = _find_key(ckpt.get("config", {}), ("memory_capacity",))
-    if found is None and isinstance(ckpt.get("memory"), dict):
-        found = ckpt["memory"].get("capacity")  # the memory bank's own state
-    return DEFAULT_MEMORY_CAPACITY if found is None else int(found)
-
-
-def _plain(obj: Any) -> Any:
-    """JSON-safe copy of a checkpoint's summary fields (tensors become lists or a shape note)."""
-    if isinstance(obj, dict):
-        return {str(k): _plain(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_plain(v) for v in obj]
-    if isinstance(obj, torch.Tensor):
-        obj = obj.detach().cpu().numpy()
-    if isinstance(obj, np.ndarray | np.generic):
-        return obj.item() if obj.size == 1 else f"array{tuple(obj.shape)}"
-    if isinstance(obj, float | int | str | bool) or obj is None:
-        return obj
-    return str(obj)
-
-
-def _priors_of(ckpt: dict[str, Any], where: str) -> np.ndarray:
-    priors = ckpt["priors"]
-    arr = priors.double().numpy() if isinstance(priors, torch.Tensor) else priors
+def _priors_of(ckpt: Checkpoint, where: str) -> np.ndarray:
+    arr = ckpt.priors.double().numpy()
     try:
         return validate_priors(arr, where)  # the trainer's own check: (4, 200), each row sums to 1
     except InvalidInputError as exc:
@@ -133,38 +98,23 @@ def steering_by_command(runner: BundleRunner, val: ValidationFrames) -> list[np.
     return [actions[val.commands == i, STEER] for i in range(N_COMMANDS)]
 
 
-def export_bundle(
-    checkpoint_path: str | Path,
-    out_dir: str | Path,
-    *,
-    val_dir: str | Path | None = None,
-    opset: int | None = None,
-    name: str = "sncm",
-    version: str | None = None,
-    int8: bool = False,
-    force: bool = False,
-    tolerance: float = 1e-4,
-    config: ExportConfig | None = None,
-) -> Path:
+def export_bundle(checkpoint_path: str | Path, out_dir: str | Path, config: ExportConfig | None = None) -> Path:
     """Export ``checkpoint_path`` to a bundle at ``out_dir`` and return its path.
 
-    Nothing is written at ``out_dir`` unless every graph passes ``onnx.checker`` and parity within
-    ``tolerance`` (on random inputs and, with ``val_dir``, real frames), the drift calibration ran
+    ``config`` (an ``ExportConfig``) is everything else it can be told. Nothing is written at
+    ``out_dir`` unless every graph passes ``onnx.checker`` and parity within ``tolerance`` (on random
+    inputs and, with ``val_dir``, real frames), the drift calibration ran
     and the manifest validates against its own files. ``ExportError`` (or ``CheckpointError``,
     ``DatasetError``) says what failed and where.
     """
-    cfg = config or ExportConfig(
-        opset=opset or DEFAULT_OPSET, name=name, version=version or "", int8=int8, force=force, tolerance=tolerance
-    )
+    cfg = config or ExportConfig()
     out_dir = Path(out_dir).resolve()
     _check_target(out_dir, cfg.force)
-    if cfg.int8 and val_dir is None:
-        raise ExportError("--int8 needs --val: static quantization is calibrated on validation frames", where="--int8")
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
     tmp.chmod(0o755)  # mkdtemp makes it private; a bundle is read by the service's user too
     try:
-        _build(Path(checkpoint_path), tmp, cfg, val_dir)
+        _build(Path(checkpoint_path), tmp, cfg, cfg.val_dir)
         _check_target(out_dir, cfg.force)  # another process may have written there meanwhile
         _move_into_place(tmp, out_dir)
     finally:
@@ -197,7 +147,7 @@ def _build(checkpoint_path: Path, tmp: Path, cfg: ExportConfig, val_dir: str | P
             ckpt = load_checkpoint(checkpoint_path)
             model = model_from_checkpoint(ckpt)
             priors = _priors_of(ckpt, str(checkpoint_path))
-            window = cfg.memory_capacity or memory_capacity_of(ckpt)
+            window = cfg.memory_capacity or ckpt.memory_capacity
             val = read_validation_frames(val_dir, cfg.max_val_frames) if val_dir is not None else None
         with stage("onnx export"):
             graphs = export_graphs(model, tmp, cfg.opset)
@@ -212,7 +162,7 @@ def _build(checkpoint_path: Path, tmp: Path, cfg: ExportConfig, val_dir: str | P
         with stage("manifest + PNG"):
             manifest = Manifest(
                 model_name=cfg.name,
-                model_version=cfg.version or f"step-{int(ckpt['step'])}",
+                model_version=cfg.version or f"step-{ckpt.step}",
                 created_at=datetime.now(UTC).isoformat(timespec="seconds"),
                 source_checkpoint_sha256=sha256_file(checkpoint_path),
                 opset=cfg.opset,
@@ -235,12 +185,12 @@ def _build(checkpoint_path: Path, tmp: Path, cfg: ExportConfig, val_dir: str | P
     return manifest
 
 
-def _training_summary(ckpt: dict[str, Any], val: ValidationFrames | None) -> dict[str, Any]:
+def _training_summary(ckpt: Checkpoint, val: ValidationFrames | None) -> dict[str, Any]:
     summary = {
-        "step": int(ckpt["step"]),
-        "model_config": _plain(ckpt["model_config"]),
-        "config": _plain(ckpt["config"]),
-        "metrics": _plain(ckpt.get("metrics", {})),
+        "step": ckpt.step,
+        "model_config": ckpt.model_config.to_dict(),
+        "config": ckpt.config.to_dict() if ckpt.config is not None else None,
+        "metrics": ckpt.metrics,  # plain floats (the trainer logs them)
     }
     if val is not None:
         summary["validation_frames"] = {"n": len(val), "files": val.files, "per_command": val.per_command()}

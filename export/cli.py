@@ -35,6 +35,7 @@ def _export(argv: list[str]) -> int:
 
     args = _export_parser().parse_args(argv)
     cfg = ExportConfig(
+        val_dir=args.val,
         opset=args.opset or DEFAULT_OPSET,
         name=args.name,
         version=args.version or "",
@@ -44,7 +45,7 @@ def _export(argv: list[str]) -> int:
         threads=args.threads,
         progress=True,
     )
-    out = export_bundle(args.checkpoint, args.out, val_dir=args.val, config=cfg)
+    out = export_bundle(args.checkpoint, args.out, cfg)
     print(f"wrote {out}")
     from sncm.export.inspect import describe
 

@@ -98,7 +98,9 @@ def tiny_checkpoint(tmp_path_factory, tiny_data_dir):
     """Path of a briefly trained SNCMPolicy checkpoint (see the block comment above)."""
     import torch
 
-    from sncm.training.checkpoint import save_checkpoint
+    from sncm.training.checkpoint import Checkpoint, save_checkpoint
+    from sncm.training.config import DataConfig, TrainConfig
+    from sncm.training.loss import LossConfig
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -107,33 +109,26 @@ def tiny_checkpoint(tmp_path_factory, tiny_data_dir):
     finally:
         torch.set_num_threads(threads)
     path = tmp_path_factory.mktemp("tiny_ckpt") / "tiny.pt"
-    save_checkpoint(
-        path,
-        {
-            "model": model.state_dict(),
-            "model_config": model.cfg.to_dict(),
-            "priors": priors,
-            "step": TINY_TRAIN_STEPS,
-            "config": {"loss": {"memory_capacity": TINY_MEMORY_CAPACITY}, "fixture": "tests/conftest.py"},
-            "metrics": {"action_loss": loss},
-        },
-    )
+    config = TrainConfig(data=DataConfig(train_dir=tiny_data_dir), out_dir=path.parent, steps=TINY_TRAIN_STEPS,
+                         model=model.cfg, loss=LossConfig(matching_weight=0.0, memory_capacity=TINY_MEMORY_CAPACITY))
+    save_checkpoint(path, Checkpoint(model=model.state_dict(), model_config=model.cfg, priors=priors,
+                                     step=TINY_TRAIN_STEPS, config=config, metrics={"action_loss": loss}))
     return path
 
 
 @pytest.fixture(scope="session")
 def tiny_bundle(tmp_path_factory, tiny_checkpoint, tiny_val_dir):
     """Path of the bundle exported from ``tiny_checkpoint`` with ``val_dir=tiny_val_dir`` (fp32)."""
-    from sncm.export import export_bundle
+    from sncm.export import ExportConfig, export_bundle
 
-    return export_bundle(tiny_checkpoint, tmp_path_factory.mktemp("tiny_bundle") / "bundle", val_dir=tiny_val_dir,
-                         version="tiny")
+    return export_bundle(tiny_checkpoint, tmp_path_factory.mktemp("tiny_bundle") / "bundle",
+                         ExportConfig(val_dir=tiny_val_dir, version="tiny"))
 
 
 @pytest.fixture(scope="session")
 def tiny_int8_bundle(tmp_path_factory, tiny_checkpoint, tiny_val_dir):
     """Like ``tiny_bundle`` but also with int8 graphs (``int8=True``)."""
-    from sncm.export import export_bundle
+    from sncm.export import ExportConfig, export_bundle
 
-    return export_bundle(tiny_checkpoint, tmp_path_factory.mktemp("tiny_int8") / "bundle", val_dir=tiny_val_dir,
-                         version="tiny-int8", int8=True)
+    return export_bundle(tiny_checkpoint, tmp_path_factory.mktemp("tiny_int8") / "bundle",
+                         ExportConfig(val_dir=tiny_val_dir, version="tiny-int8", int8=True))

@@ -28,7 +28,6 @@ import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
@@ -41,6 +40,7 @@ from sncm.progress import bar as progress_bar
 from sncm.steering import bhattacharyya_distance, histogram
 from sncm.training import distributed
 from sncm.training.checkpoint import (
+    Checkpoint,
     best_checkpoint_path,
     checkpoint_path,
     latest_checkpoint,
@@ -219,7 +219,7 @@ def validate(run: Run) -> tuple[dict[str, float], np.ndarray]:
 
 def _resolve_priors(cfg: TrainConfig, train_ds: CILDataset, ckpt: dict | None) -> np.ndarray:
     if ckpt is not None:
-        return ckpt["priors"].double().numpy()
+        return ckpt.priors.double().numpy()
     if cfg.priors_file is not None:
         return load_priors(cfg.priors_file)
     return priors_from_steers(read_steer_by_command(train_ds.index), cfg.prior_pseudo_count)
@@ -236,9 +236,11 @@ def _load_resume(cfg: TrainConfig) -> dict | None:
         return None
     path = latest_checkpoint(cfg.out_dir)
     ckpt = load_checkpoint(path)
-    if int(ckpt["step"]) > cfg.steps:
-        raise CheckpointError(f"checkpoint is at step {ckpt['step']}, beyond the requested {cfg.steps} steps", where=str(path))
-    bad = resume_mismatches(ckpt["config"], cfg)
+    if ckpt.step > cfg.steps:
+        raise CheckpointError(f"checkpoint is at step {ckpt.step}, beyond the requested {cfg.steps} steps", where=str(path))
+    if ckpt.config is None:
+        raise CheckpointError("checkpoint has no training config: it was not written by the trainer", where=str(path))
+    bad = resume_mismatches(ckpt.config.to_dict(), cfg)
     if bad:
         raise CheckpointError("cannot resume with a different configuration: " + "; ".join(bad), where=str(path))
     return ckpt
@@ -271,33 +273,24 @@ def build_run(cfg: TrainConfig) -> Run:
     run.scaler = torch.amp.GradScaler("cuda") if precision == "fp16" else None
     run.data_summary = train_ds.summary()
     if ckpt is not None:
-        model.load_state_dict(ckpt["model"])
-        optimizer.load_state_dict(ckpt["optimizer"])
-        loss_fn.memory.load_state_dict(ckpt["memory"])
-        run.step = int(ckpt["step"])
-        run.metrics = {k: dict(v) for k, v in ckpt.get("metrics", {}).items()} or run.metrics
-        run.window = [dict(r) for r in ckpt.get("train_window", [])]
-        run.best = dict(ckpt.get("best", {}))
-        run.train_seconds = float(ckpt.get("train_seconds", 0.0))
-        if run.scaler is not None and "scaler" in ckpt:
-            run.scaler.load_state_dict(ckpt["scaler"])
-        torch.set_rng_state(ckpt["rng"]["torch"])
+        model.load_state_dict(ckpt.model)
+        optimizer.load_state_dict(ckpt.optimizer)
+        loss_fn.memory.load_state_dict(ckpt.memory)
+        run.step = ckpt.step
+        run.metrics = {k: dict(v) for k, v in ckpt.metrics.items()} or run.metrics
+        run.window = [dict(r) for r in ckpt.extra.get("train_window", [])]
+        run.best = dict(ckpt.extra.get("best", {}))
+        run.train_seconds = float(ckpt.extra.get("train_seconds", 0.0))
+        if run.scaler is not None and "scaler" in ckpt.extra:
+            run.scaler.load_state_dict(ckpt.extra["scaler"])
+        torch.set_rng_state(ckpt.rng["torch"])
     if info.distributed:
         run.net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
     return run
 
 
-def _payload(run: Run) -> dict[str, Any]:
-    payload = {
-        "model": run.model.state_dict(),
-        "model_config": run.cfg.model.to_dict(),
-        "priors": torch.as_tensor(run.priors, dtype=torch.float64),
-        "memory": run.loss_fn.memory.state_dict(),
-        "config": run.cfg.to_dict(),
-        "step": run.step,
-        "optimizer": run.optimizer.state_dict(),
-        "rng": {"torch": torch.get_rng_state(), "seed": run.cfg.seed, "scheme": RNG_SCHEME},
-        "metrics": run.metrics,
+def _payload(run: Run) -> Checkpoint:
+    extra = {
         "train_window": run.window,  # so a resumed run's first log row averages what one run's would
         "data_summary": run.data_summary,
         "world_size": run.dist.world_size,
@@ -307,8 +300,13 @@ def _payload(run: Run) -> dict[str, Any]:
         "stopped_by_budget": run.stopped_by_budget,
     }
     if run.scaler is not None:
-        payload["scaler"] = run.scaler.state_dict()
-    return payload
+        extra["scaler"] = run.scaler.state_dict()
+    return Checkpoint(
+        model=run.model.state_dict(), model_config=run.cfg.model, priors=torch.as_tensor(run.priors, dtype=torch.float64),
+        step=run.step, config=run.cfg, memory=run.loss_fn.memory.state_dict(), optimizer=run.optimizer.state_dict(),
+        rng={"torch": torch.get_rng_state(), "seed": run.cfg.seed, "scheme": RNG_SCHEME}, metrics=run.metrics,
+        extra=extra,
+    )
 
 
 def save(run: Run) -> Path:
@@ -469,8 +467,8 @@ def _loop(run: Run) -> Path:
     return last if last is not None else save(run)
 
 
-def summarise(ckpt: dict[str, Any]) -> str:
+def summarise(ckpt: Checkpoint) -> str:
     """One line about a loaded checkpoint, for logs and the CLI."""
-    val = ckpt.get("metrics", {}).get("val", {})
-    parts = [f"step {ckpt['step']}"] + [f"val {k} {v:.4g}" for k, v in sorted(val.items()) if k in ("action", "matching")]
+    val = ckpt.val_metrics
+    parts = [f"step {ckpt.step}"] + [f"val {k} {v:.4g}" for k, v in sorted(val.items()) if k in ("action", "matching")]
     return ", ".join(parts)

@@ -4,7 +4,7 @@ import shutil
 
 import pytest
 
-from sncm.export import ExportError, ParityError, export_bundle
+from sncm.export import ExportConfig, ExportError, ParityError, export_bundle
 from sncm.export.cli import main
 from sncm.manifest import MANIFEST_FILE, load_bundle_manifest, sha256_file, verify_bundle_files
 
@@ -16,7 +16,7 @@ def _leftovers(folder):
 def test_failed_parity_leaves_nothing(tiny_checkpoint, tmp_path):
     out = tmp_path / "new_bundle"
     with pytest.raises(ParityError, match="above the tolerance") as exc:
-        export_bundle(tiny_checkpoint, out, tolerance=1e-12)
+        export_bundle(tiny_checkpoint, out, ExportConfig(tolerance=1e-12))
     assert "perception" in str(exc.value)  # names the graph that failed
     assert not out.exists()
     assert _leftovers(tmp_path) == []
@@ -56,7 +56,7 @@ def test_forced_export_without_val_replaces_and_calibrates_on_the_prior(tiny_che
 
 def test_int8_without_val_is_refused_before_any_work(tiny_checkpoint, tmp_path):
     with pytest.raises(ExportError, match="--val"):
-        export_bundle(tiny_checkpoint, tmp_path / "b", int8=True)
+        export_bundle(tiny_checkpoint, tmp_path / "b", ExportConfig(int8=True))
     assert list(tmp_path.iterdir()) == []
 
 
@@ -64,6 +64,6 @@ def test_int8_without_val_is_refused_before_any_work(tiny_checkpoint, tmp_path):
 def test_unsupported_opset_is_refused_before_any_work(tiny_checkpoint, tmp_path, opset):
     # 13-15 would silently come out as 18 from the dynamo exporter; 99 is unknown to onnx.
     with pytest.raises(ExportError, match=f"opset {opset} is outside") as exc:
-        export_bundle(tiny_checkpoint, tmp_path / "b", opset=opset)
+        export_bundle(tiny_checkpoint, tmp_path / "b", ExportConfig(opset=opset))
     assert "--opset" in str(exc.value)
     assert list(tmp_path.iterdir()) == []

@@ -6,7 +6,7 @@ import shutil
 import pytest
 
 from sncm.errors import BundleError, CheckpointError, DatasetError
-from sncm.export import export_bundle
+from sncm.export import ExportConfig, export_bundle
 from sncm.export.cli import main
 from sncm.manifest import MANIFEST_FILE, graph_file, load_bundle_manifest, sha256_file, verify_bundle_files
 from sncm.runtime import BundleRunner
@@ -100,6 +100,6 @@ def test_bad_validation_file_is_named_and_nothing_written(tiny_checkpoint, tmp_p
     val.mkdir()
     (val / "data_00000.h5").write_bytes(b"not an hdf5 file")
     with pytest.raises(DatasetError) as exc:
-        export_bundle(tiny_checkpoint, tmp_path / "out", val_dir=val)
+        export_bundle(tiny_checkpoint, tmp_path / "out", ExportConfig(val_dir=val))
     assert str(val / "data_00000.h5") in str(exc.value)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["val"]

@@ -25,7 +25,7 @@ def test_writes_checkpoint_priors_png_and_logs(synth_train, synth_val, tmp_path,
     assert main(_args(synth_train, synth_val, out, "--matching-weight", "0.3", "--balanced", "--augment")) == 0
     assert "checkpoint:" in capsys.readouterr().out
     ckpt = load_checkpoint(out / "checkpoints" / "step_0000004.pt")
-    assert ckpt["config"]["loss"]["matching_weight"] == 0.3 and ckpt["config"]["data"]["balanced"] is True
+    assert ckpt.config.loss.matching_weight == 0.3 and ckpt.config.data.balanced is True
     for png in ("priors.png", "val_steering.png"):
         with Image.open(out / png) as im:
             assert im.format == "PNG" and im.width > 800 and im.height > 200
@@ -36,7 +36,7 @@ def test_writes_checkpoint_priors_png_and_logs(synth_train, synth_val, tmp_path,
     summary = json.loads((out / "data_summary.json").read_text())
     assert summary["frames"] == 128 and summary["clamped_speeds"] == 4 and summary["reach_goal_commands"] == 2
     priors = json.loads((out / "priors.json").read_text())
-    assert np.allclose(np.array(priors["left"]), ckpt["priors"][1].numpy())
+    assert np.allclose(np.array(priors["left"]), ckpt.priors[1].numpy())
 
 
 def test_matching_weight_zero_is_the_cil_baseline(synth_train, synth_val, tmp_path):
@@ -45,7 +45,7 @@ def test_matching_weight_zero_is_the_cil_baseline(synth_train, synth_val, tmp_pa
     rows = read_csv(out / "train.csv")
     assert all(r["loss"] == r["action"] for r in rows)  # the matching term is not in the loss ...
     assert all(r["matching"] > 0 for r in rows)  # ... but is still measured, for comparison
-    assert load_checkpoint(out / "checkpoints" / "step_0000004.pt")["config"]["loss"]["matching_weight"] == 0.0
+    assert load_checkpoint(out / "checkpoints" / "step_0000004.pt").config.loss.matching_weight == 0.0
 
 
 def test_bad_input_is_a_clear_error(tmp_path, capsys):

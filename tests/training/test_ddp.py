@@ -55,9 +55,9 @@ def test_two_process_torchrun_equals_one_process(synth_train, tmp_path):
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=180, env=env)
     assert res.returncode == 0, res.stderr[-3000:]
     ddp = load_checkpoint(tmp_path / "ddp" / "checkpoints" / "step_0000003.pt")
-    assert ddp["world_size"] == 2 and ddp["config"]["batch_size"] == 4
+    assert ddp.extra["world_size"] == 2 and ddp.config.batch_size == 4
     one = load_checkpoint(train(_config(synth_train, tmp_path / "one", 8)))
-    diff = torch.cat([(v - ddp["model"][k]).abs().reshape(-1) for k, v in one["model"].items()])
+    diff = torch.cat([(v - ddp.model[k]).abs().reshape(-1) for k, v in one.model.items()])
     # Float rounding differs between the split and the whole batch; Adam turns a near-zero gradient's
     # rounding into a full step of up to lr for that element, so allow a handful of such elements.
     assert int((diff > 1e-6).sum()) <= diff.numel() * 1e-5, f"{int((diff > 1e-6).sum())} elements differ"

@@ -120,7 +120,7 @@ def test_memory_units_hold_the_outputs_the_matching_term_saw(matching_pass):
 def test_speed_head_trains_and_is_not_needed_for_serving(tmp_path, synth_train, make_config):
     cfg = make_config(synth_train, tmp_path / "run", steps=2, model=ModelConfig(feature_dim=64, speed_head=True))
     ckpt = load_checkpoint(train(cfg))
-    assert any(k.startswith("speed_head.") for k in ckpt["model"])
+    assert any(k.startswith("speed_head.") for k in ckpt.model)
     assert "speed" in read_csv(tmp_path / "run" / "train.csv")[-1]
     model = model_from_checkpoint(ckpt)
     out = model(torch.zeros(2, 88, 200, 3, dtype=torch.uint8), torch.zeros(2, 1), torch.tensor([0, 1]))
@@ -165,7 +165,7 @@ def test_best_checkpoint_is_the_lowest_validation_action(tmp_path, synth_train, 
     assert [r["step"] for r in rows] == [2, 4, 6]
     best = load_checkpoint(best_checkpoint_path(tmp_path / "run"))
     want = min(rows, key=lambda r: r["action"])
-    assert best["step"] == want["step"] and best["best"]["action"] == pytest.approx(want["action"])
+    assert best.step == want["step"] and best.extra["best"]["action"] == pytest.approx(want["action"])
     assert best_or_latest(tmp_path / "run") == best_checkpoint_path(tmp_path / "run")
     for c in ("follow_lane", "left", "right", "straight"):  # per-command eval spread is logged
         assert f"std_{c}" in rows[-1] and np.isfinite(rows[-1][f"std_{c}"])
@@ -174,7 +174,7 @@ def test_best_checkpoint_is_the_lowest_validation_action(tmp_path, synth_train, 
 def test_time_budget_stops_the_run_with_a_checkpoint(tmp_path, synth_train, make_config):
     cfg = make_config(synth_train, tmp_path / "run", steps=10_000, max_minutes=0.002)  # 0.12 s
     ckpt = load_checkpoint(train(cfg))
-    assert ckpt["stopped_by_budget"] and 1 <= ckpt["step"] < 10_000
-    assert ckpt["train_seconds"] >= 0.12
+    assert ckpt.extra["stopped_by_budget"] and 1 <= ckpt.step < 10_000
+    assert ckpt.extra["train_seconds"] >= 0.12
     with pytest.raises(ValueError, match="max_minutes"):
         dataclasses.replace(cfg, max_minutes=-1)

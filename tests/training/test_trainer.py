@@ -16,7 +16,7 @@ import torch
 from sncm.errors import CheckpointError
 from sncm.steering import N_BINS
 from sncm.training.augment import AugmentConfig
-from sncm.training.checkpoint import list_checkpoints, load_checkpoint, model_from_checkpoint
+from sncm.training.checkpoint import Checkpoint, list_checkpoints, load_checkpoint, model_from_checkpoint
 from sncm.training.cli import build_parser, config_from_args
 from sncm.training.config import OptimConfig, TrainConfig
 from sncm.training.metrics import read_csv
@@ -26,15 +26,15 @@ from sncm.training.trainer import train
 CKPT_KEYS = {"format", "version", "model", "model_config", "priors", "memory", "config", "step", "optimizer", "rng", "metrics"}
 
 
-def _same_state(a: dict, b: dict) -> None:
-    assert a["step"] == b["step"]
-    assert a["model"].keys() == b["model"].keys()
-    for k in a["model"]:
-        assert torch.equal(a["model"][k], b["model"][k]), k
-    for name, t in a["memory"]["units"].items():
-        assert torch.equal(t, b["memory"]["units"][name]), name
-    for pid, st in a["optimizer"]["state"].items():
-        assert torch.equal(st["exp_avg"], b["optimizer"]["state"][pid]["exp_avg"])
+def _same_state(a: Checkpoint, b: Checkpoint) -> None:
+    assert a.step == b.step
+    assert a.model.keys() == b.model.keys()
+    for k in a.model:
+        assert torch.equal(a.model[k], b.model[k]), k
+    for name, t in a.memory["units"].items():
+        assert torch.equal(t, b.memory["units"][name]), name
+    for pid, st in a.optimizer["state"].items():
+        assert torch.equal(st["exp_avg"], b.optimizer["state"][pid]["exp_avg"])
 
 
 def test_resume_equals_one_run(synth_train, tmp_path, make_config):
@@ -44,7 +44,7 @@ def test_resume_equals_one_run(synth_train, tmp_path, make_config):
     one = one.replace(data=dataclasses.replace(one.data, balanced=True, augment=AugmentConfig()))
     full = load_checkpoint(train(one))
     part = one.replace(out_dir=tmp_path / "two", steps=3)
-    assert load_checkpoint(train(part))["step"] == 3
+    assert load_checkpoint(train(part)).step == 3
     # the second leg reads through a worker process: the order (and augmentation) must not change
     resumed = load_checkpoint(train(part.replace(steps=6, resume=True, data=dataclasses.replace(part.data, num_workers=1))))
     _same_state(full, resumed)
@@ -85,7 +85,10 @@ def test_checkpoint_contract(synth_train, synth_val, tmp_path, make_config):
     held = sum(t.numel() for t in raw["memory"]["units"].values())
     assert raw["memory"]["capacity"] == 16 and 0 < held <= 4 * 16
     assert set(raw["metrics"]["val"]) >= {"action", "matching", "mse_left", "db_right", "db_expert_straight"}
-    model = model_from_checkpoint(raw)
+    ckpt = Checkpoint.from_dict(raw)
+    assert ckpt.config == TrainConfig.from_dict(raw["config"]) and ckpt.memory_capacity == 16
+    assert ckpt.to_dict().keys() >= CKPT_KEYS - {"format", "version"}
+    model = model_from_checkpoint(ckpt)
     out = model(torch.zeros(2, 88, 200, 3, dtype=torch.uint8), torch.ones(2, 1), torch.tensor([1, 2]))
     assert out.shape == (2, 3) and (out[:, 1:] >= 0).all()
     rows = read_csv(tmp_path / "run" / "val.csv")
@@ -123,7 +126,7 @@ def test_priors_from_file_travel_in_the_checkpoint(synth_train, tmp_path, make_c
     priors /= priors.sum(1, keepdims=True)
     save_priors_json(priors, tmp_path / "p.json")
     ckpt = load_checkpoint(train(make_config(synth_train, tmp_path / "run", steps=2, priors_file=tmp_path / "p.json")))
-    assert np.allclose(ckpt["priors"].numpy(), priors)
+    assert np.allclose(ckpt.priors.numpy(), priors)
 
 
 def test_config_validation_and_lr_decay():
