@@ -12,7 +12,6 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
-from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,10 +22,16 @@ from sncm.commands import COMMAND_NAMES, Command, parse_command
 from sncm.errors import InvalidInputError, SNCMError
 from sncm.frame import BRAKE, FRAME_SHAPE, STEER, THROTTLE, validate_speed
 from sncm.runtime import BundleRunner, RuntimeOptions
+from sncm.service import oip
 from sncm.service.batcher import BatcherConfig, Job, MicroBatcher
 from sncm.service.decode import decode_base64, decode_frame
-from sncm.service.errors import NotReadyError, ReloadFailedError
-from sncm.service.metrics import Metrics
+from sncm.service.errors import (
+    ModelNotFoundError,
+    NotReadyError,
+    ReloadFailedError,
+    UnsupportedMediaTypeError,
+)
+from sncm.service.metrics import Metrics, TrafficStats
 from sncm.service.monitor import SteeringMonitor
 from sncm.service.schemas import (
     MAX_REQUEST_SPEED_MS,
@@ -39,7 +44,6 @@ from sncm.service.schemas import (
 from sncm.service.settings import Settings
 
 log = logging.getLogger("sncm.service")
-TRAFFIC_WINDOW_S = 10.0  # [s] over which the dashboard's request rate and latency percentiles are taken
 
 
 @dataclass(frozen=True)
@@ -88,10 +92,7 @@ class DataPlane:
         self._deployment: Deployment | None = self._deploy(policy) if policy is not None else None
         self._reload_lock = asyncio.Lock()
         self.load_error: str | None = None
-        self._latencies: deque[tuple[float, float]] = deque(maxlen=settings.latency_window)
-        self._traffic_history: deque[list] = deque(maxlen=settings.history_points)
-        self._last_traffic_point = 0.0
-        self._served_total = 0
+        self.traffic_stats = TrafficStats(settings.latency_window, settings.history_points, settings.history_interval_s)
 
     # -- lifecycle -----------------------------------------------------------------------------
     def start(self) -> None:
@@ -231,7 +232,7 @@ class DataPlane:
             self.metrics.count_frames(labels, "error")
             raise
         self.metrics.count_frames(labels, "ok")
-        self._served_total += len(frames)
+        self.traffic_stats.served_total += len(frames)
         return result
 
     async def act(self, frames: Frames) -> list[ActResponse]:
@@ -256,28 +257,32 @@ class DataPlane:
     # -- monitor and state ---------------------------------------------------------------------
     def record_latency(self, seconds: float) -> None:
         """An /act-family request's latency, for the dashboard's rate and percentiles (event loop only)."""
-        now = time.time()
-        self._latencies.append((now, seconds))
-        if now - self._last_traffic_point >= self.settings.history_interval_s:
-            self._last_traffic_point = now
-            t = self._recent_traffic(now)
-            self._traffic_history.append([round(now, 3), t["requests_per_s"], t["latency_ms_p50"], t["latency_ms_p99"]])
-
-    def _recent_traffic(self, now: float) -> dict:
-        recent = [s for t, s in list(self._latencies) if now - t <= TRAFFIC_WINDOW_S]
-        span = min(TRAFFIC_WINDOW_S, max(now - self._latencies[0][0], 1.0)) if self._latencies else TRAFFIC_WINDOW_S
-        q = (np.quantile(recent, [0.5, 0.99]) * 1000).tolist() if recent else [None, None]
-        return {"requests_per_s": len(recent) / span, "latency_ms_p50": q[0], "latency_ms_p99": q[1]}
+        self.traffic_stats.record(seconds)
 
     def traffic(self) -> dict:
         """Request rate and latency over the last ``TRAFFIC_WINDOW_S``, with their history."""
-        return {
-            "window_s": TRAFFIC_WINDOW_S,
-            **self._recent_traffic(time.time()),
-            "frames_served_total": self._served_total,
-            "queue_frames": self.batcher.pending_frames,
-            "history": list(self._traffic_history),  # [t, requests/s, p50 ms, p99 ms]
-        }
+        return self.traffic_stats.view(self.batcher.pending_frames)
+
+    # -- Open Inference Protocol (KServe v2) -----------------------------------------------------------
+    def served_version(self, model_name: str, version: str | None = None) -> str:
+        """The served model's version, after checking the OIP model name (and version, when given)."""
+        if model_name != oip.MODEL_NAME:
+            raise ModelNotFoundError(f"unknown model {model_name!r}; this server serves {oip.MODEL_NAME!r}")
+        served = self.deployment.policy.model_version
+        if version is not None and version != served:
+            raise ModelNotFoundError(f"model {model_name!r} has no version {version!r}; serving {served!r}")
+        return served
+
+    async def infer_oip(self, body: bytes, header_length: str | None, model_name: str, version: str | None = None,
+                        content_encoding: str = "identity") -> tuple[bytes, dict[str, str]]:  # fmt: skip
+        """One OIP infer request, transport-free: (response body, response headers)."""
+        self.served_version(model_name, version)
+        encoding = (content_encoding or "identity").lower()
+        if encoding != "identity":
+            raise UnsupportedMediaTypeError(f"Content-Encoding {encoding!r} is not supported", where="Content-Encoding")
+        req = oip.parse_infer(body, header_length, self.settings.max_request_frames)
+        result = await self.infer(req.frames)
+        return oip.infer_response(req, result.model_version, result.actions, result.consistency)
 
     def monitor_view(self) -> dict:
         """GET /monitor: the bundle, every command's window against its prior, and recent traffic."""

@@ -8,8 +8,11 @@ read at scrape time by a collector, so they are always the live values of the bu
 
 from __future__ import annotations
 
+import time
+from collections import deque
 from collections.abc import Callable
 
+import numpy as np
 from prometheus_client import CollectorRegistry, Counter, Histogram
 from prometheus_client.core import GaugeMetricFamily
 from prometheus_client.registry import Collector
@@ -125,3 +128,43 @@ class Metrics:
         self.batch_size.observe(frames)
         self.inference.observe(inference_s)
         self.queue_wait.observe(wait_s)
+
+
+TRAFFIC_WINDOW_S = 10.0  # [s] over which the dashboard's request rate and latency percentiles are taken
+
+
+class TrafficStats:
+    """The dashboard's request rate and latency percentiles over the last ``TRAFFIC_WINDOW_S``, with a
+    history sampled every ``interval_s`` (event loop only: no locking)."""
+
+    def __init__(self, latency_window: int, history_points: int, interval_s: float) -> None:
+        self._latencies: deque[tuple[float, float]] = deque(maxlen=latency_window)
+        self._history: deque[list] = deque(maxlen=history_points)
+        self._interval_s = interval_s
+        self._last_point = 0.0
+        self.served_total = 0
+
+    def record(self, seconds: float) -> None:
+        """One /act-family request's latency."""
+        now = time.time()
+        self._latencies.append((now, seconds))
+        if now - self._last_point >= self._interval_s:
+            self._last_point = now
+            t = self.recent(now)
+            self._history.append([round(now, 3), t["requests_per_s"], t["latency_ms_p50"], t["latency_ms_p99"]])
+
+    def recent(self, now: float | None = None) -> dict:
+        now = time.time() if now is None else now
+        recent = [s for t, s in list(self._latencies) if now - t <= TRAFFIC_WINDOW_S]
+        span = min(TRAFFIC_WINDOW_S, max(now - self._latencies[0][0], 1.0)) if self._latencies else TRAFFIC_WINDOW_S
+        q = (np.quantile(recent, [0.5, 0.99]) * 1000).tolist() if recent else [None, None]
+        return {"requests_per_s": len(recent) / span, "latency_ms_p50": q[0], "latency_ms_p99": q[1]}
+
+    def view(self, queue_frames: int) -> dict:
+        return {
+            "window_s": TRAFFIC_WINDOW_S,
+            **self.recent(),
+            "frames_served_total": self.served_total,
+            "queue_frames": queue_frames,
+            "history": list(self._history),  # [t, requests/s, p50 ms, p99 ms]
+        }

@@ -16,7 +16,6 @@ from sncm.service.dataplane import DataPlane
 from sncm.service.decode import MEDIA_TYPES, media_type_format
 from sncm.service.errors import (
     AdminDisabledError,
-    ModelNotFoundError,
     UnauthorizedError,
     UnsupportedMediaTypeError,
 )
@@ -94,15 +93,17 @@ def model_json(model) -> Response:
 
 
 def build_router(plane: DataPlane, settings: Settings) -> APIRouter:
+    """Every route: the act family, the Open Inference Protocol, and operations."""
     r = APIRouter()
+    r.include_router(act_router(plane))
+    r.include_router(oip_router(plane))
+    r.include_router(operations_router(plane, settings))
+    return r
 
-    @r.get("/", summary="Links to what this server offers")
-    async def index() -> dict:
-        return {
-            "service": "sncm-serve",
-            "ready": plane.ready,
-            "links": ["/act", "/act/batch", "/v2", "/v2/models/sncm", "/monitor", "/dashboard", "/metrics", "/docs"],
-        }
+
+def act_router(plane: DataPlane) -> APIRouter:
+    """``/act`` (JSON or a binary frame) and ``/act/batch``."""
+    r = APIRouter()
 
     @r.post(
         "/act",
@@ -138,14 +139,13 @@ def build_router(plane: DataPlane, settings: Settings) -> APIRouter:
         actions = await plane.act(frames)
         return model_json(ActBatchResponse(actions=actions, model_version=actions[0].model_version))
 
-    # -- Open Inference Protocol (KServe v2) ----------------------------------------------------
-    def served_version(model_name: str, version: str | None = None) -> str:
-        if model_name != oip.MODEL_NAME:
-            raise ModelNotFoundError(f"unknown model {model_name!r}; this server serves {oip.MODEL_NAME!r}")
-        served = plane.deployment.policy.model_version
-        if version is not None and version != served:
-            raise ModelNotFoundError(f"model {model_name!r} has no version {version!r}; serving {served!r}")
-        return served
+    return r
+
+
+def oip_router(plane: DataPlane) -> APIRouter:
+    """The Open Inference Protocol (KServe v2): metadata, health, infer (JSON or binary tensors)."""
+    r = APIRouter()
+    served_version = plane.served_version
 
     @r.get("/v2", summary="OIP server metadata")
     async def v2_server() -> dict:
@@ -173,13 +173,9 @@ def build_router(plane: DataPlane, settings: Settings) -> APIRouter:
         return {"name": model_name, "ready": True}
 
     async def _infer(request: Request, model_name: str, version: str | None, header_length: str | None) -> Response:
-        served_version(model_name, version)
-        encoding = request.headers.get("content-encoding", "identity").lower()
-        if encoding != "identity":
-            raise UnsupportedMediaTypeError(f"Content-Encoding {encoding!r} is not supported", where="Content-Encoding")
-        req = oip.parse_infer(await request.body(), header_length, settings.max_request_frames)
-        result = await plane.infer(req.frames)
-        body, headers = oip.infer_response(req, result.model_version, result.actions, result.consistency)
+        served_version(model_name, version)  # before reading the body: an unknown model costs nothing
+        body, headers = await plane.infer_oip(await request.body(), header_length, model_name, version,
+                                              request.headers.get("content-encoding", "identity"))  # fmt: skip
         return Response(body, headers=headers)
 
     @r.post("/v2/models/{model_name}/infer", responses=ERRORS, summary="OIP infer (JSON or binary tensor data)")
@@ -196,7 +192,21 @@ def build_router(plane: DataPlane, settings: Settings) -> APIRouter:
     ) -> Response:
         return await _infer(request, model_name, version, inference_header_content_length)
 
-    # -- monitor, metrics, dashboard, admin -----------------------------------------------------
+    return r
+
+
+def operations_router(plane: DataPlane, settings: Settings) -> APIRouter:
+    """The index, metrics, the monitor, the dashboard and admin."""
+    r = APIRouter()
+
+    @r.get("/", summary="Links to what this server offers")
+    async def index() -> dict:
+        return {
+            "service": "sncm-serve",
+            "ready": plane.ready,
+            "links": ["/act", "/act/batch", "/v2", "/v2/models/sncm", "/monitor", "/dashboard", "/metrics", "/docs"],
+        }
+
     @r.get("/metrics", summary="Prometheus text format")
     async def metrics() -> Response:
         return Response(generate_latest(plane.metrics.registry), media_type=CONTENT_TYPE_LATEST)
