@@ -187,7 +187,7 @@ def run_episodes(specs: list, factory: Callable[[], Driver], *, policy: str, res
             stats.steps += int(rec["steps"])
             successes += bool(rec.get("success", rec.get("followed")))
             bar.update(1)
-            bar.set_postfix(success=f"{100 * successes / len(done):.0f}%")
+            bar.set_postfix(success=f"{100 * successes / len(done):.0f}%", refresh=False)
     bar.close()
     stats.wall_s = time.perf_counter() - t0
     return [done[s.id] for s in specs], stats

@@ -132,7 +132,7 @@ class _Stages:
 
     @contextlib.contextmanager
     def __call__(self, name: str):
-        self.bar.set_postfix_str(name)
+        self.bar.set_postfix_str(name, refresh=False)
         yield
         self.bar.update()
 

@@ -138,7 +138,7 @@ def collect(config: CollectConfig, out_dir: str | Path, progress: bool = True) -
             for k, v in res.collisions.items():
                 hits[k] += v
             bar.update(1)
-            bar.set_postfix(frames=writer.frames, goals=f"{goals}/{bar.n}")
+            bar.set_postfix(frames=writer.frames, goals=f"{goals}/{bar.n}", refresh=False)
     finally:
         bar.close()
         if pool is not None:

@@ -440,7 +440,8 @@ def _loop(run: Run) -> Path:
             bar.update(1)
             if run.step % cfg.log_every == 0 or run.step == cfg.steps:
                 _log_train(run, logger, sampler, timed, time.perf_counter() - t0)
-                bar.set_postfix(loss=f"{run.metrics['train']['loss']:.4f}", match=f"{run.metrics['train']['matching']:.3f}")
+                bar.set_postfix(loss=f"{run.metrics['train']['loss']:.4f}", match=f"{run.metrics['train']['matching']:.3f}",
+                                refresh=False)
                 timed, t0 = 0, time.perf_counter()
                 if run.step % cfg.log_every == 0:  # a final partial window stays open for a resume
                     run.window = []
