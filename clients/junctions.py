@@ -12,9 +12,11 @@ Scoring, per probe (``outcome``):
 
 - ``followed``: the exit taken is the commanded one (at a corner: the only way on, on the road);
 - ``wrong_exit``: another arm (the confusion table says which);
-- ``off_road``: the car left the junction area onto sidewalk or grass, or was off the road
-  ``EXIT_M`` later (not counted as any arm: straight over the kerb at a T stem is not "right");
-- ``no_exit``: it never left the junction area (stall, collision or time-out inside it).
+- ``off_road``: the car left the junction area onto sidewalk or grass, was off the road ``EXIT_M``
+  later, or cut the corner over the kerb without entering the junction area at all (not counted
+  as any arm: straight over the kerb at a T stem is not "right");
+- ``no_exit``: it never left the junction area (stall, collision or time-out inside it), or never
+  reached it and stayed on the road (a stall before it).
 
 ``lane_kept`` is True when the probe had no off-road and no opposite-lane infraction. The exit
 rule is the simulator's ``JunctionTracker`` rule, so the CoRL benchmark's mismatch figure and this
@@ -159,6 +161,10 @@ def build_probes(conditions: tuple[str, ...] = DEFAULT_CONDITIONS, weathers: tup
 
 
 # -- driving one probe -------------------------------------------------------------------------
+def route_length_m(world) -> float:
+    return float(world.route.length)
+
+
 def _last_event(info: dict, node: int):
     for e in reversed(info["junctions"]):
         if e.node == node:
@@ -183,7 +189,9 @@ def run_probe(probe: JunctionProbe, driver, scene: Scene, *, nocrash: bool = Fal
     driver.begin(sim)
     commands_seen: set[str] = set()
     max_steps = int(math.ceil(probe.time_budget_s / world.cfg.dt))
-    event, exit_distance, ended = None, None, "timeout"
+    event, exit_distance, ended, entered = None, None, "timeout", False
+    roadmap = sim.town.roadmap
+    bypass_m = route_length_m(world) + 10.0  # further than this without a passage: it went round the junction
     for _ in range(max_steps):
         if driver.needs_frames:
             obs = obs._replace(frame=sim.render())
@@ -191,11 +199,15 @@ def run_probe(probe: JunctionProbe, driver, scene: Scene, *, nocrash: bool = Fal
         obs = sim.step(driver.control(obs))
         info = obs.info
         if event is None:
+            entered = entered or roadmap.junction_at(world.ego.x, world.ego.y) == probe.node
             event = _last_event(info, probe.node)
             if event is not None:
                 exit_distance = float(info["distance_travelled"])
             elif info["collided"]:
                 ended = "collision"
+                break
+            elif not entered and float(info["distance_travelled"]) > bypass_m:
+                ended = "bypassed"
                 break
         if event is not None and float(info["distance_travelled"]) - exit_distance >= EXIT_M:
             ended = "past_exit"
@@ -203,8 +215,10 @@ def run_probe(probe: JunctionProbe, driver, scene: Scene, *, nocrash: bool = Fal
     info = obs.info
     x, y = info["position"]
     on_road_at_end = int(sim.town.roadmap.label_at(np.array([x]), np.array([y]))[0]) > SIDEWALK
+    off_road_before = int(info["infractions"].get("off_road", 0)) > 0
     if event is None:
-        exit_taken = Turn.NO_EXIT.value
+        # never entered and off the road on the way: a corner cut over the kerb, not a stall
+        exit_taken = Turn.OFF_ROAD.value if (not entered and off_road_before) else Turn.NO_EXIT.value
     elif event.exit is Turn.OFF_ROAD or not on_road_at_end:
         exit_taken = Turn.OFF_ROAD.value
     else:
@@ -234,6 +248,8 @@ def run_probe(probe: JunctionProbe, driver, scene: Scene, *, nocrash: bool = Fal
         "followed": outcome == "followed",
         "lane_kept": int(inf.get("off_road", 0)) == 0 and int(inf.get("opposite_lane", 0)) == 0,
         "ended": ended,
+        "entered_junction": entered or event is not None,
+        "infractions": {k: int(v) for k, v in inf.items()},
         "commands_given": sorted(commands_seen),
         "collisions": {k: int(v) for k, v in info["collisions"].items()},
         "time_s": round(float(info["time"]), 3),

@@ -169,3 +169,23 @@ def test_bench_resume_key_refuses_other_settings(tmp_path):
     keys = {run_key(http, info), run_key(capped, info), run_key(http, {**info, "source_checkpoint_sha256": "b" * 64}),
             run_key(http, {**info, "int8": True}), run_key(http, info, traffic_scale=0.5)}
     assert len(keys) == 5  # speed cap, bundle sha256, int8 and traffic scale each change the key
+
+
+class _EarlyLeft:
+    """Turns left at once, long before the junction: over the kerb, never into the junction area."""
+
+    name, needs_frames = "early-left", False
+
+    def begin(self, sim):
+        pass
+
+    def control(self, obs):
+        from sncm.simulator.kinematics import Control
+
+        return Control(-0.5, 0.3 if obs.speed < 5 else 0.0, 0.0)
+
+
+def test_a_corner_cut_before_the_junction_is_off_road(probes, scene):
+    p = next(p for p in probes if p.kind == "T_side" and p.command == "left")
+    r = run_probe(p, _EarlyLeft(), scene)
+    assert r["outcome"] == "off_road" and not r["entered_junction"] and r["infractions"]["off_road"] >= 1
