@@ -17,6 +17,7 @@ install: $(STAMP)
 
 lint: install
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
 
 # promtool/prometheus (Debian's `prometheus`) check the alert rules and run every dashboard query in
 # tests/docker; installed here when missing so a fresh machine runs those tests instead of skipping them.

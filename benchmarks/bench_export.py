@@ -37,8 +37,13 @@ def _random_checkpoint(path: Path) -> Path:
     model = SNCMPolicy(ModelConfig()).eval()
     rng = np.random.default_rng(0)
     priors = np.stack([smoothed_prior(rng.normal(mu, sd, 5000)) for mu, sd in STEER_BY_COMMAND.values()])
-    payload = {"model": model.state_dict(), "model_config": model.cfg.to_dict(), "priors": torch.from_numpy(priors),
-               "step": 0, "config": {"loss": {"memory_capacity": 1000}, "note": "random weights (benchmark)"}}
+    payload = {
+        "model": model.state_dict(),
+        "model_config": model.cfg.to_dict(),
+        "priors": torch.from_numpy(priors),
+        "step": 0,
+        "config": {"loss": {"memory_capacity": 1000}, "note": "random weights (benchmark)"},
+    }
     return save_checkpoint(path, payload)
 
 
@@ -56,7 +61,9 @@ def _backends(model: SNCMPolicy, bundle: Path, threads: int, int8: bool) -> dict
     fp32 = BundleRunner.load(bundle, RuntimeOptions(intra_op_threads=threads))
     runners = {"onnxruntime fp32": fp32}
     if int8:
-        runners["onnxruntime int8"] = BundleRunner.load(bundle, RuntimeOptions(intra_op_threads=threads, int8=True))
+        runners["onnxruntime int8"] = BundleRunner.load(
+            bundle, RuntimeOptions(intra_op_threads=threads, int8=True)
+        )
 
     def torch_act(images, speeds, commands):
         """Perception once, then each sample's commanded branch only: the same work the runner does."""
@@ -73,7 +80,9 @@ def _backends(model: SNCMPolicy, bundle: Path, threads: int, int8: bool) -> dict
     return out
 
 
-def _measure(backends: dict[str, Callable], batch: int, rounds: int, seconds: float) -> dict[str, list[float]]:
+def _measure(
+    backends: dict[str, Callable], batch: int, rounds: int, seconds: float
+) -> dict[str, list[float]]:
     rng = np.random.default_rng(batch)
     images = rng.integers(0, 256, size=(batch, *FRAME_SHAPE), dtype=np.uint8)
     speeds = rng.uniform(0, 25, size=(batch, 1)).astype(np.float32)
@@ -83,7 +92,9 @@ def _measure(backends: dict[str, Callable], batch: int, rounds: int, seconds: fl
     per_round: dict[str, list[float]] = {k: [] for k in backends}
     for _ in range(rounds):
         for name, fn in backends.items():
-            per_round[name].append(statistics.median(_time(lambda fn=fn: fn(images, speeds, commands), seconds)))
+            per_round[name].append(
+                statistics.median(_time(lambda fn=fn: fn(images, speeds, commands), seconds))
+            )
     return per_round
 
 
@@ -92,17 +103,25 @@ def _report_parity(bundle: Path) -> None:
     p = m.parity
     print(f"parity (tolerance {p.tolerance:g}), largest |ONNX - PyTorch|:")
     for key, g in p.random.items():
-        val = f"   validation {p.validation[key].max_abs_diff:.2e} (n={p.validation[key].n_samples})" if p.validation else ""
+        val = (
+            f"   validation {p.validation[key].max_abs_diff:.2e} (n={p.validation[key].n_samples})"
+            if p.validation
+            else ""
+        )
         print(f"  {key:<12} random {g.max_abs_diff:.2e} (n={g.n_samples}){val}")
     print(f"  end to end   {p.end_to_end_max_abs_diff:.2e}")
     if m.int8:
-        print(f"int8 vs fp32 on {m.int8.calibration_frames} frames: steer max |diff| {m.int8.steer_max_abs_diff:.4f}, "
-              f"action {m.int8.action_max_abs_diff:.4f}")
+        print(
+            f"int8 vs fp32 on {m.int8.calibration_frames} frames: steer max |diff| {m.int8.steer_max_abs_diff:.4f}, "
+            f"action {m.int8.action_max_abs_diff:.4f}"
+        )
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--checkpoint", type=Path, help="checkpoint to export (default: full-size random weights)")
+    ap.add_argument(
+        "--checkpoint", type=Path, help="checkpoint to export (default: full-size random weights)"
+    )
     ap.add_argument("--val", type=Path, help="validation CIL folder (default: 2 synthetic files)")
     ap.add_argument("--threads", type=int, default=1, help="torch and onnxruntime intra-op threads")
     ap.add_argument("--rounds", type=int, default=5)
@@ -123,16 +142,22 @@ def main() -> None:
         _report_parity(bundle)
         model = model_from_checkpoint(load_checkpoint(ckpt))
         backends = _backends(model, bundle, args.threads, not args.no_int8)
-        print(f"\nthreads {args.threads}, {args.rounds} interleaved rounds x {args.seconds:g} s per backend; "
-              "median of round medians")
+        print(
+            f"\nthreads {args.threads}, {args.rounds} interleaved rounds x {args.seconds:g} s per backend; "
+            "median of round medians"
+        )
         lat = _measure(backends, 1, args.rounds, args.seconds)
         thr = _measure(backends, 32, args.rounds, args.seconds)
         base_lat, base_thr = statistics.median(lat["pytorch"]), 32 / statistics.median(thr["pytorch"])
-        print(f"{'backend':<18} {'1-frame latency':>16} {'vs torch':>9} {'batch-32 frames/s':>18} {'vs torch':>9}")
+        print(
+            f"{'backend':<18} {'1-frame latency':>16} {'vs torch':>9} {'batch-32 frames/s':>18} {'vs torch':>9}"
+        )
         for name in backends:
             l_ms = statistics.median(lat[name]) * 1e3
             fps = 32 / statistics.median(thr[name])
-            print(f"{name:<18} {l_ms:>13.2f} ms {base_lat * 1e3 / l_ms:>8.2f}x {fps:>18.1f} {fps / base_thr:>8.2f}x")
+            print(
+                f"{name:<18} {l_ms:>13.2f} ms {base_lat * 1e3 / l_ms:>8.2f}x {fps:>18.1f} {fps / base_thr:>8.2f}x"
+            )
 
 
 if __name__ == "__main__":

@@ -42,19 +42,29 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         write_synthetic_dataset(Path(tmp), SyntheticSpec(n_files=args.files, seed=0, quirks=True))
         plain, aug = CILDataset(tmp), CILDataset(tmp, augment=AugmentConfig())
-        print(f"{len(plain)} frames in {args.files} files (page cache warm); batch {args.batch}, {args.batches} batches")
+        print(
+            f"{len(plain)} frames in {args.files} files (page cache warm); batch {args.batch}, {args.batches} batches"
+        )
         order = np.random.default_rng(0).permutation(len(plain))[:1000]
         t0 = time.perf_counter()
         for i in order:
             plain[int(i)]
-        print(f"  ds[i], random order, one process        {len(order) / (time.perf_counter() - t0):8.0f} frames/s")
+        print(
+            f"  ds[i], random order, one process        {len(order) / (time.perf_counter() - t0):8.0f} frames/s"
+        )
         for w in args.workers:
-            print(f"  DataLoader, workers={w}                    {_loader_rate(plain, args.batch, args.batches, w):8.0f} frames/s")
+            print(
+                f"  DataLoader, workers={w}                    {_loader_rate(plain, args.batch, args.batches, w):8.0f} frames/s"
+            )
         for w in args.workers:
-            print(f"  DataLoader + augmentation, workers={w}     {_loader_rate(aug, args.batch, args.batches, w):8.0f} frames/s")
+            print(
+                f"  DataLoader + augmentation, workers={w}     {_loader_rate(aug, args.batch, args.batches, w):8.0f} frames/s"
+            )
         t0 = time.perf_counter()
         read_steer_by_command(tmp)
-        print(f"  targets only (priors), whole set        {len(plain) / (time.perf_counter() - t0):8.0f} frames/s")
+        print(
+            f"  targets only (priors), whole set        {len(plain) / (time.perf_counter() - t0):8.0f} frames/s"
+        )
 
 
 if __name__ == "__main__":

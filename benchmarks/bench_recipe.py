@@ -39,12 +39,23 @@ def _train(job: tuple[str, str, str, str, float, int]) -> str:
 
     name, data, val, out, minutes, steps = job
     torch.set_num_threads(1)
-    cfg = preset("default", data=DataConfig(train_dir=data, val_dir=val, val_max_frames=1500), out_dir=out,
-                 steps=steps, max_minutes=minutes, threads=1, val_every=250, ckpt_every=250, log_every=50,
-                 progress=False)  # fmt: skip
+    cfg = preset(
+        "default",
+        data=DataConfig(train_dir=data, val_dir=val, val_max_frames=1500),
+        out_dir=out,
+        steps=steps,
+        max_minutes=minutes,
+        threads=1,
+        val_every=250,
+        ckpt_every=250,
+        log_every=50,
+        progress=False,
+    )
     change = VARIANTS[name]
-    cfg = cfg.replace(model=dataclasses.replace(cfg.model, **change.get("model", {})),
-                      loss=dataclasses.replace(cfg.loss, **change.get("loss", {})))  # fmt: skip
+    cfg = cfg.replace(
+        model=dataclasses.replace(cfg.model, **change.get("model", {})),
+        loss=dataclasses.replace(cfg.loss, **change.get("loss", {})),
+    )
     if not (Path(out) / "done").exists():
         cfg = cfg.replace(resume=bool(list_checkpoints(out)))
         train(cfg)
@@ -58,7 +69,9 @@ def main() -> None:
     p.add_argument("--val", type=Path, required=True)
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--minutes", type=float, default=8.0, help="training budget of each run")
-    p.add_argument("--steps", type=int, default=100_000, help="step cap (the budget usually ends a run first)")
+    p.add_argument(
+        "--steps", type=int, default=100_000, help="step cap (the budget usually ends a run first)"
+    )
     p.add_argument("--variants", default="base,speed_head,dropout_pass,bw01")
     p.add_argument("--junction-conditions", default="training,new_town")
     args = p.parse_args()
@@ -66,7 +79,10 @@ def main() -> None:
     unknown = [v for v in names if v not in VARIANTS]
     if unknown:
         raise SystemExit(f"unknown variants {unknown}: choose from {', '.join(VARIANTS)}")
-    jobs = [(n, str(args.data), str(args.val), str(args.out / n / "train"), args.minutes, args.steps) for n in names]
+    jobs = [
+        (n, str(args.data), str(args.val), str(args.out / n / "train"), args.minutes, args.steps)
+        for n in names
+    ]
     ctx = mp.get_context("spawn")
     best = {}
     for i in range(0, len(jobs), 2):  # pairs: both runs of a pair share the machine
@@ -84,27 +100,47 @@ def main() -> None:
         bundle = args.out / n / "bundle"
         if not (bundle / "manifest.json").exists():
             export_bundle(best[n], bundle, ExportConfig(val_dir=args.val, name=f"variant-{n}", force=True))
-        with ServeProcess(bundle, log_path=args.out / n / "serve.log", extra_args=("--max-wait-ms", "0")) as server:
-            res = junction_test(DriverSpec("http", n, url=server.url), args.out / n / "junctions",
-                                conditions=tuple(args.junction_conditions.split(",")), weathers=(1,), workers=2,
-                                progress=False)  # fmt: skip
+        with ServeProcess(
+            bundle, log_path=args.out / n / "serve.log", extra_args=("--max-wait-ms", "0")
+        ) as server:
+            res = junction_test(
+                DriverSpec("http", n, url=server.url),
+                args.out / n / "junctions",
+                conditions=tuple(args.junction_conditions.split(",")),
+                weathers=(1,),
+                workers=2,
+                progress=False,
+            )
         ck = load_checkpoint(best[n])
         val = ck.val_metrics
         turns = res["summary"]["all"]["turns"]
-        rows.append({"variant": n, "best_step": ck.step, "train_min": round(ck.extra["train_seconds"] / 60, 1),
-                     "val_action": val["action"], "val_db": {c: val[f"db_{c}"] for c in NAMES},
-                     "val_std": {c: val[f"std_{c}"] for c in NAMES}, "junction_turns": turns["follow_rate"],
-                     "junction_ci": turns["follow_ci95"], "lane_kept": res["summary"]["all"]["overall"]["lane_kept_rate"]})  # fmt: skip
+        rows.append(
+            {
+                "variant": n,
+                "best_step": ck.step,
+                "train_min": round(ck.extra["train_seconds"] / 60, 1),
+                "val_action": val["action"],
+                "val_db": {c: val[f"db_{c}"] for c in NAMES},
+                "val_std": {c: val[f"std_{c}"] for c in NAMES},
+                "junction_turns": turns["follow_rate"],
+                "junction_ci": turns["follow_ci95"],
+                "lane_kept": res["summary"]["all"]["overall"]["lane_kept_rate"],
+            }
+        )
     (args.out / "variants.json").write_text(json.dumps(rows, indent=1))
-    print("| variant | best step | val action MSE | val D_B (fl / l / r / s) | eval std (fl / l / r / s) | "
-          "junction turns followed [95 %] | lane kept |")
+    print(
+        "| variant | best step | val action MSE | val D_B (fl / l / r / s) | eval std (fl / l / r / s) | "
+        "junction turns followed [95 %] | lane kept |"
+    )
     print("|---|---|---|---|---|---|---|")
     for r in rows:
         db = " / ".join(f"{r['val_db'][c]:.3f}" for c in NAMES)
         sd = " / ".join(f"{r['val_std'][c]:.3f}" for c in NAMES)
         lo, hi = r["junction_ci"]
-        print(f"| {r['variant']} | {r['best_step']} | {r['val_action']:.4f} | {db} | {sd} | "
-              f"{100 * r['junction_turns']:.0f} [{100 * lo:.0f}-{100 * hi:.0f}] | {100 * r['lane_kept']:.0f} % |")
+        print(
+            f"| {r['variant']} | {r['best_step']} | {r['val_action']:.4f} | {db} | {sd} | "
+            f"{100 * r['junction_turns']:.0f} [{100 * lo:.0f}-{100 * hi:.0f}] | {100 * r['lane_kept']:.0f} % |"
+        )
 
 
 if __name__ == "__main__":

@@ -57,9 +57,17 @@ def make_bundle(out: Path) -> Path:
     means = (0.0, -0.45, 0.45, 0.0)
     priors = np.stack([smoothed_prior(np.clip(rng.normal(m, 0.15, 5000), -1, 1)) for m in means])
     ckpt = out / "init.pt"
-    save_checkpoint(ckpt, {"model": model.state_dict(), "model_config": model.cfg.to_dict(),
-                           "priors": torch.from_numpy(priors), "step": 0,
-                           "config": {"loss": {"memory_capacity": 1000}}, "metrics": {}})  # fmt: skip
+    save_checkpoint(
+        ckpt,
+        {
+            "model": model.state_dict(),
+            "model_config": model.cfg.to_dict(),
+            "priors": torch.from_numpy(priors),
+            "step": 0,
+            "config": {"loss": {"memory_capacity": 1000}},
+            "metrics": {},
+        },
+    )
     return export_bundle(ckpt, out / "bundle", ExportConfig(version="bench-init", force=True))
 
 
@@ -91,8 +99,13 @@ def bare_loop(bundle: Path, batch: int, seconds: float, threads: int) -> dict:
         i += 1
         n += batch
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    return {"batch": batch, "frames_per_s": n / wall, "p50_ms": 1000 * float(np.quantile(lat, 0.5)),
-            "p99_ms": 1000 * float(np.quantile(lat, 0.99)), "cpu_s_per_1000": 1000 * cpu / n}  # fmt: skip
+    return {
+        "batch": batch,
+        "frames_per_s": n / wall,
+        "p50_ms": 1000 * float(np.quantile(lat, 0.5)),
+        "p99_ms": 1000 * float(np.quantile(lat, 0.99)),
+        "cpu_s_per_1000": 1000 * cpu / n,
+    }
 
 
 # -- load generator (runs as its own process: `bench_service.py --loadgen ...`) -----------------
@@ -128,7 +141,9 @@ def _requests(form: str) -> list[bytes]:
             body = f.tobytes()
             head = f"POST /act?speed=5.0&command={cmd} HTTP/1.1\r\nHost: b\r\nContent-Type: application/octet-stream\r\n"
         else:
-            body = json.dumps({"image": base64.b64encode(f.tobytes()).decode(), "speed": 5.0, "command": cmd}).encode()
+            body = json.dumps(
+                {"image": base64.b64encode(f.tobytes()).decode(), "speed": 5.0, "command": cmd}
+            ).encode()
             head = "POST /act HTTP/1.1\r\nHost: b\r\nContent-Type: application/json\r\n"
         out.append((head + f"Content-Length: {len(body)}\r\n\r\n").encode() + body)
     return out
@@ -142,8 +157,12 @@ def loadgen_main(args) -> None:
     async def run():
         start = time.perf_counter()
         warm, deadline = start + WARMUP_S, start + WARMUP_S + args.seconds
-        await asyncio.gather(*(_client("127.0.0.1", args.port, reqs, deadline, warm, lat, errors)
-                               for _ in range(args.clients[0])))  # fmt: skip
+        await asyncio.gather(
+            *(
+                _client("127.0.0.1", args.port, reqs, deadline, warm, lat, errors)
+                for _ in range(args.clients[0])
+            )
+        )
 
     asyncio.run(run())
     print(json.dumps({"latencies": lat, "errors": errors[:5], "n_errors": len(errors)}))
@@ -166,9 +185,22 @@ def start_server(bundle: Path, port: int, threads: int, max_wait_ms: float) -> s
     env = {k: v for k, v in os.environ.items() if not k.startswith("SNCM_")}
     env.update(SNCM_LOG_LEVEL="warning", OMP_NUM_THREADS=str(threads))
     serve = Path(sys.executable).parent / "sncm-serve"
-    proc = subprocess.Popen([str(serve), "--bundle", str(bundle), "--port", str(port),
-                             "--intra-op-threads", str(threads), "--max-batch-size", "32",
-                             "--max-wait-ms", str(max_wait_ms)], env=env)  # fmt: skip
+    proc = subprocess.Popen(
+        [
+            str(serve),
+            "--bundle",
+            str(bundle),
+            "--port",
+            str(port),
+            "--intra-op-threads",
+            str(threads),
+            "--max-batch-size",
+            "32",
+            "--max-wait-ms",
+            str(max_wait_ms),
+        ],
+        env=env,
+    )
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
         try:
@@ -185,8 +217,19 @@ def serve_level(proc, port, clients, seconds, form) -> dict:
     import httpx
 
     m0 = httpx.get(f"http://127.0.0.1:{port}/metrics").text
-    cmd = [sys.executable, __file__, "--loadgen", "--port", str(port), "--clients", str(clients),
-           "--seconds", str(seconds), "--form", form]  # fmt: skip
+    cmd = [
+        sys.executable,
+        __file__,
+        "--loadgen",
+        "--port",
+        str(port),
+        "--clients",
+        str(clients),
+        "--seconds",
+        str(seconds),
+        "--form",
+        form,
+    ]
     gen = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
     time.sleep(WARMUP_S)
     c0 = cpu_seconds(proc.pid)
@@ -197,19 +240,32 @@ def serve_level(proc, port, clients, seconds, form) -> dict:
     lat = np.array(res["latencies"])
     frames_ = metric_sum(m1, "sncm_batch_size_frames_sum") - metric_sum(m0, "sncm_batch_size_frames_sum")
     batches = metric_sum(m1, "sncm_batch_size_frames_count") - metric_sum(m0, "sncm_batch_size_frames_count")
-    return {"form": form, "clients": clients, "requests": len(lat), "requests_per_s": len(lat) / seconds,
-            "p50_ms": 1000 * float(np.quantile(lat, 0.5)), "p99_ms": 1000 * float(np.quantile(lat, 0.99)),
-            "server_cpu_s_per_1000": 1000 * (c1 - c0) / max(len(lat), 1),
-            "mean_batch": frames_ / max(batches, 1), "errors": res["n_errors"]}  # fmt: skip
+    return {
+        "form": form,
+        "clients": clients,
+        "requests": len(lat),
+        "requests_per_s": len(lat) / seconds,
+        "p50_ms": 1000 * float(np.quantile(lat, 0.5)),
+        "p99_ms": 1000 * float(np.quantile(lat, 0.99)),
+        "server_cpu_s_per_1000": 1000 * (c1 - c0) / max(len(lat), 1),
+        "mean_batch": frames_ / max(batches, 1),
+        "errors": res["n_errors"],
+    }
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--bundle", type=Path, help="bundle to serve (default: export one from a fresh checkpoint)")
+    p.add_argument(
+        "--bundle", type=Path, help="bundle to serve (default: export one from a fresh checkpoint)"
+    )
     p.add_argument("--seconds", type=float, default=5.0, help="measured seconds per level [s]")
     p.add_argument("--clients", type=int, nargs="+", default=[1, 8, 32], help="concurrent keep-alive clients")
-    p.add_argument("--threads", type=int, default=1, help="onnxruntime intra-op threads, server and bare loop alike")
-    p.add_argument("--max-wait-ms", type=float, default=0.0, help="the server's micro-batch wait [ms] (its default: 0)")
+    p.add_argument(
+        "--threads", type=int, default=1, help="onnxruntime intra-op threads, server and bare loop alike"
+    )
+    p.add_argument(
+        "--max-wait-ms", type=float, default=0.0, help="the server's micro-batch wait [ms] (its default: 0)"
+    )
     p.add_argument("--out", type=Path, help="write the figures as JSON here")
     p.add_argument("--loadgen", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--port", type=int, help=argparse.SUPPRESS)
@@ -220,8 +276,10 @@ def main(argv=None) -> int:
         return 0
     tmp = tempfile.TemporaryDirectory(prefix="sncm-bench-")
     bundle = args.bundle or make_bundle(Path(tmp.name))
-    print(f"bundle {bundle}; {os.cpu_count()} CPUs; {args.seconds:g} s per level; onnxruntime threads {args.threads}; "
-          f"max wait {args.max_wait_ms:g} ms")
+    print(
+        f"bundle {bundle}; {os.cpu_count()} CPUs; {args.seconds:g} s per level; onnxruntime threads {args.threads}; "
+        f"max wait {args.max_wait_ms:g} ms"
+    )
     bare = [bare_loop(bundle, b, args.seconds, args.threads) for b in (1, 8, 32)]
     port = free_port()
     proc = start_server(bundle, port, args.threads, args.max_wait_ms)
@@ -235,18 +293,36 @@ def main(argv=None) -> int:
     print("\nbare loop: BundleRunner.act (same bundle, this process, no HTTP)")
     print(f"{'batch':>5} {'frames/s':>9} {'p50 ms':>7} {'p99 ms':>7} {'CPU s/1000':>10}")
     for b in bare:
-        print(f"{b['batch']:>5} {b['frames_per_s']:>9.1f} {b['p50_ms']:>7.2f} {b['p99_ms']:>7.2f} {b['cpu_s_per_1000']:>10.2f}")
+        print(
+            f"{b['batch']:>5} {b['frames_per_s']:>9.1f} {b['p50_ms']:>7.2f} {b['p99_ms']:>7.2f} {b['cpu_s_per_1000']:>10.2f}"
+        )
     print("\nsncm-serve /act over loopback (load generator in its own process)")
-    print(f"{'form':>6} {'clients':>7} {'req/s':>8} {'vs bare':>7} {'p50 ms':>7} {'p99 ms':>7} {'CPU s/1000':>10} "
-          f"{'vs bare':>7} {'batch':>5} {'errors':>6}")  # fmt: skip
+    print(
+        f"{'form':>6} {'clients':>7} {'req/s':>8} {'vs bare':>7} {'p50 ms':>7} {'p99 ms':>7} {'CPU s/1000':>10} "
+        f"{'vs bare':>7} {'batch':>5} {'errors':>6}"
+    )
     for r in levels:
-        print(f"{r['form']:>6} {r['clients']:>7} {r['requests_per_s']:>8.1f} {r['requests_per_s'] / base['frames_per_s']:>7.2f} "
-              f"{r['p50_ms']:>7.2f} {r['p99_ms']:>7.2f} {r['server_cpu_s_per_1000']:>10.2f} "
-              f"{r['server_cpu_s_per_1000'] / base['cpu_s_per_1000']:>7.2f} {r['mean_batch']:>5.1f} {r['errors']:>6}")  # fmt: skip
-    print("\n'vs bare' = server / bare loop at batch 1 (req/s and CPU-s per 1000). The machine may be shared.")
+        print(
+            f"{r['form']:>6} {r['clients']:>7} {r['requests_per_s']:>8.1f} {r['requests_per_s'] / base['frames_per_s']:>7.2f} "
+            f"{r['p50_ms']:>7.2f} {r['p99_ms']:>7.2f} {r['server_cpu_s_per_1000']:>10.2f} "
+            f"{r['server_cpu_s_per_1000'] / base['cpu_s_per_1000']:>7.2f} {r['mean_batch']:>5.1f} {r['errors']:>6}"
+        )
+    print(
+        "\n'vs bare' = server / bare loop at batch 1 (req/s and CPU-s per 1000). The machine may be shared."
+    )
     if args.out:
-        args.out.write_text(json.dumps({"bare": bare, "served": levels, "seconds": args.seconds,
-                                        "threads": args.threads, "cpus": os.cpu_count()}, indent=2))  # fmt: skip
+        args.out.write_text(
+            json.dumps(
+                {
+                    "bare": bare,
+                    "served": levels,
+                    "seconds": args.seconds,
+                    "threads": args.threads,
+                    "cpus": os.cpu_count(),
+                },
+                indent=2,
+            )
+        )
     return 0
 
 

@@ -55,8 +55,13 @@ def throughput(town: str, traffic: tuple[int, int], weather: int, steps: int, se
             done += 1
             if info["goal_reached"] or info["collided"]:
                 break
-    return {"wall": steps / wall.sum(), "wall_core": steps / wall[:2].sum(), "cpu": steps / cpu.sum(),
-            "cpu_core": steps / cpu[:2].sum(), "ms": 1e3 * cpu / steps}
+    return {
+        "wall": steps / wall.sum(),
+        "wall_core": steps / wall[:2].sum(),
+        "cpu": steps / cpu.sum(),
+        "cpu_core": steps / cpu[:2].sum(),
+        "ms": 1e3 * cpu / steps,
+    }
 
 
 def completion(town: str, traffic: tuple[int, int], n: int, seed: int) -> dict:
@@ -65,7 +70,9 @@ def completion(town: str, traffic: tuple[int, int], n: int, seed: int) -> dict:
     goals = clean = hits = off = opp = mismatches = junctions = 0
     km = 0.0
     for k, ep in enumerate(episode_routes(town, "navigation", n, seed=seed)):
-        world.reset(seed=seed + k, start=ep.start, goal=ep.goal, n_vehicles=traffic[0], n_pedestrians=traffic[1])
+        world.reset(
+            seed=seed + k, start=ep.start, goal=ep.goal, n_vehicles=traffic[0], n_pedestrians=traffic[1]
+        )
         expert = Expert(world)
         info = world.info()
         for _ in range(int(time_budget(ep.length) / world.cfg.dt)):
@@ -82,8 +89,17 @@ def completion(town: str, traffic: tuple[int, int], n: int, seed: int) -> dict:
         junctions += len(judged)
         mismatches += sum(e.mismatch for e in judged)
         km += info["distance_travelled"] / 1000
-    return {"routes": n, "goal": goals, "goal_without_collision": clean, "collisions": hits, "off_road": off,
-            "opposite_lane": opp, "junctions": junctions, "mismatches": mismatches, "km": km}
+    return {
+        "routes": n,
+        "goal": goals,
+        "goal_without_collision": clean,
+        "collisions": hits,
+        "off_road": off,
+        "opposite_lane": opp,
+        "junctions": junctions,
+        "mismatches": mismatches,
+        "km": km,
+    }
 
 
 def main() -> None:
@@ -94,26 +110,34 @@ def main() -> None:
     args = p.parse_args()
     steps, routes = (600, 5) if args.quick else (args.steps, args.routes)
     print(f"load average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores (numpy on one thread)")
-    print(f"\nthroughput, expert driving, {steps} steps per row: steps/s by CPU time of this process "
-          "(wall clock in brackets); CPU ms per step by part")
-    print(f"{'town':7} {'traffic':>8} {'weather':>7} {'with frames':>17} {'without frames':>17} {'frame':>7} "
-          f"{'world':>7} {'expert':>7}")
+    print(
+        f"\nthroughput, expert driving, {steps} steps per row: steps/s by CPU time of this process "
+        "(wall clock in brackets); CPU ms per step by part"
+    )
+    print(
+        f"{'town':7} {'traffic':>8} {'weather':>7} {'with frames':>17} {'without frames':>17} {'frame':>7} "
+        f"{'world':>7} {'expert':>7}"
+    )
     for town in ("town01", "town02"):
         for traffic in ((0, 0), DEFAULT_TRAFFIC[town]):
             for weather in (1, 6):
                 r = throughput(town, traffic, weather, steps)
                 ms = r["ms"]
-                print(f"{town:7} {traffic[0]:>3}/{traffic[1]:<4} {weather:>7} {r['cpu']:>7.0f} ({r['wall']:>6.0f}) "
-                      f"{r['cpu_core']:>8.0f} ({r['wall_core']:>6.0f}) {ms[2]:>7.3f} {ms[1]:>7.3f} {ms[0]:>7.3f}")
+                print(
+                    f"{town:7} {traffic[0]:>3}/{traffic[1]:<4} {weather:>7} {r['cpu']:>7.0f} ({r['wall']:>6.0f}) "
+                    f"{r['cpu_core']:>8.0f} ({r['wall_core']:>6.0f}) {ms[2]:>7.3f} {ms[1]:>7.3f} {ms[0]:>7.3f}"
+                )
     print(f"\nexpert route completion, {routes} navigation routes per row (clear weather, no frames)")
     for town in ("town01", "town02"):
         for traffic in ((0, 0), DEFAULT_TRAFFIC[town]):
             c = completion(town, traffic, routes, seed=1000)
             rate = c["goal_without_collision"] / c["routes"]
-            print(f"{town} traffic {traffic[0]}/{traffic[1]}: goal {c['goal']}/{c['routes']}, without collision "
-                  f"{c['goal_without_collision']}/{c['routes']} ({100 * rate:.0f}%), collisions {c['collisions']}, "
-                  f"off-road {c['off_road']}, opposite lane {c['opposite_lane']}, command mismatches "
-                  f"{c['mismatches']}/{c['junctions']} junctions, {c['km']:.1f} km")
+            print(
+                f"{town} traffic {traffic[0]}/{traffic[1]}: goal {c['goal']}/{c['routes']}, without collision "
+                f"{c['goal_without_collision']}/{c['routes']} ({100 * rate:.0f}%), collisions {c['collisions']}, "
+                f"off-road {c['off_road']}, opposite lane {c['opposite_lane']}, command mismatches "
+                f"{c['mismatches']}/{c['junctions']} junctions, {c['km']:.1f} km"
+            )
     print(f"\nload average after: {os.getloadavg()[0]:.2f}")
 
 

@@ -63,10 +63,14 @@ def throughput(args, train_dir: Path) -> None:
                 train_step(model, b, losses[w], opt, lr=1e-4, generator=gen)
             if rnd:
                 times[w].append(time.perf_counter() - t0)
-    print(f"batch {args.batch}, torch threads {torch.get_num_threads()}, {args.rounds} rounds x {args.steps} steps each")
+    print(
+        f"batch {args.batch}, torch threads {torch.get_num_threads()}, {args.rounds} rounds x {args.steps} steps each"
+    )
     rate = {w: args.steps * args.batch / np.median(times[w]) for w in weights}
     for w in weights:
-        print(f"  w_a = {w:<5g} {rate[w]:7.1f} samples/s  (median of {len(times[w])} blocks; spread {min(times[w]):.2f}-{max(times[w]):.2f} s)")
+        print(
+            f"  w_a = {w:<5g} {rate[w]:7.1f} samples/s  (median of {len(times[w])} blocks; spread {min(times[w]):.2f}-{max(times[w]):.2f} s)"
+        )
     print(f"  w_a > 0 / w_a = 0 time per step: {rate[0.0] / rate[MATCHING_WEIGHT]:.3f}")
     # The matching term alone (soft histograms, D_B, memory units; forward + backward), which the
     # step-level ratio above can hide in the machine's noise.
@@ -79,7 +83,9 @@ def throughput(args, train_dir: Path) -> None:
         loss.matching(x, command, torch.Generator().manual_seed(i))[0].backward()
     per_call = (time.perf_counter() - t0) / n
     step = args.batch / rate[MATCHING_WEIGHT]
-    print(f"  matching term alone: {1e3 * per_call:.2f} ms per step = {100 * per_call / step:.1f} % of a {1e3 * step:.0f} ms step")
+    print(
+        f"  matching term alone: {1e3 * per_call:.2f} ms per step = {100 * per_call / step:.1f} % of a {1e3 * step:.0f} ms step"
+    )
 
 
 def precision_compare(args, train_dir: Path, val_dir: Path, root: Path) -> None:
@@ -105,18 +111,33 @@ def precision_compare(args, train_dir: Path, val_dir: Path, root: Path) -> None:
             if rnd:
                 times[p].append(time.perf_counter() - t0)
     ms = {p: 1e3 * np.median(times[p]) / args.steps for p in precisions}
-    print(f"batch {args.batch}, torch threads {torch.get_num_threads()}, {args.rounds} rounds x {args.steps} steps each")
+    print(
+        f"batch {args.batch}, torch threads {torch.get_num_threads()}, {args.rounds} rounds x {args.steps} steps each"
+    )
     for p in precisions:
         print(f"  {p}: {ms[p]:6.1f} ms/step, {1e3 * args.batch / ms[p]:6.1f} samples/s")
     print(f"  bf16 speed-up: {ms['fp32'] / ms['bf16']:.2f}x")
-    print(f"accuracy: the default recipe for {args.acc_steps} steps of {args.batch} from the same weights, "
-          f"validated in fp32 on {val_dir}")
+    print(
+        f"accuracy: the default recipe for {args.acc_steps} steps of {args.batch} from the same weights, "
+        f"validated in fp32 on {val_dir}"
+    )
     vals = {}
     for p in precisions:
-        cfg = preset("default", data=DataConfig(train_dir=train_dir, val_dir=val_dir, val_max_frames=args.val_frames),
-                     out_dir=root / f"prec-{p}", steps=args.acc_steps, batch_size=args.batch, precision=p)
-        cfg = cfg.replace(progress=False, val_every=0, ckpt_every=0, log_every=max(args.acc_steps // 10, 1),
-                          threads=torch.get_num_threads())
+        cfg = preset(
+            "default",
+            data=DataConfig(train_dir=train_dir, val_dir=val_dir, val_max_frames=args.val_frames),
+            out_dir=root / f"prec-{p}",
+            steps=args.acc_steps,
+            batch_size=args.batch,
+            precision=p,
+        )
+        cfg = cfg.replace(
+            progress=False,
+            val_every=0,
+            ckpt_every=0,
+            log_every=max(args.acc_steps // 10, 1),
+            threads=torch.get_num_threads(),
+        )
         t0 = time.perf_counter()
         ckpt = torch.load(train(cfg), weights_only=True)
         vals[p] = ckpt["metrics"]["val"]["action"]
@@ -129,7 +150,9 @@ def _grad_norm(model: torch.nn.Module, loss: torch.Tensor) -> float:
     return float(torch.sqrt(sum((g.double() ** 2).sum() for g in grads if g is not None)))
 
 
-def grad_norms(args, train_dir: Path, model: SNCMPolicy | None = None, label: str = "initial weights") -> None:
+def grad_norms(
+    args, train_dir: Path, model: SNCMPolicy | None = None, label: str = "initial weights"
+) -> None:
     batches = _batches(train_dir, args.batch, 6)
     priors = torch.from_numpy(priors_from_steers(read_steer_by_command(train_dir)))
     if model is None:
@@ -143,16 +166,29 @@ def grad_norms(args, train_dir: Path, model: SNCMPolicy | None = None, label: st
         act = action_loss(pred, b[ACTION])
         match, _ = loss.matching(pred[:, 0], b[COMMAND], torch.Generator().manual_seed(i))
         if i >= 2:  # the first batches fill the memory units
-            rows.append((float(act.detach()), float(match.detach()), _grad_norm(model, act), _grad_norm(model, match)))
+            rows.append(
+                (float(act.detach()), float(match.detach()), _grad_norm(model, act), _grad_norm(model, match))
+            )
     a, m, ga, gm = np.mean(rows, axis=0)
-    print(f"{label}: action {a:.4f}, matching {m:.3f}; |grad action| {ga:.4f}, |grad matching| {gm:.4f}, ratio {gm / ga:.2f}")
+    print(
+        f"{label}: action {a:.4f}, matching {m:.3f}; |grad action| {ga:.4f}, |grad matching| {gm:.4f}, ratio {gm / ga:.2f}"
+    )
 
 
 def scan_weight(args, train_dir: Path, val_dir: Path, root: Path) -> None:
-    print(f"{'w_a':>6} {'val action':>10} {'val D_B':>8}  per command D_B (follow_lane left right straight)  [expert reference]")
+    print(
+        f"{'w_a':>6} {'val action':>10} {'val D_B':>8}  per command D_B (follow_lane left right straight)  [expert reference]"
+    )
     for w in args.weights:
-        cfg = preset("tiny", data=DataConfig(train_dir=train_dir, val_dir=val_dir), out_dir=root / f"w{w}", steps=args.scan_steps)
-        cfg = cfg.replace(progress=False, val_every=0, ckpt_every=0, loss=dataclasses.replace(cfg.loss, matching_weight=w))
+        cfg = preset(
+            "tiny",
+            data=DataConfig(train_dir=train_dir, val_dir=val_dir),
+            out_dir=root / f"w{w}",
+            steps=args.scan_steps,
+        )
+        cfg = cfg.replace(
+            progress=False, val_every=0, ckpt_every=0, loss=dataclasses.replace(cfg.loss, matching_weight=w)
+        )
         ckpt = torch.load(train(cfg), weights_only=True)
         v = ckpt["metrics"]["val"]
         names = ("follow_lane", "left", "right", "straight")
@@ -169,10 +205,14 @@ def _fit(prior_values: np.ndarray, h: float, start: float, spread: float, steps:
     """Free outputs tanh(theta) trained on the matching loss alone against the prior of ``prior_values``."""
     prior = torch.from_numpy(np.stack([steering.smoothed_prior(prior_values)] * 4))
     loss = SNCMLoss(LossConfig(memory_capacity=256, memory_sample_size=64, bandwidth=h), prior)
-    theta = (torch.full((64,), start) + spread * torch.randn(64, generator=torch.Generator().manual_seed(2))).requires_grad_()
+    theta = (
+        torch.full((64,), start) + spread * torch.randn(64, generator=torch.Generator().manual_seed(2))
+    ).requires_grad_()
     opt = torch.optim.Adam([theta], lr=0.005)
     for step in range(steps):
-        v, _ = loss.matching(torch.tanh(theta), torch.ones(64, dtype=torch.long), torch.Generator().manual_seed(step))
+        v, _ = loss.matching(
+            torch.tanh(theta), torch.ones(64, dtype=torch.long), torch.Generator().manual_seed(step)
+        )
         opt.zero_grad()
         v.backward()
         opt.step()
@@ -188,7 +228,9 @@ def scan_kernel(args) -> None:
     """Matching loss alone on free outputs: how far the kernel reaches and how well it resolves."""
     rng = np.random.default_rng(0)
     wide, narrow = rng.normal(-0.1, 0.08, 5000), rng.normal(0.0, 0.03, 5000)
-    print("reach: prior N(-0.1, 0.08) (median -0.100, IQR 0.108, in-2sd 0.95); 64 outputs start at N(start, 0.03)")
+    print(
+        "reach: prior N(-0.1, 0.08) (median -0.100, IQR 0.108, in-2sd 0.95); 64 outputs start at N(start, 0.03)"
+    )
     for h in args.bandwidths:
         cells = [f"start {x:+.2f}: {_describe(_fit(wide, h, x, 0.03), -0.1, 0.08)}" for x in (0.0, 0.1, 0.25)]
         print(f"  h = {h:<5g} " + " | ".join(cells))

@@ -58,7 +58,9 @@ class PostProcessConfig:
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.brake_threshold <= 1.0:
-            raise ValueError(f"PostProcessConfig.brake_threshold must be in [0, 1], got {self.brake_threshold}")
+            raise ValueError(
+                f"PostProcessConfig.brake_threshold must be in [0, 1], got {self.brake_threshold}"
+            )
         if self.speed_cap is not None and not self.speed_cap > 0:
             raise ValueError(f"PostProcessConfig.speed_cap must be > 0 m/s or None, got {self.speed_cap}")
 
@@ -68,8 +70,11 @@ class PostProcessConfig:
         return cls(brake_threshold=0.0, drop_brake_when_throttle=False, speed_cap=None)
 
     def to_dict(self) -> dict:
-        return {"brake_threshold": self.brake_threshold, "drop_brake_when_throttle": self.drop_brake_when_throttle,
-                "speed_cap_ms": self.speed_cap}  # fmt: skip
+        return {
+            "brake_threshold": self.brake_threshold,
+            "drop_brake_when_throttle": self.drop_brake_when_throttle,
+            "speed_cap_ms": self.speed_cap,
+        }
 
 
 def post_process(raw: Action, speed: float, cfg: PostProcessConfig) -> Action:
@@ -98,7 +103,9 @@ class HttpPolicy:
         self.model_version: str | None = None
 
     @classmethod
-    def connect(cls, url: str, *, binary: bool = True, agent_id: str | None = None, timeout: float = 30.0) -> HttpPolicy:
+    def connect(
+        cls, url: str, *, binary: bool = True, agent_id: str | None = None, timeout: float = 30.0
+    ) -> HttpPolicy:
         return cls(ActClient(url, binary=binary, agent_id=agent_id, timeout=timeout))
 
     def act(self, frame: np.ndarray, speed: float, command: Command) -> tuple[float, float, float]:

@@ -53,43 +53,80 @@ def _csv(choices: tuple[str, ...]):
 
 
 def run_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="sncm-bench", description="CoRL2017 benchmark on the embedded simulator "
-                                "(success, completion, km per infraction, command mismatch rate).",
-                                epilog="Also: 'sncm-bench compare A.json B.json [--out FILE.md]' prints two results side "
-                                "by side with the differences; 'sncm-bench report results.json' redraws report.md and the "
-                                "PNGs; 'sncm-bench junctions ...' runs the junction test (--help there). Running the same command again resumes from --out/episodes.jsonl.")  # fmt: skip
+    p = argparse.ArgumentParser(
+        prog="sncm-bench",
+        description="CoRL2017 benchmark on the embedded simulator "
+        "(success, completion, km per infraction, command mismatch rate).",
+        epilog="Also: 'sncm-bench compare A.json B.json [--out FILE.md]' prints two results side "
+        "by side with the differences; 'sncm-bench report results.json' redraws report.md and the "
+        "PNGs; 'sncm-bench junctions ...' runs the junction test (--help there). Running the same command again resumes from --out/episodes.jsonl.",
+    )
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--url", help="base URL of a running sncm-serve (drives through POST /act)")
-    src.add_argument("--bundle", type=Path, help="bundle folder: start sncm-serve on a free loopback port for the run")
-    src.add_argument("--policy", choices=("expert",), help="expert: the simulator's expert, no network (upper reference)")
-    p.add_argument("--out", type=Path, required=True, help="output folder (episodes.jsonl, results.json, report.md, PNGs)")
-    p.add_argument("--name", default=None, help="policy name in tables (default: expert or the served model version)")
-    p.add_argument("--episodes", type=int, default=DEFAULT_EPISODES,
-                   help=f"start/goal pairs per task and weather (default {DEFAULT_EPISODES}, CoRL2017)")  # fmt: skip
+    src.add_argument(
+        "--bundle", type=Path, help="bundle folder: start sncm-serve on a free loopback port for the run"
+    )
+    src.add_argument(
+        "--policy", choices=("expert",), help="expert: the simulator's expert, no network (upper reference)"
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        help="output folder (episodes.jsonl, results.json, report.md, PNGs)",
+    )
+    p.add_argument(
+        "--name", default=None, help="policy name in tables (default: expert or the served model version)"
+    )
+    p.add_argument(
+        "--episodes",
+        type=int,
+        default=DEFAULT_EPISODES,
+        help=f"start/goal pairs per task and weather (default {DEFAULT_EPISODES}, CoRL2017)",
+    )
     p.add_argument("--tasks", type=_csv(TASKS), default=TASKS, help=f"comma list of {', '.join(TASKS)}")
-    p.add_argument("--conditions", type=_csv(CONDITION_NAMES), default=CONDITION_NAMES,
-                   help=f"comma list of {', '.join(CONDITION_NAMES)}")  # fmt: skip
+    p.add_argument(
+        "--conditions",
+        type=_csv(CONDITION_NAMES),
+        default=CONDITION_NAMES,
+        help=f"comma list of {', '.join(CONDITION_NAMES)}",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the episode sets (fixed per town and seed)")
-    p.add_argument("--nocrash", action="store_true", help="a collision ends the episode as a failure (NoCrash)")
+    p.add_argument(
+        "--nocrash", action="store_true", help="a collision ends the episode as a failure (NoCrash)"
+    )
     p.add_argument("--traffic-scale", type=float, default=1.0, help="scale CoRL2017's traffic counts in T4")
     p.add_argument("--workers", type=int, default=2, help="episode worker processes (default 2)")
     p.add_argument("--restart", action="store_true", help="discard the episodes already in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     g = p.add_argument_group("the agent (served policies)")
-    g.add_argument("--json-body", action="store_true", help="send /act as JSON with base64 (default: the binary body)")
-    g.add_argument("--image-format", choices=("raw", "png", "jpeg"), default="raw", help="frame encoding (default raw)")
-    g.add_argument("--no-post-process", action="store_true", help="the raw network output, without CIL's rules")
-    g.add_argument("--brake-threshold", type=float, default=CIL_BRAKE_THRESHOLD, help="brake below this -> 0 (CIL 0.1)")
-    g.add_argument("--speed-cap", type=float, default=CIL_SPEED_CAP,
-                   help="[m/s] no throttle above this unless braking (CIL 10; <= 0 disables)")  # fmt: skip
+    g.add_argument(
+        "--json-body", action="store_true", help="send /act as JSON with base64 (default: the binary body)"
+    )
+    g.add_argument(
+        "--image-format", choices=("raw", "png", "jpeg"), default="raw", help="frame encoding (default raw)"
+    )
+    g.add_argument(
+        "--no-post-process", action="store_true", help="the raw network output, without CIL's rules"
+    )
+    g.add_argument(
+        "--brake-threshold", type=float, default=CIL_BRAKE_THRESHOLD, help="brake below this -> 0 (CIL 0.1)"
+    )
+    g.add_argument(
+        "--speed-cap",
+        type=float,
+        default=CIL_SPEED_CAP,
+        help="[m/s] no throttle above this unless braking (CIL 10; <= 0 disables)",
+    )
     return p
 
 
 def _post(args: argparse.Namespace) -> PostProcessConfig:
     if args.no_post_process:
         return PostProcessConfig.none()
-    return PostProcessConfig(brake_threshold=args.brake_threshold,
-                             speed_cap=args.speed_cap if args.speed_cap > 0 else None)  # fmt: skip
+    return PostProcessConfig(
+        brake_threshold=args.brake_threshold, speed_cap=args.speed_cap if args.speed_cap > 0 else None
+    )
 
 
 def served_policy_info(url: str) -> dict:
@@ -97,13 +134,26 @@ def served_policy_info(url: str) -> dict:
     with ActClient(url, timeout=30.0) as client:
         client.wait_until_ready(60.0)
         model = client.monitor().get("model", {})
-    return {"kind": "served", "url": url, "model_name": model.get("model_name"),
-            "model_version": model.get("model_version"), "source_checkpoint_sha256": model.get("source_checkpoint_sha256"),
-            "bundle": model.get("bundle"), "int8": model.get("int8")}  # fmt: skip
+    return {
+        "kind": "served",
+        "url": url,
+        "model_name": model.get("model_name"),
+        "model_version": model.get("model_version"),
+        "source_checkpoint_sha256": model.get("source_checkpoint_sha256"),
+        "bundle": model.get("bundle"),
+        "int8": model.get("int8"),
+    }
 
 
-def build_result(records: list[dict], protocol: Protocol, policy: dict, stats: RunStats, workers: int,
-                 post: PostProcessConfig | None, total: int) -> dict:  # fmt: skip
+def build_result(
+    records: list[dict],
+    protocol: Protocol,
+    policy: dict,
+    stats: RunStats,
+    workers: int,
+    post: PostProcessConfig | None,
+    total: int,
+) -> dict:
     """The ``results.json`` document."""
     return {
         "format": RESULT_FORMAT,
@@ -150,8 +200,16 @@ def run_key(spec: DriverSpec, info: dict | None, **settings) -> str:
     return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def benchmark(protocol: Protocol, spec: DriverSpec, out: Path, *, info: dict | None = None, workers: int = 2,
-              restart: bool = False, progress: bool = True) -> dict:  # fmt: skip
+def benchmark(
+    protocol: Protocol,
+    spec: DriverSpec,
+    out: Path,
+    *,
+    info: dict | None = None,
+    workers: int = 2,
+    restart: bool = False,
+    progress: bool = True,
+) -> dict:
     """Run (or resume) the benchmark with the driver ``spec`` and write its outputs to ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     episodes_path = out / EPISODES_FILE
@@ -159,11 +217,20 @@ def benchmark(protocol: Protocol, spec: DriverSpec, out: Path, *, info: dict | N
         episodes_path.unlink()
     specs = build_episodes(protocol)
     key = run_key(spec, info, nocrash=protocol.nocrash, traffic_scale=protocol.traffic_scale)
-    records, stats = run_episodes(specs, spec, policy=spec.name, results_path=episodes_path, workers=workers,
-                                  nocrash=protocol.nocrash, progress=progress, run_key=key)  # fmt: skip
+    records, stats = run_episodes(
+        specs,
+        spec,
+        policy=spec.name,
+        results_path=episodes_path,
+        workers=workers,
+        nocrash=protocol.nocrash,
+        progress=progress,
+        run_key=key,
+    )
     info = {**(info or {"kind": spec.kind}), "name": spec.name}
-    result = build_result(records, protocol, info, stats, workers, spec.post if spec.kind == "http" else None,
-                          len(specs))  # fmt: skip
+    result = build_result(
+        records, protocol, info, stats, workers, spec.post if spec.kind == "http" else None, len(specs)
+    )
     write_outputs(result, out)
     return result
 
@@ -172,16 +239,23 @@ def served_spec(url: str, args: argparse.Namespace) -> tuple[DriverSpec, dict]:
     """The driver for the policy served at ``url``, named after its model unless ``--name``."""
     info = served_policy_info(url)
     label = args.name or f"{info['model_name']}:{info['model_version']}"
-    spec = DriverSpec("http", label, url=url, binary=not args.json_body, image_format=args.image_format,
-                      post=_post(args))  # fmt: skip
+    spec = DriverSpec(
+        "http", label, url=url, binary=not args.json_body, image_format=args.image_format, post=_post(args)
+    )
     return spec, info
 
 
 def _run(argv: list[str]) -> int:
     args = run_parser().parse_args(argv)
     try:
-        protocol = Protocol(tasks=args.tasks, conditions=args.conditions, episodes=args.episodes, seed=args.seed,
-                            nocrash=args.nocrash, traffic_scale=args.traffic_scale)  # fmt: skip
+        protocol = Protocol(
+            tasks=args.tasks,
+            conditions=args.conditions,
+            episodes=args.episodes,
+            seed=args.seed,
+            nocrash=args.nocrash,
+            traffic_scale=args.traffic_scale,
+        )
         if args.workers < 1:
             raise ValueError(f"--workers must be >= 1, got {args.workers}")
         common = {"workers": args.workers, "restart": args.restart, "progress": not args.no_progress}
@@ -192,19 +266,25 @@ def _run(argv: list[str]) -> int:
             result = benchmark(protocol, spec, args.out, info=info, **common)
         else:
             args.out.mkdir(parents=True, exist_ok=True)
-            with ServeProcess(args.bundle, log_path=args.out / "serve.log", extra_args=BENCH_SERVE_ARGS) as server:
+            with ServeProcess(
+                args.bundle, log_path=args.out / "serve.log", extra_args=BENCH_SERVE_ARGS
+            ) as server:
                 spec, info = served_spec(server.url, args)
                 result = benchmark(protocol, spec, args.out, info=info, **common)
     except (SNCMError, ActClientError, ValueError, RuntimeError) as exc:
         print(f"sncm-bench: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"sncm-bench: interrupted; finished episodes are in {args.out / EPISODES_FILE} (run again to resume)",
-              file=sys.stderr)  # fmt: skip
+        print(
+            f"sncm-bench: interrupted; finished episodes are in {args.out / EPISODES_FILE} (run again to resume)",
+            file=sys.stderr,
+        )
         return 130
     print(markdown_report(result))
-    print(f"written: {args.out / RESULT_FILE}, {args.out / REPORT_FILE}, {args.out / SUCCESS_PNG}, "
-          f"{args.out / CONFUSION_PNG}")  # fmt: skip
+    print(
+        f"written: {args.out / RESULT_FILE}, {args.out / REPORT_FILE}, {args.out / SUCCESS_PNG}, "
+        f"{args.out / CONFUSION_PNG}"
+    )
     return 0
 
 
@@ -215,20 +295,30 @@ def _load_result(path: str) -> dict:
     except (OSError, json.JSONDecodeError) as exc:
         raise ValueError(f"{p}: cannot read a results.json ({exc})") from None
     if doc.get("format") != RESULT_FORMAT:
-        raise ValueError(f"{p}: not an sncm-bench result (format {doc.get('format')!r}, expected {RESULT_FORMAT!r})")
+        raise ValueError(
+            f"{p}: not an sncm-bench result (format {doc.get('format')!r}, expected {RESULT_FORMAT!r})"
+        )
     return doc
 
 
 def _compare(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(prog="sncm-bench compare", description="Two results side by side, with differences.")
+    p = argparse.ArgumentParser(
+        prog="sncm-bench compare", description="Two results side by side, with differences."
+    )
     p.add_argument("a", help="results.json of policy A")
     p.add_argument("b", help="results.json of policy B")
     p.add_argument("--out", type=Path, default=None, help="also write the comparison to this Markdown file")
     args = p.parse_args(argv)
     try:
         a, b = _load_result(args.a), _load_result(args.b)
-        if (a["protocol"]["tasks"], a["protocol"]["conditions"]) != (b["protocol"]["tasks"], b["protocol"]["conditions"]):
-            print("sncm-bench compare: note: the two results cover different tasks or conditions", file=sys.stderr)
+        if (a["protocol"]["tasks"], a["protocol"]["conditions"]) != (
+            b["protocol"]["tasks"],
+            b["protocol"]["conditions"],
+        ):
+            print(
+                "sncm-bench compare: note: the two results cover different tasks or conditions",
+                file=sys.stderr,
+            )
         text = compare(a, b)
     except (ValueError, KeyError) as exc:
         print(f"sncm-bench compare: error: {exc}", file=sys.stderr)
@@ -240,7 +330,9 @@ def _compare(argv: list[str]) -> int:
 
 
 def _report(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(prog="sncm-bench report", description="Redraw report.md and the PNGs of a result.")
+    p = argparse.ArgumentParser(
+        prog="sncm-bench report", description="Redraw report.md and the PNGs of a result."
+    )
     p.add_argument("result", help="results.json")
     p.add_argument("--out", type=Path, default=None, help="folder (default: the result's folder)")
     args = p.parse_args(argv)

@@ -56,7 +56,11 @@ ROUTE_RESOLUTION_M = 2.0  # [m] between route waypoints
 # -- pure parts (tested) ------------------------------------------------------------------------
 def bgra_to_rgb(raw: bytes | np.ndarray, height: int, width: int) -> np.ndarray:
     """CARLA's camera buffer (BGRA, row-major) as an (height, width, 3) uint8 RGB array."""
-    buf = np.frombuffer(raw, dtype=np.uint8) if isinstance(raw, bytes | bytearray | memoryview) else np.asarray(raw)
+    buf = (
+        np.frombuffer(raw, dtype=np.uint8)
+        if isinstance(raw, bytes | bytearray | memoryview)
+        else np.asarray(raw)
+    )
     if buf.size != height * width * 4:
         raise ValueError(f"a {width}x{height} BGRA image has {height * width * 4} bytes, got {buf.size}")
     bgra = buf.reshape(height, width, 4)
@@ -75,12 +79,18 @@ def cil_frame(rgb: np.ndarray, crop_rows: tuple[int, int] | None = CIL_CROP_ROWS
         if not 0 <= top < bottom <= img.shape[0]:
             raise ValueError(f"crop rows {crop_rows} do not fit an image of {img.shape[0]} rows")
         img = img[top:bottom]
-    out = Image.fromarray(np.ascontiguousarray(img), "RGB").resize((FRAME_WIDTH, FRAME_HEIGHT), Image.BILINEAR)
+    out = Image.fromarray(np.ascontiguousarray(img), "RGB").resize(
+        (FRAME_WIDTH, FRAME_HEIGHT), Image.BILINEAR
+    )
     return np.asarray(out, dtype=np.uint8)
 
 
-def frame_from_bgra(raw: bytes | np.ndarray, height: int = CAMERA_HEIGHT, width: int = CAMERA_WIDTH,
-                    crop_rows: tuple[int, int] | None = CIL_CROP_ROWS) -> np.ndarray:  # fmt: skip
+def frame_from_bgra(
+    raw: bytes | np.ndarray,
+    height: int = CAMERA_HEIGHT,
+    width: int = CAMERA_WIDTH,
+    crop_rows: tuple[int, int] | None = CIL_CROP_ROWS,
+) -> np.ndarray:
     """A CARLA camera buffer to the policy's (88, 200, 3) RGB frame."""
     return cil_frame(bgra_to_rgb(raw, height, width), crop_rows)
 
@@ -90,9 +100,14 @@ def commands_from_road_options(options: Sequence[object]) -> list[Command]:
     return [from_road_option(o) for o in options]
 
 
-def stretch_turn_commands(commands: Sequence[Command], distances: Sequence[float] | None = None, *,
-                          before_m: float = STRETCH_BEFORE_M, after_m: float = STRETCH_AFTER_M,
-                          spacing_m: float = ROUTE_RESOLUTION_M) -> list[Command]:  # fmt: skip
+def stretch_turn_commands(
+    commands: Sequence[Command],
+    distances: Sequence[float] | None = None,
+    *,
+    before_m: float = STRETCH_BEFORE_M,
+    after_m: float = STRETCH_AFTER_M,
+    spacing_m: float = ROUTE_RESOLUTION_M,
+) -> list[Command]:
     """Stretch every run of a turn command over ``before_m`` metres before it and ``after_m`` after.
 
     CARLA 0.9's route planner marks only the waypoints *inside* a junction LEFT/RIGHT/STRAIGHT;
@@ -133,8 +148,14 @@ def stretch_turn_commands(commands: Sequence[Command], distances: Sequence[float
 def control_fields(action: Action) -> dict:
     """The ``carla.VehicleControl`` fields for a post-processed action (forward gear, no hand brake)."""
     a = Action.clipped(*action.as_tuple())
-    return {"steer": a.steer, "throttle": a.throttle, "brake": a.brake, "hand_brake": False, "reverse": False,
-            "manual_gear_shift": False}  # fmt: skip
+    return {
+        "steer": a.steer,
+        "throttle": a.throttle,
+        "brake": a.brake,
+        "hand_brake": False,
+        "reverse": False,
+        "manual_gear_shift": False,
+    }
 
 
 def vehicle_control(action: Action, carla_module=None):
@@ -158,17 +179,23 @@ class RouteTracker:
     def __post_init__(self) -> None:
         self.xy = np.asarray(self.xy, dtype=float).reshape(-1, 2)
         if len(self.xy) == 0 or len(self.xy) != len(self.commands):
-            raise ValueError(f"need as many commands as waypoints (>= 1), got {len(self.commands)} and {len(self.xy)}")
+            raise ValueError(
+                f"need as many commands as waypoints (>= 1), got {len(self.commands)} and {len(self.xy)}"
+            )
 
     def update(self, x: float, y: float) -> Command:
         """Advance to the nearest waypoint ahead of ``(x, y)`` [m] and return its command."""
         hi = min(len(self.xy), self.index + self.window + 1)
-        d = np.hypot(self.xy[self.index:hi, 0] - x, self.xy[self.index:hi, 1] - y)
+        d = np.hypot(self.xy[self.index : hi, 0] - x, self.xy[self.index : hi, 1] - y)
         self.index += int(np.argmin(d))
         return self.commands[self.index]
 
     def remaining_m(self) -> float:
-        seg = np.hypot(*np.diff(self.xy[self.index:], axis=0).T) if self.index < len(self.xy) - 1 else np.zeros(0)
+        seg = (
+            np.hypot(*np.diff(self.xy[self.index :], axis=0).T)
+            if self.index < len(self.xy) - 1
+            else np.zeros(0)
+        )
         return float(seg.sum())
 
 
@@ -222,7 +249,9 @@ class CarlaEpisode:
         rig = carla.Transform(carla.Location(x=CAMERA_X, z=CAMERA_Z), carla.Rotation(pitch=CAMERA_PITCH))
         self.camera = world.spawn_actor(cam_bp, rig, attach_to=self.vehicle)
         self.camera.listen(self._on_image)
-        self.collision = world.spawn_actor(lib.find("sensor.other.collision"), carla.Transform(), attach_to=self.vehicle)
+        self.collision = world.spawn_actor(
+            lib.find("sensor.other.collision"), carla.Transform(), attach_to=self.vehicle
+        )
         self.collision.listen(lambda e: self.collisions.append(e.other_actor.type_id))
 
     def _on_image(self, image) -> None:
@@ -248,8 +277,13 @@ class CarlaEpisode:
         return self._result(False, steps)
 
     def _result(self, success: bool, steps: int) -> dict:
-        return {"success": success, "steps": steps, "route_m": self.length_m,
-                "remaining_m": self.tracker.remaining_m(), "collisions": list(self.collisions)}  # fmt: skip
+        return {
+            "success": success,
+            "steps": steps,
+            "route_m": self.length_m,
+            "remaining_m": self.tracker.remaining_m(),
+            "collisions": list(self.collisions),
+        }
 
     def destroy(self) -> None:
         for actor in (self.collision, self.camera, self.vehicle):
@@ -259,8 +293,11 @@ class CarlaEpisode:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="sncm-carla", description="Drive an sncm policy served over HTTP in CARLA 0.9 "
-                                "(synchronous mode; not tested against a CARLA server on the build machines).")  # fmt: skip
+    p = argparse.ArgumentParser(
+        prog="sncm-carla",
+        description="Drive an sncm policy served over HTTP in CARLA 0.9 "
+        "(synchronous mode; not tested against a CARLA server on the build machines).",
+    )
     p.add_argument("--host", default="127.0.0.1", help="CARLA server host")
     p.add_argument("--port", type=int, default=2000, help="CARLA server port")
     p.add_argument("--url", default="http://127.0.0.1:8000", help="sncm-serve base URL")
@@ -268,7 +305,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=1, help="random start/goal pairs to drive")
     p.add_argument("--seed", type=int, default=0, help="seed of the start/goal choice")
     p.add_argument("--timeout", type=float, default=10.0, help="CARLA client timeout [s]")
-    p.add_argument("--no-post-process", action="store_true", help="send the raw network output (no CIL rules)")
+    p.add_argument(
+        "--no-post-process", action="store_true", help="send the raw network output (no CIL rules)"
+    )
     return p
 
 

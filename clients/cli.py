@@ -1,9 +1,9 @@
 """``sncm``: the project's front door. ``sncm demo`` runs the whole system end to end.
 
-    sncm demo --out runs/demo            # about 15 minutes on 2 cores
-    sncm demo --quick --out runs/quick   # a smoke run of about 2 minutes
-    sncm study --out runs/study          # SNCM against CIL (see sncm.clients.study)
-    sncm study report runs/study         # merge finished study runs into the report
+sncm demo --out runs/demo            # about 15 minutes on 2 cores
+sncm demo --quick --out runs/quick   # a smoke run of about 2 minutes
+sncm study --out runs/study          # SNCM against CIL (see sncm.clients.study)
+sncm study report runs/study         # merge finished study runs into the report
 """
 
 from __future__ import annotations
@@ -14,18 +14,25 @@ from pathlib import Path
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="sncm", description="sncm: train, export, serve and benchmark SNCM policies.")
+    p = argparse.ArgumentParser(
+        prog="sncm", description="sncm: train, export, serve and benchmark SNCM policies."
+    )
     sub = p.add_subparsers(dest="command", required=True)
-    d = sub.add_parser("demo", help="collect -> train -> export -> serve -> drive -> report, in one run folder",
-                       description="End to end on this machine: record expert driving in the simulator, train SNCM "
-                       "briefly with the default recipe, export its best checkpoint, serve it, drive a reduced CoRL2017 "
-                       "benchmark and the junction test through /act, print the tables and the service's drift verdicts. Every artefact stays in --out.")  # fmt: skip
+    d = sub.add_parser(
+        "demo",
+        help="collect -> train -> export -> serve -> drive -> report, in one run folder",
+        description="End to end on this machine: record expert driving in the simulator, train SNCM "
+        "briefly with the default recipe, export its best checkpoint, serve it, drive a reduced CoRL2017 "
+        "benchmark and the junction test through /act, print the tables and the service's drift verdicts. Every artefact stays in --out.",
+    )
     d.add_argument("--out", type=Path, default=Path("runs/demo"), help="run folder (default runs/demo)")
     d.add_argument("--quick", action="store_true", help="a smoke run of about 2 minutes (toy amounts)")
     d.add_argument("--force", action="store_true", help="empty --out first if it holds an earlier run")
     d.add_argument("--train-episodes", type=int, default=None, help="expert episodes recorded for training")
     d.add_argument("--train-steps", type=int, default=None, help="optimizer steps at most")
-    d.add_argument("--train-minutes", type=float, default=None, help="training time budget in minutes (0 = none)")
+    d.add_argument(
+        "--train-minutes", type=float, default=None, help="training time budget in minutes (0 = none)"
+    )
     d.add_argument("--bench-episodes", type=int, default=None, help="benchmark episodes per task and weather")
     d.add_argument("--workers", type=int, default=None, help="worker processes for collecting and driving")
     d.add_argument("--matching-weight", type=float, default=None, help="SNCM's w_a (0 = plain CIL)")
@@ -51,9 +58,14 @@ def main(argv: list[str] | None = None) -> int:
     from sncm.errors import SNCMError
 
     try:
-        cfg = config_for(args.quick, train_episodes=args.train_episodes, train_steps=args.train_steps,
-                         train_minutes=args.train_minutes,
-                         bench_workers=args.workers, matching_weight=args.matching_weight)  # fmt: skip
+        cfg = config_for(
+            args.quick,
+            train_episodes=args.train_episodes,
+            train_steps=args.train_steps,
+            train_minutes=args.train_minutes,
+            bench_workers=args.workers,
+            matching_weight=args.matching_weight,
+        )
         if args.bench_episodes is not None:
             cfg = replace(cfg, bench=replace(cfg.bench, episodes=args.bench_episodes))
         run_demo(args.out, cfg, force=args.force, progress=not args.no_progress)

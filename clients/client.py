@@ -65,7 +65,9 @@ class ClientConfig:
         if not (self.timeout > 0 and self.connect_timeout > 0):
             raise ClientInputError(f"timeouts must be > 0 s, got {self.timeout}, {self.connect_timeout}")
         if self.retries < 0 or self.backoff_s < 0:
-            raise ClientInputError(f"retries and backoff_s must be >= 0, got {self.retries}, {self.backoff_s}")
+            raise ClientInputError(
+                f"retries and backoff_s must be >= 0, got {self.retries}, {self.backoff_s}"
+            )
         if self.max_connections < 1:
             raise ClientInputError(f"max_connections must be >= 1, got {self.max_connections}")
         wire.check_format(self.image_format)
@@ -74,8 +76,9 @@ class ClientConfig:
         return {
             "base_url": self.base_url.rstrip("/"),
             "timeout": httpx.Timeout(self.timeout, connect=self.connect_timeout),
-            "limits": httpx.Limits(max_connections=self.max_connections,
-                                   max_keepalive_connections=self.max_connections),  # fmt: skip
+            "limits": httpx.Limits(
+                max_connections=self.max_connections, max_keepalive_connections=self.max_connections
+            ),
             "headers": {"User-Agent": "sncm-client"},
         }
 
@@ -137,8 +140,13 @@ class ActClient:
         for attempt in range(cfg.retries + 1):
             self.attempts += 1
             try:
-                resp = self._http.request(prep.method, prep.path, content=prep.content, headers=prep.headers,
-                                          params=prep.params or None)  # fmt: skip
+                resp = self._http.request(
+                    prep.method,
+                    prep.path,
+                    content=prep.content,
+                    headers=prep.headers,
+                    params=prep.params or None,
+                )
                 return _checked(prep, resp)
             except RETRYABLE as exc:
                 if attempt == cfg.retries:
@@ -152,21 +160,39 @@ class ActClient:
     def act(self, frame, speed: float, command, *, agent_id: str | None = None) -> ActResult:
         """One frame (88, 200, 3) uint8 RGB, speed [m/s], command (name, ``Command`` or CIL code)."""
         cfg = self.config
-        prep = wire.act_request(frame, speed, command, binary=cfg.binary, image_format=cfg.image_format,
-                                agent_id=agent_id or cfg.agent_id)  # fmt: skip
+        prep = wire.act_request(
+            frame,
+            speed,
+            command,
+            binary=cfg.binary,
+            image_format=cfg.image_format,
+            agent_id=agent_id or cfg.agent_id,
+        )
         return wire.parse_act(self._send(prep).content)
 
-    def act_batch(self, frames, speeds, commands, *, agent_ids: list[str | None] | None = None) -> list[ActResult]:
+    def act_batch(
+        self, frames, speeds, commands, *, agent_ids: list[str | None] | None = None
+    ) -> list[ActResult]:
         """Many frames in one ``/act/batch`` call (JSON form)."""
-        prep = wire.act_batch_request(frames, speeds, commands, image_format=self.config.image_format,
-                                      agent_ids=agent_ids)  # fmt: skip
+        prep = wire.act_batch_request(
+            frames, speeds, commands, image_format=self.config.image_format, agent_ids=agent_ids
+        )
         return wire.parse_act_batch(self._send(prep).content, len(frames))
 
-    def infer(self, images, speeds, commands, *, binary: bool = True, consistency: bool = True,
-              request_id: str | None = None) -> InferResult:  # fmt: skip
+    def infer(
+        self,
+        images,
+        speeds,
+        commands,
+        *,
+        binary: bool = True,
+        consistency: bool = True,
+        request_id: str | None = None,
+    ) -> InferResult:
         """OIP infer: images (B, 88, 200, 3) uint8, speeds (B,) [m/s], commands (B,)."""
-        prep = wire.infer_request(images, speeds, commands, binary=binary, consistency=consistency,
-                                  request_id=request_id)  # fmt: skip
+        prep = wire.infer_request(
+            images, speeds, commands, binary=binary, consistency=consistency, request_id=request_id
+        )
         resp = self._send(prep)
         return wire.parse_infer(resp.content, dict(resp.headers), len(images))
 
@@ -205,8 +231,9 @@ class ActClient:
             try:
                 if self.ready():
                     return
-                last: ActClientError = ServerError(f"{self.config.base_url} is not ready", status_code=503,
-                                                   error="not ready")  # fmt: skip
+                last: ActClientError = ServerError(
+                    f"{self.config.base_url} is not ready", status_code=503, error="not ready"
+                )
             except TransportError as exc:
                 last = exc
             if time.monotonic() > deadline:
@@ -236,8 +263,13 @@ class AsyncActClient:
         for attempt in range(cfg.retries + 1):
             self.attempts += 1
             try:
-                resp = await self._http.request(prep.method, prep.path, content=prep.content, headers=prep.headers,
-                                                params=prep.params or None)  # fmt: skip
+                resp = await self._http.request(
+                    prep.method,
+                    prep.path,
+                    content=prep.content,
+                    headers=prep.headers,
+                    params=prep.params or None,
+                )
                 return _checked(prep, resp)
             except RETRYABLE as exc:
                 if attempt == cfg.retries:
@@ -249,19 +281,37 @@ class AsyncActClient:
 
     async def act(self, frame, speed: float, command, *, agent_id: str | None = None) -> ActResult:
         cfg = self.config
-        prep = wire.act_request(frame, speed, command, binary=cfg.binary, image_format=cfg.image_format,
-                                agent_id=agent_id or cfg.agent_id)  # fmt: skip
+        prep = wire.act_request(
+            frame,
+            speed,
+            command,
+            binary=cfg.binary,
+            image_format=cfg.image_format,
+            agent_id=agent_id or cfg.agent_id,
+        )
         return wire.parse_act((await self._send(prep)).content)
 
-    async def act_batch(self, frames, speeds, commands, *, agent_ids: list[str | None] | None = None) -> list[ActResult]:
-        prep = wire.act_batch_request(frames, speeds, commands, image_format=self.config.image_format,
-                                      agent_ids=agent_ids)  # fmt: skip
+    async def act_batch(
+        self, frames, speeds, commands, *, agent_ids: list[str | None] | None = None
+    ) -> list[ActResult]:
+        prep = wire.act_batch_request(
+            frames, speeds, commands, image_format=self.config.image_format, agent_ids=agent_ids
+        )
         return wire.parse_act_batch((await self._send(prep)).content, len(frames))
 
-    async def infer(self, images, speeds, commands, *, binary: bool = True, consistency: bool = True,
-                    request_id: str | None = None) -> InferResult:  # fmt: skip
-        prep = wire.infer_request(images, speeds, commands, binary=binary, consistency=consistency,
-                                  request_id=request_id)  # fmt: skip
+    async def infer(
+        self,
+        images,
+        speeds,
+        commands,
+        *,
+        binary: bool = True,
+        consistency: bool = True,
+        request_id: str | None = None,
+    ) -> InferResult:
+        prep = wire.infer_request(
+            images, speeds, commands, binary=binary, consistency=consistency, request_id=request_id
+        )
         resp = await self._send(prep)
         return wire.parse_infer(resp.content, dict(resp.headers), len(images))
 

@@ -64,7 +64,14 @@ class DemoConfig:
     threads: int = 2  # torch threads while training
 
     def __post_init__(self) -> None:
-        for name in ("train_episodes", "val_episodes", "train_steps", "batch_size", "bench_workers", "threads"):
+        for name in (
+            "train_episodes",
+            "val_episodes",
+            "train_steps",
+            "batch_size",
+            "bench_workers",
+            "threads",
+        ):
             if getattr(self, name) < 1:
                 raise ValueError(f"DemoConfig.{name} must be >= 1, got {getattr(self, name)}")
         if self.train_minutes < 0:
@@ -77,9 +84,19 @@ class DemoConfig:
 
 
 # A smoke run of about two minutes on 2 cores: every stage runs, on toy amounts.
-QUICK = DemoConfig(train_episodes=2, val_episodes=2, weathers=(1,), train_steps=12, train_minutes=0.0, batch_size=8,
-                   preset="tiny", bench=Protocol(tasks=("straight",), conditions=("new_town_weather",), episodes=1),
-                   bench_workers=1, junction_conditions=("new_town",), junction_kinds=("T_stem",))  # fmt: skip
+QUICK = DemoConfig(
+    train_episodes=2,
+    val_episodes=2,
+    weathers=(1,),
+    train_steps=12,
+    train_minutes=0.0,
+    batch_size=8,
+    preset="tiny",
+    bench=Protocol(tasks=("straight",), conditions=("new_town_weather",), episodes=1),
+    bench_workers=1,
+    junction_conditions=("new_town",),
+    junction_kinds=("T_stem",),
+)
 DEFAULT = DemoConfig()
 
 
@@ -131,8 +148,13 @@ def collect(run: Path, cfg: DemoConfig) -> tuple[Path, Path]:
     from sncm.simulator.collect import collect as record
 
     train_dir, val_dir = run / "data" / "train", run / "data" / "val"
-    base = CollectConfig(town=cfg.town, weathers=cfg.weathers, episodes=cfg.train_episodes, seed=cfg.seed,
-                         workers=cfg.bench_workers)  # fmt: skip
+    base = CollectConfig(
+        town=cfg.town,
+        weathers=cfg.weathers,
+        episodes=cfg.train_episodes,
+        seed=cfg.seed,
+        workers=cfg.bench_workers,
+    )
     record(base, train_dir)
     seed = cfg.seed + VAL_SEED_OFFSET  # other episodes than the training ones
     for part in range(MAX_VAL_PARTS):
@@ -155,10 +177,19 @@ def train(run: Path, cfg: DemoConfig, train_dir: Path, val_dir: Path) -> Path:
     from sncm.training.trainer import train as run_training
 
     every = max(min(cfg.train_steps // 2, 250), 1)
-    tcfg = preset(cfg.preset, data=DataConfig(train_dir=train_dir, val_dir=val_dir, val_max_frames=600, num_workers=1),
-                  out_dir=run / "train", steps=cfg.train_steps, batch_size=cfg.batch_size, seed=cfg.seed,
-                  val_every=every, ckpt_every=every, log_every=max(min(25, cfg.train_steps // 4), 1),
-                  threads=cfg.threads, max_minutes=cfg.train_minutes)  # fmt: skip
+    tcfg = preset(
+        cfg.preset,
+        data=DataConfig(train_dir=train_dir, val_dir=val_dir, val_max_frames=600, num_workers=1),
+        out_dir=run / "train",
+        steps=cfg.train_steps,
+        batch_size=cfg.batch_size,
+        seed=cfg.seed,
+        val_every=every,
+        ckpt_every=every,
+        log_every=max(min(25, cfg.train_steps // 4), 1),
+        threads=cfg.threads,
+        max_minutes=cfg.train_minutes,
+    )
     if cfg.matching_weight is not None:
         tcfg = tcfg.replace(loss=dataclasses.replace(tcfg.loss, matching_weight=cfg.matching_weight))
     run_training(tcfg)
@@ -170,7 +201,9 @@ def export(run: Path, checkpoint: Path, val_dir: Path, cfg: DemoConfig) -> Path:
     from sncm.training.checkpoint import load_checkpoint
 
     step = load_checkpoint(checkpoint).step
-    ecfg = ExportConfig(val_dir=val_dir, name="sncm-demo", version=f"demo-step{step}", progress=True, force=True)
+    ecfg = ExportConfig(
+        val_dir=val_dir, name="sncm-demo", version=f"demo-step{step}", progress=True, force=True
+    )
     return export_bundle(checkpoint, run / "bundle", ecfg)
 
 
@@ -187,8 +220,10 @@ def drift_verdicts(monitor: dict) -> list[str]:
             verdict = "too few samples to judge"
         else:
             verdict = "ok"
-        lines.append(f"{name:<12} {held:>8} {needed:>7} {_num(c.get('distance')):>8} {_num(c.get('threshold')):>10}  "
-                     f"{verdict}")
+        lines.append(
+            f"{name:<12} {held:>8} {needed:>7} {_num(c.get('distance')):>8} {_num(c.get('threshold')):>10}  "
+            f"{verdict}"
+        )
     return lines
 
 
@@ -206,16 +241,28 @@ def drive(run: Path, cfg: DemoConfig, bundle: Path, progress: bool) -> tuple[dic
         info = served_policy_info(server.url)
         name = f"SNCM demo ({info.get('model_version')})"
         spec = DriverSpec("http", name, url=server.url)
-        policy = benchmark(cfg.bench, spec, bench / "policy", info=info, workers=cfg.bench_workers,
-                           progress=progress)  # fmt: skip
+        policy = benchmark(
+            cfg.bench, spec, bench / "policy", info=info, workers=cfg.bench_workers, progress=progress
+        )
         with ActClient(server.url) as client:
             monitor = client.monitor()
-        junctions = junction_test(spec, bench / "junctions", conditions=cfg.junction_conditions,
-                                  weathers=cfg.junction_weathers, kinds=cfg.junction_kinds, info=info,
-                                  workers=cfg.bench_workers,
-                                  progress=progress)  # fmt: skip
-    expert = benchmark(cfg.bench, DriverSpec("expert", "expert"), bench / "expert", workers=cfg.bench_workers,
-                       progress=progress)  # fmt: skip
+        junctions = junction_test(
+            spec,
+            bench / "junctions",
+            conditions=cfg.junction_conditions,
+            weathers=cfg.junction_weathers,
+            kinds=cfg.junction_kinds,
+            info=info,
+            workers=cfg.bench_workers,
+            progress=progress,
+        )
+    expert = benchmark(
+        cfg.bench,
+        DriverSpec("expert", "expert"),
+        bench / "expert",
+        workers=cfg.bench_workers,
+        progress=progress,
+    )
     return policy, expert, monitor, junctions
 
 
@@ -229,7 +276,9 @@ def prepare(out: Path, force: bool) -> Path:
     return out
 
 
-def run_demo(out: str | Path, cfg: DemoConfig = DEFAULT, *, force: bool = False, progress: bool = True) -> dict:
+def run_demo(
+    out: str | Path, cfg: DemoConfig = DEFAULT, *, force: bool = False, progress: bool = True
+) -> dict:
     """Every stage, in order; returns (and writes to ``demo.json``) what it did and where."""
     run = prepare(Path(out), force)
     stages = Stages(["collect", "train", "export", "serve and drive", "report"])
@@ -261,15 +310,25 @@ def run_demo(out: str | Path, cfg: DemoConfig = DEFAULT, *, force: bool = False,
         "config": cfg.to_dict(),
         "stages_s": stages.times,
         "total_s": stages.total_s,
-        "paths": {"train_data": str(train_dir), "val_data": str(val_dir), "checkpoint": str(ckpt),
-                  "bundle": str(bundle), "policy_results": str(run / "bench" / "policy" / "results.json"),
-                  "expert_results": str(run / "bench" / "expert" / "results.json"),
-                  "compare": str(run / "compare.md"), "monitor": str(run / "monitor.json"),
-                  "junctions": str(run / "bench" / "junctions" / "junctions.md")},  # fmt: skip
-        "success_pct": {"policy": policy["summary"]["overall"]["success_pct"],
-                        "expert": expert["summary"]["overall"]["success_pct"]},  # fmt: skip
-        "mismatch_rate": {"policy": policy["summary"]["overall"]["mismatch_rate"],
-                          "expert": expert["summary"]["overall"]["mismatch_rate"]},  # fmt: skip
+        "paths": {
+            "train_data": str(train_dir),
+            "val_data": str(val_dir),
+            "checkpoint": str(ckpt),
+            "bundle": str(bundle),
+            "policy_results": str(run / "bench" / "policy" / "results.json"),
+            "expert_results": str(run / "bench" / "expert" / "results.json"),
+            "compare": str(run / "compare.md"),
+            "monitor": str(run / "monitor.json"),
+            "junctions": str(run / "bench" / "junctions" / "junctions.md"),
+        },
+        "success_pct": {
+            "policy": policy["summary"]["overall"]["success_pct"],
+            "expert": expert["summary"]["overall"]["success_pct"],
+        },
+        "mismatch_rate": {
+            "policy": policy["summary"]["overall"]["mismatch_rate"],
+            "expert": expert["summary"]["overall"]["mismatch_rate"],
+        },
         "drifting": [n for n, c in monitor.get("commands", {}).items() if c.get("drifting")],
         "junction_follow_rate": junctions["summary"]["all"]["turns"]["follow_rate"],
     }

@@ -1,14 +1,14 @@
 """The client's exceptions: one base to catch, httpx-style subclasses to tell cases apart.
 
-    ActClientError                 anything the client raises on purpose
-    ├── ClientInputError           a frame, speed or command that is wrong before anything is sent
-    ├── TransportError             no answer came back
-    │   ├── ConnectError           could not connect (retried ``retries`` times first)
-    │   └── RequestTimeoutError    connected, but the answer did not come in time (not retried)
-    ├── HTTPStatusError            the server answered with a non-2xx status (never retried)
-    │   ├── RequestRejectedError   4xx: the request was wrong (``error`` names what)
-    │   └── ServerError            5xx: e.g. 503 queue full or no bundle yet (``retry_after_s``)
-    └── ResponseDecodingError      a 2xx answer that is not what the API promises
+ActClientError                 anything the client raises on purpose
+├── ClientInputError           a frame, speed or command that is wrong before anything is sent
+├── TransportError             no answer came back
+│   ├── ConnectError           could not connect (retried ``retries`` times first)
+│   └── RequestTimeoutError    connected, but the answer did not come in time (not retried)
+├── HTTPStatusError            the server answered with a non-2xx status (never retried)
+│   ├── RequestRejectedError   4xx: the request was wrong (``error`` names what)
+│   └── ServerError            5xx: e.g. 503 queue full or no bundle yet (``retry_after_s``)
+└── ResponseDecodingError      a 2xx answer that is not what the API promises
 """
 
 from __future__ import annotations
@@ -37,8 +37,15 @@ class RequestTimeoutError(TransportError):
 class HTTPStatusError(ActClientError):
     """The server answered with an error status; ``error`` is its message, ``details`` its field list."""
 
-    def __init__(self, message: str, *, status_code: int, error: str, details: list | None = None,
-                 retry_after_s: float | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        message: str,
+        *,
+        status_code: int,
+        error: str,
+        details: list | None = None,
+        retry_after_s: float | None = None,
+    ) -> None:
         super().__init__(message)
         self.status_code = status_code
         self.error = error

@@ -100,8 +100,14 @@ def run_episode(spec: EpisodeSpec, driver: Driver, scene: Scene, *, nocrash: boo
     """Drive one episode and return its record (what the results file stores)."""
     t0 = time.perf_counter()
     sim = scene.simulator(spec.town)
-    obs = sim.reset(seed=spec.seed, start=spec.start, goal=spec.goal, n_vehicles=spec.n_vehicles,
-                    n_pedestrians=spec.n_pedestrians, weather=spec.weather)  # fmt: skip
+    obs = sim.reset(
+        seed=spec.seed,
+        start=spec.start,
+        goal=spec.goal,
+        n_vehicles=spec.n_vehicles,
+        n_pedestrians=spec.n_pedestrians,
+        weather=spec.weather,
+    )
     planned = sum(j.at_junction for j in sim.world.route.junctions)  # T/X junctions of the planned route
     driver.begin(sim)
     max_steps = int(np.ceil(spec.time_budget_s / sim.world.cfg.dt))
@@ -119,13 +125,30 @@ def run_episode(spec: EpisodeSpec, driver: Driver, scene: Scene, *, nocrash: boo
     else:
         if goal_reached(obs.info["distance_to_goal"]):  # reached on the very last step within the budget
             ended = GOAL
-    pending = sim.world.junctions.pending(sim.world.time)  # ended inside a junction area: a passage with no exit
-    return episode_record(spec, driver.name, obs.info, ended, time.perf_counter() - t0, planned_junctions=planned,
-                          pending=pending)  # fmt: skip
+    pending = sim.world.junctions.pending(
+        sim.world.time
+    )  # ended inside a junction area: a passage with no exit
+    return episode_record(
+        spec,
+        driver.name,
+        obs.info,
+        ended,
+        time.perf_counter() - t0,
+        planned_junctions=planned,
+        pending=pending,
+    )
 
 
-def episode_record(spec: EpisodeSpec, policy: str, info: dict, ended: str, wall_s: float, *,
-                   planned_junctions: int | None = None, pending=None) -> dict:  # fmt: skip
+def episode_record(
+    spec: EpisodeSpec,
+    policy: str,
+    info: dict,
+    ended: str,
+    wall_s: float,
+    *,
+    planned_junctions: int | None = None,
+    pending=None,
+) -> dict:
     """The stored result of one finished episode.
 
     ``junctions`` lists every passage (an episode that ends inside a junction area adds one with exit
@@ -153,8 +176,10 @@ def episode_record(spec: EpisodeSpec, policy: str, info: dict, ended: str, wall_
         "distance_to_goal_m": round(float(info["distance_to_goal"]), 3),
         "collisions": {k: int(v) for k, v in info["collisions"].items()},
         "infractions": {k: int(v) for k, v in info["infractions"].items()},
-        "junctions": [{"node": j.node_name, "kind": j.kind, "command": j.command.label, "exit": j.exit.value}
-                      for j in passages],  # fmt: skip
+        "junctions": [
+            {"node": j.node_name, "kind": j.kind, "command": j.command.label, "exit": j.exit.value}
+            for j in passages
+        ],
         "planned_junctions": planned_junctions,
         "replans": int(info["replans"]),
         "wall_s": round(wall_s, 3),

@@ -37,11 +37,26 @@ from sncm.clients.serve import ServeProcess
 from sncm.errors import SNCMError
 
 JUNCTION_FORMAT = "sncm-junctions/1"
-PROBES_FILE, RESULT_FILE, REPORT_FILE, PNG_FILE = "probes.jsonl", "junctions.json", "junctions.md", "junctions.png"
+PROBES_FILE, RESULT_FILE, REPORT_FILE, PNG_FILE = (
+    "probes.jsonl",
+    "junctions.json",
+    "junctions.md",
+    "junctions.png",
+)
 
 
-def junction_test(spec: DriverSpec, out: Path, *, conditions=DEFAULT_CONDITIONS, weathers=None, kinds=KINDS,
-                  info: dict | None = None, workers: int = 2, restart: bool = False, progress: bool = True) -> dict:  # fmt: skip
+def junction_test(
+    spec: DriverSpec,
+    out: Path,
+    *,
+    conditions=DEFAULT_CONDITIONS,
+    weathers=None,
+    kinds=KINDS,
+    info: dict | None = None,
+    workers: int = 2,
+    restart: bool = False,
+    progress: bool = True,
+) -> dict:
     """Run (or resume) the junction test with ``spec``; writes and returns ``junctions.json``'s document."""
     out.mkdir(parents=True, exist_ok=True)
     path = out / PROBES_FILE
@@ -52,8 +67,17 @@ def junction_test(spec: DriverSpec, out: Path, *, conditions=DEFAULT_CONDITIONS,
         raise ValueError("no probes: the chosen conditions and weathers do not overlap")
     key = run_key(spec, info, test="junctions", script=spec.script)
     t0 = time.perf_counter()
-    records, stats = run_episodes(probes, spec, policy=spec.name, results_path=path, workers=workers, progress=progress,
-                                  run_key=key, episode_fn=run_probe, desc="junctions")  # fmt: skip
+    records, stats = run_episodes(
+        probes,
+        spec,
+        policy=spec.name,
+        results_path=path,
+        workers=workers,
+        progress=progress,
+        run_key=key,
+        episode_fn=run_probe,
+        desc="junctions",
+    )
     result = {
         "format": JUNCTION_FORMAT,
         "created_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
@@ -90,24 +114,32 @@ def _rate(m: dict | None) -> str:
 
 
 def _table(head: list[str], rows: list[list[str]]) -> list[str]:
-    return ["| " + " | ".join(head) + " |", "|" + "---|" * len(head), *("| " + " | ".join(r) + " |" for r in rows)]
+    return [
+        "| " + " | ".join(head) + " |",
+        "|" + "---|" * len(head),
+        *("| " + " | ".join(r) + " |" for r in rows),
+    ]
 
 
 def markdown(result: dict) -> str:
     s = result["summary"]
     name = result["policy"].get("name", "policy")
-    conds = ", ".join(f"{c} ({condition(c).town}, weathers {', '.join(map(str, condition(c).weathers))})"
-                      for c in result["conditions"])  # fmt: skip
+    conds = ", ".join(
+        f"{c} ({condition(c).town}, weathers {', '.join(map(str, condition(c).weathers))})"
+        for c in result["conditions"]
+    )
     lines = [
         f"# Junction test: {name}",
         "",
         f"Every junction approach (X from each arm, T from its stem and each side, corners from both roads) with each "
         f"command the junction allows; start 40 m before the junction at the expert's speed there, no traffic, end "
         f"25 m past it. Conditions: {conds}"
-        + (f"; weathers limited to {result['weathers']}" if result.get("weathers") else "") + ".",
+        + (f"; weathers limited to {result['weathers']}" if result.get("weathers") else "")
+        + ".",
         f"Probes: {result['finished']} of {result['probes_total']}; wall time {result['wall_s']:.0f} s over "
         f"{result['workers']} worker process(es)"
-        + (f"; {result['resumed']} probes resumed from an earlier run" if result.get("resumed") else "") + ".",
+        + (f"; {result['resumed']} probes resumed from an earlier run" if result.get("resumed") else "")
+        + ".",
         "",
         "Command following [%] with the 95 % Wilson interval and (followed / probes).",
         "",
@@ -116,8 +148,14 @@ def markdown(result: dict) -> str:
     ]
     rows = []
     for c, block in [*s["by_condition"].items(), ("all", s["all"])]:
-        rows.append([c, *[_rate(block["by_command"].get(k)) for k in PROBE_COMMANDS], _rate(block["turns"]),
-                     f"{100 * block['overall']['lane_kept_rate']:.0f} %"])  # fmt: skip
+        rows.append(
+            [
+                c,
+                *[_rate(block["by_command"].get(k)) for k in PROBE_COMMANDS],
+                _rate(block["turns"]),
+                f"{100 * block['overall']['lane_kept_rate']:.0f} %",
+            ]
+        )
     lines += _table(["condition", *PROBE_COMMANDS, "turn commands", "lane kept"], rows)
     lines += ["", "## Per command and junction kind, all conditions", ""]
     rows = []
@@ -126,12 +164,19 @@ def markdown(result: dict) -> str:
         if any(x != "–" for x in cells):
             rows.append([c, *cells])
     lines += _table(["command", *[KIND_LABELS[k] for k in KINDS]], rows)
-    lines += ["", "## Command x exit taken, all conditions", "",
-              "`off_road`: left the junction onto the sidewalk or grass, or off the road 25 m later (no arm); "
-              "`no_exit`: never left the junction area (stall, collision, time-out).", ""]  # fmt: skip
+    lines += [
+        "",
+        "## Command x exit taken, all conditions",
+        "",
+        "`off_road`: left the junction onto the sidewalk or grass, or off the road 25 m later (no arm); "
+        "`no_exit`: never left the junction area (stall, collision, time-out).",
+        "",
+    ]
     conf = s["all"]["confusion"]
-    lines += _table(["command \\ exit", *EXIT_COLUMNS, "probes"],
-                    [[c, *[str(row[e]) for e in EXIT_COLUMNS], str(sum(row.values()))] for c, row in conf.items()])
+    lines += _table(
+        ["command \\ exit", *EXIT_COLUMNS, "probes"],
+        [[c, *[str(row[e]) for e in EXIT_COLUMNS], str(sum(row.values()))] for c, row in conf.items()],
+    )
     return "\n".join(lines) + "\n"
 
 
@@ -169,7 +214,14 @@ def plot(result: dict, path: Path) -> Path:
     ax2.imshow(share, cmap="Blues", vmin=0, vmax=1)
     for i in range(len(rows)):
         for j in range(len(EXIT_COLUMNS)):
-            ax2.text(j, i, str(int(counts[i, j])), ha="center", va="center", color="white" if share[i, j] > 0.6 else "black")
+            ax2.text(
+                j,
+                i,
+                str(int(counts[i, j])),
+                ha="center",
+                va="center",
+                color="white" if share[i, j] > 0.6 else "black",
+            )
     ax2.set_xticks(range(len(EXIT_COLUMNS)), EXIT_COLUMNS, rotation=30)
     ax2.set_yticks(range(len(rows)), rows)
     ax2.set_xlabel("exit taken")
@@ -182,26 +234,51 @@ def plot(result: dict, path: Path) -> Path:
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="sncm-bench junctions", description="The junction test: command following at "
-                                "every junction approach, each allowed command, over /act or with a reference driver.")  # fmt: skip
+    p = argparse.ArgumentParser(
+        prog="sncm-bench junctions",
+        description="The junction test: command following at "
+        "every junction approach, each allowed command, over /act or with a reference driver.",
+    )
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--url", help="base URL of a running sncm-serve")
     src.add_argument("--bundle", type=Path, help="bundle folder: start sncm-serve on a free loopback port")
-    src.add_argument("--policy", choices=("expert", *SCRIPTED), help="the expert or a scripted reference driver")
-    p.add_argument("--out", type=Path, required=True, help="output folder (probes.jsonl, junctions.json/.md/.png)")
+    src.add_argument(
+        "--policy", choices=("expert", *SCRIPTED), help="the expert or a scripted reference driver"
+    )
+    p.add_argument(
+        "--out", type=Path, required=True, help="output folder (probes.jsonl, junctions.json/.md/.png)"
+    )
     p.add_argument("--name", default=None, help="policy name in the report")
-    p.add_argument("--conditions", type=_csv(DEFAULT_CONDITIONS), default=DEFAULT_CONDITIONS,
-                   help=f"comma list of {', '.join(DEFAULT_CONDITIONS)} (their towns and weathers)")  # fmt: skip
-    p.add_argument("--weathers", default=None, help="comma list of weather ids to keep (default: all of each condition)")
+    p.add_argument(
+        "--conditions",
+        type=_csv(DEFAULT_CONDITIONS),
+        default=DEFAULT_CONDITIONS,
+        help=f"comma list of {', '.join(DEFAULT_CONDITIONS)} (their towns and weathers)",
+    )
+    p.add_argument(
+        "--weathers", default=None, help="comma list of weather ids to keep (default: all of each condition)"
+    )
     p.add_argument("--workers", type=int, default=2, help="probe worker processes (default 2)")
     p.add_argument("--restart", action="store_true", help="discard the probes already in --out")
     p.add_argument("--no-progress", action="store_true")
-    p.add_argument("--json-body", action="store_true", help="send /act as JSON with base64 (default: the binary body)")
-    p.add_argument("--image-format", choices=("raw", "png", "jpeg"), default="raw", help="frame encoding (default raw)")
-    p.add_argument("--no-post-process", action="store_true", help="the raw network output, without CIL's rules")
-    p.add_argument("--brake-threshold", type=float, default=CIL_BRAKE_THRESHOLD, help="brake below this -> 0 (CIL 0.1)")
-    p.add_argument("--speed-cap", type=float, default=CIL_SPEED_CAP, help="[m/s] no throttle above this unless braking "
-                   "(CIL 10; <= 0 disables)")  # fmt: skip
+    p.add_argument(
+        "--json-body", action="store_true", help="send /act as JSON with base64 (default: the binary body)"
+    )
+    p.add_argument(
+        "--image-format", choices=("raw", "png", "jpeg"), default="raw", help="frame encoding (default raw)"
+    )
+    p.add_argument(
+        "--no-post-process", action="store_true", help="the raw network output, without CIL's rules"
+    )
+    p.add_argument(
+        "--brake-threshold", type=float, default=CIL_BRAKE_THRESHOLD, help="brake below this -> 0 (CIL 0.1)"
+    )
+    p.add_argument(
+        "--speed-cap",
+        type=float,
+        default=CIL_SPEED_CAP,
+        help="[m/s] no throttle above this unless braking (CIL 10; <= 0 disables)",
+    )
     return p
 
 
@@ -213,8 +290,13 @@ def main(argv: list[str]) -> int:
         weathers = None
         if args.weathers:
             weathers = tuple(int(w) for w in args.weathers.split(","))
-        common = {"conditions": args.conditions, "weathers": weathers, "workers": args.workers,
-                  "restart": args.restart, "progress": not args.no_progress}  # fmt: skip
+        common = {
+            "conditions": args.conditions,
+            "weathers": weathers,
+            "workers": args.workers,
+            "restart": args.restart,
+            "progress": not args.no_progress,
+        }
         if args.policy == "expert":
             result = junction_test(DriverSpec("expert", args.name or "expert"), args.out, **common)
         elif args.policy:
@@ -225,17 +307,20 @@ def main(argv: list[str]) -> int:
             result = junction_test(spec, args.out, info=info, **common)
         else:
             args.out.mkdir(parents=True, exist_ok=True)
-            with ServeProcess(args.bundle, log_path=args.out / "serve.log", extra_args=BENCH_SERVE_ARGS) as server:
+            with ServeProcess(
+                args.bundle, log_path=args.out / "serve.log", extra_args=BENCH_SERVE_ARGS
+            ) as server:
                 spec, info = served_spec(server.url, args)
                 result = junction_test(spec, args.out, info=info, **common)
     except (SNCMError, ActClientError, ValueError, RuntimeError) as exc:
         print(f"sncm-bench junctions: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"sncm-bench junctions: interrupted; finished probes are in {args.out / PROBES_FILE} (run again to resume)",
-              file=sys.stderr)  # fmt: skip
+        print(
+            f"sncm-bench junctions: interrupted; finished probes are in {args.out / PROBES_FILE} (run again to resume)",
+            file=sys.stderr,
+        )
         return 130
     print(markdown(result))
     print(f"written: {args.out / RESULT_FILE}, {args.out / REPORT_FILE}, {args.out / PNG_FILE}")
     return 0
-

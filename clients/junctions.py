@@ -47,7 +47,12 @@ APPROACH_M = 40.0  # [m] start this far before the junction area (along the lane
 EXIT_M = 25.0  # [m] a probe ends this far past the junction area
 GOAL_PAST_M = 30.0  # [m] the route's goal on the exit lane (beyond EXIT_M, so it never ends a probe early)
 KINDS = ("X", "T_stem", "T_side", "corner")
-KIND_LABELS = {"X": "X junction", "T_stem": "T from its stem", "T_side": "T from a side", "corner": "corner (bend)"}
+KIND_LABELS = {
+    "X": "X junction",
+    "T_stem": "T from its stem",
+    "T_side": "T from a side",
+    "corner": "corner (bend)",
+}
 OUTCOMES = ("followed", "wrong_exit", "off_road", "no_exit")
 EXIT_COLUMNS = ("left", "right", "straight", "u_turn", "off_road", "no_exit")
 PROBE_COMMANDS = ("left", "right", "straight", "follow_lane")
@@ -110,9 +115,18 @@ def approaches(town: Town) -> list[dict]:
             else:
                 kind = "T_side" if Turn.STRAIGHT in turns else "T_stem"
             for c in connectors:
-                out.append({"node": n, "node_name": lay.node_names[n], "kind": kind, "approach": _compass(a_in),
-                            "lane": lane, "connector": c, "exit_lane": lanes.successors[c][0],
-                            "turn": lanes.pieces[c].turn})
+                out.append(
+                    {
+                        "node": n,
+                        "node_name": lay.node_names[n],
+                        "kind": kind,
+                        "approach": _compass(a_in),
+                        "lane": lane,
+                        "connector": c,
+                        "exit_lane": lanes.successors[c][0],
+                        "turn": lanes.pieces[c].turn,
+                    }
+                )
     return out
 
 
@@ -138,18 +152,35 @@ def town_probes(town_name: str, weathers: tuple[int, ...], condition_name: str) 
         command = "follow_lane" if ap["kind"] == "corner" else turn.command.label
         for w in weathers:
             pid = f"{condition_name}/{town_name}/w{w:02d}/{ap['node_name']}/from_{ap['approach']}/{command}"
-            out.append(JunctionProbe(
-                id=pid, condition=condition_name, town=town_name, weather=w, node=ap["node"],
-                node_name=ap["node_name"], kind=ap["kind"], approach=ap["approach"], command=command,
-                expected_exit=turn.value, start_piece=lane.index, start_s=round(start.s, 6),
-                goal_piece=exit_lane.index, goal_s=round(goal.s, 6), start_speed=round(speed, 4),
-                seed=_stable(town_name, ap["node_name"], ap["approach"], command), time_budget_s=budget,
-            ))  # fmt: skip
+            out.append(
+                JunctionProbe(
+                    id=pid,
+                    condition=condition_name,
+                    town=town_name,
+                    weather=w,
+                    node=ap["node"],
+                    node_name=ap["node_name"],
+                    kind=ap["kind"],
+                    approach=ap["approach"],
+                    command=command,
+                    expected_exit=turn.value,
+                    start_piece=lane.index,
+                    start_s=round(start.s, 6),
+                    goal_piece=exit_lane.index,
+                    goal_s=round(goal.s, 6),
+                    start_speed=round(speed, 4),
+                    seed=_stable(town_name, ap["node_name"], ap["approach"], command),
+                    time_budget_s=budget,
+                )
+            )
     return out
 
 
-def build_probes(conditions: tuple[str, ...] = DEFAULT_CONDITIONS, weathers: tuple[int, ...] | None = None,
-                 kinds: tuple[str, ...] = KINDS) -> list[JunctionProbe]:  # fmt: skip
+def build_probes(
+    conditions: tuple[str, ...] = DEFAULT_CONDITIONS,
+    weathers: tuple[int, ...] | None = None,
+    kinds: tuple[str, ...] = KINDS,
+) -> list[JunctionProbe]:
     """Every probe of the conditions (their towns and weathers; ``weathers`` narrows them)."""
     out = []
     for name in conditions:
@@ -181,8 +212,12 @@ def run_probe(probe: JunctionProbe, driver, scene: Scene, *, nocrash: bool = Fal
     t0 = time.perf_counter()
     sim = scene.simulator(probe.town)
     lanes = sim.town.lanes
-    obs = sim.reset(seed=probe.seed, start=lanes.lane_pose(probe.start_piece, probe.start_s),
-                    goal=lanes.lane_pose(probe.goal_piece, probe.goal_s), weather=probe.weather)  # fmt: skip
+    obs = sim.reset(
+        seed=probe.seed,
+        start=lanes.lane_pose(probe.start_piece, probe.start_s),
+        goal=lanes.lane_pose(probe.goal_piece, probe.goal_s),
+        weather=probe.weather,
+    )
     world = sim.world
     world.ego.speed = probe.start_speed
     obs = obs._replace(speed=world.ego.speed)
@@ -299,11 +334,20 @@ def summarise_probes(records: list[dict]) -> dict:
         return {
             "overall": group_metrics(rs),
             "turns": group_metrics([r for r in rs if r["command"] != "follow_lane"]),
-            "by_command": {c: group_metrics(g) for c in PROBE_COMMANDS if (g := [r for r in rs if r["command"] == c])},
+            "by_command": {
+                c: group_metrics(g) for c in PROBE_COMMANDS if (g := [r for r in rs if r["command"] == c])
+            },
             "by_kind": {k: group_metrics(g) for k in KINDS if (g := [r for r in rs if r["kind"] == k])},
-            "by_command_kind": {f"{c}/{k}": group_metrics(g) for c in PROBE_COMMANDS for k in KINDS
-                                if (g := [r for r in rs if r["command"] == c and r["kind"] == k])},  # fmt: skip
+            "by_command_kind": {
+                f"{c}/{k}": group_metrics(g)
+                for c in PROBE_COMMANDS
+                for k in KINDS
+                if (g := [r for r in rs if r["command"] == c and r["kind"] == k])
+            },
             "confusion": confusion(rs),
         }
 
-    return {"all": block(records), "by_condition": {c: block([r for r in records if r["condition"] == c]) for c in conds}}
+    return {
+        "all": block(records),
+        "by_condition": {c: block([r for r in records if r["condition"] == c]) for c in conds},
+    }

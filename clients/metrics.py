@@ -22,10 +22,19 @@ from __future__ import annotations
 from collections.abc import Iterable
 
 INFRACTION_KINDS: tuple[str, ...] = (
-    "collision_vehicle", "collision_pedestrian", "collision_other", "opposite_lane", "off_road",
-)  # fmt: skip
-INFRACTION_LABELS = {"collision_vehicle": "vehicle", "collision_pedestrian": "pedestrian",
-                     "collision_other": "static", "opposite_lane": "opposite lane", "off_road": "off road"}  # fmt: skip
+    "collision_vehicle",
+    "collision_pedestrian",
+    "collision_other",
+    "opposite_lane",
+    "off_road",
+)
+INFRACTION_LABELS = {
+    "collision_vehicle": "vehicle",
+    "collision_pedestrian": "pedestrian",
+    "collision_other": "static",
+    "opposite_lane": "opposite lane",
+    "off_road": "off road",
+}
 TURN_COMMANDS: tuple[str, ...] = ("left", "right", "straight")
 CONFUSION_ROWS: tuple[str, ...] = (*TURN_COMMANDS, "follow_lane")
 EXITS: tuple[str, ...] = ("left", "right", "straight", "u_turn", "off_road", "no_exit")
@@ -118,7 +127,9 @@ def summarise(records: list[dict], conditions: Iterable[str], tasks: Iterable[st
                 cells[c][t] = cell_metrics(group)
     return {
         "cells": cells,
-        "by_condition": {c: cell_metrics(g) for c in conditions if (g := [r for r in records if r["condition"] == c])},
+        "by_condition": {
+            c: cell_metrics(g) for c in conditions if (g := [r for r in records if r["condition"] == c])
+        },
         "by_task": {t: cell_metrics(g) for t in tasks if (g := [r for r in records if r["task"] == t])},
         "overall": cell_metrics(records),
     }

@@ -155,11 +155,22 @@ def build_episodes(protocol: Protocol) -> list[EpisodeSpec]:
             cars, peds = round(cars * protocol.traffic_scale), round(peds * protocol.traffic_scale)
             for weather in cond.weathers:
                 for i, r in enumerate(pairs[key]):
-                    out.append(EpisodeSpec(
-                        id=episode_id(cname, task, weather, i), condition=cname, task=task, town=cond.town,
-                        weather=weather, index=i, start=r.start_index, goal=r.goal_index,
-                        seed=_stable(protocol.seed, cond.town, task, i) % (2**31), n_vehicles=cars,
-                        n_pedestrians=peds, route_length_m=round(r.length, 3), n_turns=r.n_turns,
-                        time_budget_s=round(time_budget_s(r.length), 3),
-                    ))  # fmt: skip
+                    out.append(
+                        EpisodeSpec(
+                            id=episode_id(cname, task, weather, i),
+                            condition=cname,
+                            task=task,
+                            town=cond.town,
+                            weather=weather,
+                            index=i,
+                            start=r.start_index,
+                            goal=r.goal_index,
+                            seed=_stable(protocol.seed, cond.town, task, i) % (2**31),
+                            n_vehicles=cars,
+                            n_pedestrians=peds,
+                            route_length_m=round(r.length, 3),
+                            n_turns=r.n_turns,
+                            time_budget_s=round(time_budget_s(r.length), 3),
+                        )
+                    )
     return out

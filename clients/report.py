@@ -14,8 +14,12 @@ from sncm.clients.metrics import CONFUSION_ROWS, EXITS, INFRACTION_KINDS, INFRAC
 from sncm.clients.protocol import TASK_LABELS, condition
 
 TABLE3_ORDER = ("training", "new_town", "new_weather", "new_town_weather")  # the seed's column order
-SHORT = {"training": "Training", "new_town": "New town", "new_weather": "New weather",
-         "new_town_weather": "New town & weather"}  # fmt: skip
+SHORT = {
+    "training": "Training",
+    "new_town": "New town",
+    "new_weather": "New weather",
+    "new_town_weather": "New town & weather",
+}
 TASK_SHORT = {"straight": "T1", "one_turn": "T2", "navigation": "T3", "navigation_dynamic": "T4"}
 
 
@@ -48,7 +52,9 @@ def table3(results: list[dict], metric: str = "success_pct", digits: int = 0) ->
         for c in conds:
             for t in tasks:
                 v = cells.get(c, {}).get(t, {}).get(metric)
-                vals.append(_fmt(None if v is None else (100 * v if metric == "mismatch_rate" else v), digits))
+                vals.append(
+                    _fmt(None if v is None else (100 * v if metric == "mismatch_rate" else v), digits)
+                )
         lines.append("| " + " | ".join([policy_name(res), *vals]) + " |")
     return "\n".join(lines)
 
@@ -102,8 +108,10 @@ def _coverage_line(o: dict) -> str:
     cov, planned = o.get("coverage"), o.get("planned_junctions")
     if planned is None:
         return "Coverage: not recorded (results from before the coverage count)."
-    return (f"Coverage: {o['junctions_commanded']} measured passages with a turn command / {planned} T/X junctions on "
-            f"the routes planned at the start = {_fmt(None if cov is None else 100 * cov, 0, ' %')}.")
+    return (
+        f"Coverage: {o['junctions_commanded']} measured passages with a turn command / {planned} T/X junctions on "
+        f"the routes planned at the start = {_fmt(None if cov is None else 100 * cov, 0, ' %')}."
+    )
 
 
 def markdown_report(result: dict) -> str:
@@ -111,14 +119,17 @@ def markdown_report(result: dict) -> str:
     s = result["summary"]
     proto = result["protocol"]
     o = s["overall"]
-    conds = ", ".join(f"{c} ({condition(c).town}, weathers {', '.join(map(str, condition(c).weathers))})"
-                      for c in proto["conditions"])  # fmt: skip
+    conds = ", ".join(
+        f"{c} ({condition(c).town}, weathers {', '.join(map(str, condition(c).weathers))})"
+        for c in proto["conditions"]
+    )
     parts = [
         f"# sncm-bench: {policy_name(result)}",
         "",
         f"Protocol: CoRL2017 on the embedded simulator; tasks {', '.join(proto['tasks'])}; conditions {conds}; "
         f"{proto['episodes']} episodes per task and weather, seed {proto['seed']}"
-        + ("; NoCrash (a collision ends the episode)" if proto.get("nocrash") else "") + ".",
+        + ("; NoCrash (a collision ends the episode)" if proto.get("nocrash") else "")
+        + ".",
         f"Episodes: {result['finished']} of {result['episodes_total']}; wall time {result['wall_s']:.0f} s over "
         f"{result['workers']} worker process(es); {_fmt(result.get('episodes_per_s'), 3)} episodes/s, "
         f"{_fmt(result.get('steps_per_s'), 0)} simulation steps/s.",
@@ -183,7 +194,10 @@ def plot_success(result: dict, path: str | Path) -> Path:
     cells = result["summary"]["cells"]
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
     width = 0.8 / max(len(tasks), 1)
-    for ax, metric, title in ((axes[0], "success_pct", "success [%]"), (axes[1], "mismatch_rate", "command mismatch [%]")):
+    for ax, metric, title in (
+        (axes[0], "success_pct", "success [%]"),
+        (axes[1], "mismatch_rate", "command mismatch [%]"),
+    ):
         for k, t in enumerate(tasks):
             vals = []
             for c in conds:
@@ -198,7 +212,9 @@ def plot_success(result: dict, path: str | Path) -> Path:
         ax.grid(axis="y", alpha=0.3)
     handles, labels = axes[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=len(tasks), fontsize=8)
-    fig.suptitle(f"sncm-bench: {policy_name(result)} ({result['protocol']['episodes']} episodes per task and weather)")
+    fig.suptitle(
+        f"sncm-bench: {policy_name(result)} ({result['protocol']['episodes']} episodes per task and weather)"
+    )
     fig.tight_layout(rect=(0, 0.07, 1, 1))
     path = Path(path)
     fig.savefig(path, dpi=110)
@@ -222,8 +238,15 @@ def plot_confusion(result: dict, path: str | Path) -> Path:
         ax.imshow(shares, cmap="Blues", vmin=0, vmax=1)
         for i in range(len(CONFUSION_ROWS)):
             for j in range(len(EXITS)):
-                ax.text(j, i, f"{int(counts[i, j])}", ha="center", va="center",
-                        color="white" if shares[i, j] > 0.6 else "black", fontsize=9)  # fmt: skip
+                ax.text(
+                    j,
+                    i,
+                    f"{int(counts[i, j])}",
+                    ha="center",
+                    va="center",
+                    color="white" if shares[i, j] > 0.6 else "black",
+                    fontsize=9,
+                )
         ax.set_xticks(range(len(EXITS)), EXITS, rotation=30)
         ax.set_yticks(range(len(CONFUSION_ROWS)), CONFUSION_ROWS)
         ax.set_xlabel("exit taken")
@@ -250,9 +273,17 @@ def compare(a: dict, b: dict) -> str:
     conds, tasks = _order(a)
     out = ["## Success rate [%] (Table 3 layout)", "", table3([a, b]), ""]
     na, nb = policy_name(a), policy_name(b)
-    for metric, title in (("success_pct", "success [%]"), ("avg_completion", "completion [%]"),
-                          ("mismatch_rate", "command mismatch [%]")):  # fmt: skip
-        out += [f"## {title}: {na} (A) vs {nb} (B)", "", "| Condition | Task | A | B | B - A |", "|---|---|---|---|---|"]
+    for metric, title in (
+        ("success_pct", "success [%]"),
+        ("avg_completion", "completion [%]"),
+        ("mismatch_rate", "command mismatch [%]"),
+    ):
+        out += [
+            f"## {title}: {na} (A) vs {nb} (B)",
+            "",
+            "| Condition | Task | A | B | B - A |",
+            "|---|---|---|---|---|",
+        ]
         for c in [*conds, "all"]:
             for t in [*tasks, "all"]:
                 if c == "all" and t == "all":
@@ -268,6 +299,8 @@ def compare(a: dict, b: dict) -> str:
                 sign = "+" if diff is not None and diff > 0 else ""
                 label_c = SHORT.get(c, "all conditions")
                 label_t = TASK_SHORT.get(t, "all tasks")
-                out.append(f"| {label_c} | {label_t} | {_fmt(va, 1)} | {_fmt(vb, 1)} | {sign}{_fmt(diff, 1)} |")
+                out.append(
+                    f"| {label_c} | {label_t} | {_fmt(va, 1)} | {_fmt(vb, 1)} | {sign}{_fmt(diff, 1)} |"
+                )
         out.append("")
     return "\n".join(out)

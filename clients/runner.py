@@ -55,8 +55,13 @@ class DriverSpec:
             return scripted_driver(self.script)
         from sncm.clients.client import ActClient
 
-        client = ActClient(self.url, binary=self.binary, image_format=self.image_format, timeout=60.0,
-                           agent_id=f"bench-{os.getpid()}")  # fmt: skip
+        client = ActClient(
+            self.url,
+            binary=self.binary,
+            image_format=self.image_format,
+            timeout=60.0,
+            agent_id=f"bench-{os.getpid()}",
+        )
         return AgentDriver(DrivingAgent(HttpPolicy(client), self.post), self.name)
 
 
@@ -98,23 +103,30 @@ def resume_state(path: Path, specs: list, policy: str, run_key: str | None = Non
         if rec.get("fingerprint") != spec.fingerprint():
             raise ResultsFileError(
                 f"episode {rec['id']} was run with another protocol or seed (fingerprint {rec.get('fingerprint')}, "
-                f"now {spec.fingerprint()}); use another --out or --restart", where=str(path))  # fmt: skip
+                f"now {spec.fingerprint()}); use another --out or --restart",
+                where=str(path),
+            )
         if run_key is not None and rec.get("run_key") != run_key:
             raise ResultsFileError(
                 f"episode {rec['id']} was run with other settings (run key {rec.get('run_key')}, now {run_key}: "
                 "post-processing, nocrash, traffic or the served bundle differ); use another --out or --restart",
-                where=str(path))  # fmt: skip
+                where=str(path),
+            )
         if rec.get("policy") != policy:
             raise ResultsFileError(
                 f"episode {rec['id']} was driven by {rec.get('policy')!r}, this run drives {policy!r}; "
-                "use another --out or --restart", where=str(path))  # fmt: skip
+                "use another --out or --restart",
+                where=str(path),
+            )
         done[rec["id"]] = rec
     return done
 
 
 # -- worker processes ---------------------------------------------------------------------------
 _worker: dict = {}
-EpisodeFn = Callable[..., dict]  # (spec, driver, scene, *, nocrash) -> record: run_episode, junctions.run_probe
+EpisodeFn = Callable[
+    ..., dict
+]  # (spec, driver, scene, *, nocrash) -> record: run_episode, junctions.run_probe
 
 
 def _init_worker(factory: Callable[[], Driver], nocrash: bool, episode_fn: EpisodeFn) -> None:
@@ -126,8 +138,13 @@ def _run_one(spec) -> dict:
     return _worker["episode_fn"](spec, _worker["driver"], _worker["scene"], nocrash=_worker["nocrash"])
 
 
-def _episodes(todo: list, factory: Callable[[], Driver], workers: int, nocrash: bool,
-              episode_fn: EpisodeFn = run_episode) -> Iterable[dict]:  # fmt: skip
+def _episodes(
+    todo: list,
+    factory: Callable[[], Driver],
+    workers: int,
+    nocrash: bool,
+    episode_fn: EpisodeFn = run_episode,
+) -> Iterable[dict]:
     if workers <= 1:
         driver, scene = factory(), Scene()
         for spec in todo:
@@ -156,9 +173,19 @@ class RunStats:
         return self.steps / self.wall_s if self.steps and self.wall_s > 0 else None
 
 
-def run_episodes(specs: list, factory: Callable[[], Driver], *, policy: str, results_path: Path,
-                 workers: int = 1, nocrash: bool = False, progress: bool = True, run_key: str | None = None,
-                 episode_fn: EpisodeFn = run_episode, desc: str = "sncm-bench") -> tuple[list[dict], RunStats]:  # fmt: skip
+def run_episodes(
+    specs: list,
+    factory: Callable[[], Driver],
+    *,
+    policy: str,
+    results_path: Path,
+    workers: int = 1,
+    nocrash: bool = False,
+    progress: bool = True,
+    run_key: str | None = None,
+    episode_fn: EpisodeFn = run_episode,
+    desc: str = "sncm-bench",
+) -> tuple[list[dict], RunStats]:
     """Run every spec not yet in ``results_path``; returns all records in spec order and the stats.
 
     ``specs``: ``EpisodeSpec``s (``episode_fn`` = ``run_episode``) or junction probes (``run_probe``);
@@ -173,8 +200,14 @@ def run_episodes(specs: list, factory: Callable[[], Driver], *, policy: str, res
     todo.sort(key=lambda s: -s.time_budget_s)
     stats = RunStats(resumed=len(done))
     t0 = time.perf_counter()
-    bar = progress_bar(total=len(specs), initial=len(done), desc=f"{desc} {policy}", unit="ep", disable=not progress,
-               dynamic_ncols=True)  # fmt: skip
+    bar = progress_bar(
+        total=len(specs),
+        initial=len(done),
+        desc=f"{desc} {policy}",
+        unit="ep",
+        disable=not progress,
+        dynamic_ncols=True,
+    )
     successes = sum(bool(r.get("success", r.get("followed"))) for r in done.values())
     with results_path.open("a") as fh:
         for rec in _episodes(todo, factory, workers, nocrash, episode_fn):

@@ -42,8 +42,15 @@ def serve_command() -> list[str]:
 class ServeProcess:
     """``with ServeProcess(bundle) as server: ActClient(server.url)...``; waits until ready."""
 
-    def __init__(self, bundle: str | Path, *, log_path: str | Path | None = None, port: int | None = None,
-                 extra_args: tuple[str, ...] = (), env: dict[str, str] | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        bundle: str | Path,
+        *,
+        log_path: str | Path | None = None,
+        port: int | None = None,
+        extra_args: tuple[str, ...] = (),
+        env: dict[str, str] | None = None,
+    ) -> None:
         self.bundle = Path(bundle)
         self.host = "127.0.0.1"
         self.port = port or free_port(self.host)
@@ -55,8 +62,18 @@ class ServeProcess:
         self._log = None
 
     def start(self, timeout_s: float = START_TIMEOUT_S) -> ServeProcess:
-        cmd = [*serve_command(), "--bundle", str(self.bundle), "--host", self.host, "--port", str(self.port),
-               "--log-level", "warning", *self.extra_args]  # fmt: skip
+        cmd = [
+            *serve_command(),
+            "--bundle",
+            str(self.bundle),
+            "--host",
+            self.host,
+            "--port",
+            str(self.port),
+            "--log-level",
+            "warning",
+            *self.extra_args,
+        ]
         env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1"), **(self.env or {})}
         self._log = open(self.log_path, "ab") if self.log_path else subprocess.DEVNULL  # noqa: SIM115
         self._proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT, env=env)
@@ -64,7 +81,9 @@ class ServeProcess:
         with ActClient(self.url, retries=0, timeout=5.0) as client:
             while True:
                 if self._proc.poll() is not None:
-                    raise RuntimeError(f"sncm-serve exited with status {self._proc.returncode}{self._log_tail()}")
+                    raise RuntimeError(
+                        f"sncm-serve exited with status {self._proc.returncode}{self._log_tail()}"
+                    )
                 try:
                     if client.ready():
                         return self

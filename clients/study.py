@@ -54,12 +54,16 @@ class Arm:
         text = text.strip()
         base, _, opts = text.partition(":")
         if base not in ("cil", "sncm"):
-            raise ValueError(f"arm {text!r}: the base must be 'cil' or 'sncm' (options after ':', e.g. sncm:w=1)")
+            raise ValueError(
+                f"arm {text!r}: the base must be 'cil' or 'sncm' (options after ':', e.g. sncm:w=1)"
+            )
         loss: dict = {"matching_weight": 0.0} if base == "cil" else {}
         for item in filter(None, (o.strip() for o in opts.split(","))):
             key, eq, value = item.partition("=")
             if not eq or key not in ARM_KEYS:
-                raise ValueError(f"arm {text!r}: options are {', '.join(f'{k}=...' for k in ARM_KEYS)}, got {item!r}")
+                raise ValueError(
+                    f"arm {text!r}: options are {', '.join(f'{k}=...' for k in ARM_KEYS)}, got {item!r}"
+                )
             loss[ARM_KEYS[key]] = value if key == "pass" else float(value)
         return cls(text.replace(":", "_").replace("=", "").replace(",", "_"), loss)
 
@@ -90,7 +94,14 @@ class StudySettings:
     preset: str = "default"
 
     def __post_init__(self) -> None:
-        for name in ("arms", "weathers", "junction_conditions", "junction_kinds", "bench_conditions", "bench_tasks"):
+        for name in (
+            "arms",
+            "weathers",
+            "junction_conditions",
+            "junction_kinds",
+            "bench_conditions",
+            "bench_tasks",
+        ):
             object.__setattr__(self, name, tuple(getattr(self, name)))
         if self.junction_weathers is not None:
             object.__setattr__(self, "junction_weathers", tuple(self.junction_weathers))
@@ -103,7 +114,9 @@ class StudySettings:
         if self.train_minutes < 0:
             raise ValueError(f"train_minutes must be >= 0, got {self.train_minutes}")
         if (self.data is None) != (self.val is None):
-            raise ValueError("--data and --val go together (a held-out folder is needed for best.pt and calibration)")
+            raise ValueError(
+                "--data and --val go together (a held-out folder is needed for best.pt and calibration)"
+            )
 
     def to_dict(self) -> dict:
         return {"format": STUDY_FORMAT, **asdict(self)}
@@ -137,10 +150,14 @@ def init_study(out: Path, settings: StudySettings) -> StudySettings:
         old = load_settings(out)
         if old != settings:
             diff = [k for k in asdict(settings) if getattr(old, k) != getattr(settings, k)]
-            raise ValueError(f"{path} was created with other settings ({', '.join(diff)} differ): the study's settings "
-                             "are fixed when it starts; use another --out")  # fmt: skip
+            raise ValueError(
+                f"{path} was created with other settings ({', '.join(diff)} differ): the study's settings "
+                "are fixed when it starts; use another --out"
+            )
         return old
-    path.write_text(json.dumps({**settings.to_dict(), "created_at": time.strftime("%Y-%m-%dT%H:%M:%S%z")}, indent=1))
+    path.write_text(
+        json.dumps({**settings.to_dict(), "created_at": time.strftime("%Y-%m-%dT%H:%M:%S%z")}, indent=1)
+    )
     return settings
 
 
@@ -156,8 +173,17 @@ def data_dirs(out: Path, st: StudySettings, workers: int = 2) -> tuple[Path, Pat
         from sncm.clients.demo import collect as record
 
         shutil.rmtree(out / "data", ignore_errors=True)  # an interrupted recording starts over
-        record(out, DemoConfig(train_episodes=st.episodes, val_episodes=st.val_episodes, weathers=st.weathers,
-                               town=st.town, seed=st.data_seed, bench_workers=workers))  # fmt: skip
+        record(
+            out,
+            DemoConfig(
+                train_episodes=st.episodes,
+                val_episodes=st.val_episodes,
+                weathers=st.weathers,
+                town=st.town,
+                seed=st.data_seed,
+                bench_workers=workers,
+            ),
+        )
         marker.write_text("1")
     return out / "data" / "train", out / "data" / "val"
 
@@ -168,16 +194,29 @@ def _log(folder: Path, text: str) -> None:
         f.write(f"{time.strftime('%H:%M:%S')} {text}\n")
 
 
-def train_job(st: StudySettings, arm: Arm, seed: int, train_dir: Path, val_dir: Path, folder: Path, threads: int) -> Path:
+def train_job(
+    st: StudySettings, arm: Arm, seed: int, train_dir: Path, val_dir: Path, folder: Path, threads: int
+) -> Path:
     from sncm.training.checkpoint import best_or_latest, list_checkpoints
     from sncm.training.config import DataConfig, preset
     from sncm.training.trainer import train
 
     out = folder / "train"
     if not (out / DONE_FILE).exists():
-        cfg = preset(st.preset, data=DataConfig(train_dir=train_dir, val_dir=val_dir, val_max_frames=1500), out_dir=out,
-                     steps=st.steps, batch_size=st.batch_size, seed=seed, max_minutes=st.train_minutes,
-                     threads=threads, device=st.device, val_every=500, ckpt_every=500, progress=False)  # fmt: skip
+        cfg = preset(
+            st.preset,
+            data=DataConfig(train_dir=train_dir, val_dir=val_dir, val_max_frames=1500),
+            out_dir=out,
+            steps=st.steps,
+            batch_size=st.batch_size,
+            seed=seed,
+            max_minutes=st.train_minutes,
+            threads=threads,
+            device=st.device,
+            val_every=500,
+            ckpt_every=500,
+            progress=False,
+        )
         cfg = cfg.replace(loss=dataclasses.replace(cfg.loss, **arm.loss), resume=bool(list_checkpoints(out)))
         _log(folder, f"train {arm.name} seed {seed} (resume={cfg.resume})")
         train(cfg)
@@ -198,16 +237,25 @@ def evaluate_job(st: StudySettings, arm: Arm, seed: int, bundle: Path, folder: P
         info = served_policy_info(server.url)
         spec = DriverSpec("http", arm.name, url=server.url)
         _log(folder, "junction test")
-        junctions = junction_test(spec, folder / "junctions", conditions=st.junction_conditions,
-                                  weathers=st.junction_weathers, kinds=st.junction_kinds, info=info, workers=workers,
-                                  progress=False)  # fmt: skip
+        junctions = junction_test(
+            spec,
+            folder / "junctions",
+            conditions=st.junction_conditions,
+            weathers=st.junction_weathers,
+            kinds=st.junction_kinds,
+            info=info,
+            workers=workers,
+            progress=False,
+        )
         _log(folder, "CoRL2017 benchmark")
         bench = benchmark(protocol, spec, folder / "bench", info=info, workers=workers, progress=False)
         with ActClient(server.url) as client:
             monitor = client.monitor()
     (folder / "monitor.json").write_text(json.dumps(monitor, indent=1))
-    return {"junction_turns_followed": junctions["summary"]["all"]["turns"]["follow_rate"],
-            "success_pct": bench["summary"]["overall"]["success_pct"]}  # fmt: skip
+    return {
+        "junction_turns_followed": junctions["summary"]["all"]["turns"]["follow_rate"],
+        "success_pct": bench["summary"]["overall"]["success_pct"],
+    }
 
 
 def run_job(out: Path, arm: Arm, seed: int, *, threads: int, workers: int) -> dict:
@@ -225,11 +273,21 @@ def run_job(out: Path, arm: Arm, seed: int, *, threads: int, workers: int) -> di
     bundle = folder / "bundle"
     if not (bundle / "manifest.json").exists():
         _log(folder, f"export {best}")
-        export_bundle(best, bundle, ExportConfig(val_dir=val_dir, name=f"study-{arm.name}", version=f"s{seed}", force=True))
+        export_bundle(
+            best,
+            bundle,
+            ExportConfig(val_dir=val_dir, name=f"study-{arm.name}", version=f"s{seed}", force=True),
+        )
     summary = evaluate_job(st, arm, seed, bundle, folder, workers)
     ck = load_checkpoint(best)
-    done = {"arm": arm.name, "seed": seed, "best_step": ck.step, "train_seconds": ck.extra.get("train_seconds"),
-            "val_action": ck.val_metrics.get("action"), **summary}  # fmt: skip
+    done = {
+        "arm": arm.name,
+        "seed": seed,
+        "best_step": ck.step,
+        "train_seconds": ck.extra.get("train_seconds"),
+        "val_action": ck.val_metrics.get("action"),
+        **summary,
+    }
     (folder / DONE_FILE).write_text(json.dumps(done, indent=1))
     _log(folder, f"done: {done}")
     return done
@@ -252,8 +310,13 @@ def run_study(out: Path, st: StudySettings, *, jobs: int = 1, progress: bool = T
     data_dirs(out, st)  # recorded once, before the jobs share it
     todo = [(a, s) for a, s in st.jobs() if not (out / "runs" / job_name(a, s) / DONE_FILE).exists()]
     threads = max(1, (os.cpu_count() or 2) // jobs)
-    pbar = bar(total=len(st.jobs()), initial=len(st.jobs()) - len(todo), desc="sncm study", unit="run",
-               disable=not progress)  # fmt: skip
+    pbar = bar(
+        total=len(st.jobs()),
+        initial=len(st.jobs()) - len(todo),
+        desc="sncm study",
+        unit="run",
+        disable=not progress,
+    )
     running: list[tuple[subprocess.Popen, str]] = []
     failed = []
     while todo or running:
@@ -262,8 +325,20 @@ def run_study(out: Path, st: StudySettings, *, jobs: int = 1, progress: bool = T
             name = job_name(arm, seed)
             (out / "runs" / name).mkdir(parents=True, exist_ok=True)
             log = open(out / "runs" / name / "stdout.txt", "ab")  # noqa: SIM115 (closed by the child's exit)
-            cmd = [sys.executable, "-m", "sncm.clients.cli", "study", "--out", str(out), "--only",
-                   f"arm={arm.name},seed={seed}", "--threads", str(threads), "--eval-workers", "1" if jobs > 1 else "2"]  # fmt: skip
+            cmd = [
+                sys.executable,
+                "-m",
+                "sncm.clients.cli",
+                "study",
+                "--out",
+                str(out),
+                "--only",
+                f"arm={arm.name},seed={seed}",
+                "--threads",
+                str(threads),
+                "--eval-workers",
+                "1" if jobs > 1 else "2",
+            ]
             running.append((subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT), name))
         time.sleep(2.0)
         for proc, name in list(running):
@@ -271,10 +346,14 @@ def run_study(out: Path, st: StudySettings, *, jobs: int = 1, progress: bool = T
                 running.remove((proc, name))
                 pbar.update(1)
                 if proc.returncode != 0:
-                    failed.append(f"{name} (exit {proc.returncode}; see {out / 'runs' / name / 'stdout.txt'})")
+                    failed.append(
+                        f"{name} (exit {proc.returncode}; see {out / 'runs' / name / 'stdout.txt'})"
+                    )
     pbar.close()
     if failed:
-        raise RuntimeError("study jobs failed: " + "; ".join(failed) + " (run the same command again to resume)")
+        raise RuntimeError(
+            "study jobs failed: " + "; ".join(failed) + " (run the same command again to resume)"
+        )
     return [json.loads((out / "runs" / job_name(a, s) / DONE_FILE).read_text()) for a, s in st.jobs()]
 
 
@@ -288,29 +367,45 @@ def _strs(text: str) -> tuple[str, ...]:
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("study", help="SNCM against CIL, trained and driven alike; report with intervals",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    p = sub.add_parser(
+        "study",
+        help="SNCM against CIL, trained and driven alike; report with intervals",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--out", type=Path, required=True, help="study folder")
-    p.add_argument("--arms", type=_strs, default=("cil", "sncm"), help="comma list: cil, sncm, sncm:w=1,bw=0.01 ...")
+    p.add_argument(
+        "--arms", type=_strs, default=("cil", "sncm"), help="comma list: cil, sncm, sncm:w=1,bw=0.01 ..."
+    )
     p.add_argument("--seeds", type=int, default=3, help="seeds per arm (default 3)")
     p.add_argument("--steps", type=int, default=100_000, help="training steps at most")
-    p.add_argument("--train-minutes", type=float, default=30.0, help="training budget per run (0 = steps only)")
+    p.add_argument(
+        "--train-minutes", type=float, default=30.0, help="training budget per run (0 = steps only)"
+    )
     p.add_argument("--batch-size", type=int, default=64)
     p.add_argument("--data", default=None, help="CIL training folder (default: record in the simulator)")
     p.add_argument("--val", default=None, help="CIL validation folder (with --data)")
     p.add_argument("--episodes", type=int, default=100, help="recorded training episodes")
     p.add_argument("--val-episodes", type=int, default=12, help="recorded validation episodes")
     p.add_argument("--town", default="town01", help="recording town (the training town)")
-    p.add_argument("--weathers", type=_ints, default=(1, 3, 6, 8), help="recording weathers (the training ones)")
+    p.add_argument(
+        "--weathers", type=_ints, default=(1, 3, 6, 8), help="recording weathers (the training ones)"
+    )
     p.add_argument("--junction-conditions", type=_strs, default=DEFAULT_CONDITIONS)
-    p.add_argument("--junction-weathers", type=_ints, default=None, help="limit the junction test to these weathers")
-    p.add_argument("--junction-kinds", type=_strs, default=KINDS, help=f"junction kinds probed ({', '.join(KINDS)})")
+    p.add_argument(
+        "--junction-weathers", type=_ints, default=None, help="limit the junction test to these weathers"
+    )
+    p.add_argument(
+        "--junction-kinds", type=_strs, default=KINDS, help=f"junction kinds probed ({', '.join(KINDS)})"
+    )
     p.add_argument("--bench-episodes", type=int, default=5, help="CoRL2017 episodes per task and weather")
     p.add_argument("--bench-conditions", type=_strs, default=CONDITION_NAMES)
     p.add_argument("--bench-tasks", type=_strs, default=TASKS)
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     p.add_argument("--preset", choices=("default", "tiny"), default="default", help=argparse.SUPPRESS)
-    p.add_argument("--jobs", type=int, default=1, help="runs at once (default 1; 2 on 2 cores halves the threads)")
+    p.add_argument(
+        "--jobs", type=int, default=1, help="runs at once (default 1; 2 on 2 cores halves the threads)"
+    )
     p.add_argument("--only", default=None, help="arm=NAME,seed=K: run one job of an existing study (a shard)")
     p.add_argument("--threads", type=int, default=None, help="torch threads of a job (default: cpus / jobs)")
     p.add_argument("--eval-workers", type=int, default=2, help="simulator workers of a job's evaluation")
@@ -319,13 +414,27 @@ def add_parser(sub) -> None:
 
 
 def settings_from_args(a: argparse.Namespace) -> StudySettings:
-    return StudySettings(arms=a.arms, seeds=a.seeds, steps=a.steps, train_minutes=a.train_minutes,
-                         batch_size=a.batch_size, data=a.data, val=a.val, episodes=a.episodes,
-                         val_episodes=a.val_episodes, town=a.town, weathers=a.weathers,
-                         junction_conditions=a.junction_conditions, junction_weathers=a.junction_weathers,
-                         junction_kinds=a.junction_kinds,
-                         bench_episodes=a.bench_episodes, bench_conditions=a.bench_conditions,
-                         bench_tasks=a.bench_tasks, device=a.device, preset=a.preset)  # fmt: skip
+    return StudySettings(
+        arms=a.arms,
+        seeds=a.seeds,
+        steps=a.steps,
+        train_minutes=a.train_minutes,
+        batch_size=a.batch_size,
+        data=a.data,
+        val=a.val,
+        episodes=a.episodes,
+        val_episodes=a.val_episodes,
+        town=a.town,
+        weathers=a.weathers,
+        junction_conditions=a.junction_conditions,
+        junction_weathers=a.junction_weathers,
+        junction_kinds=a.junction_kinds,
+        bench_episodes=a.bench_episodes,
+        bench_conditions=a.bench_conditions,
+        bench_tasks=a.bench_tasks,
+        device=a.device,
+        preset=a.preset,
+    )
 
 
 def main(a: argparse.Namespace) -> int:

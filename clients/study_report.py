@@ -38,7 +38,9 @@ def load_runs(dirs: list[Path]) -> dict[str, dict[int, dict]]:
                 "folder": folder,
                 "episodes": {r["id"]: r for r in read_results(folder / "bench" / "episodes.jsonl")},
                 "probes": {r["id"]: r for r in read_results(folder / "junctions" / "probes.jsonl")},
-                "monitor": json.loads((folder / "monitor.json").read_text()) if (folder / "monitor.json").exists() else {},
+                "monitor": json.loads((folder / "monitor.json").read_text())
+                if (folder / "monitor.json").exists()
+                else {},
             }
     return runs
 
@@ -52,14 +54,22 @@ def _boot(values: list[np.ndarray], rng: np.random.Generator) -> tuple[float, fl
     stats = np.empty(N_BOOT)
     for b in range(N_BOOT):
         picks = rng.integers(len(values), size=len(values))
-        stats[b] = np.mean([values[k][rng.integers(len(values[k]), size=len(values[k]))].mean() for k in picks])
+        stats[b] = np.mean(
+            [values[k][rng.integers(len(values[k]), size=len(values[k]))].mean() for k in picks]
+        )
     lo, hi = np.percentile(stats, [2.5, 97.5])
     return mean, float(lo), float(hi)
 
 
-def _boot_paired(a: list[np.ndarray], b: list[np.ndarray], rng: np.random.Generator) -> tuple[float, float, float] | None:
+def _boot_paired(
+    a: list[np.ndarray], b: list[np.ndarray], rng: np.random.Generator
+) -> tuple[float, float, float] | None:
     """Mean of b - a over paired seeds and items, with the paired two-level bootstrap interval."""
-    pairs = [(np.asarray(x, float), np.asarray(y, float)) for x, y in zip(a, b, strict=True) if len(x) and len(x) == len(y)]
+    pairs = [
+        (np.asarray(x, float), np.asarray(y, float))
+        for x, y in zip(a, b, strict=True)
+        if len(x) and len(x) == len(y)
+    ]
     if not pairs:
         return None
     diff = [y - x for x, y in pairs]
@@ -72,7 +82,9 @@ def _aligned(runs: dict[int, dict], key: str, ids: list[str], value) -> list[np.
 
 
 def _common_ids(runs_by_arm: dict[str, dict[int, dict]], key: str, pred) -> list[str]:
-    sets = [set(k for k, r in run[key].items() if pred(r)) for arm in runs_by_arm.values() for run in arm.values()]
+    sets = [
+        set(k for k, r in run[key].items() if pred(r)) for arm in runs_by_arm.values() for run in arm.values()
+    ]
     return sorted(set.intersection(*sets)) if sets else []
 
 
@@ -91,8 +103,10 @@ def _verdict(ci: tuple[float, float, float] | None, what: str, unit: str = "poin
         return f"{what}: B is ahead by {m:.1f} {unit} (95 % interval {lo:.1f} to {hi:.1f}, excludes zero)."
     if hi < 0:
         return f"{what}: B is behind by {-m:.1f} {unit} (95 % interval {lo:.1f} to {hi:.1f}, excludes zero)."
-    return (f"{what}: no measurable difference (B - A = {m:.1f} {unit}, 95 % interval {lo:.1f} to {hi:.1f} "
-            "includes zero).")  # fmt: skip
+    return (
+        f"{what}: no measurable difference (B - A = {m:.1f} {unit}, 95 % interval {lo:.1f} to {hi:.1f} "
+        "includes zero)."
+    )
 
 
 def analyse(runs: dict[str, dict[int, dict]], arm_order: list[str], seed: int = 0) -> dict:
@@ -100,15 +114,24 @@ def analyse(runs: dict[str, dict[int, dict]], arm_order: list[str], seed: int = 
     arms = [a for a in arm_order if a in runs]
     ep_ids = _common_ids(runs, "episodes", lambda r: True)
     pr_ids = _common_ids(runs, "probes", lambda r: True)
-    turn_ids = [i for i in pr_ids if all(runs[a][s]["probes"][i]["command"] != "follow_lane"
-                                         for a in arms for s in runs[a])]  # fmt: skip
+    turn_ids = [
+        i
+        for i in pr_ids
+        if all(runs[a][s]["probes"][i]["command"] != "follow_lane" for a in arms for s in runs[a])
+    ]
     any_run = next(iter(runs[arms[0]].values()))
     episodes = any_run["episodes"]
     probes = any_run["probes"]
     conds = [c for c in TABLE3_ORDER if any(episodes[i]["condition"] == c for i in ep_ids)]
     tasks = [t for t in TASK_SHORT if any(episodes[i]["task"] == t for i in ep_ids)]
-    out: dict = {"arms": arms, "seeds": {a: sorted(runs[a]) for a in arms}, "episodes": len(ep_ids),
-                 "probes": len(pr_ids), "conditions": conds, "tasks": tasks}  # fmt: skip
+    out: dict = {
+        "arms": arms,
+        "seeds": {a: sorted(runs[a]) for a in arms},
+        "episodes": len(ep_ids),
+        "probes": len(pr_ids),
+        "conditions": conds,
+        "tasks": tasks,
+    }
     success = lambda r: float(r["success"])  # noqa: E731
     followed = lambda r: float(r["followed"])  # noqa: E731
     mismatch = lambda r: 1.0 - float(r["followed"])  # noqa: E731
@@ -130,23 +153,35 @@ def analyse(runs: dict[str, dict[int, dict]], arm_order: list[str], seed: int = 
         out["junction"][a] = j
     out["confusion"] = {a: _confusion(runs[a]) for a in arms}
     out["corl_mismatch"] = {a: _corl_mismatch(runs[a]) for a in arms}
-    out["monitor_db"] = {a: {c: _mean([runs[a][s]["monitor"].get("commands", {}).get(c, {}).get("distance")
-                                       for s in runs[a]]) for c in PROBE_COMMANDS} for a in arms}  # fmt: skip
+    out["monitor_db"] = {
+        a: {
+            c: _mean([runs[a][s]["monitor"].get("commands", {}).get(c, {}).get("distance") for s in runs[a]])
+            for c in PROBE_COMMANDS
+        }
+        for a in arms
+    }
     out["paired"] = {}
     if len(arms) >= 2:
         base = arms[0]
         for b in arms[1:]:
             shared = sorted(set(runs[base]) & set(runs[b]))
             ra, rb = {s: runs[base][s] for s in shared}, {s: runs[b][s] for s in shared}
-            p = {"success/all": _boot_paired(_aligned(ra, "episodes", ep_ids, success),
-                                             _aligned(rb, "episodes", ep_ids, success), rng),
-                 "junction_turn_mismatch": _boot_paired(_aligned(ra, "probes", turn_ids, mismatch),
-                                                        _aligned(rb, "probes", turn_ids, mismatch), rng)}  # fmt: skip
+            p = {
+                "success/all": _boot_paired(
+                    _aligned(ra, "episodes", ep_ids, success), _aligned(rb, "episodes", ep_ids, success), rng
+                ),
+                "junction_turn_mismatch": _boot_paired(
+                    _aligned(ra, "probes", turn_ids, mismatch),
+                    _aligned(rb, "probes", turn_ids, mismatch),
+                    rng,
+                ),
+            }
             for c in conds:
                 for t in tasks:
                     ids = [i for i in ep_ids if episodes[i]["condition"] == c and episodes[i]["task"] == t]
-                    p[f"success/{c}/{t}"] = _boot_paired(_aligned(ra, "episodes", ids, success),
-                                                         _aligned(rb, "episodes", ids, success), rng)  # fmt: skip
+                    p[f"success/{c}/{t}"] = _boot_paired(
+                        _aligned(ra, "episodes", ids, success), _aligned(rb, "episodes", ids, success), rng
+                    )
             out["paired"][f"{b} - {base}"] = p
     return out
 
@@ -170,8 +205,12 @@ def _corl_mismatch(arm_runs: dict[int, dict]) -> dict:
     from sncm.clients.metrics import cell_metrics
 
     m = cell_metrics([r for run in arm_runs.values() for r in run["episodes"].values()])
-    return {"rate": m["mismatch_rate"], "passages": m["junctions_commanded"], "by_command": m["mismatch_by_command"],
-            "coverage": m.get("coverage")}  # fmt: skip
+    return {
+        "rate": m["mismatch_rate"],
+        "passages": m["junctions_commanded"],
+        "by_command": m["mismatch_by_command"],
+        "coverage": m.get("coverage"),
+    }
 
 
 # -- figures ---------------------------------------------------------------------------------------
@@ -205,14 +244,26 @@ def plot_curves(runs: dict[str, dict[int, dict]], path: Path) -> Path:
         for s, run in seeds.items():
             tr = read_csv(run["folder"] / "train" / "train.csv")
             va = read_csv(run["folder"] / "train" / "val.csv")
-            kw = {"color": colours[ai % len(colours)], "ls": styles[s % len(styles)], "lw": 1.2,
-                  "label": f"{arm} seed {s}"}  # fmt: skip
+            kw = {
+                "color": colours[ai % len(colours)],
+                "ls": styles[s % len(styles)],
+                "lw": 1.2,
+                "label": f"{arm} seed {s}",
+            }
             axes[0].plot([r["step"] for r in tr], [r["action"] for r in tr], **kw)
             axes[1].plot([r["step"] for r in tr], [r["matching"] for r in tr], **kw)
             axes[2].plot([r["step"] for r in va], [r["matching"] for r in va], marker=".", **kw)
             axes[3].plot([r["step"] for r in va], [r["action"] for r in va], marker=".", **kw)
-    for ax, title in zip(axes, ("train action loss", "train matching term (D_B)", "validation D_B (eval outputs, mean)",
-                                "validation action MSE"), strict=True):  # fmt: skip
+    for ax, title in zip(
+        axes,
+        (
+            "train action loss",
+            "train matching term (D_B)",
+            "validation D_B (eval outputs, mean)",
+            "validation action MSE",
+        ),
+        strict=True,
+    ):
         ax.set_title(title, fontsize=9)
         ax.set_xlabel("step")
         ax.set_yscale("log")
@@ -227,12 +278,23 @@ def plot_summary(res: dict, path: Path) -> Path:
     plt = _plt()
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 3.8))
     arms = res["arms"]
-    for ax, key, title in ((a1, lambda a: res["success"][a]["all"], "CoRL2017 success [%] (all cells)"),
-                           (a2, lambda a: res["junction"][a]["turn_mismatch"], "junction test: turn commands not followed [%]")):  # fmt: skip
+    for ax, key, title in (
+        (a1, lambda a: res["success"][a]["all"], "CoRL2017 success [%] (all cells)"),
+        (a2, lambda a: res["junction"][a]["turn_mismatch"], "junction test: turn commands not followed [%]"),
+    ):
         vals = [key(a) for a in arms]
         m = [100 * v[0] if v else 0 for v in vals]
-        err = [[100 * (v[0] - v[1]) if v else 0 for v in vals], [100 * (v[2] - v[0]) if v else 0 for v in vals]]
-        ax.bar(arms, m, yerr=err, capsize=5, color=["tab:gray", "tab:blue", "tab:orange", "tab:green"][: len(arms)])
+        err = [
+            [100 * (v[0] - v[1]) if v else 0 for v in vals],
+            [100 * (v[2] - v[0]) if v else 0 for v in vals],
+        ]
+        ax.bar(
+            arms,
+            m,
+            yerr=err,
+            capsize=5,
+            color=["tab:gray", "tab:blue", "tab:orange", "tab:green"][: len(arms)],
+        )
         ax.set_title(title + " — mean over seeds, 95 % bootstrap interval", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
@@ -252,7 +314,9 @@ def fig6_cases(runs: dict[str, dict[int, dict]], a: str, b: str, limit: int = 3)
     return [(pid, seeds[0]) for pid, seeds in ranked[:limit]]
 
 
-def record_probe_frames(bundle: Path, probe_id: str, every: int = 6, count: int = 8) -> list[tuple[np.ndarray, str]]:
+def record_probe_frames(
+    bundle: Path, probe_id: str, every: int = 6, count: int = 8
+) -> list[tuple[np.ndarray, str]]:
     """Re-drive one probe with a served bundle, keeping every ``every``-th frame and its command."""
     from sncm.clients.agent import DrivingAgent, HttpPolicy
     from sncm.clients.bench import BENCH_SERVE_ARGS
@@ -326,42 +390,94 @@ def markdown(res: dict, settings: dict, figures: dict[str, str]) -> str:
         "",
         "| Method | " + " | ".join(f"{SHORT[c]} {TASK_SHORT[t]}" for c in conds for t in tasks) + " |",
         "|" + "---|" * (1 + len(conds) * len(tasks)),
-        *[f"| {a} | " + " | ".join(_fmt(res["success"][a].get(f"{c}/{t}"), digits=0) for c in conds for t in tasks) + " |"
-          for a in arms],  # fmt: skip
+        *[
+            f"| {a} | "
+            + " | ".join(_fmt(res["success"][a].get(f"{c}/{t}"), digits=0) for c in conds for t in tasks)
+            + " |"
+            for a in arms
+        ],
         "",
     ]
     for name, p in res["paired"].items():
-        L += [f"## Paired difference {name} (B - A)", "", _verdict(p["success/all"], "Average CoRL success"),
-              _verdict(p["junction_turn_mismatch"], "Junction-test mismatch rate (turn commands; negative = B "
-                       "mismatches less)"), "",
-              "| cell | B - A success [points, 95 %] |", "|---|---|"]  # fmt: skip
-        L += [f"| {SHORT[c]} {TASK_SHORT[t]} | {_fmt(p.get(f'success/{c}/{t}'), digits=0)} |" for c in conds for t in tasks]
+        L += [
+            f"## Paired difference {name} (B - A)",
+            "",
+            _verdict(p["success/all"], "Average CoRL success"),
+            _verdict(
+                p["junction_turn_mismatch"],
+                "Junction-test mismatch rate (turn commands; negative = B mismatches less)",
+            ),
+            "",
+            "| cell | B - A success [points, 95 %] |",
+            "|---|---|",
+        ]
+        L += [
+            f"| {SHORT[c]} {TASK_SHORT[t]} | {_fmt(p.get(f'success/{c}/{t}'), digits=0)} |"
+            for c in conds
+            for t in tasks
+        ]
         L.append("")
-    L += ["## Command following in the junction test [%]", "",
-          "| arm | " + " | ".join(PROBE_COMMANDS) + " | " + " | ".join(KIND_LABELS[k] for k in KINDS) + " | turn mismatch |",
-          "|" + "---|" * (2 + len(PROBE_COMMANDS) + len(KINDS))]  # fmt: skip
+    L += [
+        "## Command following in the junction test [%]",
+        "",
+        "| arm | "
+        + " | ".join(PROBE_COMMANDS)
+        + " | "
+        + " | ".join(KIND_LABELS[k] for k in KINDS)
+        + " | turn mismatch |",
+        "|" + "---|" * (2 + len(PROBE_COMMANDS) + len(KINDS)),
+    ]
     for a in arms:
         j = res["junction"][a]
-        L.append(f"| {a} | " + " | ".join(_fmt(j[f"follow/{c}"], digits=0) for c in PROBE_COMMANDS) + " | "
-                 + " | ".join(_fmt(j[f"follow/{k}"], digits=0) for k in KINDS) + f" | {_fmt(j['turn_mismatch'])} |")
+        L.append(
+            f"| {a} | "
+            + " | ".join(_fmt(j[f"follow/{c}"], digits=0) for c in PROBE_COMMANDS)
+            + " | "
+            + " | ".join(_fmt(j[f"follow/{k}"], digits=0) for k in KINDS)
+            + f" | {_fmt(j['turn_mismatch'])} |"
+        )
     L += ["", "### Command x exit, all seeds and probes", ""]
     for a in arms:
         conf = res["confusion"][a]
         cols = list(next(iter(conf.values())).keys()) if conf else []
-        L += [f"**{a}**", "", "| command \\ exit | " + " | ".join(cols) + " |", "|" + "---|" * (1 + len(cols)),
-              *[f"| {c} | " + " | ".join(str(row[e]) for e in cols) + " |" for c, row in conf.items()], ""]  # fmt: skip
-    L += ["## CoRL2017 command mismatch (T/X junctions, all seeds pooled)", "", "| arm | mismatch | left | right | "
-          "straight | passages | coverage |", "|---|---|---|---|---|---|---|"]  # fmt: skip
+        L += [
+            f"**{a}**",
+            "",
+            "| command \\ exit | " + " | ".join(cols) + " |",
+            "|" + "---|" * (1 + len(cols)),
+            *[f"| {c} | " + " | ".join(str(row[e]) for e in cols) + " |" for c, row in conf.items()],
+            "",
+        ]
+    L += [
+        "## CoRL2017 command mismatch (T/X junctions, all seeds pooled)",
+        "",
+        "| arm | mismatch | left | right | straight | passages | coverage |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for a in arms:
         m = res["corl_mismatch"][a]
         pct = lambda v: "–" if v is None else f"{100 * v:.1f} %"  # noqa: E731
-        L.append(f"| {a} | {pct(m['rate'])} | {pct(m['by_command']['left'])} | {pct(m['by_command']['right'])} | "
-                 f"{pct(m['by_command']['straight'])} | {m['passages']} | {pct(m['coverage'])} |")
-    L += ["", "## D_B of the served steering against the priors (the service's /monitor after each run's drive; mean "
-          "over seeds)", "", "| arm | " + " | ".join(PROBE_COMMANDS) + " |", "|" + "---|" * (1 + len(PROBE_COMMANDS))]  # fmt: skip
+        L.append(
+            f"| {a} | {pct(m['rate'])} | {pct(m['by_command']['left'])} | {pct(m['by_command']['right'])} | "
+            f"{pct(m['by_command']['straight'])} | {m['passages']} | {pct(m['coverage'])} |"
+        )
+    L += [
+        "",
+        "## D_B of the served steering against the priors (the service's /monitor after each run's drive; mean "
+        "over seeds)",
+        "",
+        "| arm | " + " | ".join(PROBE_COMMANDS) + " |",
+        "|" + "---|" * (1 + len(PROBE_COMMANDS)),
+    ]
     for a in arms:
-        L.append(f"| {a} | " + " | ".join("–" if res["monitor_db"][a][c] is None else f"{res['monitor_db'][a][c]:.3f}"
-                                         for c in PROBE_COMMANDS) + " |")  # fmt: skip
+        L.append(
+            f"| {a} | "
+            + " | ".join(
+                "–" if res["monitor_db"][a][c] is None else f"{res['monitor_db'][a][c]:.3f}"
+                for c in PROBE_COMMANDS
+            )
+            + " |"
+        )
     L += ["", "## Figures", ""] + [f"- {k}: ![{k}]({v})" for k, v in figures.items()]
     return "\n".join(L) + "\n"
 
@@ -374,7 +490,9 @@ def write_report(dirs: list[Path], out: Path, *, figures: bool = True) -> dict[s
     runs = load_runs(dirs)
     if not runs:
         raise ValueError(f"no finished runs (runs/*/{DONE_FILE}) under {', '.join(map(str, dirs))}")
-    order = [Arm.parse(a).name for a in st.arms] + sorted(a for a in runs if a not in {Arm.parse(x).name for x in st.arms})
+    order = [Arm.parse(a).name for a in st.arms] + sorted(
+        a for a in runs if a not in {Arm.parse(x).name for x in st.arms}
+    )
     res = analyse(runs, order)
     out.mkdir(parents=True, exist_ok=True)
     figs: dict[str, str] = {}
@@ -385,8 +503,18 @@ def write_report(dirs: list[Path], out: Path, *, figures: bool = True) -> dict[s
             figs.update(_case_figures(runs, res["arms"][0], res["arms"][1], out))
     res["figures"] = figs
     paths = {"json": out / "results.json", "markdown": out / "report.md"}
-    paths["json"].write_text(json.dumps({"format": REPORT_FORMAT, "created_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                                         "settings": settings, **res}, indent=1, default=str))  # fmt: skip
+    paths["json"].write_text(
+        json.dumps(
+            {
+                "format": REPORT_FORMAT,
+                "created_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                "settings": settings,
+                **res,
+            },
+            indent=1,
+            default=str,
+        )
+    )
     paths["markdown"].write_text(markdown(res, settings, figs))
     return paths
 
@@ -400,23 +528,31 @@ def _case_figures(runs: dict, a: str, b: str, out: Path) -> dict[str, str]:
     for first, second, name in ((a, b, "fig6_cases.png"), (b, a, "fig6_reverse.png")):
         cases = []
         for pid, seed in fig6_cases(runs, first, second):
-            strips = {f"{arm} s{seed}": record_probe_frames(runs[arm][seed]["folder"] / "bundle", pid)
-                      for arm in (first, second)}  # fmt: skip
+            strips = {
+                f"{arm} s{seed}": record_probe_frames(runs[arm][seed]["folder"] / "bundle", pid)
+                for arm in (first, second)
+            }
             cases.append({"title": f"{pid}: {first} mismatched, {second} followed", "strips": strips})
             frames_for_fig7 += [f for f, _ in strips[f"{first} s{seed}"][2:6:2]]
         if cases:
             figs[f"Fig. 6 style ({first} wrong, {second} right)"] = plot_fig6(cases, out / name).name
     if frames_for_fig7:
         frames = np.stack(frames_for_fig7[:6])
-        maps = {arm: heatmaps(bundle_activations(runs[arm][min(runs[arm])]["folder"] / "bundle", frames))
-                for arm in (a, b)}  # fmt: skip
+        maps = {
+            arm: heatmaps(bundle_activations(runs[arm][min(runs[arm])]["folder"] / "bundle", frames))
+            for arm in (a, b)
+        }
         figs["Fig. 7 style first-layer heatmaps"] = plot_grid(frames, maps, out / "fig7_heatmaps.png").name
     return figs
 
 
 def main(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(prog="sncm study report", description="Merge finished study runs; write the report.")
-    p.add_argument("dirs", nargs="+", type=Path, help="study folders (the first one's study.json gives the settings)")
+    p = argparse.ArgumentParser(
+        prog="sncm study report", description="Merge finished study runs; write the report."
+    )
+    p.add_argument(
+        "dirs", nargs="+", type=Path, help="study folders (the first one's study.json gives the settings)"
+    )
     p.add_argument("--out", type=Path, default=None, help="where to write (default: the first folder)")
     p.add_argument("--no-figures", action="store_true", help="tables only (no re-driven probes, no PNGs)")
     args = p.parse_args(argv)

@@ -44,7 +44,9 @@ def load_frames(path: Path, count: int = 4, indices: list[int] | None = None) ->
         frames = np.asarray(Image.open(path).convert("RGB"))[None]
     frames = np.asarray(frames)
     if frames.ndim != 4 or frames.shape[1:] != (FRAME_HEIGHT, FRAME_WIDTH, 3):
-        raise ValueError(f"{path}: expected frames of shape (N, {FRAME_HEIGHT}, {FRAME_WIDTH}, 3), got {frames.shape}")
+        raise ValueError(
+            f"{path}: expected frames of shape (N, {FRAME_HEIGHT}, {FRAME_WIDTH}, 3), got {frames.shape}"
+        )
     return frames.astype(np.uint8)
 
 
@@ -103,7 +105,9 @@ def activations(source: Path, frames: np.ndarray) -> np.ndarray:
     return checkpoint_activations(source, frames)
 
 
-def plot_grid(frames: np.ndarray, maps: dict[str, np.ndarray], path: Path, titles: list[str] | None = None) -> Path:
+def plot_grid(
+    frames: np.ndarray, maps: dict[str, np.ndarray], path: Path, titles: list[str] | None = None
+) -> Path:
     """Row 0: the frames; then one row of heatmaps over the frames per model (``maps``: label -> (N, 88, 200))."""
     import matplotlib
 
@@ -132,13 +136,23 @@ def plot_grid(frames: np.ndarray, maps: dict[str, np.ndarray], path: Path, title
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="sncm-visualize", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--bundle", type=Path, action="append", default=[], help="bundle folder (repeat for more rows)")
-    p.add_argument("--checkpoint", type=Path, action="append", default=[], help="checkpoint .pt (repeat for more rows)")
+    p = argparse.ArgumentParser(
+        prog="sncm-visualize", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument(
+        "--bundle", type=Path, action="append", default=[], help="bundle folder (repeat for more rows)"
+    )
+    p.add_argument(
+        "--checkpoint", type=Path, action="append", default=[], help="checkpoint .pt (repeat for more rows)"
+    )
     p.add_argument("--frames", type=Path, required=True, help="CIL .h5 file, .npy (N, 88, 200, 3) or a PNG")
-    p.add_argument("--indices", default=None, help="comma list of frame indices (default: --count evenly spaced)")
+    p.add_argument(
+        "--indices", default=None, help="comma list of frame indices (default: --count evenly spaced)"
+    )
     p.add_argument("--count", type=int, default=4, help="frames to show (default 4)")
-    p.add_argument("--label", action="append", default=[], help="row label per model, in order (default: the path)")
+    p.add_argument(
+        "--label", action="append", default=[], help="row label per model, in order (default: the path)"
+    )
     p.add_argument("--out", type=Path, required=True, help="PNG to write")
     args = p.parse_args(argv)
     sources = [*args.bundle, *args.checkpoint]
@@ -148,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         idx = [int(i) for i in args.indices.split(",")] if args.indices else None
         frames = load_frames(args.frames, args.count, idx)
-        labels = args.label + [str(s) for s in sources[len(args.label):]]
+        labels = args.label + [str(s) for s in sources[len(args.label) :]]
         maps = {label: heatmaps(activations(s, frames)) for label, s in zip(labels, sources, strict=False)}
         plot_grid(frames, maps, args.out)
     except (ValueError, OSError, KeyError, IndexError, SNCMError) as exc:

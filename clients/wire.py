@@ -88,19 +88,26 @@ class InferResult:
 
 
 # -- inputs -------------------------------------------------------------------------------------
-def check_inputs(frame: object, speed: object, command: object, where: str = "") -> tuple[np.ndarray, float, Command]:
+def check_inputs(
+    frame: object, speed: object, command: object, where: str = ""
+) -> tuple[np.ndarray, float, Command]:
     """Validate one frame locally so a bad input fails before a round trip, as ``ClientInputError``."""
     pre = f"{where}." if where else ""
     try:
-        return (validate_frame(np.asarray(frame), f"{pre}frame"), validate_speed(speed, f"{pre}speed"),
-                parse_command(command))  # fmt: skip
+        return (
+            validate_frame(np.asarray(frame), f"{pre}frame"),
+            validate_speed(speed, f"{pre}speed"),
+            parse_command(command),
+        )
     except SNCMError as exc:
         raise ClientInputError(str(exc)) from None
 
 
 def check_format(image_format: str) -> str:
     if image_format not in IMAGE_FORMATS:
-        raise ClientInputError(f"image_format must be one of {', '.join(IMAGE_FORMATS)}, got {image_format!r}")
+        raise ClientInputError(
+            f"image_format must be one of {', '.join(IMAGE_FORMATS)}, got {image_format!r}"
+        )
     return image_format
 
 
@@ -118,7 +125,9 @@ def encode_frame(frame: np.ndarray, image_format: str) -> bytes:
     return buf.getvalue()
 
 
-def _json_frame(frame: np.ndarray, speed: float, command: Command, image_format: str, agent_id: str | None) -> dict:
+def _json_frame(
+    frame: np.ndarray, speed: float, command: Command, image_format: str, agent_id: str | None
+) -> dict:
     obj = {
         "image": base64.b64encode(encode_frame(frame, image_format)).decode("ascii"),
         "format": image_format,
@@ -131,8 +140,9 @@ def _json_frame(frame: np.ndarray, speed: float, command: Command, image_format:
 
 
 # -- /act ---------------------------------------------------------------------------------------
-def act_request(frame: object, speed: object, command: object, *, binary: bool, image_format: str,
-                agent_id: str | None) -> Prepared:  # fmt: skip
+def act_request(
+    frame: object, speed: object, command: object, *, binary: bool, image_format: str, agent_id: str | None
+) -> Prepared:
     """``POST /act`` in the JSON form, or with ``binary`` the frame as the body."""
     img, v, cmd = check_inputs(frame, speed, command)
     fmt = check_format(image_format)
@@ -145,8 +155,9 @@ def act_request(frame: object, speed: object, command: object, *, binary: bool, 
     return Prepared("POST", "/act", body, {"Content-Type": JSON_TYPE})
 
 
-def act_batch_request(frames: object, speeds: object, commands: object, *, image_format: str,
-                      agent_ids: list[str | None] | None) -> Prepared:  # fmt: skip
+def act_batch_request(
+    frames: object, speeds: object, commands: object, *, image_format: str, agent_ids: list[str | None] | None
+) -> Prepared:
     """``POST /act/batch``: equal-length sequences of frames, speeds [m/s] and commands."""
     fmt = check_format(image_format)
     frames, speeds, commands = list(frames), list(np.asarray(speeds).ravel()), list(commands)  # type: ignore[arg-type]
@@ -177,7 +188,9 @@ def _act_result(obj: object) -> ActResult:
             agent_id=obj.get("agent_id"),
         )
     except (KeyError, TypeError, ValueError, AttributeError, SNCMError) as exc:
-        raise ResponseDecodingError(f"an /act answer lacks or mangles a field ({exc!r}): {str(obj)[:200]}") from None
+        raise ResponseDecodingError(
+            f"an /act answer lacks or mangles a field ({exc!r}): {str(obj)[:200]}"
+        ) from None
 
 
 def _json(body: bytes, what: str) -> object:
@@ -200,12 +213,21 @@ def parse_act_batch(body: bytes, expected: int) -> list[ActResult]:
 
 
 # -- OIP infer ----------------------------------------------------------------------------------
-def infer_request(images: object, speeds: object, commands: object, *, binary: bool, consistency: bool,
-                  request_id: str | None) -> Prepared:  # fmt: skip
+def infer_request(
+    images: object,
+    speeds: object,
+    commands: object,
+    *,
+    binary: bool,
+    consistency: bool,
+    request_id: str | None,
+) -> Prepared:
     """``POST /v2/models/sncm/infer``: images (B, 88, 200, 3) uint8, speeds (B,) m/s, commands (B,)."""
     imgs = np.asarray(images)
     if imgs.ndim != 4 or imgs.shape[1:] != FRAME_SHAPE or imgs.dtype != np.uint8 or len(imgs) == 0:
-        raise ClientInputError(f"images must be uint8 (B, 88, 200, 3) with B >= 1, got {imgs.dtype} {imgs.shape}")
+        raise ClientInputError(
+            f"images must be uint8 (B, 88, 200, 3) with B >= 1, got {imgs.dtype} {imgs.shape}"
+        )
     b = len(imgs)
     spd = np.asarray(speeds, dtype=np.float32).reshape(-1)
     cmds = list(commands)  # type: ignore[call-overload]
@@ -220,7 +242,10 @@ def infer_request(images: object, speeds: object, commands: object, *, binary: b
         (OIP_COMMAND, "INT32", [b], codes),
     ]
     wanted = [OUTPUT_ACTION, OIP_CONSISTENCY] if consistency else [OUTPUT_ACTION]
-    header: dict = {"inputs": [], "outputs": [{"name": n, "parameters": {"binary_data": binary}} for n in wanted]}
+    header: dict = {
+        "inputs": [],
+        "outputs": [{"name": n, "parameters": {"binary_data": binary}} for n in wanted],
+    }
     if request_id is not None:
         header["id"] = request_id
     blobs = []
@@ -255,7 +280,7 @@ def _oip_output(out: dict, binary: bytes, offset: int) -> tuple[str, np.ndarray,
 def parse_infer(body: bytes, headers: dict[str, str], batch: int) -> InferResult:
     """An OIP infer answer, JSON or binary, to arrays."""
     n = headers.get(HEADER_LENGTH.lower()) or headers.get(HEADER_LENGTH)
-    head, binary = (body, b"") if n is None else (body[: int(n)], body[int(n):])
+    head, binary = (body, b"") if n is None else (body[: int(n)], body[int(n) :])
     doc = _json(head, "OIP infer")
     try:
         outputs, offset = {}, 0
@@ -266,8 +291,9 @@ def parse_infer(body: bytes, headers: dict[str, str], batch: int) -> InferResult
         if actions.shape != (batch, 3):
             raise ResponseDecodingError(f"OIP infer: action has shape {actions.shape}, expected ({batch}, 3)")
         cons = outputs.get(OIP_CONSISTENCY)
-        return InferResult(actions, None if cons is None else cons.reshape(batch), str(doc["model_version"]),
-                           doc.get("id"))  # fmt: skip
+        return InferResult(
+            actions, None if cons is None else cons.reshape(batch), str(doc["model_version"]), doc.get("id")
+        )
     except ResponseDecodingError:
         raise
     except (KeyError, TypeError, ValueError) as exc:
@@ -275,7 +301,9 @@ def parse_infer(body: bytes, headers: dict[str, str], batch: int) -> InferResult
 
 
 # -- status -------------------------------------------------------------------------------------
-def error_for_status(method: str, url: str, status: int, headers: dict[str, str], body: bytes) -> HTTPStatusError | None:
+def error_for_status(
+    method: str, url: str, status: int, headers: dict[str, str], body: bytes
+) -> HTTPStatusError | None:
     """The ``HTTPStatusError`` a non-2xx answer means (``None`` for 2xx), with the server's message."""
     if 200 <= status < 300:
         return None
@@ -293,7 +321,9 @@ def error_for_status(method: str, url: str, status: int, headers: dict[str, str]
         status_code=status,
         error=message,
         details=details,
-        retry_after_s=float(retry_after) if retry_after and retry_after.replace(".", "", 1).isdigit() else None,
+        retry_after_s=float(retry_after)
+        if retry_after and retry_after.replace(".", "", 1).isdigit()
+        else None,
     )
 
 

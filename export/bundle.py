@@ -52,17 +52,25 @@ class ExportConfig:
         if self.val_dir is not None:
             object.__setattr__(self, "val_dir", Path(self.val_dir))
         if self.int8 and self.val_dir is None:
-            raise ExportError("--int8 needs --val: static quantization is calibrated on validation frames", where="--int8")
+            raise ExportError(
+                "--int8 needs --val: static quantization is calibrated on validation frames", where="--int8"
+            )
         if not MIN_OPSET <= self.opset <= max_opset():
-            raise ExportError(f"opset {self.opset} is outside the supported {MIN_OPSET}..{max_opset()}", where="--opset")
+            raise ExportError(
+                f"opset {self.opset} is outside the supported {MIN_OPSET}..{max_opset()}", where="--opset"
+            )
         if not self.tolerance > 0:
             raise ExportError(f"tolerance must be > 0, got {self.tolerance}", where="tolerance")
         if not self.name.strip():
             raise ExportError("model name must not be empty", where="--name")
         if self.max_val_frames < 1:
-            raise ExportError(f"max_val_frames must be >= 1, got {self.max_val_frames}", where="max_val_frames")
+            raise ExportError(
+                f"max_val_frames must be >= 1, got {self.max_val_frames}", where="max_val_frames"
+            )
         if self.memory_capacity is not None and self.memory_capacity < 1:
-            raise ExportError(f"memory capacity must be >= 1, got {self.memory_capacity}", where="memory_capacity")
+            raise ExportError(
+                f"memory capacity must be >= 1, got {self.memory_capacity}", where="memory_capacity"
+            )
 
 
 def _priors_of(ckpt: Checkpoint, where: str) -> np.ndarray:
@@ -98,7 +106,9 @@ def steering_by_command(runner: BundleRunner, val: ValidationFrames) -> list[np.
     return [actions[val.commands == i, STEER] for i in range(N_COMMANDS)]
 
 
-def export_bundle(checkpoint_path: str | Path, out_dir: str | Path, config: ExportConfig | None = None) -> Path:
+def export_bundle(
+    checkpoint_path: str | Path, out_dir: str | Path, config: ExportConfig | None = None
+) -> Path:
     """Export ``checkpoint_path`` to a bundle at ``out_dir`` and return its path.
 
     ``config`` (an ``ExportConfig``) is everything else it can be told. Nothing is written at

@@ -69,7 +69,12 @@ def window_distances(
 
 
 def bootstrap_distances(
-    values: np.ndarray, prior: np.ndarray, window: int, trials: int, rng: np.random.Generator, chunk: int = 500
+    values: np.ndarray,
+    prior: np.ndarray,
+    window: int,
+    trials: int,
+    rng: np.random.Generator,
+    chunk: int = 500,
 ) -> np.ndarray:
     """D_B to ``prior`` of ``trials`` windows of ``window`` values, by the two-level bootstrap."""
     values = np.asarray(values, dtype=np.float64)
@@ -106,7 +111,11 @@ class CommandCalibration:
 
 
 def _calibrate_one(
-    values: np.ndarray | None, prior: np.ndarray, window: int, cfg: CalibrationConfig, rng: np.random.Generator
+    values: np.ndarray | None,
+    prior: np.ndarray,
+    window: int,
+    cfg: CalibrationConfig,
+    rng: np.random.Generator,
 ) -> CommandCalibration:
     """Threshold from one set of trials, false-alarm rate (margin included) from a second, independent set."""
 
@@ -149,14 +158,17 @@ def calibrate(
         trials=cfg.trials,
         quantile=cfg.quantile,
         thresholds={
-            k: CommandThreshold(threshold=r.threshold, false_alarm_rate=r.false_alarm_rate) for k, r in results.items()
+            k: CommandThreshold(threshold=r.threshold, false_alarm_rate=r.false_alarm_rate)
+            for k, r in results.items()
         },
         description=desc,
     )
     return calibration, results
 
 
-def _describe(method: str, window: int, cfg: CalibrationConfig, results: dict, counts: list[int] | None) -> str:
+def _describe(
+    method: str, window: int, cfg: CalibrationConfig, results: dict, counts: list[int] | None
+) -> str:
     src = (
         f"the model's own steering on validation frames (per command {dict(zip(COMMAND_NAMES, counts, strict=True))})"
         if counts is not None

@@ -17,14 +17,25 @@ def _export_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("checkpoint", type=Path, help="checkpoint file (.pt) written by sncm-train")
     p.add_argument("--out", type=Path, required=True, help="bundle directory to create")
-    p.add_argument("--val", type=Path, default=None, help="CIL folder of validation frames (parity on real "
-                   "frames, drift calibration on the model's own outputs, int8 calibration)")
+    p.add_argument(
+        "--val",
+        type=Path,
+        default=None,
+        help="CIL folder of validation frames (parity on real "
+        "frames, drift calibration on the model's own outputs, int8 calibration)",
+    )
     p.add_argument("--opset", type=int, default=None, help="ONNX opset (default 18)")
     p.add_argument("--name", default="sncm", help="model name in the manifest (default sncm)")
-    p.add_argument("--version", default=None, help="model version in the manifest (default step-<checkpoint step>)")
-    p.add_argument("--int8", action="store_true", help="also write int8 graphs (static quantization; needs --val)")
+    p.add_argument(
+        "--version", default=None, help="model version in the manifest (default step-<checkpoint step>)"
+    )
+    p.add_argument(
+        "--int8", action="store_true", help="also write int8 graphs (static quantization; needs --val)"
+    )
     p.add_argument("--force", action="store_true", help="replace an existing bundle at --out")
-    p.add_argument("--tolerance", type=float, default=1e-4, help="largest allowed |ONNX - PyTorch| (default 1e-4)")
+    p.add_argument(
+        "--tolerance", type=float, default=1e-4, help="largest allowed |ONNX - PyTorch| (default 1e-4)"
+    )
     p.add_argument("--threads", type=int, default=1, help="onnxruntime threads for parity and calibration")
     return p
 
@@ -56,8 +67,9 @@ def _export(argv: list[str]) -> int:
 def _inspect(argv: list[str]) -> int:
     from sncm.export.inspect import describe
 
-    p = argparse.ArgumentParser(prog="sncm-export inspect", description="Print a bundle's manifest and verify "
-                                "every graph's sha256.")
+    p = argparse.ArgumentParser(
+        prog="sncm-export inspect", description="Print a bundle's manifest and verify every graph's sha256."
+    )
     p.add_argument("bundle", type=Path, help="bundle directory")
     args = p.parse_args(argv)
     print(describe(args.bundle))

@@ -31,15 +31,22 @@ MIN_OPSET = 16
 EXPORTER = f"torch.onnx.export(dynamo=True), torch {torch.__version__}"
 BATCH = "batch"
 
+
 def max_opset() -> int:
     """The newest opset the installed onnx knows (onnxruntime refuses newer ones at parity time)."""
     return onnx.defs.onnx_opset_version()
 
 
-_ONNX_DTYPES = {onnx.TensorProto.UINT8: "uint8", onnx.TensorProto.FLOAT: "float32", onnx.TensorProto.INT32: "int32"}
+_ONNX_DTYPES = {
+    onnx.TensorProto.UINT8: "uint8",
+    onnx.TensorProto.FLOAT: "float32",
+    onnx.TensorProto.INT32: "int32",
+}
 
 
-def _export(module: nn.Module, args: tuple, names: tuple[list[str], list[str]], path: Path, opset: int) -> None:
+def _export(
+    module: nn.Module, args: tuple, names: tuple[list[str], list[str]], path: Path, opset: int
+) -> None:
     batch = torch.export.Dim(BATCH, min=1, max=4096)
     dynamic = {name: {0: batch} for name in names[0]}
     # The exporter prints progress lines and deprecation chatter; the bundle log says what matters.
@@ -65,7 +72,9 @@ def _tensor_specs(values) -> list[TensorSpec]:
     for v in values:
         t = v.type.tensor_type
         dims: list[int | str] = [d.dim_param if d.dim_param else int(d.dim_value) for d in t.shape.dim]
-        specs.append(TensorSpec(name=v.name, dtype=_ONNX_DTYPES.get(t.elem_type, f"onnx:{t.elem_type}"), shape=dims))
+        specs.append(
+            TensorSpec(name=v.name, dtype=_ONNX_DTYPES.get(t.elem_type, f"onnx:{t.elem_type}"), shape=dims)
+        )
     return specs
 
 
@@ -115,7 +124,9 @@ def branch_io(feature_dim: int) -> tuple[list[TensorSpec], list[TensorSpec]]:
 def export_graphs(model: SNCMPolicy, out_dir: Path, opset: int = DEFAULT_OPSET) -> dict[str, GraphSpec]:
     """Write ``perception.onnx`` and the four ``branch_<command>.onnx`` into ``out_dir``; return their specs."""
     if not MIN_OPSET <= opset <= max_opset():
-        raise ExportError(f"opset {opset} is outside the supported {MIN_OPSET}..{max_opset()}", where="--opset")
+        raise ExportError(
+            f"opset {opset} is outside the supported {MIN_OPSET}..{max_opset()}", where="--opset"
+        )
     model = model.eval()
     f = model.cfg.feature_dim
     image = torch.zeros((2, *FRAME_SHAPE), dtype=torch.uint8)

@@ -38,18 +38,30 @@ def describe_manifest(m: Manifest) -> str:
     p = m.parity
     lines.append(f"parity     tolerance {p.tolerance:g}; end to end {p.end_to_end_max_abs_diff:.3g}")
     for key in m.graphs:
-        val = f"  validation {p.validation[key].max_abs_diff:.3g} (n={p.validation[key].n_samples})" if p.validation else ""
-        lines.append(f"  {key:<12} random {p.random[key].max_abs_diff:.3g} (n={p.random[key].n_samples}){val}")
+        val = (
+            f"  validation {p.validation[key].max_abs_diff:.3g} (n={p.validation[key].n_samples})"
+            if p.validation
+            else ""
+        )
+        lines.append(
+            f"  {key:<12} random {p.random[key].max_abs_diff:.3g} (n={p.random[key].n_samples}){val}"
+        )
     d = m.drift
-    lines.append(f"drift      {d.method}, window N={d.window}, min samples {d.min_samples}, "
-                 f"{d.trials} trials, quantile {d.quantile}")
+    lines.append(
+        f"drift      {d.method}, window N={d.window}, min samples {d.min_samples}, "
+        f"{d.trials} trials, quantile {d.quantile}"
+    )
     for name, t in d.thresholds.items():
-        lines.append(f"  {name:<12} D_B threshold {t.threshold:.4f}   false alarms <= {t.false_alarm_rate:.3%}")
+        lines.append(
+            f"  {name:<12} D_B threshold {t.threshold:.4f}   false alarms <= {t.false_alarm_rate:.3%}"
+        )
     lines.append("priors")
     lines += [_prior_line(name, prior) for name, prior in m.priors.items()]
     if m.int8 is not None:
-        lines.append(f"int8       steer max |int8 - fp32| {m.int8.steer_max_abs_diff:.4f}, action "
-                     f"{m.int8.action_max_abs_diff:.4f} on {m.int8.calibration_frames} calibration frames")
+        lines.append(
+            f"int8       steer max |int8 - fp32| {m.int8.steer_max_abs_diff:.4f}, action "
+            f"{m.int8.action_max_abs_diff:.4f} on {m.int8.calibration_frames} calibration frames"
+        )
         for key, g in m.int8.graphs.items():
             lines.append(f"  {key:<12} {g.file:<31} {g.sha256[:16]}…")
     else:
@@ -64,4 +76,6 @@ def describe(bundle_dir: str | Path) -> str:
     m = load_bundle_manifest(bundle_dir)
     verify_bundle_files(bundle_dir, m)
     n = len(m.graphs) + (len(m.int8.graphs) if m.int8 else 0)
-    return f"bundle     {Path(bundle_dir)}\n{describe_manifest(m)}\nverified   {n} graphs: every sha256 matches"
+    return (
+        f"bundle     {Path(bundle_dir)}\n{describe_manifest(m)}\nverified   {n} graphs: every sha256 matches"
+    )

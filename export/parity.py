@@ -17,7 +17,9 @@ RANDOM_BATCHES = (1, 17, 14)  # odd sizes on purpose: the batch dimension must b
 MAX_VAL_PARITY_FRAMES = 256
 
 
-def _torch_outputs(model: SNCMPolicy, images: np.ndarray, speeds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _torch_outputs(
+    model: SNCMPolicy, images: np.ndarray, speeds: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Features (B, F) and every branch's action (B, 4, 3) from PyTorch, in eval mode."""
     with torch.no_grad():
         feats = model.perception(torch.from_numpy(images), torch.from_numpy(speeds))
@@ -25,7 +27,9 @@ def _torch_outputs(model: SNCMPolicy, images: np.ndarray, speeds: np.ndarray) ->
     return feats.numpy(), actions.numpy()
 
 
-def _compare(model: SNCMPolicy, runner: BundleRunner, images: np.ndarray, speeds: np.ndarray) -> tuple[dict, float]:
+def _compare(
+    model: SNCMPolicy, runner: BundleRunner, images: np.ndarray, speeds: np.ndarray
+) -> tuple[dict, float]:
     """Largest |ONNX - torch| per graph (branches fed torch's features) and end to end."""
     t_feats, t_actions = _torch_outputs(model, images, speeds)
     o_feats = runner.features(images, speeds)
@@ -51,7 +55,11 @@ def random_inputs(batch: int, rng: np.random.Generator) -> tuple[np.ndarray, np.
 
 
 def check_parity(
-    model: SNCMPolicy, runner: BundleRunner, tolerance: float, val: ValidationFrames | None = None, seed: int = 0
+    model: SNCMPolicy,
+    runner: BundleRunner,
+    tolerance: float,
+    val: ValidationFrames | None = None,
+    seed: int = 0,
 ) -> ParityReport:
     """Measure parity; raise ``ParityError`` naming the graph when any difference exceeds ``tolerance``."""
     rng = np.random.default_rng(seed)
@@ -65,7 +73,9 @@ def check_parity(
         ]
         validation, e2e_val = _merge(chunks, n)
         e2e = max(e2e, e2e_val)
-    report = ParityReport(tolerance=tolerance, random=random, validation=validation, end_to_end_max_abs_diff=e2e)
+    report = ParityReport(
+        tolerance=tolerance, random=random, validation=validation, end_to_end_max_abs_diff=e2e
+    )
     worst = worst_graph(report)
     if worst[1] > tolerance:
         raise ParityError(
@@ -81,5 +91,3 @@ def worst_graph(report: ParityReport) -> tuple[str, float]:
     items += [(f"{k} (validation)", v.max_abs_diff) for k, v in (report.validation or {}).items()]
     items.append(("end to end", report.end_to_end_max_abs_diff))
     return max(items, key=lambda kv: kv[1])
-
-

@@ -86,7 +86,9 @@ def quantize_bundle(folder: Path, val: ValidationFrames, fp32: BundleRunner, thr
         got = int8.act(images[s], speeds[s], commands[s])
         steer_err = max(steer_err, float(np.abs(got[:, STEER] - want[:, STEER]).max()))
         action_err = max(action_err, float(np.abs(got - want).max()))
-    return Int8Report(graphs=specs, steer_max_abs_diff=steer_err, action_max_abs_diff=action_err, calibration_frames=n)
+    return Int8Report(
+        graphs=specs, steer_max_abs_diff=steer_err, action_max_abs_diff=action_err, calibration_frames=n
+    )
 
 
 def _spec(path: Path, key: str, inputs, outputs) -> GraphSpec:

@@ -11,4 +11,12 @@ from sncm.service.metrics import METRIC_NAMES
 from sncm.service.monitor import SteeringMonitor
 from sncm.service.settings import Settings
 
-__all__ = ["METRIC_NAMES", "BundleRunner", "DataPlane", "RuntimeOptions", "Settings", "SteeringMonitor", "create_app"]
+__all__ = [
+    "METRIC_NAMES",
+    "BundleRunner",
+    "DataPlane",
+    "RuntimeOptions",
+    "Settings",
+    "SteeringMonitor",
+    "create_app",
+]

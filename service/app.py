@@ -32,7 +32,9 @@ log = logging.getLogger("sncm.service")
 DRAIN_FACTOR = 4  # read and drop up to this many times the body limit so the client sees its 413
 
 
-def error_response(status: int, message: str, headers: dict | None = None, details: list | None = None) -> JSONResponse:
+def error_response(
+    status: int, message: str, headers: dict | None = None, details: list | None = None
+) -> JSONResponse:
     body: dict = {"error": message}
     if details:
         body["details"] = details
@@ -113,7 +115,8 @@ class BodyLimitMiddleware:
                     if msg.get("more_body", False):
                         await self._drain(receive, received)
                     raise PayloadTooLargeError(
-                        f"body is over the limit of {self.max_bytes} bytes (SNCM_MAX_BODY_BYTES)", where="body"
+                        f"body is over the limit of {self.max_bytes} bytes (SNCM_MAX_BODY_BYTES)",
+                        where="body",
                     )
             return msg
 
@@ -158,7 +161,9 @@ async def _initial_load(plane: DataPlane) -> None:
 
 
 def create_app(
-    settings: Settings | None = None, policy: BundleRunner | None = None, registry: CollectorRegistry | None = None
+    settings: Settings | None = None,
+    policy: BundleRunner | None = None,
+    registry: CollectorRegistry | None = None,
 ) -> FastAPI:
     """The service. Without ``policy`` it loads ``settings.bundle`` in the background at startup and
     answers not-ready until that is done; metrics go on ``registry`` (a fresh one when ``None``)."""
@@ -193,4 +198,3 @@ def create_app(
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
     app.add_middleware(TimingMiddleware, plane=plane)  # outermost: times everything, 413s included
     return app
-

@@ -67,7 +67,12 @@ def _resolve(fut: asyncio.Future, result: Any, exc: BaseException | None) -> Non
 class MicroBatcher:
     """Bounded queue + one inference worker thread; ``submit`` is awaited from the event loop."""
 
-    def __init__(self, runner: Runner, config: BatcherConfig, on_batch: Callable[[int, float, float], None] | None = None):
+    def __init__(
+        self,
+        runner: Runner,
+        config: BatcherConfig,
+        on_batch: Callable[[int, float, float], None] | None = None,
+    ):
         self._runner = runner
         self.config = config
         self._on_batch = on_batch  # (frames, inference seconds, oldest queue wait seconds)

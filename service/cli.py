@@ -38,8 +38,13 @@ def build_parser() -> argparse.ArgumentParser:
         default = field.default.get_secret_value() if isinstance(field.default, SecretStr) else field.default
         help_text = f"{field.description} [env {env}]"
         if kind is bool:
-            p.add_argument(flag, dest=name, action=argparse.BooleanOptionalAction, default=None,
-                           help=help_text + f" (default: {default})")  # fmt: skip
+            p.add_argument(
+                flag,
+                dest=name,
+                action=argparse.BooleanOptionalAction,
+                default=None,
+                help=help_text + f" (default: {default})",
+            )
             continue
         kwargs: dict = {"dest": name, "default": None, "help": help_text + f" (default: {default})"}
         if typing.get_origin(kind) is typing.Literal:
@@ -62,7 +67,10 @@ def main(argv: list[str] | None = None) -> int:
         settings = settings_from_args(argv)
     except ValidationError as exc:
         for e in exc.errors():
-            print(f"sncm-serve: --{'-'.join(str(x) for x in e['loc']).replace('_', '-')}: {e['msg']}", file=sys.stderr)
+            print(
+                f"sncm-serve: --{'-'.join(str(x) for x in e['loc']).replace('_', '-')}: {e['msg']}",
+                file=sys.stderr,
+            )
         return 2
     if settings.bundle is not None:
         try:  # fail fast on a directory that is not a bundle; hashes and graphs are checked at startup
@@ -74,10 +82,17 @@ def main(argv: list[str] | None = None) -> int:
 
     from sncm.service.app import create_app
 
-    logging.basicConfig(level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s"
+    )
     app = create_app(settings)
-    uvicorn.run(app, host=settings.host, port=settings.port, log_level=settings.log_level,
-                access_log=settings.access_log)  # fmt: skip
+    uvicorn.run(
+        app,
+        host=settings.host,
+        port=settings.port,
+        log_level=settings.log_level,
+        access_log=settings.access_log,
+    )
     return 0
 
 

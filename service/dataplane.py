@@ -79,7 +79,9 @@ def _command_labels(frames: list) -> list[str]:
 class DataPlane:
     """Owns the deployment, the batcher, the metrics and the request log the dashboard reads."""
 
-    def __init__(self, settings: Settings, registry: CollectorRegistry, policy: BundleRunner | None = None) -> None:
+    def __init__(
+        self, settings: Settings, registry: CollectorRegistry, policy: BundleRunner | None = None
+    ) -> None:
         self.settings = settings
         self.metrics = Metrics(registry, self.state)
         cfg = BatcherConfig(
@@ -92,7 +94,9 @@ class DataPlane:
         self._deployment: Deployment | None = self._deploy(policy) if policy is not None else None
         self._reload_lock = asyncio.Lock()
         self.load_error: str | None = None
-        self.traffic_stats = TrafficStats(settings.latency_window, settings.history_points, settings.history_interval_s)
+        self.traffic_stats = TrafficStats(
+            settings.latency_window, settings.history_points, settings.history_interval_s
+        )
 
     # -- lifecycle -----------------------------------------------------------------------------
     def start(self) -> None:
@@ -122,7 +126,9 @@ class DataPlane:
         return Deployment(policy, monitor, time.time())
 
     def _load(self, path: Path) -> Deployment:
-        opts = RuntimeOptions(self.settings.intra_op_threads, self.settings.inter_op_threads, self.settings.int8)
+        opts = RuntimeOptions(
+            self.settings.intra_op_threads, self.settings.inter_op_threads, self.settings.int8
+        )
         return self._deploy(BundleRunner.load(path, opts))
 
     async def reload(self, bundle: str | Path | None = None) -> dict:
@@ -176,24 +182,33 @@ class DataPlane:
         try:
             if len(raw) > self.settings.max_request_frames:
                 raise InvalidInputError(
-                    f"{len(raw)} frames in one request; at most {self.settings.max_request_frames}", where="frames"
+                    f"{len(raw)} frames in one request; at most {self.settings.max_request_frames}",
+                    where="frames",
                 )
             return self._frames(validate_body(ActBatchRequest, obj).frames, "frames")
         except InvalidInputError:
             self.metrics.count_frames(_command_labels(raw), "invalid")
             raise
 
-    def parse_binary(self, body: bytes, fmt: str, speed: object, command: object, agent_id: str | None) -> Frames:
+    def parse_binary(
+        self, body: bytes, fmt: str, speed: object, command: object, agent_id: str | None
+    ) -> Frames:
         """The binary /act form: the body is the frame, speed and command come beside it."""
         label = _command_labels([{"command": command}])
         try:
             if speed is None:
-                raise InvalidInputError("missing: the binary form takes speed as a query parameter", where="speed")
+                raise InvalidInputError(
+                    "missing: the binary form takes speed as a query parameter", where="speed"
+                )
             if command is None:
-                raise InvalidInputError("missing: the binary form takes command as a query parameter", where="command")
+                raise InvalidInputError(
+                    "missing: the binary form takes command as a query parameter", where="command"
+                )
             v = validate_speed(speed, where="speed")
             if v > MAX_REQUEST_SPEED_MS:
-                raise InvalidInputError(f"must be at most {MAX_REQUEST_SPEED_MS:g} m/s, got {v}", where="speed")
+                raise InvalidInputError(
+                    f"must be at most {MAX_REQUEST_SPEED_MS:g} m/s, got {v}", where="speed"
+                )
             cmd = parse_command(command)
             image = decode_frame(body, fmt, where="body")  # type: ignore[arg-type]
         except InvalidInputError:
@@ -247,7 +262,9 @@ class DataPlane:
                 command_code=Command(c).cil_code,
                 branch=c,
                 consistency=float(r.consistency[i]),
-                command_probabilities={n: float(p) for n, p in zip(COMMAND_NAMES, r.posterior[i], strict=True)},
+                command_probabilities={
+                    n: float(p) for n, p in zip(COMMAND_NAMES, r.posterior[i], strict=True)
+                },
                 model_version=r.model_version,
                 agent_id=frames.agent_ids[i] if frames.agent_ids else None,
             )
@@ -273,13 +290,21 @@ class DataPlane:
             raise ModelNotFoundError(f"model {model_name!r} has no version {version!r}; serving {served!r}")
         return served
 
-    async def infer_oip(self, body: bytes, header_length: str | None, model_name: str, version: str | None = None,
-                        content_encoding: str = "identity") -> tuple[bytes, dict[str, str]]:  # fmt: skip
+    async def infer_oip(
+        self,
+        body: bytes,
+        header_length: str | None,
+        model_name: str,
+        version: str | None = None,
+        content_encoding: str = "identity",
+    ) -> tuple[bytes, dict[str, str]]:
         """One OIP infer request, transport-free: (response body, response headers)."""
         self.served_version(model_name, version)
         encoding = (content_encoding or "identity").lower()
         if encoding != "identity":
-            raise UnsupportedMediaTypeError(f"Content-Encoding {encoding!r} is not supported", where="Content-Encoding")
+            raise UnsupportedMediaTypeError(
+                f"Content-Encoding {encoding!r} is not supported", where="Content-Encoding"
+            )
         req = oip.parse_infer(body, header_length, self.settings.max_request_frames)
         result = await self.infer(req.frames)
         return oip.infer_response(req, result.model_version, result.actions, result.consistency)
@@ -304,4 +329,9 @@ class DataPlane:
         }
         if dep is None:
             return base
-        return {**base, "model": dep.policy.describe(), "commands": dep.monitor.state(), "window": dep.monitor.capacity}
+        return {
+            **base,
+            "model": dep.policy.describe(),
+            "commands": dep.monitor.state(),
+            "window": dep.monitor.capacity,
+        }

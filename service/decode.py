@@ -65,7 +65,9 @@ def decode_encoded(data: bytes, fmt: Literal["png", "jpeg"], where: str = "image
     try:
         img = Image.open(io.BytesIO(data), formats=[PIL_FORMATS[fmt]])
     except Image.DecompressionBombError as exc:
-        raise InvalidInputError(f"{fmt.upper()} declares an image far too large: {exc}", where=where) from None
+        raise InvalidInputError(
+            f"{fmt.upper()} declares an image far too large: {exc}", where=where
+        ) from None
     except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as exc:
         raise InvalidInputError(f"not a readable {fmt.upper()} ({exc})", where=where) from None
     with img:
@@ -94,7 +96,9 @@ def decode_frame(data: bytes, fmt: ImageFormat | None = None, where: str = "imag
         return decode_raw(data, where)
     if fmt in PIL_FORMATS:
         return decode_encoded(data, fmt, where)
-    raise InvalidInputError(f"unknown image format {fmt!r}: expected one of {', '.join(IMAGE_FORMATS)}", where=where)
+    raise InvalidInputError(
+        f"unknown image format {fmt!r}: expected one of {', '.join(IMAGE_FORMATS)}", where=where
+    )
 
 
 def media_type_format(content_type: str | None) -> ImageFormat | None:

@@ -18,33 +18,83 @@ from prometheus_client.core import GaugeMetricFamily
 from prometheus_client.registry import Collector
 
 # Request latencies of a CPU service are milliseconds: 0.25 ms .. 2.5 s.
-LATENCY_BUCKETS = (0.00025, 0.0005, 0.001, 0.002, 0.003, 0.005, 0.0075, 0.01, 0.015, 0.02, 0.03, 0.05, 0.075,
-                   0.1, 0.2, 0.5, 1.0, 2.5)  # fmt: skip
+LATENCY_BUCKETS = (
+    0.00025,
+    0.0005,
+    0.001,
+    0.002,
+    0.003,
+    0.005,
+    0.0075,
+    0.01,
+    0.015,
+    0.02,
+    0.03,
+    0.05,
+    0.075,
+    0.1,
+    0.2,
+    0.5,
+    1.0,
+    2.5,
+)
 BATCH_BUCKETS = (1, 2, 4, 8, 16, 32, 64, 128, 256)  # [frames]
 
 # (name as exposed, type, labels, help); the exposition adds _bucket/_sum/_count to histograms and
 # _created to counters and histograms.
 METRICS: tuple[tuple[str, str, tuple[str, ...], str], ...] = (
-    ("sncm_requests_total", "counter", ("command", "outcome"),
-     "Frames asked for through /act, /act/batch and OIP infer, by command and outcome (ok, invalid, rejected, error)."),
-    ("sncm_http_requests_total", "counter", ("route", "code"), "HTTP requests by route template and status code."),
+    (
+        "sncm_requests_total",
+        "counter",
+        ("command", "outcome"),
+        "Frames asked for through /act, /act/batch and OIP infer, by command and outcome (ok, invalid, rejected, error).",
+    ),
+    (
+        "sncm_http_requests_total",
+        "counter",
+        ("route", "code"),
+        "HTTP requests by route template and status code.",
+    ),
     ("sncm_request_duration_seconds", "histogram", ("route",), "HTTP request latency by route [s]."),
-    ("sncm_inference_duration_seconds", "histogram", (), "Time to run one micro-batch through the graphs [s]."),
+    (
+        "sncm_inference_duration_seconds",
+        "histogram",
+        (),
+        "Time to run one micro-batch through the graphs [s].",
+    ),
     ("sncm_queue_wait_seconds", "histogram", (), "Time the oldest frame of a batch waited in the queue [s]."),
     ("sncm_batch_size_frames", "histogram", (), "Frames per micro-batch."),
     ("sncm_reloads_total", "counter", ("outcome",), "Bundle loads and reloads by outcome (ok, failed)."),
     ("sncm_ready", "gauge", (), "1 when a bundle is loaded and requests are served."),
     ("sncm_queue_frames", "gauge", (), "Frames waiting for inference now."),
     ("sncm_queue_capacity_frames", "gauge", (), "Most frames the queue takes before answering 503."),
-    ("sncm_model_info", "gauge", ("model_name", "model_version", "source_checkpoint_sha256", "int8"),
-     "1, labelled with the bundle being served."),
-    ("sncm_steering_distance", "gauge", ("command",),
-     "Bhattacharyya distance D_B between the command's served-steer window and its prior (NaN when empty)."),
-    ("sncm_drift_threshold", "gauge", ("command",), "Calibrated D_B threshold above which the command drifts."),
+    (
+        "sncm_model_info",
+        "gauge",
+        ("model_name", "model_version", "source_checkpoint_sha256", "int8"),
+        "1, labelled with the bundle being served.",
+    ),
+    (
+        "sncm_steering_distance",
+        "gauge",
+        ("command",),
+        "Bhattacharyya distance D_B between the command's served-steer window and its prior (NaN when empty).",
+    ),
+    (
+        "sncm_drift_threshold",
+        "gauge",
+        ("command",),
+        "Calibrated D_B threshold above which the command drifts.",
+    ),
     ("sncm_drift", "gauge", ("command",), "1 while the command is flagged as drifting, else 0."),
     ("sncm_monitor_samples", "gauge", ("command",), "Served steers held in the command's window."),
-    ("sncm_monitor_window_samples", "gauge", (), "Window capacity N per command (the manifest's memory capacity)."),
-)  # fmt: skip
+    (
+        "sncm_monitor_window_samples",
+        "gauge",
+        (),
+        "Window capacity N per command (the manifest's memory capacity).",
+    ),
+)
 METRIC_NAMES: tuple[str, ...] = tuple(m[0] for m in METRICS)
 OUTCOMES = ("ok", "invalid", "rejected", "error")
 _SPECS = {m[0]: m for m in METRICS}  # every name, type, label set and help below comes from METRICS
@@ -92,7 +142,9 @@ def _help(name: str) -> str:
 def _counter(name: str, registry: CollectorRegistry) -> Counter:
     _, kind, labels, text = _SPECS[name]
     assert kind == "counter" and name.endswith("_total"), name
-    return Counter(name.removesuffix("_total"), text, list(labels), registry=registry)  # the client appends _total
+    return Counter(
+        name.removesuffix("_total"), text, list(labels), registry=registry
+    )  # the client appends _total
 
 
 def _histogram(name: str, buckets: tuple, registry: CollectorRegistry) -> Histogram:
@@ -151,12 +203,18 @@ class TrafficStats:
         if now - self._last_point >= self._interval_s:
             self._last_point = now
             t = self.recent(now)
-            self._history.append([round(now, 3), t["requests_per_s"], t["latency_ms_p50"], t["latency_ms_p99"]])
+            self._history.append(
+                [round(now, 3), t["requests_per_s"], t["latency_ms_p50"], t["latency_ms_p99"]]
+            )
 
     def recent(self, now: float | None = None) -> dict:
         now = time.time() if now is None else now
         recent = [s for t, s in list(self._latencies) if now - t <= TRAFFIC_WINDOW_S]
-        span = min(TRAFFIC_WINDOW_S, max(now - self._latencies[0][0], 1.0)) if self._latencies else TRAFFIC_WINDOW_S
+        span = (
+            min(TRAFFIC_WINDOW_S, max(now - self._latencies[0][0], 1.0))
+            if self._latencies
+            else TRAFFIC_WINDOW_S
+        )
         q = (np.quantile(recent, [0.5, 0.99]) * 1000).tolist() if recent else [None, None]
         return {"requests_per_s": len(recent) / span, "latency_ms_p50": q[0], "latency_ms_p99": q[1]}
 

@@ -89,7 +89,9 @@ def _split_body(body: bytes, header_length: str | None) -> tuple[dict, bytes]:
         try:
             n = int(header_length)
         except ValueError:
-            raise InvalidInputError(f"must be an integer, got {header_length!r}", where=HEADER_LENGTH) from None
+            raise InvalidInputError(
+                f"must be an integer, got {header_length!r}", where=HEADER_LENGTH
+            ) from None
         if not 0 < n <= len(body):
             raise InvalidInputError(f"{n} is outside the body's {len(body)} bytes", where=HEADER_LENGTH)
         json_part, binary = body[:n], body[n:]
@@ -106,7 +108,9 @@ def _split_body(body: bytes, header_length: str | None) -> tuple[dict, bytes]:
 
 def _shape(spec: dict, where: str) -> tuple[int, ...]:
     shape = spec.get("shape")
-    if not isinstance(shape, list) or not all(isinstance(d, int) and not isinstance(d, bool) and d >= 0 for d in shape):
+    if not isinstance(shape, list) or not all(
+        isinstance(d, int) and not isinstance(d, bool) and d >= 0 for d in shape
+    ):
         raise InvalidInputError(f"shape must be a list of non-negative integers, got {shape!r}", where=where)
     return tuple(shape)
 
@@ -137,16 +141,22 @@ def _tensor(spec: dict, binary: bytes, offset: int, where: str) -> tuple[np.ndar
         arr = np.frombuffer(binary, dtype=dtype, count=count, offset=offset).reshape(shape)
         return arr, offset + size
     if "data" not in spec:
-        raise InvalidInputError("needs data, or parameters.binary_data_size with the binary extension", where=where)
+        raise InvalidInputError(
+            "needs data, or parameters.binary_data_size with the binary extension", where=where
+        )
     try:
         raw = np.asarray(spec["data"])
     except ValueError as exc:
         raise InvalidInputError(f"data is not a regular nested list ({exc})", where=where + ".data") from None
     kinds = "iu" if dtype.kind in "iu" else "iuf"
     if raw.dtype.kind not in kinds:
-        raise InvalidInputError(f"data must be numbers fitting {datatype}, got {raw.dtype.kind!r} values", where=where)
+        raise InvalidInputError(
+            f"data must be numbers fitting {datatype}, got {raw.dtype.kind!r} values", where=where
+        )
     if raw.size != count:
-        raise InvalidInputError(f"data has {raw.size} values, shape {list(shape)} needs {count}", where=where + ".data")
+        raise InvalidInputError(
+            f"data has {raw.size} values, shape {list(shape)} needs {count}", where=where + ".data"
+        )
     if dtype.kind in "iu":
         info = np.iinfo(dtype)
         if raw.size and (raw.min() < info.min or raw.max() > info.max):
@@ -166,7 +176,9 @@ def _requested_outputs(header: dict) -> list[tuple[str, bool]]:
     for i, o in enumerate(outs):
         name = o.get("name") if isinstance(o, dict) else None
         if name not in OUTPUTS:
-            raise InvalidInputError(f"unknown output {name!r}: this model has {list(OUTPUTS)}", where=f"outputs.{i}")
+            raise InvalidInputError(
+                f"unknown output {name!r}: this model has {list(OUTPUTS)}", where=f"outputs.{i}"
+            )
         p = o.get("parameters") or {}
         result.append((name, bool(p.get("binary_data", all_binary)) if isinstance(p, dict) else all_binary))
     return result
@@ -189,7 +201,9 @@ def parse_infer(body: bytes, header_length: str | None, max_frames: int) -> Infe
             raise InvalidInputError(f"input {name!r} given twice", where=where)
         arrays[name], offset = _tensor(spec, binary, offset, f"{where} ({name})")
     if offset != len(binary):
-        raise InvalidInputError(f"{len(binary) - offset} bytes of binary data belong to no input", where="body")
+        raise InvalidInputError(
+            f"{len(binary) - offset} bytes of binary data belong to no input", where="body"
+        )
     missing = sorted(set(INPUTS) - set(arrays))
     if missing:
         raise InvalidInputError(f"missing input(s) {missing}", where="inputs")
@@ -207,7 +221,9 @@ def _frames(arrays: dict[str, np.ndarray], max_frames: int) -> Frames:
             shapes = " or ".join(str([b, *t]) for t in INPUTS[name][1])
             raise InvalidInputError(f"shape {list(arr.shape)}, expected {shapes}", where=f"inputs ({name})")
     if not 1 <= b <= max_frames:
-        raise InvalidInputError(f"batch of {b}; between 1 and {max_frames} frames per request", where="inputs (image)")
+        raise InvalidInputError(
+            f"batch of {b}; between 1 and {max_frames} frames per request", where="inputs (image)"
+        )
     raw = speed.reshape(b).astype(np.float64)
     bad = np.flatnonzero(~np.isfinite(raw) | (raw < 0) | (raw > MAX_REQUEST_SPEED_MS))
     if bad.size:

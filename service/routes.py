@@ -33,7 +33,12 @@ from sncm.wire import JSON_TYPE
 
 JSON = JSON_TYPE
 STATIC_DIR = Path(__file__).parent / "static"
-ACT_ROUTES = ("/act", "/act/batch", "/v2/models/{model_name}/infer", "/v2/models/{model_name}/versions/{version}/infer")
+ACT_ROUTES = (
+    "/act",
+    "/act/batch",
+    "/v2/models/{model_name}/infer",
+    "/v2/models/{model_name}/versions/{version}/infer",
+)
 ERRORS = {code: {"model": ErrorResponse} for code in (401, 403, 404, 409, 413, 415, 422, 503)}
 _ACT_BODY = {
     "requestBody": {
@@ -126,13 +131,18 @@ def act_router(plane: DataPlane) -> APIRouter:
         else:
             accepted = ", ".join([JSON, *MEDIA_TYPES])
             got = request.headers.get("content-type") or "none"
-            raise UnsupportedMediaTypeError(f"Content-Type must be one of {accepted}; got {got}", where="Content-Type")
+            raise UnsupportedMediaTypeError(
+                f"Content-Type must be one of {accepted}; got {got}", where="Content-Type"
+            )
         return model_json((await plane.act(frames))[0])
 
     @r.post(
-        "/act/batch", response_model=ActBatchResponse, responses=ERRORS, openapi_extra=_BATCH_BODY,
+        "/act/batch",
+        response_model=ActBatchResponse,
+        responses=ERRORS,
+        openapi_extra=_BATCH_BODY,
         summary="Act on many frames in one call",
-    )  # fmt: skip
+    )
     async def act_batch(request: Request) -> Response:
         require_json(request)
         frames = plane.parse_act_batch(json_body(await request.body()))
@@ -172,23 +182,39 @@ def oip_router(plane: DataPlane) -> APIRouter:
         served_version(model_name)
         return {"name": model_name, "ready": True}
 
-    async def _infer(request: Request, model_name: str, version: str | None, header_length: str | None) -> Response:
+    async def _infer(
+        request: Request, model_name: str, version: str | None, header_length: str | None
+    ) -> Response:
         served_version(model_name, version)  # before reading the body: an unknown model costs nothing
-        body, headers = await plane.infer_oip(await request.body(), header_length, model_name, version,
-                                              request.headers.get("content-encoding", "identity"))  # fmt: skip
+        body, headers = await plane.infer_oip(
+            await request.body(),
+            header_length,
+            model_name,
+            version,
+            request.headers.get("content-encoding", "identity"),
+        )
         return Response(body, headers=headers)
 
-    @r.post("/v2/models/{model_name}/infer", responses=ERRORS, summary="OIP infer (JSON or binary tensor data)")
+    @r.post(
+        "/v2/models/{model_name}/infer", responses=ERRORS, summary="OIP infer (JSON or binary tensor data)"
+    )
     async def v2_infer(
         request: Request,
         model_name: str,
-        inference_header_content_length: str | None = Header(None, description="binary extension: JSON length"),
+        inference_header_content_length: str | None = Header(
+            None, description="binary extension: JSON length"
+        ),
     ) -> Response:
         return await _infer(request, model_name, None, inference_header_content_length)
 
-    @r.post("/v2/models/{model_name}/versions/{version}/infer", responses=ERRORS, summary="OIP infer, one version")
+    @r.post(
+        "/v2/models/{model_name}/versions/{version}/infer", responses=ERRORS, summary="OIP infer, one version"
+    )
     async def v2_infer_version(
-        request: Request, model_name: str, version: str, inference_header_content_length: str | None = Header(None)
+        request: Request,
+        model_name: str,
+        version: str,
+        inference_header_content_length: str | None = Header(None),
     ) -> Response:
         return await _infer(request, model_name, version, inference_header_content_length)
 
@@ -204,14 +230,25 @@ def operations_router(plane: DataPlane, settings: Settings) -> APIRouter:
         return {
             "service": "sncm-serve",
             "ready": plane.ready,
-            "links": ["/act", "/act/batch", "/v2", "/v2/models/sncm", "/monitor", "/dashboard", "/metrics", "/docs"],
+            "links": [
+                "/act",
+                "/act/batch",
+                "/v2",
+                "/v2/models/sncm",
+                "/monitor",
+                "/dashboard",
+                "/metrics",
+                "/docs",
+            ],
         }
 
     @r.get("/metrics", summary="Prometheus text format")
     async def metrics() -> Response:
         return Response(generate_latest(plane.metrics.registry), media_type=CONTENT_TYPE_LATEST)
 
-    @r.get("/monitor", responses=ERRORS, summary="Per command: window histogram, prior, D_B, threshold, drift")
+    @r.get(
+        "/monitor", responses=ERRORS, summary="Per command: window histogram, prior, D_B, threshold, drift"
+    )
     async def monitor() -> dict:
         return plane.monitor_view()
 
@@ -224,7 +261,11 @@ def operations_router(plane: DataPlane, settings: Settings) -> APIRouter:
     async def dashboard() -> FileResponse:
         return FileResponse(STATIC_DIR / "dashboard.html", media_type="text/html")
 
-    @r.post("/admin/reload", responses=ERRORS, summary="Load a bundle beside the served one and swap (bearer token)")
+    @r.post(
+        "/admin/reload",
+        responses=ERRORS,
+        summary="Load a bundle beside the served one and swap (bearer token)",
+    )
     async def admin_reload(request: Request, authorization: str | None = Header(None)) -> dict:
         check_bearer(settings, authorization)
         body = await request.body()

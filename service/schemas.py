@@ -30,10 +30,17 @@ class ActRequest(BaseModel):
         "(a data: URL prefix is allowed)",
     )
     speed: float = Field(
-        ge=0, le=MAX_REQUEST_SPEED_MS, allow_inf_nan=False, description="vehicle speed [m/s], finite, 0 to 100"
+        ge=0,
+        le=MAX_REQUEST_SPEED_MS,
+        allow_inf_nan=False,
+        description="vehicle speed [m/s], finite, 0 to 100",
     )
-    command: str | int = Field(description="follow_lane, left, right, straight, or a CIL code 2..5 (0 = follow_lane)")
-    format: ImageFormat | None = Field(default=None, description="png, jpeg or raw; sniffed from the bytes when absent")
+    command: str | int = Field(
+        description="follow_lane, left, right, straight, or a CIL code 2..5 (0 = follow_lane)"
+    )
+    format: ImageFormat | None = Field(
+        default=None, description="png, jpeg or raw; sniffed from the bytes when absent"
+    )
     agent_id: str | None = Field(default=None, max_length=MAX_AGENT_ID, description="echoed back; free text")
 
     @field_validator("command")
@@ -48,7 +55,9 @@ class ActBatchRequest(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    frames: list[ActRequest] = Field(min_length=1, description="frames to act on, at most SNCM_MAX_REQUEST_FRAMES")
+    frames: list[ActRequest] = Field(
+        min_length=1, description="frames to act on, at most SNCM_MAX_REQUEST_FRAMES"
+    )
 
 
 class ActResponse(BaseModel):
@@ -103,7 +112,10 @@ def validate_body(model: type[BaseModel], obj: object) -> BaseModel:
         return model.model_validate(obj)
     except ValidationError as exc:
         details = [
-            {"loc": ".".join(str(p) for p in e["loc"]) or "body", "msg": e["msg"].removeprefix("Value error, ")}
+            {
+                "loc": ".".join(str(p) for p in e["loc"]) or "body",
+                "msg": e["msg"].removeprefix("Value error, "),
+            }
             for e in exc.errors()
         ]
         raise ValidationFailedError("; ".join(f"{d['loc']}: {d['msg']}" for d in details), details) from None

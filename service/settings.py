@@ -34,7 +34,10 @@ class Settings(BaseSettings):
         default=1, ge=0, description="onnxruntime inter-op threads per session (0 = onnxruntime decides)."
     )
     max_batch_size: int = Field(
-        default=32, ge=1, le=1024, description="Most frames the micro-batcher puts through the graphs at once."
+        default=32,
+        ge=1,
+        le=1024,
+        description="Most frames the micro-batcher puts through the graphs at once.",
     )
     max_wait_ms: float = Field(
         default=0.0,
@@ -48,7 +51,9 @@ class Settings(BaseSettings):
         ge=1,
         description="Most frames waiting for inference; beyond it requests get 503 with Retry-After.",
     )
-    retry_after_s: float = Field(default=1.0, gt=0, description="Retry-After sent with a 503 for a full queue [s].")
+    retry_after_s: float = Field(
+        default=1.0, gt=0, description="Retry-After sent with a 503 for a full queue [s]."
+    )
     max_request_frames: int = Field(
         default=64, ge=1, description="Most frames in one /act/batch or OIP infer request (422 above)."
     )
@@ -61,7 +66,9 @@ class Settings(BaseSettings):
         "Prefer the SNCM_ADMIN_TOKEN variable to the flag (flags show in ps).",
     )
     history_points: int = Field(
-        default=600, ge=10, description="D_B points per command kept for the dashboard (one per history_interval_s)."
+        default=600,
+        ge=10,
+        description="D_B points per command kept for the dashboard (one per history_interval_s).",
     )
     history_interval_s: float = Field(
         default=1.0, gt=0, description="Seconds between two D_B history points on the dashboard [s]."

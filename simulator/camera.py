@@ -57,7 +57,9 @@ class CameraRig:
         if not -80.0 <= self.pitch_deg <= 30.0:
             raise ValueError(f"CameraRig.pitch_deg must be in [-80, 30], got {self.pitch_deg}")
         if not 0 <= self.crop_top < self.crop_bottom <= self.source_height:
-            raise ValueError(f"CameraRig crop rows {self.crop_top}:{self.crop_bottom} must lie in 0:{self.source_height}")
+            raise ValueError(
+                f"CameraRig crop rows {self.crop_top}:{self.crop_bottom} must lie in 0:{self.source_height}"
+            )
         if self.out_height <= 0 or self.out_width <= 0:
             raise ValueError("CameraRig output size must be positive")
 

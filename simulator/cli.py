@@ -1,8 +1,8 @@
 """``sncm-sim``: collect CIL demonstrations, or show an episode as pictures.
 
-    sncm-sim collect --town town01 --weathers 1,3,6,8 --episodes 20 --out data/town01 --workers 2
-    sncm-sim show --town town02 --weather 14 --seed 3 --out runs/show --gif
-    sncm-sim towns
+sncm-sim collect --town town01 --weathers 1,3,6,8 --episodes 20 --out data/town01 --workers 2
+sncm-sim show --town town02 --weather 14 --seed 3 --out runs/show --gif
+sncm-sim towns
 """
 
 from __future__ import annotations
@@ -20,14 +20,22 @@ def _collect(args: argparse.Namespace) -> int:
     from sncm.simulator.weather import parse_weathers
 
     cfg = CollectConfig(
-        town=args.town, weathers=tuple(w.id for w in parse_weathers(args.weathers)), episodes=args.episodes,
-        seed=args.seed, n_vehicles=args.vehicles, n_pedestrians=args.pedestrians,
-        noise=NoiseConfig(rate=args.noise_rate), min_route_length=args.min_route_length, max_frames=args.max_frames,
+        town=args.town,
+        weathers=tuple(w.id for w in parse_weathers(args.weathers)),
+        episodes=args.episodes,
+        seed=args.seed,
+        n_vehicles=args.vehicles,
+        n_pedestrians=args.pedestrians,
+        noise=NoiseConfig(rate=args.noise_rate),
+        min_route_length=args.min_route_length,
+        max_frames=args.max_frames,
         workers=args.workers,
     )
     s = collect(cfg, args.out, progress=not args.quiet)
-    print(f"wrote {len(s.files)} files, {s.frames} frames to {args.out}; goal reached in {s.goals_reached}/{s.episodes} "
-          f"episodes; collisions {s.collisions}")
+    print(
+        f"wrote {len(s.files)} files, {s.frames} frames to {args.out}; goal reached in {s.goals_reached}/{s.episodes} "
+        f"episodes; collisions {s.collisions}"
+    )
     return 0
 
 
@@ -65,8 +73,10 @@ def _towns(_args: argparse.Namespace) -> int:
         t = load_town(name)
         kinds = [t.layout.degree(n) for n in range(len(t.layout.nodes))]
         x0, y0, x1, y1 = t.layout.bounds()
-        print(f"{name}: {x1 - x0:.0f} m x {y1 - y0:.0f} m, {len(t.layout.roads)} roads, {kinds.count(4)} X, "
-              f"{kinds.count(3)} T, {kinds.count(2)} corners, {len(t.spawn_points())} spawn points")
+        print(
+            f"{name}: {x1 - x0:.0f} m x {y1 - y0:.0f} m, {len(t.layout.roads)} roads, {kinds.count(4)} X, "
+            f"{kinds.count(3)} T, {kinds.count(2)} corners, {len(t.spawn_points())} spawn points"
+        )
     for w in PRESETS.values():
         print(f"weather {w.id:2d}: {w.name} ({w.carla_name}, {w.split})")
     return 0
@@ -84,7 +94,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--seed", type=int, default=0)
     c.add_argument("--vehicles", type=int, default=None, help="default: CoRL2017's count for the town")
     c.add_argument("--pedestrians", type=int, default=None)
-    c.add_argument("--noise-rate", type=float, default=NoiseConfig().rate, help="steering perturbations per second")
+    c.add_argument(
+        "--noise-rate", type=float, default=NoiseConfig().rate, help="steering perturbations per second"
+    )
     c.add_argument("--min-route-length", type=float, default=150.0, help="[m]")
     c.add_argument("--max-frames", type=int, default=3000, help="per episode")
     c.add_argument("--quiet", action="store_true")

@@ -60,8 +60,10 @@ class CollectConfig:
 
     def traffic(self) -> tuple[int, int]:
         cars, peds = DEFAULT_TRAFFIC.get(self.town, (0, 0))
-        return (cars if self.n_vehicles is None else self.n_vehicles,
-                peds if self.n_pedestrians is None else self.n_pedestrians)
+        return (
+            cars if self.n_vehicles is None else self.n_vehicles,
+            peds if self.n_pedestrians is None else self.n_pedestrians,
+        )
 
 
 @dataclass
@@ -84,7 +86,9 @@ def run_episode(config: CollectConfig, index: int) -> EpisodeResult:
     """Drive episode ``index`` with the noisy expert and return what the camera saw."""
     sim = _SIM.get(config.town)
     if sim is None:
-        sim = _SIM[config.town] = Simulator(config.town, world=WorldConfig(min_route_length=config.min_route_length))
+        sim = _SIM[config.town] = Simulator(
+            config.town, world=WorldConfig(min_route_length=config.min_route_length)
+        )
     weather = config.weathers[index % len(config.weathers)]
     cars, peds = config.traffic()
     obs = sim.reset(seed=config.seed + index, n_vehicles=cars, n_pedestrians=peds, weather=weather)
@@ -100,8 +104,15 @@ def run_episode(config: CollectConfig, index: int) -> EpisodeResult:
         obs = sim.step(applied)
         if obs.info["goal_reached"] or obs.info["collided"]:
             break
-    return EpisodeResult(index, weather, np.stack(rgb), np.stack(targets), bool(obs.info["goal_reached"]),
-                         dict(obs.info["collisions"]), float(obs.info["route_length"]))
+    return EpisodeResult(
+        index,
+        weather,
+        np.stack(rgb),
+        np.stack(targets),
+        bool(obs.info["goal_reached"]),
+        dict(obs.info["collisions"]),
+        float(obs.info["route_length"]),
+    )
 
 
 def _worker(args: tuple[CollectConfig, int]) -> EpisodeResult:
@@ -123,7 +134,9 @@ def collect(config: CollectConfig, out_dir: str | Path, progress: bool = True) -
 
     writer = CILWriter(out_dir)
     jobs = [(config, i) for i in range(config.episodes)]
-    bar = progress_bar(total=config.episodes, unit="episode", disable=not progress, desc=f"collect {config.town}")
+    bar = progress_bar(
+        total=config.episodes, unit="episode", disable=not progress, desc=f"collect {config.town}"
+    )
     goals, hits = 0, {"vehicle": 0, "pedestrian": 0, "other": 0}
     if config.workers == 1:
         results = map(_worker, jobs)

@@ -65,7 +65,9 @@ def _street_objects(layout: Layout, rng: np.random.Generator) -> tuple[np.ndarra
     return np.array(trees).reshape(-1, 2), np.array(poles).reshape(-1, 2)
 
 
-def _buildings(layout: Layout, roadmap: RoadMap, rng: np.random.Generator) -> list[tuple[np.ndarray, float, int]]:
+def _buildings(
+    layout: Layout, roadmap: RoadMap, rng: np.random.Generator
+) -> list[tuple[np.ndarray, float, int]]:
     out: list[tuple[np.ndarray, float, int]] = []
     dec = layout.decor
     front = layout.half_road + layout.sidewalk_width + dec.building_setback
@@ -84,7 +86,9 @@ def _buildings(layout: Layout, roadmap: RoadMap, rng: np.random.Generator) -> li
                 corners = np.array([pa + s * d + front * r, pa + (s + width) * d + (front + depth) * r])
                 box = np.concatenate([corners.min(axis=0), corners.max(axis=0)])
                 if _free(box, roadmap, out):
-                    out.append((box, rng.uniform(*dec.building_height), int(rng.integers(len(dec.building_palette)))))
+                    out.append(
+                        (box, rng.uniform(*dec.building_height), int(rng.integers(len(dec.building_palette))))
+                    )
                 s += width + rng.uniform(*BUILDING_GAP)
     return out
 
@@ -95,7 +99,9 @@ def _free(box: np.ndarray, roadmap: RoadMap, placed: list[tuple[np.ndarray, floa
     gx, gy = np.meshgrid(xs, ys)
     if np.any(roadmap.label_at(gx.ravel(), gy.ravel()) != GRASS):
         return False
-    return all(box[0] > o[2] + 1 or box[2] < o[0] - 1 or box[1] > o[3] + 1 or box[3] < o[1] - 1 for o, _, _ in placed)
+    return all(
+        box[0] > o[2] + 1 or box[2] < o[0] - 1 or box[1] > o[3] + 1 or box[3] < o[1] - 1 for o, _, _ in placed
+    )
 
 
 def build_decor(layout: Layout, roadmap: RoadMap) -> Decor:

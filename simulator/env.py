@@ -28,17 +28,27 @@ class DrivingEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
-    def __init__(self, town: str = "town01", weather: int = 1, n_vehicles: int = 0, n_pedestrians: int = 0,
-                 collision_penalty: float = 50.0, end_on_collision: bool = True, render_mode: str | None = None):
+    def __init__(
+        self,
+        town: str = "town01",
+        weather: int = 1,
+        n_vehicles: int = 0,
+        n_pedestrians: int = 0,
+        collision_penalty: float = 50.0,
+        end_on_collision: bool = True,
+        render_mode: str | None = None,
+    ):
         self.sim = Simulator(town, weather=weather)
         self.defaults = {"n_vehicles": n_vehicles, "n_pedestrians": n_pedestrians}
         self.collision_penalty, self.end_on_collision = collision_penalty, end_on_collision
         self.render_mode = render_mode
-        self.observation_space = spaces.Dict({
-            "image": spaces.Box(0, 255, FRAME_SHAPE, dtype=np.uint8),
-            "speed": spaces.Box(0.0, MAX_SPEED_MS, (1,), dtype=np.float32),
-            "command": spaces.Discrete(N_COMMANDS),
-        })
+        self.observation_space = spaces.Dict(
+            {
+                "image": spaces.Box(0, 255, FRAME_SHAPE, dtype=np.uint8),
+                "speed": spaces.Box(0.0, MAX_SPEED_MS, (1,), dtype=np.float32),
+                "command": spaces.Discrete(N_COMMANDS),
+            }
+        )
         self.action_space = spaces.Box(ACTION_LOW, ACTION_HIGH, dtype=np.float32)
         self._last: Observation | None = None
 
@@ -65,7 +75,9 @@ class DrivingEnv(gym.Env):
         o = self.sim.step(a)
         self._last = o
         hits = sum(o.info["collisions"].values())
-        reward = before - o.info["route_remaining"]  # a wrong exit costs its detour when the route is re-planned
+        reward = (
+            before - o.info["route_remaining"]
+        )  # a wrong exit costs its detour when the route is re-planned
         reward -= self.collision_penalty * (hits - self._collisions)
         self._collisions = hits
         terminated = bool(o.info["goal_reached"] or (self.end_on_collision and o.info["collided"]))

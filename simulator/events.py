@@ -63,7 +63,9 @@ class CollisionChecker:
 
     def __init__(self, decor: Decor) -> None:
         self.circles = np.concatenate([decor.trees, decor.poles]).reshape(-1, 2)
-        self.radii = np.concatenate([np.full(len(decor.trees), TREE_TRUNK_RADIUS), np.full(len(decor.poles), POLE_RADIUS)])
+        self.radii = np.concatenate(
+            [np.full(len(decor.trees), TREE_TRUNK_RADIUS), np.full(len(decor.poles), POLE_RADIUS)]
+        )
         self.buildings = decor.buildings
         reach = math.hypot(CAR_LENGTH, CAR_WIDTH) / 2 + 0.5
         self.cells: dict[tuple[int, int], tuple[list[int], list[int]]] = {}
@@ -86,8 +88,13 @@ class CollisionChecker:
             for cy in range(math.floor(box[1] / CELL), math.floor(box[3] / CELL) + 1):
                 self.cells.setdefault((cx, cy), ([], []))[kind].append(index)
 
-    def contacts(self, ego: VehicleState, traffic_xyh: tuple[np.ndarray, np.ndarray, np.ndarray],
-                 traffic_v: np.ndarray, peds: np.ndarray) -> list[Contact]:
+    def contacts(
+        self,
+        ego: VehicleState,
+        traffic_xyh: tuple[np.ndarray, np.ndarray, np.ndarray],
+        traffic_v: np.ndarray,
+        peds: np.ndarray,
+    ) -> list[Contact]:
         out: list[Contact] = []
         tx, ty, th = traffic_xyh
         if len(tx):
@@ -207,7 +214,9 @@ class JunctionTracker:
     def _kind(self, n: int) -> str:
         return {2: "corner", 3: "T", 4: "X"}[self.layout.degree(n)]
 
-    def _event(self, n: int, entry: np.ndarray, exit_: np.ndarray, cmd: Command, t0: float, t1: float) -> JunctionEvent:
+    def _event(
+        self, n: int, entry: np.ndarray, exit_: np.ndarray, cmd: Command, t0: float, t1: float
+    ) -> JunctionEvent:
         """The exit is the arm the car left by, decided by the surface it left onto: a lane or
         junction tarmac counts as that arm; sidewalk or grass is ``OFF_ROAD`` (no arm)."""
         c = self.layout.nodes[n]

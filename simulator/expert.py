@@ -34,13 +34,22 @@ class ExpertConfig:
     speed_gain: float = 2.0  # [1/s] acceleration per m/s of speed error
 
     def __post_init__(self) -> None:
-        for name in ("cruise_speed", "lateral_accel", "comfort_brake", "obstacle_brake", "min_gap", "scan_ahead",
-                     "speed_gain"):
+        for name in (
+            "cruise_speed",
+            "lateral_accel",
+            "comfort_brake",
+            "obstacle_brake",
+            "min_gap",
+            "scan_ahead",
+            "speed_gain",
+        ):
             if not getattr(self, name) > 0:
                 raise ValueError(f"ExpertConfig.{name} must be > 0, got {getattr(self, name)}")
         lo, hi = self.lookahead_range
         if not 0 < lo <= hi:
-            raise ValueError(f"ExpertConfig.lookahead_range must be 0 < low <= high, got {self.lookahead_range}")
+            raise ValueError(
+                f"ExpertConfig.lookahead_range must be 0 < low <= high, got {self.lookahead_range}"
+            )
 
 
 def speed_profile(route: Route, cfg: ExpertConfig) -> np.ndarray:

@@ -65,7 +65,9 @@ class Control:
             return cls(**{k: value[k] for k in value})
         arr = np.asarray(value, dtype=np.float64).ravel()
         if arr.shape != (3,):
-            raise InvalidInputError(f"expected [steer, throttle, brake], got shape {arr.shape}", where="control")
+            raise InvalidInputError(
+                f"expected [steer, throttle, brake], got shape {arr.shape}", where="control"
+            )
         return cls(float(arr[0]), float(arr[1]), float(arr[2]))
 
     def as_array(self) -> np.ndarray:
@@ -87,11 +89,21 @@ class VehicleParams:
     drag: float = DRAG
 
     def __post_init__(self) -> None:
-        for name in ("wheelbase", "length", "width", "max_steer_angle", "max_speed", "max_accel", "max_brake"):
+        for name in (
+            "wheelbase",
+            "length",
+            "width",
+            "max_steer_angle",
+            "max_speed",
+            "max_accel",
+            "max_brake",
+        ):
             if not getattr(self, name) > 0:
                 raise ValueError(f"VehicleParams.{name} must be > 0, got {getattr(self, name)}")
         if not 0 < self.max_steer_angle < math.pi / 2:
-            raise ValueError(f"VehicleParams.max_steer_angle must be in (0, pi/2) rad, got {self.max_steer_angle}")
+            raise ValueError(
+                f"VehicleParams.max_steer_angle must be in (0, pi/2) rad, got {self.max_steer_angle}"
+            )
         if self.rolling < 0 or self.drag < 0:
             raise ValueError("VehicleParams.rolling and .drag must be >= 0")
 
@@ -132,7 +144,9 @@ def acceleration(control: Control, speed: float, params: VehicleParams) -> float
     return engine - control.brake * params.max_brake - params.rolling - params.drag * speed * speed
 
 
-def advance(state: VehicleState, steer_angle: float, accel: float, dt: float, wheelbase: float) -> VehicleState:
+def advance(
+    state: VehicleState, steer_angle: float, accel: float, dt: float, wheelbase: float
+) -> VehicleState:
     """The state after ``dt`` [s] with constant front-wheel angle [rad] and acceleration [m/s^2].
 
     Speed never goes negative (brakes stop the car, they do not reverse it)."""
@@ -154,7 +168,9 @@ def advance(state: VehicleState, steer_angle: float, accel: float, dt: float, wh
     return VehicleState(x, y, heading, v1, steer_angle)
 
 
-def step_vehicle(state: VehicleState, control: Control, params: VehicleParams, dt: float = DT) -> VehicleState:
+def step_vehicle(
+    state: VehicleState, control: Control, params: VehicleParams, dt: float = DT
+) -> VehicleState:
     """Apply one control step to the ego car."""
     accel = acceleration(control, state.speed, params)
     new = advance(state, steer_to_angle(control.steer, params), accel, dt, params.wheelbase)

@@ -84,7 +84,9 @@ class Piece:
 
     def pose_at(self, s: np.ndarray | float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(x, y, heading) at arc length ``s`` [m] from the start."""
-        return constant_curvature_pose(self.start[0], self.start[1], self.heading, self.curvature, np.asarray(s))
+        return constant_curvature_pose(
+            self.start[0], self.start[1], self.heading, self.curvature, np.asarray(s)
+        )
 
     def sample(self, step: float = SAMPLE_STEP) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Evenly spaced (s, xy (N, 2), heading) along the piece, both ends included."""
@@ -143,8 +145,15 @@ class LaneGraph:
                 d = (pv - pu) / np.linalg.norm(pv - pu)
                 start = pu + reach * d + off * right_of(d)
                 length = float(np.linalg.norm(pv - pu)) - 2 * reach
-                idx = self._add(start=(float(start[0]), float(start[1])), heading=float(np.arctan2(d[1], d[0])),
-                                length=length, curvature=0.0, road=r, from_node=u, to_node=v)
+                idx = self._add(
+                    start=(float(start[0]), float(start[1])),
+                    heading=float(np.arctan2(d[1], d[0])),
+                    length=length,
+                    curvature=0.0,
+                    road=r,
+                    from_node=u,
+                    to_node=v,
+                )
                 self.lane_of[(r, u)] = idx
 
     def _build_connectors(self) -> None:
@@ -167,9 +176,17 @@ class LaneGraph:
                         radius = float(abs((p1 - p0) @ d_in))  # a quarter circle
                         length = radius * np.pi / 2
                         kappa = (1.0 if turn is Turn.LEFT else -1.0) / radius
-                    idx = self._add(start=(float(p0[0]), float(p0[1])), heading=float(np.arctan2(d_in[1], d_in[0])),
-                                    length=length, curvature=kappa, road=-1, from_node=n, to_node=n,
-                                    turn=turn, at_junction=junction)
+                    idx = self._add(
+                        start=(float(p0[0]), float(p0[1])),
+                        heading=float(np.arctan2(d_in[1], d_in[0])),
+                        length=length,
+                        curvature=kappa,
+                        road=-1,
+                        from_node=n,
+                        to_node=n,
+                        turn=turn,
+                        at_junction=junction,
+                    )
                     self.connectors_at[n].append(idx)
 
     def _successors(self, piece: Piece) -> list[int]:
@@ -209,8 +226,13 @@ class LaneGraph:
 
     def poses(self, pieces: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Vectorised (x, y, heading) for arrays of piece indices and arc lengths [m]."""
-        return constant_curvature_pose(self.start_xy[pieces, 0], self.start_xy[pieces, 1],
-                                       self.start_heading[pieces], self.curvature[pieces], s)
+        return constant_curvature_pose(
+            self.start_xy[pieces, 0],
+            self.start_xy[pieces, 1],
+            self.start_heading[pieces],
+            self.curvature[pieces],
+            s,
+        )
 
     def lane_pose(self, piece: int, s: float) -> LanePose:
         """The ``LanePose`` at ``s`` [m] along ``piece`` (clamped to the piece)."""

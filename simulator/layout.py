@@ -152,10 +152,15 @@ def _check_geometry(layout: Layout, where: str) -> None:
         at = f"{where}: road {layout.node_names[a]}-{layout.node_names[b]}"
         d = p[b] - p[a]
         if abs(d[0]) > 1e-9 and abs(d[1]) > 1e-9:
-            raise _fail(at, f"is not axis-aligned (dx={d[0]:.2f} m, dy={d[1]:.2f} m); roads run east-west or north-south")
+            raise _fail(
+                at,
+                f"is not axis-aligned (dx={d[0]:.2f} m, dy={d[1]:.2f} m); roads run east-west or north-south",
+            )
         length = float(np.abs(d).sum())
         if length < 2 * reach + MIN_LANE_LENGTH:
-            raise _fail(at, f"is {length:.1f} m long; it must be at least {2 * reach + MIN_LANE_LENGTH:.1f} m")
+            raise _fail(
+                at, f"is {length:.1f} m long; it must be at least {2 * reach + MIN_LANE_LENGTH:.1f} m"
+            )
         for n in range(len(p)):
             if n not in (a, b) and _on_segment(p[n], p[a], p[b]):
                 raise _fail(at, f"passes through node {layout.node_names[n]}; split it there")
@@ -174,7 +179,9 @@ def _check_nodes(layout: Layout, where: str) -> None:
         if len(arms) == 0:
             raise _fail(at, "has no road")
         if len(arms) == 1:
-            raise _fail(at, "is a dead end (one road); dead ends need U-turns, which the simulator does not model")
+            raise _fail(
+                at, "is a dead end (one road); dead ends need U-turns, which the simulator does not model"
+            )
         if len(set(dirs)) != len(dirs):
             raise _fail(at, "has two roads leaving in the same direction")
         if len(arms) == 2 and dirs[0] == tuple(-np.asarray(dirs[1])):
@@ -212,8 +219,17 @@ def _parse_decor(raw: object, where: str) -> Decor:
         return Decor()
     if not isinstance(raw, dict):
         raise _fail(where, "decor must be an object")
-    known = {"seed", "tree_spacing_m", "pole_spacing_m", "building_setback_m", "building_height_m", "building_palette",
-             "trees", "poles", "buildings"}
+    known = {
+        "seed",
+        "tree_spacing_m",
+        "pole_spacing_m",
+        "building_setback_m",
+        "building_height_m",
+        "building_palette",
+        "trees",
+        "poles",
+        "buildings",
+    }
     unknown = set(raw) - known
     if unknown:
         raise _fail(where, f"decor has unknown keys {sorted(unknown)}; known: {sorted(known)}")
@@ -225,7 +241,9 @@ def _parse_decor(raw: object, where: str) -> Decor:
             pole_spacing=float(raw.get("pole_spacing_m", d.pole_spacing)),
             building_setback=float(raw.get("building_setback_m", d.building_setback)),
             building_height=tuple(float(v) for v in raw.get("building_height_m", d.building_height)),
-            building_palette=tuple(tuple(int(c) for c in rgb) for rgb in raw.get("building_palette", d.building_palette)),
+            building_palette=tuple(
+                tuple(int(c) for c in rgb) for rgb in raw.get("building_palette", d.building_palette)
+            ),
             trees=bool(raw.get("trees", True)),
             poles=bool(raw.get("poles", True)),
             buildings=bool(raw.get("buildings", True)),
@@ -254,7 +272,10 @@ def layout_from_dict(raw: object, where: str = "layout") -> Layout:
         decor=_parse_decor(raw.get("decor"), where),
     )
     if layout.curb_radius <= layout.sidewalk_width:
-        raise _fail(where, f"curb_radius_m ({layout.curb_radius}) must exceed sidewalk_width_m ({layout.sidewalk_width})")
+        raise _fail(
+            where,
+            f"curb_radius_m ({layout.curb_radius}) must exceed sidewalk_width_m ({layout.sidewalk_width})",
+        )
     _check_geometry(layout, where)
     _check_nodes(layout, where)
     _check_connected(layout, where)

@@ -107,7 +107,9 @@ class WalkGraph:
 class Pedestrians:
     """``n`` pedestrians on the walk graph; ``step`` moves them by ``dt`` seconds."""
 
-    def __init__(self, walk: WalkGraph, rng: np.random.Generator, n: int, config: PedestrianConfig | None = None):
+    def __init__(
+        self, walk: WalkGraph, rng: np.random.Generator, n: int, config: PedestrianConfig | None = None
+    ):
         self.walk, self.rng, self.cfg = walk, rng, config or PedestrianConfig()
         paths = np.flatnonzero(~walk.crossing)
         w = walk.length[paths] / walk.length[paths].sum()
@@ -130,8 +132,9 @@ class Pedestrians:
         t = (self.s / (self.walk.length[e] if length is None else length))[:, None]
         return self.walk.a[e] + t * self.walk.delta[e]
 
-    def _roads_clear(self, edges: np.ndarray, vehicles: np.ndarray, speeds: np.ndarray,
-                     headings: np.ndarray) -> np.ndarray:
+    def _roads_clear(
+        self, edges: np.ndarray, vehicles: np.ndarray, speeds: np.ndarray, headings: np.ndarray
+    ) -> np.ndarray:
         """Per crossing edge: no vehicle near its crosswalk, and none heading for it due within ``gap_time``."""
         if len(vehicles) == 0:
             return np.ones(len(edges), dtype=bool)
@@ -140,7 +143,9 @@ class Pedestrians:
         dy = centre[:, None, 1] - vehicles[None, :, 1]
         d = np.hypot(dx, dy)
         towards = dx * np.cos(headings) + dy * np.sin(headings) > 0
-        blocked = (d < self.cfg.clearance) | (towards & ((d - self.cfg.clearance) < speeds * self.cfg.gap_time))
+        blocked = (d < self.cfg.clearance) | (
+            towards & ((d - self.cfg.clearance) < speeds * self.cfg.gap_time)
+        )
         return ~blocked.any(axis=1)
 
     def step(self, dt: float, vehicles: np.ndarray, speeds: np.ndarray, headings: np.ndarray) -> None:

@@ -43,8 +43,14 @@ class Route:
     ``piece`` (N,) lane-graph piece, ``command`` (N,) ``Command`` values.
     """
 
-    def __init__(self, graph: LaneGraph, pieces: list[int], start: LanePose, goal: LanePose,
-                 command_distance: float = COMMAND_DISTANCE) -> None:
+    def __init__(
+        self,
+        graph: LaneGraph,
+        pieces: list[int],
+        start: LanePose,
+        goal: LanePose,
+        command_distance: float = COMMAND_DISTANCE,
+    ) -> None:
         self.graph, self.pieces, self.start, self.goal = graph, pieces, start, goal
         xy, hd, ss, pc = [], [], [], []
         offset = 0.0
@@ -62,8 +68,9 @@ class Route:
             ss.append(offset + s_local[first:] - a)
             pc.append(np.full(n - first, p))
             if piece.is_connector:
-                self.junctions.append(RouteJunction(piece.from_node, p, piece.turn, piece.at_junction,
-                                                    offset, offset + (b - a)))
+                self.junctions.append(
+                    RouteJunction(piece.from_node, p, piece.turn, piece.at_junction, offset, offset + (b - a))
+                )
             offset += b - a
         self.xy = np.concatenate(xy)
         self.heading = np.concatenate(hd)
@@ -109,7 +116,9 @@ class Route:
         (x0, y0), (x1, y1) = self.xy[i], self.xy[i + 1]
         return np.array([x0 + t * (x1 - x0), y0 + t * (y1 - y0)])
 
-    def project(self, x: float, y: float, hint: int = 0, back: int = 10, ahead: int = 80) -> tuple[int, float]:
+    def project(
+        self, x: float, y: float, hint: int = 0, back: int = 10, ahead: int = 80
+    ) -> tuple[int, float]:
         """Nearest sampled point to ``(x, y)`` searched around index ``hint``: (index, distance [m])."""
         lo, hi = max(0, hint - back), min(len(self.s), hint + ahead)
         d = np.hypot(self.xy[lo:hi, 0] - x, self.xy[lo:hi, 1] - y)
@@ -154,10 +163,13 @@ def _h(graph: LaneGraph, piece: int, gx: float, gy: float) -> float:
     return float(np.hypot(gx - sx, gy - sy))
 
 
-def plan_route(graph: LaneGraph, start: LanePose, goal: LanePose,
-               command_distance: float = COMMAND_DISTANCE) -> Route:
+def plan_route(
+    graph: LaneGraph, start: LanePose, goal: LanePose, command_distance: float = COMMAND_DISTANCE
+) -> Route:
     """The shortest route from ``start`` to ``goal`` along the lanes (raises ``NoRouteError``)."""
     for what, pose in (("start", start), ("goal", goal)):
         if not 0 <= pose.piece < len(graph.pieces):
-            raise InvalidInputError(f"piece {pose.piece} does not exist (0..{len(graph.pieces) - 1})", where=what)
+            raise InvalidInputError(
+                f"piece {pose.piece} does not exist (0..{len(graph.pieces) - 1})", where=what
+            )
     return Route(graph, _route_pieces(graph, start, goal), start, goal, command_distance)

@@ -20,7 +20,9 @@ from sncm.simulator.kinematics import Control
 CENTRE_CAMERA = 1.0  # CIL's camera id column: 1 for the centre camera, the only one here
 
 
-def targets_row(info: dict, world, expert: Control, applied: Control, noise: bool, camera_yaw_deg: float = 0.0) -> np.ndarray:
+def targets_row(
+    info: dict, world, expert: Control, applied: Control, noise: bool, camera_yaw_deg: float = 0.0
+) -> np.ndarray:
     """The 28 CIL target values of one frame: the state in ``info`` and the controls chosen in it."""
     t = np.zeros(cil.N_TARGETS, dtype=np.float32)
     t[cil.STEER], t[cil.GAS], t[cil.BRAKE] = expert.steer, expert.throttle, expert.brake
@@ -28,7 +30,11 @@ def targets_row(info: dict, world, expert: Control, applied: Control, noise: boo
     t[cil.POSITION_X], t[cil.POSITION_Y] = info["position"]
     t[cil.SPEED_KMH] = info["speed"] * KMH_PER_MS
     hits = info["collision_intensity"]
-    t[cil.COLLISION_OTHER], t[cil.COLLISION_PEDESTRIAN], t[cil.COLLISION_CAR] = hits["other"], hits["pedestrian"], hits["vehicle"]
+    t[cil.COLLISION_OTHER], t[cil.COLLISION_PEDESTRIAN], t[cil.COLLISION_CAR] = (
+        hits["other"],
+        hits["pedestrian"],
+        hits["vehicle"],
+    )
     t[cil.OPPOSITE_LANE], t[cil.SIDEWALK] = info["opposite_lane"], info["off_road"]
     t[cil.ACCEL_X], t[cil.ACCEL_Y] = world.acceleration
     t[cil.PLATFORM_TIME] = t[cil.GAME_TIME] = info["time"] * 1000.0  # simulated, so runs repeat exactly

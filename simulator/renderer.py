@@ -27,12 +27,33 @@ N_RAIN_LAYERS = 6
 N_NOISE_FRAMES = 4
 RB, G, ALPHA = np.uint32(0x00FF00FF), np.uint32(0x0000FF00), np.uint32(0xFF000000)
 BASE_COLOURS = {
-    "skin": (205, 160, 130), "trousers": (45, 45, 60), "glass": (38, 48, 60), "tyres": (22, 22, 24),
-    "trunk": (88, 64, 44), "leaves": (52, 100, 46), "pole": (120, 122, 128),
+    "skin": (205, 160, 130),
+    "trousers": (45, 45, 60),
+    "glass": (38, 48, 60),
+    "tyres": (22, 22, 24),
+    "trunk": (88, 64, 44),
+    "leaves": (52, 100, 46),
+    "pole": (120, 122, 128),
 }
-CAR_PAINTS = ((170, 30, 30), (30, 60, 150), (205, 205, 210), (25, 25, 28), (90, 95, 100), (200, 170, 40),
-              (40, 110, 60), (120, 40, 110))
-CLOTHES = ((180, 40, 40), (40, 70, 160), (60, 140, 70), (200, 180, 60), (220, 220, 220), (40, 40, 40), (150, 90, 40))
+CAR_PAINTS = (
+    (170, 30, 30),
+    (30, 60, 150),
+    (205, 205, 210),
+    (25, 25, 28),
+    (90, 95, 100),
+    (200, 170, 40),
+    (40, 110, 60),
+    (120, 40, 110),
+)
+CLOTHES = (
+    (180, 40, 40),
+    (40, 70, 160),
+    (60, 140, 70),
+    (200, 180, 60),
+    (220, 220, 220),
+    (40, 40, 40),
+    (150, 90, 40),
+)
 # (bottom, top, half width) of billboard parts [m]
 PEDESTRIAN_PARTS = ((0.0, 0.86, 0.16), (0.84, 1.46, 0.23), (1.45, 1.75, 0.11))
 FALLEN_PEDESTRIAN = (0.0, 0.3, 0.5)
@@ -76,7 +97,9 @@ class Renderer:
     def _ground_lookup(self) -> None:
         mips = town_mips(self.town.layout)
         g = self.rays
-        level = np.clip(np.floor(np.log2(np.maximum(g.footprint, 1e-6) / TEXEL)), 0, MIP_LEVELS - 1).astype(np.int64)
+        level = np.clip(np.floor(np.log2(np.maximum(g.footprint, 1e-6) / TEXEL)), 0, MIP_LEVELS - 1).astype(
+            np.int64
+        )
         shapes = np.array(mips.shapes)  # (L, 2) rows, cols
         inv = (1.0 / (TEXEL * 2.0**level)).astype(np.float32)
         self._inv = inv
@@ -113,15 +136,23 @@ class Renderer:
         self._rain = [self._rain_layer(w, rng) for _ in range(N_RAIN_LAYERS)] if w.rain > 0 else []
         self._rain_rb = (pack_rgb(np.array([205, 208, 212])) & RB) * np.uint32(80)
         self._rain_g = (pack_rgb(np.array([205, 208, 212])) & G) * np.uint32(80)
-        self._noise = ([rng.normal(0, w.noise, (self.h, self.w, 3)).round().astype(np.int16) for _ in range(N_NOISE_FRAMES)]
-                       if w.noise > 0 else [])
+        self._noise = (
+            [
+                rng.normal(0, w.noise, (self.h, self.w, 3)).round().astype(np.int16)
+                for _ in range(N_NOISE_FRAMES)
+            ]
+            if w.noise > 0
+            else []
+        )
         self.raster.set_weather(w)
         self._colours = {k: w.colour(np.asarray(v, np.float64)) for k, v in BASE_COLOURS.items()}
         self._paints = w.colour(np.array(CAR_PAINTS, np.float64))
         self._clothes = w.colour(np.array(CLOTHES, np.float64))
         dec = self.town.decor
         shade = face_shades(np.zeros(len(dec.buildings)))  # (B, 5)
-        self._building_colours = w.colour(dec.building_colour[:, None, :].astype(np.float64) * shade[..., None])
+        self._building_colours = w.colour(
+            dec.building_colour[:, None, :].astype(np.float64) * shade[..., None]
+        )
         self._static_rows()
         self._dynamic_templates()
 
@@ -129,7 +160,10 @@ class Renderer:
         rows = np.arange(self.h) + 0.5
         hz = self.rig.horizon_row
         t = np.clip((hz - rows) / max(hz, 1.0), 0.0, 1.0) ** 0.7
-        sky = np.asarray(w.sky_horizon, np.float64) * (1 - t[:, None]) + np.asarray(w.sky_top, np.float64) * t[:, None]
+        sky = (
+            np.asarray(w.sky_horizon, np.float64) * (1 - t[:, None])
+            + np.asarray(w.sky_top, np.float64) * t[:, None]
+        )
         img = np.repeat(sky[:, None, :], self.w, axis=1).reshape(-1, 3)
         img[self.rays.far] = w.haze
         return img
@@ -204,22 +238,53 @@ class Renderer:
         z0, z1, hw = TREE_TRUNK
         boards = [board_rows(t[:, 0], t[:, 1], z0, z1, hw, t[:, 0], t[:, 1], 0, col["trunk"])]
         z0, z1, hw, top = TREE_CROWN
-        boards.append(board_rows(t[:, 0], t[:, 1], z0, dec.tree_height + z1, hw, t[:, 0], t[:, 1], 1, col["leaves"],
-                                 hw_top=top))
-        boards.append(board_rows(dec.poles[:, 0], dec.poles[:, 1], 0.0, POLE_HEIGHT, POLE_RADIUS, dec.poles[:, 0],
-                                 dec.poles[:, 1], 0, col["pole"]))
+        boards.append(
+            board_rows(
+                t[:, 0], t[:, 1], z0, dec.tree_height + z1, hw, t[:, 0], t[:, 1], 1, col["leaves"], hw_top=top
+            )
+        )
+        boards.append(
+            board_rows(
+                dec.poles[:, 0],
+                dec.poles[:, 1],
+                0.0,
+                POLE_HEIGHT,
+                POLE_RADIUS,
+                dec.poles[:, 0],
+                dec.poles[:, 1],
+                0,
+                col["pole"],
+            )
+        )
         self._boards = np.concatenate(boards)
         n_tree = len(dec.trees)
-        self._board_reach = np.concatenate([np.full(2 * n_tree, DRAW_DISTANCE["tree"]), np.full(len(dec.poles), DRAW_DISTANCE["pole"])])
-        self._board_size = np.concatenate([np.full(2 * n_tree, 2 * TREE_CROWN_RADIUS), np.full(len(dec.poles), 1.0)])
+        self._board_reach = np.concatenate(
+            [np.full(2 * n_tree, DRAW_DISTANCE["tree"]), np.full(len(dec.poles), DRAW_DISTANCE["pole"])]
+        )
+        self._board_size = np.concatenate(
+            [np.full(2 * n_tree, 2 * TREE_CROWN_RADIUS), np.full(len(dec.poles), 1.0)]
+        )
         b = dec.buildings
         bx, by = (b[:, 0] + b[:, 2]) / 2, (b[:, 1] + b[:, 3]) / 2
-        self._boxes = box_rows(bx, by, 0.0, (b[:, 2] - b[:, 0]) / 2, (b[:, 3] - b[:, 1]) / 2, 0.0, dec.building_height,
-                               self._building_colours, bx, by, 0)
+        self._boxes = box_rows(
+            bx,
+            by,
+            0.0,
+            (b[:, 2] - b[:, 0]) / 2,
+            (b[:, 3] - b[:, 1]) / 2,
+            0.0,
+            dec.building_height,
+            self._building_colours,
+            bx,
+            by,
+            0,
+        )
         self._box_size = np.hypot(b[:, 2] - b[:, 0], b[:, 3] - b[:, 1]) / 2
         # culling runs once per frame over the static rows followed by the cars and pedestrians
-        self._static_xy = (np.concatenate([self._boards[:, BB["rx"]], self._boxes[:, BX["rx"]]]),
-                           np.concatenate([self._boards[:, BB["ry"]], self._boxes[:, BX["ry"]]]))
+        self._static_xy = (
+            np.concatenate([self._boards[:, BB["rx"]], self._boxes[:, BX["rx"]]]),
+            np.concatenate([self._boards[:, BB["ry"]], self._boxes[:, BX["ry"]]]),
+        )
         self._cull: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
 
     def _cull_sizes(self, n_cars: int, n_peds: int) -> tuple[np.ndarray, np.ndarray]:
@@ -227,9 +292,17 @@ class Renderer:
         key = (n_cars, n_peds)
         if key not in self._cull:
             nx = len(self._boxes)
-            reach = np.concatenate([self._board_reach, np.full(nx, DRAW_DISTANCE["building"]),
-                                    np.full(n_cars, DRAW_DISTANCE["vehicle"]), np.full(n_peds, DRAW_DISTANCE["pedestrian"])])
-            size = np.concatenate([self._board_size, self._box_size, np.full(n_cars, CAR_LENGTH), np.full(n_peds, 1.0)])
+            reach = np.concatenate(
+                [
+                    self._board_reach,
+                    np.full(nx, DRAW_DISTANCE["building"]),
+                    np.full(n_cars, DRAW_DISTANCE["vehicle"]),
+                    np.full(n_peds, DRAW_DISTANCE["pedestrian"]),
+                ]
+            )
+            size = np.concatenate(
+                [self._board_size, self._box_size, np.full(n_cars, CAR_LENGTH), np.full(n_peds, 1.0)]
+            )
             self._cull[key] = (reach, size)
         return self._cull[key]
 
@@ -262,17 +335,29 @@ class Renderer:
         tyres = np.broadcast_to(self._colours["tyres"], (5, 3))
         cars = []
         for paint in self._paints:
-            cars.append(np.concatenate([
-                box_rows(0.0, 0.0, 0.0, hl * 0.93, hw * 0.97, 0.0, 0.38, tyres[None], 0.0, 0.0, 0),
-                box_rows(0.0, 0.0, 0.0, hl, hw, 0.32, 0.95, (paint * shade)[None], 0.0, 0.0, 1),
-                box_rows(-0.25, 0.0, 0.0, hl * 0.55, hw * 0.86, 0.95, CAR_HEIGHT, glass[None], 0.0, 0.0, 2),
-            ]))
+            cars.append(
+                np.concatenate(
+                    [
+                        box_rows(0.0, 0.0, 0.0, hl * 0.93, hw * 0.97, 0.0, 0.38, tyres[None], 0.0, 0.0, 0),
+                        box_rows(0.0, 0.0, 0.0, hl, hw, 0.32, 0.95, (paint * shade)[None], 0.0, 0.0, 1),
+                        box_rows(
+                            -0.25, 0.0, 0.0, hl * 0.55, hw * 0.86, 0.95, CAR_HEIGHT, glass[None], 0.0, 0.0, 2
+                        ),
+                    ]
+                )
+            )
         self._car_rows = np.stack(cars)  # (paints, 3, BOX_WIDTH); the cabin sits 0.25 m back
         peds = []
         for cloth in self._clothes:
             colours = (self._colours["trousers"], cloth, self._colours["skin"])
-            peds.append(np.concatenate([board_rows(0.0, 0.0, z0, z1, hw, 0.0, 0.0, k, colours[k])
-                                        for k, (z0, z1, hw) in enumerate(PEDESTRIAN_PARTS)]))
+            peds.append(
+                np.concatenate(
+                    [
+                        board_rows(0.0, 0.0, z0, z1, hw, 0.0, 0.0, k, colours[k])
+                        for k, (z0, z1, hw) in enumerate(PEDESTRIAN_PARTS)
+                    ]
+                )
+            )
         self._ped_rows = np.stack(peds)  # (outfits, 3, 11)
 
     def _cars(self, x, y, h, paint) -> np.ndarray:

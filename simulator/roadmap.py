@@ -87,7 +87,7 @@ def corner_fillets(layout: Layout) -> list[tuple[int, np.ndarray, np.ndarray]]:
     for n in range(len(layout.nodes)):
         dirs = [np.round(d) for _, d in layout.arms(n)]
         for i, di in enumerate(dirs):
-            for dj in dirs[i + 1:]:
+            for dj in dirs[i + 1 :]:
                 if abs(di @ dj) < 0.5:  # perpendicular neighbours share a corner
                     sign = di + dj
                     out.append((n, layout.nodes[n] + off * sign, sign))

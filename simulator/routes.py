@@ -31,9 +31,13 @@ class RouteTask:
 
     def __post_init__(self) -> None:
         if not 0 <= self.min_turns <= self.max_turns:
-            raise ValueError(f"RouteTask turns must be 0 <= min <= max, got {self.min_turns}, {self.max_turns}")
+            raise ValueError(
+                f"RouteTask turns must be 0 <= min <= max, got {self.min_turns}, {self.max_turns}"
+            )
         if not 0 < self.min_length <= self.max_length:
-            raise ValueError(f"RouteTask lengths must be 0 < min <= max, got {self.min_length}, {self.max_length}")
+            raise ValueError(
+                f"RouteTask lengths must be 0 < min <= max, got {self.min_length}, {self.max_length}"
+            )
 
 
 TASKS: dict[str, RouteTask] = {
@@ -58,8 +62,9 @@ class EpisodeRoute:
     junction_turns: tuple[str, ...]  # the exit taken at each T/X junction, in order
 
 
-def episode_routes(town: str | Town, task: str | RouteTask, n: int, seed: int = 0,
-                   max_tries: int = 20000) -> list[EpisodeRoute]:
+def episode_routes(
+    town: str | Town, task: str | RouteTask, n: int, seed: int = 0, max_tries: int = 20000
+) -> list[EpisodeRoute]:
     """``n`` distinct start/goal pairs fitting ``task`` (a name in ``TASKS`` or a ``RouteTask``)."""
     town = load_town(town)
     spec = task if isinstance(task, RouteTask) else TASKS.get(str(task))
@@ -77,16 +82,34 @@ def episode_routes(town: str | Town, task: str | RouteTask, n: int, seed: int = 
             continue
         seen.add((a, b))
         route = plan_route(town.lanes, spawns[a], spawns[b])
-        if spec.min_turns <= route.n_turns <= spec.max_turns and spec.min_length <= route.length <= spec.max_length:
+        if (
+            spec.min_turns <= route.n_turns <= spec.max_turns
+            and spec.min_length <= route.length <= spec.max_length
+        ):
             turns = tuple(j.turn.value for j in route.junctions if j.at_junction)
-            out.append(EpisodeRoute(spec.name, a, b, spawns[a], spawns[b], route.length, route.n_turns,
-                                    route.n_junctions, turns))
+            out.append(
+                EpisodeRoute(
+                    spec.name,
+                    a,
+                    b,
+                    spawns[a],
+                    spawns[b],
+                    route.length,
+                    route.n_turns,
+                    route.n_junctions,
+                    turns,
+                )
+            )
             if len(out) == n:
                 return out
-    raise InvalidInputError(f"found only {len(out)} of {n} routes for task {spec.name!r} in {town.name} "
-                            f"after {max_tries} tries", where="task")
+    raise InvalidInputError(
+        f"found only {len(out)} of {n} routes for task {spec.name!r} in {town.name} after {max_tries} tries",
+        where="task",
+    )
 
 
-def time_budget(route_length: float, speed_kmh: float = TARGET_SPEED_KMH, extra: float = BUDGET_EXTRA_S) -> float:
+def time_budget(
+    route_length: float, speed_kmh: float = TARGET_SPEED_KMH, extra: float = BUDGET_EXTRA_S
+) -> float:
     """CoRL2017's time limit [s]: the route at ``speed_kmh`` plus ``extra`` seconds (``sncm.corl``)."""
     return time_budget_s(route_length, speed_kmh, extra)

@@ -13,9 +13,15 @@ import numpy as np
 from sncm.simulator.kinematics import Control
 from sncm.simulator.roadmap import GRASS, JUNCTION, LANE_E, LANE_N, LANE_S, LANE_W, SIDEWALK
 
-MAP_COLOURS = {GRASS: (0.36, 0.5, 0.27), SIDEWALK: (0.72, 0.7, 0.66), JUNCTION: (0.3, 0.3, 0.32),
-               LANE_E: (0.36, 0.36, 0.38), LANE_W: (0.36, 0.36, 0.38), LANE_N: (0.36, 0.36, 0.38),
-               LANE_S: (0.36, 0.36, 0.38)}
+MAP_COLOURS = {
+    GRASS: (0.36, 0.5, 0.27),
+    SIDEWALK: (0.72, 0.7, 0.66),
+    JUNCTION: (0.3, 0.3, 0.32),
+    LANE_E: (0.36, 0.36, 0.38),
+    LANE_W: (0.36, 0.36, 0.38),
+    LANE_N: (0.36, 0.36, 0.38),
+    LANE_S: (0.36, 0.36, 0.38),
+}
 
 
 @dataclass
@@ -55,7 +61,9 @@ def _label(log: EpisodeLog, i: int) -> str:
     return f"t={0.1 * i:.1f}s {log.commands[i]}  {log.speeds[i] * 3.6:.0f} km/h\nsteer {c.steer:+.2f} thr {c.throttle:.2f} brk {c.brake:.2f}"
 
 
-def save_strip(log: EpisodeLog, path: str | Path, every: int = 10, cols: int = 5, max_panels: int = 30) -> Path:
+def save_strip(
+    log: EpisodeLog, path: str | Path, every: int = 10, cols: int = 5, max_panels: int = 30
+) -> Path:
     """A grid of every ``every``-th frame with its command, speed and controls; a bar shows the steer."""
     import matplotlib
 
@@ -92,8 +100,15 @@ def save_gif(log: EpisodeLog, path: str | Path, every: int = 1, scale: int = 3, 
         d.text((4, 2), _label(log, i).replace("\n", "   "), fill=(255, 255, 255))
         steer = log.controls[i].steer
         mid = 100 * scale
-        d.rectangle([min(mid, mid + 90 * scale * steer), 88 * scale - 8, max(mid, mid + 90 * scale * steer), 88 * scale - 2],
-                    fill=(255, 220, 0))
+        d.rectangle(
+            [
+                min(mid, mid + 90 * scale * steer),
+                88 * scale - 8,
+                max(mid, mid + 90 * scale * steer),
+                88 * scale - 2,
+            ],
+            fill=(255, 220, 0),
+        )
         images.append(img)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -126,8 +141,14 @@ def save_map(town, route, log: EpisodeLog | None, path: str | Path, title: str =
         for e in log.infos[-1]["junctions"]:
             c = town.layout.nodes[e.node]
             colour = "red" if e.mismatch else "white"
-            ax.annotate(f"{e.command.label}->{e.exit.value}", c, color=colour, fontsize=7, ha="center",
-                        bbox={"fc": (0, 0, 0, 0.5), "ec": "none"})
+            ax.annotate(
+                f"{e.command.label}->{e.exit.value}",
+                c,
+                color=colour,
+                fontsize=7,
+                ha="center",
+                bbox={"fc": (0, 0, 0, 0.5), "ec": "none"},
+            )
     ax.plot(*route.xy[0], "o", color="lime", ms=8, label="start")
     ax.plot(*route.xy[-1], "*", color="gold", ms=12, label="goal")
     for n, name in enumerate(town.layout.node_names):

@@ -51,8 +51,15 @@ class SimulatorConfig:
 class Simulator:
     """A town, an ego car with a front camera, traffic, pedestrians and a weather."""
 
-    def __init__(self, town: str | Town = "town01", *, weather: int | str | Weather = 1, render: bool = True,
-                 rig: CameraRig | None = None, world: WorldConfig | None = None) -> None:
+    def __init__(
+        self,
+        town: str | Town = "town01",
+        *,
+        weather: int | str | Weather = 1,
+        render: bool = True,
+        rig: CameraRig | None = None,
+        world: WorldConfig | None = None,
+    ) -> None:
         self.town = load_town(town)
         self.world = World(self.town, world)
         self.rig = rig or CameraRig()
@@ -61,10 +68,19 @@ class Simulator:
 
     @classmethod
     def from_config(cls, config: SimulatorConfig) -> Simulator:
-        return cls(config.town, weather=config.weather, render=config.render, rig=config.rig, world=config.world)
+        return cls(
+            config.town, weather=config.weather, render=config.render, rig=config.rig, world=config.world
+        )
 
-    def reset(self, seed: int = 0, start: PoseLike = None, goal: PoseLike = None, n_vehicles: int = 0,
-              n_pedestrians: int = 0, weather: int | str | Weather | None = None) -> Observation:
+    def reset(
+        self,
+        seed: int = 0,
+        start: PoseLike = None,
+        goal: PoseLike = None,
+        n_vehicles: int = 0,
+        n_pedestrians: int = 0,
+        weather: int | str | Weather | None = None,
+    ) -> Observation:
         """Start an episode (see ``World.reset`` for ``start`` and ``goal``); ``weather`` switches preset."""
         if weather is not None:
             self.weather = get_weather(weather)

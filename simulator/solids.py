@@ -26,12 +26,27 @@ SUN = np.array([-0.45, -0.55, 0.70]) / np.linalg.norm([-0.45, -0.55, 0.70])  # w
 # Row layouts. Every solid carries the reference point (rx, ry) of the object it belongs to, which
 # sorts the parts of one object together, and its part number, which orders them.
 BOX_COLUMNS = ("x", "y", "yaw", "hl", "hw", "z0", "z1", "rx", "ry", "part")  # then 5 x RGB face colours
-BOARD_COLUMNS = ("x", "y", "z0", "z1", "hw", "hw_top", "rx", "ry", "part", "r", "g", "b")  # half widths at foot, top
+BOARD_COLUMNS = (
+    "x",
+    "y",
+    "z0",
+    "z1",
+    "hw",
+    "hw_top",
+    "rx",
+    "ry",
+    "part",
+    "r",
+    "g",
+    "b",
+)  # half widths at foot, top
 BX = {k: i for i, k in enumerate(BOX_COLUMNS)}
 BB = {k: i for i, k in enumerate(BOARD_COLUMNS)}
 BOX_WIDTH = len(BOX_COLUMNS) + 15
 # Box corners in the box frame: (x sign, y sign, bottom 0 / top 1); faces +x, -x, +y, -y, top.
-CORNERS = np.array([(1, -1, 0), (1, 1, 0), (-1, 1, 0), (-1, -1, 0), (1, -1, 1), (1, 1, 1), (-1, 1, 1), (-1, -1, 1)], float)
+CORNERS = np.array(
+    [(1, -1, 0), (1, 1, 0), (-1, 1, 0), (-1, -1, 0), (1, -1, 1), (1, 1, 1), (-1, 1, 1), (-1, -1, 1)], float
+)
 FACES = np.array([(0, 1, 5, 4), (2, 3, 7, 6), (1, 2, 6, 5), (3, 0, 4, 7), (5, 6, 7, 4)])
 FACE_NORMALS = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
 NEXT = {4: [1, 2, 3, 0], 5: [1, 2, 3, 4, 0]}  # the next vertex of a quad or a (padded) pentagon
@@ -57,7 +72,9 @@ def face_shades(yaw: np.ndarray) -> np.ndarray:
 def box_rows(x, y, yaw, hl, hw, z0, z1, colours, rx, ry, part) -> np.ndarray:
     """(n, BOX_WIDTH) rows from per-box arrays (scalars broadcast); ``colours`` is (n, 5, 3)."""
     n = len(np.atleast_1d(x))
-    cols = [np.broadcast_to(np.asarray(v, np.float64), (n,)) for v in (x, y, yaw, hl, hw, z0, z1, rx, ry, part)]
+    cols = [
+        np.broadcast_to(np.asarray(v, np.float64), (n,)) for v in (x, y, yaw, hl, hw, z0, z1, rx, ry, part)
+    ]
     return np.concatenate([np.stack(cols, axis=1), np.asarray(colours, np.float64).reshape(n, 15)], axis=1)
 
 
@@ -67,7 +84,9 @@ def board_rows(x, y, z0, z1, hw, rx, ry, part, colours, hw_top=None) -> np.ndarr
     n = len(np.atleast_1d(x))
     top = hw if hw_top is None else hw_top
     cols = [np.broadcast_to(np.asarray(v, np.float64), (n,)) for v in (x, y, z0, z1, hw, top, rx, ry, part)]
-    return np.concatenate([np.stack(cols, axis=1), np.broadcast_to(np.asarray(colours, np.float64), (n, 3))], axis=1)
+    return np.concatenate(
+        [np.stack(cols, axis=1), np.broadcast_to(np.asarray(colours, np.float64), (n, 3))], axis=1
+    )
 
 
 class Rasteriser:
@@ -92,7 +111,9 @@ class Rasteriser:
     def camera_xy(self, ego) -> tuple[float, float]:
         """World position [m] of the camera of ``ego``."""
         c, s = math.cos(ego.heading), math.sin(ego.heading)
-        return ego.x + c * self.origin[0] - s * self.origin[1], ego.y + s * self.origin[0] + c * self.origin[1]
+        return ego.x + c * self.origin[0] - s * self.origin[1], ego.y + s * self.origin[0] + c * self.origin[
+            1
+        ]
 
     def visible(self, x: np.ndarray, y: np.ndarray, ego, max_distance, size) -> np.ndarray:
         """Indices of world points (objects ``size`` m across) that may be in view within ``max_distance``."""
@@ -100,7 +121,11 @@ class Rasteriser:
         dx, dy = x - ego.x, y - ego.y
         fwd = dx * c + dy * s - self.origin[0]
         lateral = np.abs(dy * c - dx * s - self.origin[1])
-        ok = (fwd > -size) & (fwd < max_distance) & (lateral < np.maximum(fwd, 0.0) * self.tan_half + size + 1.0)
+        ok = (
+            (fwd > -size)
+            & (fwd < max_distance)
+            & (lateral < np.maximum(fwd, 0.0) * self.tan_half + size + 1.0)
+        )
         return ok.nonzero()[0]  # 1-D: cheaper than np.flatnonzero
 
     # -- rows -> camera-frame polygons -------------------------------------------------------------
@@ -133,8 +158,8 @@ class Rasteriser:
         vis[:, 4] = b[:, BX["z1"]] < self.origin[2]
         bi, fi = np.nonzero(vis)
         polys = cam[bi[:, None], FACES[fi]]  # (F, 4, 3)
-        colours = b[:, len(BOX_COLUMNS):].reshape(len(b), 5, 3)[bi, fi]
-        return polys, colours, b[bi, BX["rx"]:BX["part"] + 1]
+        colours = b[:, len(BOX_COLUMNS) :].reshape(len(b), 5, 3)[bi, fi]
+        return polys, colours, b[bi, BX["rx"] : BX["part"] + 1]
 
     def _board_polygons(self, r: np.ndarray, ego, c: float, s: float):
         dx, dy = r[:, BB["x"]] - ego.x, r[:, BB["y"]] - ego.y
@@ -150,7 +175,7 @@ class Rasteriser:
         polys[:, 1, 0] += foot
         polys[:, 2, 0] += top
         polys[:, 3, 0] -= top
-        return polys, r[:, BB["r"]:], r[:, BB["rx"]:BB["part"] + 1]
+        return polys, r[:, BB["r"] :], r[:, BB["rx"] : BB["part"] + 1]
 
     # -- polygons -> pixels ------------------------------------------------------------------------
     def draw(self, buf: np.ndarray, ego, boxes: np.ndarray | None, boards: np.ndarray | None) -> None:
@@ -163,7 +188,9 @@ class Rasteriser:
             parts.append(self._board_polygons(boards, ego, c, s))
         if not parts:
             return
-        polys, colours, keys = (np.concatenate(k) for k in zip(*parts, strict=True)) if len(parts) > 1 else parts[0]
+        polys, colours, keys = (
+            (np.concatenate(k) for k in zip(*parts, strict=True)) if len(parts) > 1 else parts[0]
+        )
         if len(polys) == 0:
             return
         cx, cy = self.camera_xy(ego)
@@ -230,15 +257,15 @@ class Rasteriser:
         coef = np.empty((4 * nv, k))
         slope = coef[:nv]
         np.divide(vn - v, np.where(flat, 1.0, du), out=slope)
-        np.subtract(v, slope * u, out=coef[nv:2 * nv])
-        np.minimum(u, un, out=coef[2 * nv:3 * nv])
-        np.maximum(u, un, out=coef[3 * nv:])
-        coef[2 * nv:3 * nv][flat] = np.inf
-        coef[3 * nv:][flat] = -np.inf
+        np.subtract(v, slope * u, out=coef[nv : 2 * nv])
+        np.minimum(u, un, out=coef[2 * nv : 3 * nv])
+        np.maximum(u, un, out=coef[3 * nv :])
+        coef[2 * nv : 3 * nv][flat] = np.inf
+        coef[3 * nv :][flat] = -np.inf
         g = np.repeat(coef, count, axis=1)  # (4V, E)
         xs = col + 0.5
-        at = g[:nv] * xs + g[nv:2 * nv]
-        hit = (xs >= g[2 * nv:3 * nv]) & (xs <= g[3 * nv:])  # the column crosses this edge
+        at = g[:nv] * xs + g[nv : 2 * nv]
+        hit = (xs >= g[2 * nv : 3 * nv]) & (xs <= g[3 * nv :])  # the column crosses this edge
         top = np.where(hit, at, np.inf).min(axis=0)
         bot = np.where(hit, at, -np.inf).max(axis=0)
         r0 = np.minimum(np.maximum(np.ceil(top - 0.5), 0), h).astype(np.int64)

@@ -65,14 +65,27 @@ def _paint_markings(paint: np.ndarray, layout: Layout, grid: Grid) -> None:
         lo = stop_at + STOP_LINE_WIDTH + 1.0 if ends[a] else reach + 1.0
         hi = length - (stop_at + STOP_LINE_WIDTH + 1.0 if ends[b] else reach + 1.0)
         for s in np.arange(lo, hi, sum(DASH)):
-            paint[_rect(grid, *_road_box(layout, r, (-LINE_WIDTH / 2, LINE_WIDTH / 2), (s, min(s + DASH[0], hi))))] = True
+            paint[
+                _rect(
+                    grid, *_road_box(layout, r, (-LINE_WIDTH / 2, LINE_WIDTH / 2), (s, min(s + DASH[0], hi)))
+                )
+            ] = True
         for node, far in ((a, False), (b, True)):
             if ends[node]:
                 _paint_junction_end(paint, layout, grid, r, length, far, half, zebra_lo, stop_at)
 
 
-def _paint_junction_end(paint: np.ndarray, layout: Layout, grid: Grid, road: int, length: float, far: bool,
-                        half: float, zebra_lo: float, stop_at: float) -> None:
+def _paint_junction_end(
+    paint: np.ndarray,
+    layout: Layout,
+    grid: Grid,
+    road: int,
+    length: float,
+    far: bool,
+    half: float,
+    zebra_lo: float,
+    stop_at: float,
+) -> None:
     """Stop line and zebra crossing where ``road`` meets a junction (at its far end if ``far``)."""
 
     def along(x0: float, x1: float) -> tuple[float, float]:
@@ -82,7 +95,11 @@ def _paint_junction_end(paint: np.ndarray, layout: Layout, grid: Grid, road: int
     lane = (0.0, half) if far else (-half, 0.0)
     paint[_rect(grid, *_road_box(layout, road, lane, along(stop_at, stop_at + STOP_LINE_WIDTH)))] = True
     for y in np.arange(-half + 0.25, half - 0.25, sum(ZEBRA)):
-        paint[_rect(grid, *_road_box(layout, road, (y, y + ZEBRA[0]), along(zebra_lo, zebra_lo + CROSSWALK_WIDTH)))] = True
+        paint[
+            _rect(
+                grid, *_road_box(layout, road, (y, y + ZEBRA[0]), along(zebra_lo, zebra_lo + CROSSWALK_WIDTH))
+            )
+        ] = True
 
 
 def _kerb(lab: np.ndarray, px: int = 2) -> np.ndarray:
@@ -135,8 +152,13 @@ def paint_town(layout: Layout) -> PaintedTown:
     rgb = np.clip(base[kind] + light[..., None], 0, 255).astype(np.uint8)
     del light
     puddle = np.clip((smooth_noise(shape, 20, rng, coarse=2) + 1.0) * 127.5, 0, 255).astype(np.uint8)
-    return PaintedTown(grid, rgb, (tarmac & ~paint).astype(np.uint8) * 255, np.where(tarmac, puddle, 0).astype(np.uint8),
-                       sidewalk.astype(np.uint8) * 255)
+    return PaintedTown(
+        grid,
+        rgb,
+        (tarmac & ~paint).astype(np.uint8) * 255,
+        np.where(tarmac, puddle, 0).astype(np.uint8),
+        sidewalk.astype(np.uint8) * 255,
+    )
 
 
 def _half(img: np.ndarray) -> np.ndarray:
@@ -180,7 +202,9 @@ def bake(mips: MipChain, weather: Weather) -> np.ndarray:
     out = np.empty(sum(h * w for h, w in mips.shapes), dtype=np.uint32)
     reflection = np.asarray(weather.sky_horizon, dtype=np.float32) * 0.8
     threshold = 1.0 - 0.3 * weather.puddles  # only the highest parts of the puddle noise hold water
-    for off, rgb, asph, pud, grd in zip(mips.offsets, mips.rgb, mips.asphalt, mips.puddle, mips.ground, strict=True):
+    for off, rgb, asph, pud, grd in zip(
+        mips.offsets, mips.rgb, mips.asphalt, mips.puddle, mips.ground, strict=True
+    ):
         n = rgb.shape[0] * rgb.shape[1]
         flat_rgb = rgb.reshape(n, 3)
         masks = [m.reshape(n) for m in (asph, pud, grd)]

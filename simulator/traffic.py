@@ -33,14 +33,24 @@ class TrafficConfig:
     look_ahead: float = 25.0
     reserve_distance: float = 12.0  # ask for a junction this far before its connector
     lateral_accel: float = 2.0  # through turns
-    lateral_margin: float = 0.4  # an obstacle this close beside the car's path (beyond both half widths) is ahead
+    lateral_margin: float = (
+        0.4  # an obstacle this close beside the car's path (beyond both half widths) is ahead
+    )
     spawn_clearance: float = 25.0  # no traffic spawns this close to the ego's start
 
     def __post_init__(self) -> None:
         lo, hi = self.cruise_speed
         if not 0 < lo <= hi:
             raise ValueError(f"TrafficConfig.cruise_speed must be 0 < low <= high, got {self.cruise_speed}")
-        for name in ("accel", "brake", "max_brake", "min_gap", "look_ahead", "reserve_distance", "lateral_accel"):
+        for name in (
+            "accel",
+            "brake",
+            "max_brake",
+            "min_gap",
+            "look_ahead",
+            "reserve_distance",
+            "lateral_accel",
+        ):
             if not getattr(self, name) > 0:
                 raise ValueError(f"TrafficConfig.{name} must be > 0, got {getattr(self, name)}")
 
@@ -57,8 +67,14 @@ class EgoClaim:
 class Traffic:
     """``n`` vehicles on ``graph``; ``step`` moves them by ``dt`` seconds."""
 
-    def __init__(self, graph: LaneGraph, rng: np.random.Generator, n: int, start: LanePose | None = None,
-                 config: TrafficConfig | None = None) -> None:
+    def __init__(
+        self,
+        graph: LaneGraph,
+        rng: np.random.Generator,
+        n: int,
+        start: LanePose | None = None,
+        config: TrafficConfig | None = None,
+    ) -> None:
         self.graph, self.rng, self.cfg = graph, rng, config or TrafficConfig()
         self._junction = np.array([p.at_junction for p in graph.pieces])
         self._tables()
@@ -93,9 +109,20 @@ class Traffic:
         v_curve[turning] = np.sqrt(cfg.lateral_accel / kappa[turning])
         small = np.abs(g.curvature) < 1e-9
         self._small = small
-        self._by_piece = np.stack([g.start_xy[:, 0], g.start_xy[:, 1], g.start_heading, g.curvature,
-                                   np.where(small, 1.0, g.curvature), np.cos(g.start_heading),
-                                   np.sin(g.start_heading), g.length, v_curve, v_curve**2])
+        self._by_piece = np.stack(
+            [
+                g.start_xy[:, 0],
+                g.start_xy[:, 1],
+                g.start_heading,
+                g.curvature,
+                np.where(small, 1.0, g.curvature),
+                np.cos(g.start_heading),
+                np.sin(g.start_heading),
+                g.length,
+                v_curve,
+                v_curve**2,
+            ]
+        )
         self._asks_from = ~g.is_connector  # a car on a lane (not a connector) asks for the junction ahead
 
     def _poses(self, rows: np.ndarray, small: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -137,8 +164,9 @@ class Traffic:
         self.reservations.get(node, {}).pop(i, None)
 
     # -- motion ---------------------------------------------------------------------------------
-    def _gap_ahead(self, obstacles: np.ndarray, half_len: np.ndarray, half_w: np.ndarray, c: np.ndarray,
-                   s: np.ndarray) -> np.ndarray:
+    def _gap_ahead(
+        self, obstacles: np.ndarray, half_len: np.ndarray, half_w: np.ndarray, c: np.ndarray, s: np.ndarray
+    ) -> np.ndarray:
         """(V,) free distance [m] to the nearest obstacle in each vehicle's cone ahead; ``c``, ``s``:
         cosines and sines of the vehicles' headings."""
         c, s = c[:, None], s[:, None]
@@ -146,19 +174,26 @@ class Traffic:
         dy = obstacles[None, :, 1] - self.y[:, None]
         fwd = dx * c + dy * s
         lat = -dx * s + dy * c
-        ahead = (fwd > 0.1) & (fwd < self.cfg.look_ahead) & (np.abs(lat) < CAR_WIDTH / 2 + half_w[None, :] + self.cfg.lateral_margin)
+        ahead = (
+            (fwd > 0.1)
+            & (fwd < self.cfg.look_ahead)
+            & (np.abs(lat) < CAR_WIDTH / 2 + half_w[None, :] + self.cfg.lateral_margin)
+        )
         gap = np.where(ahead, fwd - CAR_LENGTH / 2 - half_len[None, :], np.inf)
         return gap.min(axis=1) if gap.shape[1] else np.full(self.n, np.inf)
 
-    def _target_speed(self, gap: np.ndarray, claim: EgoClaim | None, here: np.ndarray, ahead: np.ndarray) -> np.ndarray:
+    def _target_speed(
+        self, gap: np.ndarray, claim: EgoClaim | None, here: np.ndarray, ahead: np.ndarray
+    ) -> np.ndarray:
         """``here``, ``ahead``: the ``_by_piece`` rows of the vehicles' pieces and next pieces."""
         cfg = self.cfg
         v = np.minimum(self.cruise, here[8])  # slower through a turn
         to_end = here[7] - self.s
         # and slow enough to take the next piece's turn
         v = np.minimum(v, np.sqrt(ahead[9] + 2 * cfg.brake * np.maximum(to_end, 0)))
-        asking = (self._asks_from[self.piece] & (to_end < cfg.reserve_distance)
-                  & self._junction[self.next_piece]).nonzero()[0]
+        asking = (
+            self._asks_from[self.piece] & (to_end < cfg.reserve_distance) & self._junction[self.next_piece]
+        ).nonzero()[0]
         # only the first in line may ask: a reservation held behind a waiting car would block it
         for i in asking:
             first = gap[i] > to_end[i] - STOP_LINE_OFFSET
@@ -167,8 +202,14 @@ class Traffic:
         stop = np.sqrt(2 * cfg.brake * np.maximum(gap - cfg.min_gap, 0.0))
         return np.minimum(v, stop)
 
-    def step(self, dt: float, obstacles: np.ndarray, half_len: np.ndarray, half_w: np.ndarray,
-             claim: EgoClaim | None) -> None:
+    def step(
+        self,
+        dt: float,
+        obstacles: np.ndarray,
+        half_len: np.ndarray,
+        half_w: np.ndarray,
+        claim: EgoClaim | None,
+    ) -> None:
         """Advance every vehicle by ``dt`` [s]. ``obstacles`` (K, 2) [m] are the other things on the
         road (the ego car, pedestrians) with their half sizes along and across [m]."""
         n = self.n
@@ -185,7 +226,9 @@ class Traffic:
         gap = self._gap_ahead(pts, hl, hw, np.cos(self.h), np.sin(self.h))
         target = self._target_speed(gap, claim, here, np.take(self._by_piece, self.next_piece, axis=1))
         # np.clip(target, lo, hi) is min(max(target, lo), hi); the ufuncs are cheaper than np.clip
-        self.v = np.maximum(np.minimum(np.maximum(target, self.v - cfg.max_brake * dt), self.v + cfg.accel * dt), 0.0)
+        self.v = np.maximum(
+            np.minimum(np.maximum(target, self.v - cfg.max_brake * dt), self.v + cfg.accel * dt), 0.0
+        )
         self.s = self.s + self.v * dt
         over = (self.s > here[7]).nonzero()[0]
         for i in over:

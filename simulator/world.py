@@ -84,8 +84,14 @@ class World:
         self._sizes: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
 
     # -- episode set-up ---------------------------------------------------------------------------
-    def reset(self, seed: int = 0, start: PoseLike = None, goal: PoseLike = None, n_vehicles: int = 0,
-              n_pedestrians: int = 0) -> dict:
+    def reset(
+        self,
+        seed: int = 0,
+        start: PoseLike = None,
+        goal: PoseLike = None,
+        n_vehicles: int = 0,
+        n_pedestrians: int = 0,
+    ) -> dict:
         """Start an episode; returns the first info dict (see ``info``).
 
         ``start`` / ``goal``: a ``LanePose``, an index into ``town.spawn_points()``, an (x, y,
@@ -94,17 +100,27 @@ class World:
             if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 0:
                 raise InvalidInputError(f"must be a whole number >= 0, got {n!r}", where=name)
         seq = np.random.SeedSequence(int(seed))
-        self.rngs = dict(zip(STREAMS, (np.random.default_rng(s) for s in seq.spawn(len(STREAMS))), strict=True))
+        self.rngs = dict(
+            zip(STREAMS, (np.random.default_rng(s) for s in seq.spawn(len(STREAMS))), strict=True)
+        )
         self.seed = int(seed)
         rng = self.rngs["episode"]
-        start_pose = self._pose(start, "start") if start is not None else self._spawns[int(rng.integers(len(self._spawns)))]
+        start_pose = (
+            self._pose(start, "start")
+            if start is not None
+            else self._spawns[int(rng.integers(len(self._spawns)))]
+        )
         goal_pose = self._pose(goal, "goal") if goal is not None else self._random_goal(start_pose, rng)
         self.route = plan_route(self.town.lanes, start_pose, goal_pose, self.cfg.command_distance)
         self.route_length = self.route.length
         self.start, self.goal = start_pose, goal_pose
         self.ego = VehicleState(start_pose.x, start_pose.y, start_pose.heading, 0.0)
-        self.traffic = Traffic(self.town.lanes, self.rngs["traffic"], int(n_vehicles), start_pose, self.cfg.traffic)
-        self.pedestrians = Pedestrians(self.town.walk, self.rngs["pedestrians"], int(n_pedestrians), self.cfg.pedestrians)
+        self.traffic = Traffic(
+            self.town.lanes, self.rngs["traffic"], int(n_vehicles), start_pose, self.cfg.traffic
+        )
+        self.pedestrians = Pedestrians(
+            self.town.walk, self.rngs["pedestrians"], int(n_pedestrians), self.cfg.pedestrians
+        )
         self.collisions = CollisionLog()
         self._last_contact: dict[tuple[str, int], float] = {}
         self.junctions = JunctionTracker(self.town.layout, self.town.roadmap)
@@ -127,22 +143,30 @@ class World:
             return value
         if isinstance(value, int | np.integer) and not isinstance(value, bool):
             if not 0 <= value < len(self._spawns):
-                raise InvalidInputError(f"spawn point {value} does not exist (0..{len(self._spawns) - 1})", where=what)
+                raise InvalidInputError(
+                    f"spawn point {value} does not exist (0..{len(self._spawns) - 1})", where=what
+                )
             return self._spawns[int(value)]
         try:
             x, y, h = (float(v) for v in value)  # type: ignore[union-attr]
         except (TypeError, ValueError):
-            raise InvalidInputError(f"expected a LanePose, a spawn index or (x, y, heading), got {value!r}",
-                                    where=what) from None
+            raise InvalidInputError(
+                f"expected a LanePose, a spawn index or (x, y, heading), got {value!r}", where=what
+            ) from None
         found = self.town.lanes.locate(x, y, h)
         if found is None:
-            raise InvalidInputError(f"({x:.1f}, {y:.1f}) heading {h:.2f} rad is not on a lane centre line", where=what)
+            raise InvalidInputError(
+                f"({x:.1f}, {y:.1f}) heading {h:.2f} rad is not on a lane centre line", where=what
+            )
         return self.town.lanes.lane_pose(*found)
 
     def _random_goal(self, start: LanePose, rng: np.random.Generator) -> LanePose:
         for _ in range(200):
             goal = self._spawns[int(rng.integers(len(self._spawns)))]
-            if goal.piece != start.piece and plan_route(self.town.lanes, start, goal).length >= self.cfg.min_route_length:
+            if (
+                goal.piece != start.piece
+                and plan_route(self.town.lanes, start, goal).length >= self.cfg.min_route_length
+            ):
                 return goal
         raise InvalidInputError(f"no goal at least {self.cfg.min_route_length} m away found", where="goal")
 
@@ -191,12 +215,16 @@ class World:
         p.step(dt, vehicles, speeds, headings)
 
     def _resolve_contacts(self, prev: VehicleState) -> bool:
-        contacts = self.checker.contacts(self.ego, (self.traffic.x, self.traffic.y, self.traffic.h), self.traffic.v,
-                                         self.pedestrians.xy)
+        contacts = self.checker.contacts(
+            self.ego, (self.traffic.x, self.traffic.y, self.traffic.h), self.traffic.v, self.pedestrians.xy
+        )
         if not contacts:
             return False
-        fresh = [c for c in contacts
-                 if self.time - self._last_contact.get((c.kind, c.other), -np.inf) > self.cfg.contact_memory]
+        fresh = [
+            c
+            for c in contacts
+            if self.time - self._last_contact.get((c.kind, c.other), -np.inf) > self.cfg.contact_memory
+        ]
         for c in contacts:
             self._last_contact[(c.kind, c.other)] = self.time
         self.collisions.record(fresh)
@@ -278,9 +306,9 @@ class World:
         n, r = t.n, len(road)
         pts = np.empty((n + 2 * r, 2))
         pts[:n, 0], pts[:n, 1] = t.x, t.y
-        xy = pts[n:n + r]
+        xy = pts[n : n + r]
         xy[:] = p.xy[road]
-        np.add(xy, PEDESTRIAN_LOOKAHEAD * p.velocity()[road], out=pts[n + r:])  # where it will be
+        np.add(xy, PEDESTRIAN_LOOKAHEAD * p.velocity()[road], out=pts[n + r :])  # where it will be
         half_len, half_w = self._half_sizes(n, 2 * r)
         return pts, half_len.copy(), half_w.copy()
 
@@ -324,7 +352,10 @@ class World:
             "collision_intensity": dict(self.collisions.intensity),
             "opposite_lane": self._fractions[0],
             "off_road": self._fractions[1],
-            "infractions": {"opposite_lane": self.infractions.opposite_lane, "off_road": self.infractions.off_road},
+            "infractions": {
+                "opposite_lane": self.infractions.opposite_lane,
+                "off_road": self.infractions.off_road,
+            },
             "junction_event": self._event,
             "junctions": tuple(e),
             "replans": self.replans,

@@ -59,7 +59,9 @@ def file_name(index: int) -> str:
     return f"data_{index:05d}.h5"
 
 
-def write_cil_file(path: str | Path, rgb: np.ndarray, targets: np.ndarray, *, allow_short: bool = False) -> Path:
+def write_cil_file(
+    path: str | Path, rgb: np.ndarray, targets: np.ndarray, *, allow_short: bool = False
+) -> Path:
     """Write one CIL file atomically (temp file + rename).
 
     ``rgb`` is (N, 88, 200, 3) uint8 and ``targets`` (N, 28) float32 with N = 200, or N <= 200 when
@@ -71,7 +73,9 @@ def write_cil_file(path: str | Path, rgb: np.ndarray, targets: np.ndarray, *, al
     targets = np.asarray(targets, dtype=np.float32)
     n = rgb.shape[0]
     if rgb.shape[1:] != FRAME_SHAPE or rgb.dtype != np.uint8:
-        raise DatasetError(f"rgb must be (N, {FRAME_SHAPE}) uint8, got {rgb.shape} {rgb.dtype}", where=str(path))
+        raise DatasetError(
+            f"rgb must be (N, {FRAME_SHAPE}) uint8, got {rgb.shape} {rgb.dtype}", where=str(path)
+        )
     if targets.shape != (n, N_TARGETS):
         raise DatasetError(f"targets must be ({n}, {N_TARGETS}), got {targets.shape}", where=str(path))
     if n != FRAMES_PER_FILE and not (allow_short and 0 < n < FRAMES_PER_FILE):

@@ -98,11 +98,15 @@ def from_road_option(option: object) -> Command:
         key = option.strip().upper()
         if key in ROAD_OPTION_NAMES:
             return ROAD_OPTION_TO_COMMAND[ROAD_OPTION_NAMES[key]]
-        raise UnknownCommandError(f"unknown RoadOption {option!r}: expected one of {sorted(ROAD_OPTION_NAMES)}")
+        raise UnknownCommandError(
+            f"unknown RoadOption {option!r}: expected one of {sorted(ROAD_OPTION_NAMES)}"
+        )
     value = getattr(option, "value", option)
     v = _as_int_code(value, "RoadOption value")
     if v not in ROAD_OPTION_TO_COMMAND:
-        raise UnknownCommandError(f"unknown RoadOption value {v}: expected one of {sorted(ROAD_OPTION_TO_COMMAND)}")
+        raise UnknownCommandError(
+            f"unknown RoadOption value {v}: expected one of {sorted(ROAD_OPTION_TO_COMMAND)}"
+        )
     return ROAD_OPTION_TO_COMMAND[v]
 
 

@@ -7,9 +7,18 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 TASKS: tuple[str, ...] = ("straight", "one_turn", "navigation", "navigation_dynamic")
-TASK_LABELS = {"straight": "T1 straight", "one_turn": "T2 one turn", "navigation": "T3 navigation",
-               "navigation_dynamic": "T4 nav. dynamic"}  # fmt: skip
-TRAIN_WEATHERS: tuple[int, ...] = (1, 3, 6, 8)  # CARLA ids: clear noon, wet noon, hard rain noon, clear sunset
+TASK_LABELS = {
+    "straight": "T1 straight",
+    "one_turn": "T2 one turn",
+    "navigation": "T3 navigation",
+    "navigation_dynamic": "T4 nav. dynamic",
+}
+TRAIN_WEATHERS: tuple[int, ...] = (
+    1,
+    3,
+    6,
+    8,
+)  # CARLA ids: clear noon, wet noon, hard rain noon, clear sunset
 TEST_WEATHERS: tuple[int, ...] = (4, 14)  # wet cloudy noon, soft rain sunset
 TRAIN_TOWN, TEST_TOWN = "town01", "town02"
 GOAL_RADIUS_M = 2.0  # [m] success: within this distance of the goal (inclusive)
@@ -37,7 +46,9 @@ CONDITIONS: tuple[Condition, ...] = (
 CONDITION_NAMES = tuple(c.name for c in CONDITIONS)
 
 
-def time_budget_s(route_length_m: float, speed_kmh: float = TARGET_SPEED_KMH, extra_s: float = BUDGET_EXTRA_S) -> float:
+def time_budget_s(
+    route_length_m: float, speed_kmh: float = TARGET_SPEED_KMH, extra_s: float = BUDGET_EXTRA_S
+) -> float:
     """CoRL2017's time budget [s]: the route at 10 km/h, plus 10 s."""
     return route_length_m / (speed_kmh / KMH_PER_MS) + extra_s
 

@@ -44,7 +44,9 @@ def validate_frame(frame: np.ndarray, where: str = "frame") -> np.ndarray:
     """Return ``frame`` as a contiguous uint8 (88, 200, 3) array or raise ``InvalidInputError``."""
     arr = np.asarray(frame)
     if arr.shape != FRAME_SHAPE:
-        raise InvalidInputError(f"expected shape {FRAME_SHAPE} (H, W, RGB), got {tuple(arr.shape)}", where=where)
+        raise InvalidInputError(
+            f"expected shape {FRAME_SHAPE} (H, W, RGB), got {tuple(arr.shape)}", where=where
+        )
     if arr.dtype != FRAME_DTYPE:
         raise InvalidInputError(f"expected dtype uint8, got {arr.dtype}", where=where)
     return np.ascontiguousarray(arr)

@@ -140,7 +140,9 @@ class Manifest(_Strict):
         if set(v) != set(GRAPH_KEYS):
             missing = sorted(set(GRAPH_KEYS) - set(v))
             extra = sorted(set(v) - set(GRAPH_KEYS))
-            raise ValueError(f"graphs must be exactly {list(GRAPH_KEYS)} (missing {missing}, unexpected {extra})")
+            raise ValueError(
+                f"graphs must be exactly {list(GRAPH_KEYS)} (missing {missing}, unexpected {extra})"
+            )
         return v
 
     @field_validator("commands")
@@ -203,7 +205,8 @@ def load_bundle_manifest(bundle_dir: str | Path) -> Manifest:
     version = raw.get("format_version")
     if version != FORMAT_VERSION:
         raise BundleError(
-            f"unknown format_version {version!r}; this sncm reads format version {FORMAT_VERSION}", where=str(path)
+            f"unknown format_version {version!r}; this sncm reads format version {FORMAT_VERSION}",
+            where=str(path),
         )
     try:
         return Manifest.model_validate(raw)

@@ -72,7 +72,9 @@ def make_session(path: str | Path, opts: RuntimeOptions | None = None):
 
     opts = opts or RuntimeOptions()
     try:
-        return ort.InferenceSession(str(path), sess_options=opts.session_options(), providers=["CPUExecutionProvider"])
+        return ort.InferenceSession(
+            str(path), sess_options=opts.session_options(), providers=["CPUExecutionProvider"]
+        )
     except Exception as exc:  # noqa: BLE001 (onnxruntime raises its own untyped errors for a bad graph)
         raise BundleError(f"onnxruntime cannot load the graph: {exc}", where=str(path)) from None
 
@@ -81,7 +83,9 @@ def contract(key: str, feature_dim: int | None) -> tuple[list[tuple], list[tuple
     """(name, dtype, trailing dims) of a graph's inputs and outputs; ``None`` dims are not checked."""
     feat = [feature_dim] if feature_dim is not None else None
     if key == PERCEPTION:
-        return [(INPUT_IMAGE, "uint8", list(FRAME_SHAPE)), (INPUT_SPEED, "float32", [1])], [(FEATURES, "float32", feat)]
+        return [(INPUT_IMAGE, "uint8", list(FRAME_SHAPE)), (INPUT_SPEED, "float32", [1])], [
+            (FEATURES, "float32", feat)
+        ]
     return [(FEATURES, "float32", feat)], [(OUTPUT_ACTION, "float32", [N_ACTION])]
 
 
@@ -89,33 +93,51 @@ def _check_session(where: str, what: str, nodes, expected: list[tuple]) -> None:
     """The session's tensors against the contract: names, types, a dynamic batch, trailing dims."""
     actual = {n.name: n for n in nodes}
     if sorted(actual) != sorted(e[0] for e in expected):
-        raise BundleError(f"graph {what} are {sorted(actual)}, the contract says {[e[0] for e in expected]}", where=where)
+        raise BundleError(
+            f"graph {what} are {sorted(actual)}, the contract says {[e[0] for e in expected]}", where=where
+        )
     for name, dtype, dims in expected:
         node = actual[name]
         if node.type != ORT_TYPES[dtype]:
-            raise BundleError(f"{what[:-1]} {name!r} is {node.type} in the graph, expected {dtype}", where=where)
+            raise BundleError(
+                f"{what[:-1]} {name!r} is {node.type} in the graph, expected {dtype}", where=where
+            )
         if isinstance(node.shape[0], int) or (dims is not None and list(node.shape[1:]) != dims):
-            raise BundleError(f"{what[:-1]} {name!r} has shape {node.shape} in the graph, expected [batch, *{dims}]",
-                              where=where)  # fmt: skip
+            raise BundleError(
+                f"{what[:-1]} {name!r} has shape {node.shape} in the graph, expected [batch, *{dims}]",
+                where=where,
+            )
 
 
 def _check_manifest(where: str, what: str, declared, expected: list[tuple]) -> None:
     """The manifest's tensor specs against the contract."""
     names = [t.name for t in declared]
     if names != [e[0] for e in expected]:
-        raise BundleError(f"manifest {what} are {names}, the contract says {[e[0] for e in expected]}", where=where)
+        raise BundleError(
+            f"manifest {what} are {names}, the contract says {[e[0] for e in expected]}", where=where
+        )
     for spec, (name, dtype, dims) in zip(declared, expected, strict=True):
         if spec.dtype != dtype or list(spec.shape[1:]) != dims or not isinstance(spec.shape[0], str):
-            raise BundleError(f"manifest {what[:-1]} {name!r} is {spec.dtype} {spec.shape}, expected {dtype} "
-                              f"['batch', *{dims}]", where=where)  # fmt: skip
+            raise BundleError(
+                f"manifest {what[:-1]} {name!r} is {spec.dtype} {spec.shape}, expected {dtype} "
+                f"['batch', *{dims}]",
+                where=where,
+            )
 
 
 class BundleRunner:
     """Five graphs (perception + one branch per command) behind ``act``; thread-safe (onnxruntime
     sessions allow concurrent ``run``)."""
 
-    def __init__(self, folder: Path, sessions: dict[str, Any], *, manifest: Manifest | None = None, int8: bool = False,
-                 notes: list[str] | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        folder: Path,
+        sessions: dict[str, Any],
+        *,
+        manifest: Manifest | None = None,
+        int8: bool = False,
+        notes: list[str] | None = None,
+    ) -> None:
         self.bundle_dir = Path(folder)
         self.manifest = manifest
         self.int8 = int8
@@ -155,7 +177,9 @@ class BundleRunner:
         """The graphs of a folder without a manifest (an export in progress); ``opts.int8`` picks the twins."""
         opts = opts or RuntimeOptions()
         folder = Path(folder)
-        sessions = {key: cls._session(folder / graph_file(key, opts.int8), key, None, opts) for key in GRAPH_KEYS}
+        sessions = {
+            key: cls._session(folder / graph_file(key, opts.int8), key, None, opts) for key in GRAPH_KEYS
+        }
         return cls(folder, sessions, int8=opts.int8)
 
     @staticmethod
@@ -172,20 +196,28 @@ class BundleRunner:
         try:
             out = self.act(image, np.zeros(N_COMMANDS, np.float32), np.arange(N_COMMANDS))
         except Exception as exc:  # noqa: BLE001 (a graph that loads but cannot run is a bad bundle, not a bug here)
-            raise BundleError(f"the graphs fail on a blank frame: {exc}", where=str(self.bundle_dir)) from None
+            raise BundleError(
+                f"the graphs fail on a blank frame: {exc}", where=str(self.bundle_dir)
+            ) from None
         if out.shape != (N_COMMANDS, N_ACTION) or not np.isfinite(out).all():
-            raise BundleError(f"blank-frame actions are {out.shape} with non-finite values", where=str(self.bundle_dir))
+            raise BundleError(
+                f"blank-frame actions are {out.shape} with non-finite values", where=str(self.bundle_dir)
+            )
 
     # -- running -----------------------------------------------------------------------------------
     def features(self, images: np.ndarray, speeds: np.ndarray) -> np.ndarray:
         """Perception: (B, 88, 200, 3) uint8 and (B,) or (B, 1) m/s -> (B, F) float32."""
-        feed = {INPUT_IMAGE: np.ascontiguousarray(images, np.uint8),
-                INPUT_SPEED: np.asarray(speeds, np.float32).reshape(-1, 1)}  # fmt: skip
+        feed = {
+            INPUT_IMAGE: np.ascontiguousarray(images, np.uint8),
+            INPUT_SPEED: np.asarray(speeds, np.float32).reshape(-1, 1),
+        }
         return self._perception.run([FEATURES], feed)[0]
 
     def branch(self, index: int, features: np.ndarray) -> np.ndarray:
         """Branch ``index`` (CIL code - 2): (B, F) -> (B, 3) [steer, throttle, brake]."""
-        return self._branches[index].run([OUTPUT_ACTION], {FEATURES: np.ascontiguousarray(features, np.float32)})[0]
+        return self._branches[index].run(
+            [OUTPUT_ACTION], {FEATURES: np.ascontiguousarray(features, np.float32)}
+        )[0]
 
     def act(self, images: np.ndarray, speeds: np.ndarray, commands: np.ndarray) -> np.ndarray:
         """(B, 88, 200, 3) uint8, (B,) m/s, (B,) branch indices -> (B, 3); perception once per batch."""
@@ -197,10 +229,14 @@ class BundleRunner:
             out[idx] = self.branch(int(c), feats[idx])
         return out
 
-    def act_batched(self, images: np.ndarray, speeds: np.ndarray, commands: np.ndarray, batch: int = 64) -> np.ndarray:
+    def act_batched(
+        self, images: np.ndarray, speeds: np.ndarray, commands: np.ndarray, batch: int = 64
+    ) -> np.ndarray:
         """``act`` in chunks of ``batch`` frames (bounded memory on thousands of frames)."""
-        parts = [self.act(images[i : i + batch], speeds[i : i + batch], commands[i : i + batch])
-                 for i in range(0, len(images), batch)]  # fmt: skip
+        parts = [
+            self.act(images[i : i + batch], speeds[i : i + batch], commands[i : i + batch])
+            for i in range(0, len(images), batch)
+        ]
         return np.concatenate(parts) if parts else np.empty((0, N_ACTION), np.float32)
 
     # -- description -------------------------------------------------------------------------------

@@ -10,7 +10,11 @@ from typing import Literal
 ImageFormat = Literal["raw", "png", "jpeg"]
 IMAGE_FORMATS: tuple[str, ...] = ("raw", "png", "jpeg")
 # The binary /act form: the body's media type says how the frame is encoded.
-MEDIA_TYPES: dict[ImageFormat, str] = {"raw": "application/octet-stream", "png": "image/png", "jpeg": "image/jpeg"}
+MEDIA_TYPES: dict[ImageFormat, str] = {
+    "raw": "application/octet-stream",
+    "png": "image/png",
+    "jpeg": "image/jpeg",
+}
 FORMAT_OF_MEDIA_TYPE: dict[str, ImageFormat] = {v: k for k, v in MEDIA_TYPES.items()}
 JSON_TYPE = "application/json"
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

@@ -109,10 +109,24 @@ def tiny_checkpoint(tmp_path_factory, tiny_data_dir):
     finally:
         torch.set_num_threads(threads)
     path = tmp_path_factory.mktemp("tiny_ckpt") / "tiny.pt"
-    config = TrainConfig(data=DataConfig(train_dir=tiny_data_dir), out_dir=path.parent, steps=TINY_TRAIN_STEPS,
-                         model=model.cfg, loss=LossConfig(matching_weight=0.0, memory_capacity=TINY_MEMORY_CAPACITY))
-    save_checkpoint(path, Checkpoint(model=model.state_dict(), model_config=model.cfg, priors=priors,
-                                     step=TINY_TRAIN_STEPS, config=config, metrics={"action_loss": loss}))
+    config = TrainConfig(
+        data=DataConfig(train_dir=tiny_data_dir),
+        out_dir=path.parent,
+        steps=TINY_TRAIN_STEPS,
+        model=model.cfg,
+        loss=LossConfig(matching_weight=0.0, memory_capacity=TINY_MEMORY_CAPACITY),
+    )
+    save_checkpoint(
+        path,
+        Checkpoint(
+            model=model.state_dict(),
+            model_config=model.cfg,
+            priors=priors,
+            step=TINY_TRAIN_STEPS,
+            config=config,
+            metrics={"action_loss": loss},
+        ),
+    )
     return path
 
 
@@ -121,8 +135,11 @@ def tiny_bundle(tmp_path_factory, tiny_checkpoint, tiny_val_dir):
     """Path of the bundle exported from ``tiny_checkpoint`` with ``val_dir=tiny_val_dir`` (fp32)."""
     from sncm.export import ExportConfig, export_bundle
 
-    return export_bundle(tiny_checkpoint, tmp_path_factory.mktemp("tiny_bundle") / "bundle",
-                         ExportConfig(val_dir=tiny_val_dir, version="tiny"))
+    return export_bundle(
+        tiny_checkpoint,
+        tmp_path_factory.mktemp("tiny_bundle") / "bundle",
+        ExportConfig(val_dir=tiny_val_dir, version="tiny"),
+    )
 
 
 @pytest.fixture(scope="session")
@@ -130,5 +147,8 @@ def tiny_int8_bundle(tmp_path_factory, tiny_checkpoint, tiny_val_dir):
     """Like ``tiny_bundle`` but also with int8 graphs (``int8=True``)."""
     from sncm.export import ExportConfig, export_bundle
 
-    return export_bundle(tiny_checkpoint, tmp_path_factory.mktemp("tiny_int8") / "bundle",
-                         ExportConfig(val_dir=tiny_val_dir, version="tiny-int8", int8=True))
+    return export_bundle(
+        tiny_checkpoint,
+        tmp_path_factory.mktemp("tiny_int8") / "bundle",
+        ExportConfig(val_dir=tiny_val_dir, version="tiny-int8", int8=True),
+    )

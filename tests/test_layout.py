@@ -20,8 +20,14 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-PARTS = {"sncm": "sncm", "training": "sncm.training", "export": "sncm.export", "service": "sncm.service",
-         "simulator": "sncm.simulator", "clients": "sncm.clients"}  # fmt: skip
+PARTS = {
+    "sncm": "sncm",
+    "training": "sncm.training",
+    "export": "sncm.export",
+    "service": "sncm.service",
+    "simulator": "sncm.simulator",
+    "clients": "sncm.clients",
+}
 NEVER = {
     "sncm": ("torch", "fastapi", "onnxruntime", "openvino", "sncm.training", "sncm.service", "sncm.clients"),
     "training": ("sncm.service", "sncm.clients"),
@@ -78,7 +84,9 @@ def test_parts_import_only_what_design_allows(folder):
                 continue
             for name in names:
                 for banned in NEVER[folder]:
-                    if _matches(name, banned) and not (id(node) not in eager and any(_matches(name, b) for b in lazy_ok)):
+                    if _matches(name, banned) and not (
+                        id(node) not in eager and any(_matches(name, b) for b in lazy_ok)
+                    ):
                         bad.append(f"{path.relative_to(ROOT)}:{node.lineno} imports {name}")
     assert not bad, "imports DESIGN.md forbids:\n" + "\n".join(bad)
 
@@ -87,5 +95,10 @@ def test_the_checker_sees_a_forbidden_import(tmp_path):
     """The checker itself: an eager torch import in a service-like module is caught, a lazy one allowed where listed."""
     tree = ast.parse("import numpy\nimport torch\n\ndef f():\n    import onnxruntime\n")
     eager = _module_level(tree)
-    found = [(n, id(node) in eager) for node in ast.walk(tree) if isinstance(node, ast.Import) for n in [node.names[0].name]]
+    found = [
+        (n, id(node) in eager)
+        for node in ast.walk(tree)
+        if isinstance(node, ast.Import)
+        for n in [node.names[0].name]
+    ]
     assert ("torch", True) in found and ("onnxruntime", False) in found

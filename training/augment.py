@@ -34,7 +34,15 @@ class AugmentConfig:
     coarse_boxes: int = 3  # rectangles of up to 20 x 40 px set to 0
 
     def __post_init__(self) -> None:
-        for name in ("p_brightness", "p_contrast", "p_blur", "p_noise", "p_dropout", "p_coarse_dropout", "dropout"):
+        for name in (
+            "p_brightness",
+            "p_contrast",
+            "p_blur",
+            "p_noise",
+            "p_dropout",
+            "p_coarse_dropout",
+            "dropout",
+        ):
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ValueError(f"AugmentConfig.{name} must be in [0, 1], got {v}")
@@ -43,7 +51,9 @@ class AugmentConfig:
             if not 0.0 <= lo <= hi:
                 raise ValueError(f"AugmentConfig.{name} must be (lo, hi) with 0 <= lo <= hi, got {(lo, hi)}")
         if self.blur_sigma[1] > 1.5:
-            raise ValueError(f"AugmentConfig.blur_sigma upper bound must be <= 1.5 px, got {self.blur_sigma[1]}")
+            raise ValueError(
+                f"AugmentConfig.blur_sigma upper bound must be <= 1.5 px, got {self.blur_sigma[1]}"
+            )
         if self.brightness < 0 or self.noise_std < 0 or self.coarse_boxes < 0:
             raise ValueError("AugmentConfig.brightness, noise_std and coarse_boxes must be >= 0")
 

@@ -31,8 +31,16 @@ CHECKPOINT_DIR = "checkpoints"  # inside a run folder: checkpoints/step_0000200.
 _STEP_PREFIX, _STEP_SUFFIX = "step_", ".pt"
 DEFAULT_MEMORY_CAPACITY = 1000  # the seed's, for a checkpoint that records none
 # Run bookkeeping the trainer adds (kept as they are; none is needed to rebuild the policy).
-EXTRA_KEYS = ("train_window", "data_summary", "world_size", "precision", "best", "train_seconds", "stopped_by_budget",
-              "scaler")  # fmt: skip
+EXTRA_KEYS = (
+    "train_window",
+    "data_summary",
+    "world_size",
+    "precision",
+    "best",
+    "train_seconds",
+    "stopped_by_budget",
+    "scaler",
+)
 
 
 @dataclass
@@ -72,9 +80,14 @@ class Checkpoint:
 
     def to_dict(self) -> dict[str, Any]:
         """The file's payload (plain types and tensors)."""
-        d = {"model": self.model, "model_config": self.model_config.to_dict(), "priors": self.priors,
-             "step": int(self.step), "config": self.config.to_dict() if self.config is not None else None,
-             "metrics": self.metrics}  # fmt: skip
+        d = {
+            "model": self.model,
+            "model_config": self.model_config.to_dict(),
+            "priors": self.priors,
+            "step": int(self.step),
+            "config": self.config.to_dict() if self.config is not None else None,
+            "metrics": self.metrics,
+        }
         for key in ("memory", "optimizer", "rng"):
             if getattr(self, key) is not None:
                 d[key] = getattr(self, key)
@@ -90,12 +103,23 @@ class Checkpoint:
             model_config = ModelConfig.from_dict(d["model_config"])
             config = TrainConfig.from_dict(d["config"]) if d["config"] is not None else None
         except (TypeError, ValueError, KeyError) as exc:
-            raise CheckpointError(f"checkpoint's model_config or config is malformed: {exc}", where=where) from None
+            raise CheckpointError(
+                f"checkpoint's model_config or config is malformed: {exc}", where=where
+            ) from None
         if not isinstance(d["priors"], torch.Tensor) or tuple(d["priors"].shape) != (4, 200):
             raise CheckpointError("checkpoint's priors must be a (4, 200) tensor", where=where)
-        return cls(model=d["model"], model_config=model_config, priors=d["priors"].to(torch.float64), step=int(d["step"]),
-                   config=config, memory=d.get("memory"), optimizer=d.get("optimizer"), rng=d.get("rng"),
-                   metrics=dict(d.get("metrics") or {}), extra={k: d[k] for k in EXTRA_KEYS if k in d})  # fmt: skip
+        return cls(
+            model=d["model"],
+            model_config=model_config,
+            priors=d["priors"].to(torch.float64),
+            step=int(d["step"]),
+            config=config,
+            memory=d.get("memory"),
+            optimizer=d.get("optimizer"),
+            rng=d.get("rng"),
+            metrics=dict(d.get("metrics") or {}),
+            extra={k: d[k] for k in EXTRA_KEYS if k in d},
+        )
 
 
 def checkpoint_path(run_dir: str | Path, step: int) -> Path:
@@ -133,7 +157,9 @@ def latest_checkpoint(run_dir: str | Path) -> Path:
         return run_dir
     found = list_checkpoints(run_dir)
     if not found:
-        raise CheckpointError(f"no checkpoints ({CHECKPOINT_DIR}/{_STEP_PREFIX}*{_STEP_SUFFIX})", where=str(run_dir))
+        raise CheckpointError(
+            f"no checkpoints ({CHECKPOINT_DIR}/{_STEP_PREFIX}*{_STEP_SUFFIX})", where=str(run_dir)
+        )
     return found[-1][1]
 
 
@@ -165,7 +191,9 @@ def load_checkpoint(path: str | Path, map_location: str = "cpu") -> Checkpoint:
     try:
         ckpt = torch.load(path, map_location=map_location, weights_only=True)
     except (RuntimeError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile, OSError) as exc:
-        raise CheckpointError(f"cannot read checkpoint (truncated or not a torch file): {exc}", where=str(path)) from None
+        raise CheckpointError(
+            f"cannot read checkpoint (truncated or not a torch file): {exc}", where=str(path)
+        ) from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError("not an sncm checkpoint (missing format marker)", where=str(path))
     if ckpt.get("version") != CHECKPOINT_VERSION:

@@ -33,54 +33,144 @@ def build_parser() -> argparse.ArgumentParser:
         "--resume continues exactly.",
     )
     g = p.add_argument_group("data")
-    g.add_argument("--data", required=True, type=Path, help="folder of CIL data_*.h5 files (searched recursively)")
-    g.add_argument("--val", type=Path, default=None, help="held-out folder for validation (per-branch MSE, per-command D_B)")
+    g.add_argument(
+        "--data", required=True, type=Path, help="folder of CIL data_*.h5 files (searched recursively)"
+    )
+    g.add_argument(
+        "--val",
+        type=Path,
+        default=None,
+        help="held-out folder for validation (per-branch MSE, per-command D_B)",
+    )
     g.add_argument("--workers", type=int, default=None, help="DataLoader worker processes (default 0)")
-    g.add_argument("--balanced", action=argparse.BooleanOptionalAction, default=None,
-                   help="CIL's command-balanced batches (equal counts per command; default preset: on)")
-    g.add_argument("--augment", action=argparse.BooleanOptionalAction, default=None,
-                   help="CIL's image augmentations (brightness, contrast, blur, noise, dropout; default preset: on)")
-    g.add_argument("--skip-bad-files", action="store_true", help="skip and count unreadable files instead of stopping")
-    g.add_argument("--val-max-frames", type=int, default=None, help="validation frames at most (evenly spaced; default 2000)")
+    g.add_argument(
+        "--balanced",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="CIL's command-balanced batches (equal counts per command; default preset: on)",
+    )
+    g.add_argument(
+        "--augment",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="CIL's image augmentations (brightness, contrast, blur, noise, dropout; default preset: on)",
+    )
+    g.add_argument(
+        "--skip-bad-files", action="store_true", help="skip and count unreadable files instead of stopping"
+    )
+    g.add_argument(
+        "--val-max-frames",
+        type=int,
+        default=None,
+        help="validation frames at most (evenly spaced; default 2000)",
+    )
     g = p.add_argument_group("run")
     g.add_argument("--out", required=True, type=Path, help="run folder (checkpoints, logs, PNGs)")
-    g.add_argument("--config", choices=PRESET_NAMES, default="default", help="preset: default (seed settings) or tiny (~1 min on 2 cores)")
-    g.add_argument("--steps", type=int, default=None, help="optimizer updates in total (a resumed run continues up to this)")
-    g.add_argument("--max-minutes", type=float, default=None,
-                   help="wall-clock budget of the training loop in minutes, summed over resumes (0 = none)")
+    g.add_argument(
+        "--config",
+        choices=PRESET_NAMES,
+        default="default",
+        help="preset: default (seed settings) or tiny (~1 min on 2 cores)",
+    )
+    g.add_argument(
+        "--steps",
+        type=int,
+        default=None,
+        help="optimizer updates in total (a resumed run continues up to this)",
+    )
+    g.add_argument(
+        "--max-minutes",
+        type=float,
+        default=None,
+        help="wall-clock budget of the training loop in minutes, summed over resumes (0 = none)",
+    )
     g.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --out")
-    g.add_argument("--seed", type=int, default=None, help="seed of weights, data order, augmentation, dropout (default 0)")
+    g.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="seed of weights, data order, augmentation, dropout (default 0)",
+    )
     g.add_argument("--log-every", type=int, default=None, help="steps between train metric rows")
-    g.add_argument("--val-every", type=int, default=None, help="steps between validations (0 = only at the end)")
-    g.add_argument("--ckpt-every", type=int, default=None, help="steps between checkpoints (one is also written at the end)")
-    g.add_argument("--keep-checkpoints", type=int, default=None, help="newest N checkpoints kept (0 = all; default 3)")
+    g.add_argument(
+        "--val-every", type=int, default=None, help="steps between validations (0 = only at the end)"
+    )
+    g.add_argument(
+        "--ckpt-every",
+        type=int,
+        default=None,
+        help="steps between checkpoints (one is also written at the end)",
+    )
+    g.add_argument(
+        "--keep-checkpoints", type=int, default=None, help="newest N checkpoints kept (0 = all; default 3)"
+    )
     g.add_argument("--device", choices=("cpu", "cuda"), default=None, help="default cpu")
     g.add_argument("--threads", type=int, default=None, help="torch intra-op threads (0 = torch default)")
-    g.add_argument("--precision", choices=PRECISIONS, default=None,
-                   help="auto (bf16 where the CPU/GPU has it, else fp32; default preset), fp32, bf16, fp16 (CUDA)")
+    g.add_argument(
+        "--precision",
+        choices=PRECISIONS,
+        default=None,
+        help="auto (bf16 where the CPU/GPU has it, else fp32; default preset), fp32, bf16, fp16 (CUDA)",
+    )
     g.add_argument("--channels-last", action="store_true", help="channels_last memory format (helps on CUDA)")
-    g.add_argument("--sync-batchnorm", action="store_true", help="under torchrun: SyncBatchNorm over the global batch (CUDA)")
+    g.add_argument(
+        "--sync-batchnorm",
+        action="store_true",
+        help="under torchrun: SyncBatchNorm over the global batch (CUDA)",
+    )
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
     g = p.add_argument_group("optimisation")
     g.add_argument("--batch-size", type=int, default=None, help="per process (default 64, seed)")
     g.add_argument("--lr", type=float, default=None, help="Adam learning rate (default 1e-4, seed)")
     g.add_argument(
-        "--lr-decay-every", type=int, default=None, help=f"halve the lr every N steps (default preset: CIL's {CIL_LR_DECAY_EVERY}; 0 = off)"
+        "--lr-decay-every",
+        type=int,
+        default=None,
+        help=f"halve the lr every N steps (default preset: CIL's {CIL_LR_DECAY_EVERY}; 0 = off)",
     )
     g = p.add_argument_group("SNCM loss")
-    g.add_argument("--matching-weight", type=float, default=None, help="w_a; 0 = plain CIL (default in training/README.md)")
-    g.add_argument("--priors", type=Path, default=None, help="priors file (.npy (4, 200) or .json); default: from --data")
-    g.add_argument("--memory-capacity", type=int, default=None, help="samples per command memory unit (default 1000, seed)")
-    g.add_argument("--memory-sample", type=int, default=None, help="samples drawn from each unit per step (default 64)")
+    g.add_argument(
+        "--matching-weight",
+        type=float,
+        default=None,
+        help="w_a; 0 = plain CIL (default in training/README.md)",
+    )
+    g.add_argument(
+        "--priors", type=Path, default=None, help="priors file (.npy (4, 200) or .json); default: from --data"
+    )
+    g.add_argument(
+        "--memory-capacity",
+        type=int,
+        default=None,
+        help="samples per command memory unit (default 1000, seed)",
+    )
+    g.add_argument(
+        "--memory-sample", type=int, default=None, help="samples drawn from each unit per step (default 64)"
+    )
     g.add_argument("--bandwidth", type=float, default=None, help="soft-histogram kernel std in steer units")
-    g.add_argument("--matching-pass", choices=MATCHING_PASSES, default=None,
-                   help="outputs the matching term sees: clean (dropout-free pass, default) or dropout (train mode)")
+    g.add_argument(
+        "--matching-pass",
+        choices=MATCHING_PASSES,
+        default=None,
+        help="outputs the matching term sees: clean (dropout-free pass, default) or dropout (train mode)",
+    )
     g = p.add_argument_group("model")
-    g.add_argument("--speed-head", action=argparse.BooleanOptionalAction, default=None,
-                   help="CIL's speed-prediction head (training aid, not exported)")
-    g.add_argument("--speed-weight", type=float, default=None, help="loss weight of the speed head (default 0.05, CIL)")
-    g.add_argument("--dropout", type=_floats, default=None, metavar="IMG,SPEED,JOIN,BR1,BR2",
-                   help="drop probabilities: image FCs, speed FCs, join, branch FC 1, branch FC 2 (default CIL's 0.3,0.5,0.5,0.5,0)")
+    g.add_argument(
+        "--speed-head",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="CIL's speed-prediction head (training aid, not exported)",
+    )
+    g.add_argument(
+        "--speed-weight", type=float, default=None, help="loss weight of the speed head (default 0.05, CIL)"
+    )
+    g.add_argument(
+        "--dropout",
+        type=_floats,
+        default=None,
+        metavar="IMG,SPEED,JOIN,BR1,BR2",
+        help="drop probabilities: image FCs, speed FCs, join, branch FC 1, branch FC 2 (default CIL's 0.3,0.5,0.5,0.5,0)",
+    )
     return p
 
 
@@ -90,7 +180,9 @@ def _floats(text: str) -> tuple[float, ...]:
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
     if len(values) != 5:
-        raise argparse.ArgumentTypeError(f"expected 5 numbers (image, speed, join, branch 1, branch 2), got {len(values)}")
+        raise argparse.ArgumentTypeError(
+            f"expected 5 numbers (image, speed, join, branch 1, branch 2), got {len(values)}"
+        )
     return values
 
 
@@ -107,9 +199,18 @@ def config_from_args(a: argparse.Namespace):
         **_pick(num_workers=a.workers, val_max_frames=a.val_max_frames),
     )
     top = _pick(
-        steps=a.steps, seed=a.seed, log_every=a.log_every, val_every=a.val_every, ckpt_every=a.ckpt_every,
-        keep_checkpoints=a.keep_checkpoints, device=a.device, threads=a.threads, batch_size=a.batch_size,
-        priors_file=a.priors, precision=a.precision, max_minutes=a.max_minutes,
+        steps=a.steps,
+        seed=a.seed,
+        log_every=a.log_every,
+        val_every=a.val_every,
+        ckpt_every=a.ckpt_every,
+        keep_checkpoints=a.keep_checkpoints,
+        device=a.device,
+        threads=a.threads,
+        batch_size=a.batch_size,
+        priors_file=a.priors,
+        precision=a.precision,
+        max_minutes=a.max_minutes,
     )
     if a.channels_last:
         top["channels_last"] = True
@@ -121,15 +222,23 @@ def config_from_args(a: argparse.Namespace):
         data_changes["augment"] = AugmentConfig() if a.augment else None
     optim = _pick(lr=a.lr, lr_decay_every=a.lr_decay_every)
     loss = _pick(
-        matching_weight=a.matching_weight, memory_capacity=a.memory_capacity, memory_sample_size=a.memory_sample,
-        bandwidth=a.bandwidth, matching_pass=a.matching_pass, speed_weight=a.speed_weight,
+        matching_weight=a.matching_weight,
+        memory_capacity=a.memory_capacity,
+        memory_sample_size=a.memory_sample,
+        bandwidth=a.bandwidth,
+        matching_pass=a.matching_pass,
+        speed_weight=a.speed_weight,
     )
     model = _pick(speed_head=a.speed_head)
     if a.dropout is not None:
         img, spd, join, b1, b2 = a.dropout
         model.update(dropout_image_fc=img, dropout_speed_fc=spd, dropout_join=join, dropout_branch=(b1, b2))
-    return cfg.replace(data=dataclasses.replace(cfg.data, **data_changes), optim=dataclasses.replace(cfg.optim, **optim),
-                       loss=dataclasses.replace(cfg.loss, **loss), model=dataclasses.replace(cfg.model, **model))
+    return cfg.replace(
+        data=dataclasses.replace(cfg.data, **data_changes),
+        optim=dataclasses.replace(cfg.optim, **optim),
+        loss=dataclasses.replace(cfg.loss, **loss),
+        model=dataclasses.replace(cfg.model, **model),
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

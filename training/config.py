@@ -97,7 +97,9 @@ class TrainConfig:
     device: str = "cpu"  # "cpu" or "cuda" (CUDA untested on the CPU-only build machines)
     threads: int = 0  # torch intra-op threads; 0 = torch's default
     max_minutes: float = 0.0  # wall-clock budget of the training loop (summed over resumes); 0 = none
-    precision: str = "auto"  # "fp32", "bf16" (autocast for the model; loss, histogram, optimizer fp32) or "auto"
+    precision: str = (
+        "auto"  # "fp32", "bf16" (autocast for the model; loss, histogram, optimizer fp32) or "auto"
+    )
     sync_batchnorm: bool = False  # under DDP: SyncBatchNorm (normalise over the global batch)
     channels_last: bool = False  # memory format of the conv input (CUDA: faster with autocast)
 
@@ -118,7 +120,9 @@ class TrainConfig:
         if self.device not in ("cpu", "cuda"):
             raise ValueError(f"TrainConfig.device must be 'cpu' or 'cuda', got {self.device!r}")
         if self.precision not in PRECISIONS:
-            raise ValueError(f"TrainConfig.precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
+            raise ValueError(
+                f"TrainConfig.precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}"
+            )
 
     def replace(self, **changes: Any) -> TrainConfig:
         return dataclasses.replace(self, **changes)
@@ -132,7 +136,9 @@ class TrainConfig:
         d = dict(d)
         data = dict(d.pop("data"))
         if data.get("augment") is not None:
-            data["augment"] = AugmentConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in data["augment"].items()})
+            data["augment"] = AugmentConfig(
+                **{k: tuple(v) if isinstance(v, list) else v for k, v in data["augment"].items()}
+            )
         return cls(
             data=DataConfig(**data),
             model=ModelConfig.from_dict(d.pop("model")),
@@ -143,8 +149,18 @@ class TrainConfig:
 
 
 # Fields that change what a run computes: a resumed run must agree on all of them.
-RESUME_MUST_MATCH = ("batch_size", "seed", "model", "loss", "optim", "data.balanced", "data.augment", "prior_pseudo_count",
-                     "precision", "sync_batchnorm")
+RESUME_MUST_MATCH = (
+    "batch_size",
+    "seed",
+    "model",
+    "loss",
+    "optim",
+    "data.balanced",
+    "data.augment",
+    "prior_pseudo_count",
+    "precision",
+    "sync_batchnorm",
+)
 
 
 def resume_mismatches(saved: dict[str, Any], now: TrainConfig) -> list[str]:
@@ -205,4 +221,6 @@ def preset(name: str, *, data: DataConfig, out_dir: str | Path, **overrides: Any
         raise ValueError(f"unknown preset {name!r}: expected one of {', '.join(PRESET_NAMES)}")
     data_changes = _PRESETS[name].get("data", {})
     fields = {k: v for k, v in _PRESETS[name].items() if k != "data"}
-    return TrainConfig(data=dataclasses.replace(data, **data_changes), out_dir=Path(out_dir), **{**fields, **overrides})
+    return TrainConfig(
+        data=dataclasses.replace(data, **data_changes), out_dir=Path(out_dir), **{**fields, **overrides}
+    )

@@ -35,7 +35,10 @@ MEMORY_CAPACITY = 1000  # [samples] per command (seed sec. 4.1)
 MEMORY_SAMPLE = 64  # [samples] drawn from each unit per step: "a batch of data" (seed Fig. 5)
 BANDWIDTH = 0.02  # [steer units] kernel std = 2 bins; training/README.md "Kernel"
 MATCHING_WEIGHT = 0.1  # w_a; training/README.md "Choosing w_a"
-MATCHING_PASSES = ("clean", "dropout")  # which outputs the matching term sees (training/README.md "Matching pass")
+MATCHING_PASSES = (
+    "clean",
+    "dropout",
+)  # which outputs the matching term sees (training/README.md "Matching pass")
 CIL_SPEED_WEIGHT = 0.05  # CIL's loss weight of the speed-prediction head (0.95 on the branches)
 _SQRT_EPS = 1e-30  # keeps d sqrt(p*y) finite where y underflows to 0 (float64)
 
@@ -54,7 +57,9 @@ class LossConfig:
     # "clean": the matching term (and the memory units) see a dropout-free pass of the FC stack, the
     # outputs the deployed policy gives; "dropout": the train-mode outputs the action loss sees.
     matching_pass: str = "clean"
-    speed_weight: float = CIL_SPEED_WEIGHT  # weight of the speed head's MSE (only with ModelConfig.speed_head)
+    speed_weight: float = (
+        CIL_SPEED_WEIGHT  # weight of the speed head's MSE (only with ModelConfig.speed_head)
+    )
 
     def __post_init__(self) -> None:
         if not self.matching_weight >= 0:
@@ -70,7 +75,9 @@ class LossConfig:
             raise ValueError(f"LossConfig.action_weights must be 3 non-negative numbers, not all 0, got {w}")
         object.__setattr__(self, "action_weights", tuple(float(x) for x in w))
         if self.matching_pass not in MATCHING_PASSES:
-            raise ValueError(f"LossConfig.matching_pass must be one of {', '.join(MATCHING_PASSES)}, got {self.matching_pass!r}")
+            raise ValueError(
+                f"LossConfig.matching_pass must be one of {', '.join(MATCHING_PASSES)}, got {self.matching_pass!r}"
+            )
         if not self.speed_weight >= 0:
             raise ValueError(f"LossConfig.speed_weight must be >= 0, got {self.speed_weight}")
 
@@ -118,7 +125,10 @@ class MemoryBank:
             self.units[c].push(steer[command == int(c)])
 
     def state_dict(self) -> dict:
-        return {"capacity": self.capacity, "units": {n: u.values.clone() for n, u in zip(COMMAND_NAMES, self.units, strict=True)}}
+        return {
+            "capacity": self.capacity,
+            "units": {n: u.values.clone() for n, u in zip(COMMAND_NAMES, self.units, strict=True)},
+        }
 
     def load_state_dict(self, state: dict) -> None:
         self.capacity = int(state["capacity"])
@@ -182,12 +192,16 @@ def _identity(t: torch.Tensor) -> torch.Tensor:
 class SNCMLoss:
     """Action + w_a * matching, with the memory bank it feeds (its state goes in checkpoints)."""
 
-    def __init__(self, cfg: LossConfig, priors: torch.Tensor, *, gather: Gather = _identity, world_size: int = 1):
+    def __init__(
+        self, cfg: LossConfig, priors: torch.Tensor, *, gather: Gather = _identity, world_size: int = 1
+    ):
         if tuple(priors.shape) != (N_COMMANDS, N_BINS):
             raise ValueError(f"priors must be ({N_COMMANDS}, {N_BINS}), got {tuple(priors.shape)}")
         self.cfg = cfg
         self.priors = priors.to(torch.float64)
-        self.target = smooth_distribution(self.priors, cfg.bandwidth)  # (4, 200) what outputs are compared with
+        self.target = smooth_distribution(
+            self.priors, cfg.bandwidth
+        )  # (4, 200) what outputs are compared with
         self.memory = MemoryBank(cfg.memory_capacity)
         self.gather, self.world_size = gather, world_size
 
@@ -213,9 +227,17 @@ class SNCMLoss:
         self.memory.push(all_steer, all_cmd)
         return torch.stack(terms).mean(), per_command
 
-    def __call__(self, pred: torch.Tensor, target: torch.Tensor, command: torch.Tensor, generator: torch.Generator,
-                 *, match_pred: torch.Tensor | None = None, speed_pred: torch.Tensor | None = None,
-                 speed_target: torch.Tensor | None = None):
+    def __call__(
+        self,
+        pred: torch.Tensor,
+        target: torch.Tensor,
+        command: torch.Tensor,
+        generator: torch.Generator,
+        *,
+        match_pred: torch.Tensor | None = None,
+        speed_pred: torch.Tensor | None = None,
+        speed_target: torch.Tensor | None = None,
+    ):
         """pred, target (B, 3) on the commanded branch; command (B,) branch indices -> ``LossOutput``.
 
         ``match_pred`` (B, 3): the outputs the matching term sees (a dropout-free pass); ``pred`` when

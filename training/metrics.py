@@ -40,7 +40,9 @@ class MetricsLogger:
                 _truncate_after(self.run_dir / name, resume_step)
         from torch.utils.tensorboard import SummaryWriter
 
-        self._tb = SummaryWriter(str(self.run_dir / TB_DIR), purge_step=None if resume_step is None else resume_step + 1)
+        self._tb = SummaryWriter(
+            str(self.run_dir / TB_DIR), purge_step=None if resume_step is None else resume_step + 1
+        )
 
     def _csv(self, split: str) -> Path:
         return self.run_dir / (TRAIN_CSV if split == "train" else VAL_CSV)

@@ -44,7 +44,9 @@ class ModelConfig:
     dropout_image_fc: float = CIL_DROPOUT_IMAGE_FC  # after each of the two image FC layers
     dropout_speed_fc: float = CIL_DROPOUT_SPEED_FC  # after each of the two speed FC layers
     dropout_join: float = CIL_DROPOUT_JOIN  # after the layer joining image and speed
-    dropout_branch: tuple[float, float] = CIL_DROPOUT_BRANCH  # after each branch FC (the output layer has none)
+    dropout_branch: tuple[float, float] = (
+        CIL_DROPOUT_BRANCH  # after each branch FC (the output layer has none)
+    )
     speed_head: bool = False  # CIL's fifth head: predict the speed from the image features (training aid)
 
     def __post_init__(self) -> None:
@@ -52,7 +54,9 @@ class ModelConfig:
         if self.feature_dim <= 0:
             raise ValueError(f"ModelConfig.feature_dim must be > 0, got {self.feature_dim}")
         if len(self.dropout_branch) != 2:
-            raise ValueError(f"ModelConfig.dropout_branch must be two probabilities, got {self.dropout_branch}")
+            raise ValueError(
+                f"ModelConfig.dropout_branch must be two probabilities, got {self.dropout_branch}"
+            )
         for name in ("dropout_conv", "dropout_image_fc", "dropout_speed_fc", "dropout_join"):
             p = getattr(self, name)
             if not 0.0 <= p < 1.0:
@@ -63,7 +67,9 @@ class ModelConfig:
     @classmethod
     def no_dropout(cls, **kw) -> ModelConfig:
         """Every dropout off (tests that need a split-invariant forward pass)."""
-        return cls(dropout_image_fc=0.0, dropout_speed_fc=0.0, dropout_join=0.0, dropout_branch=(0.0, 0.0), **kw)
+        return cls(
+            dropout_image_fc=0.0, dropout_speed_fc=0.0, dropout_join=0.0, dropout_branch=(0.0, 0.0), **kw
+        )
 
     @classmethod
     def from_dict(cls, d: dict) -> ModelConfig:
@@ -71,7 +77,13 @@ class ModelConfig:
         d = dict(d)
         if "dropout" in d:
             p = float(d.pop("dropout"))
-            d = {"dropout_image_fc": p, "dropout_speed_fc": p, "dropout_join": p, "dropout_branch": (p, p), **d}
+            d = {
+                "dropout_image_fc": p,
+                "dropout_speed_fc": p,
+                "dropout_join": p,
+                "dropout_branch": (p, p),
+                **d,
+            }
         return cls(**d)
 
     def to_dict(self) -> dict:
@@ -114,9 +126,14 @@ class Perception(nn.Module):
         super().__init__()
         bn, pc = cfg.batch_norm, cfg.dropout_conv
         self.backbone = nn.Sequential(
-            _conv(3, 32, 5, 2, bn, pc), _conv(32, 64, 3, 1, bn, pc), _conv(64, 128, 3, 1, bn, pc), _conv(128, 256, 3, 1, bn, pc)
+            _conv(3, 32, 5, 2, bn, pc),
+            _conv(32, 64, 3, 1, bn, pc),
+            _conv(64, 128, 3, 1, bn, pc),
+            _conv(128, 256, 3, 1, bn, pc),
         )
-        self.flat_dim = 256 * (FRAME_HEIGHT // 2 // 2 // 2 // 2 // 2) * (FRAME_WIDTH // 2 // 2 // 2 // 2 // 2)  # 3072
+        self.flat_dim = (
+            256 * (FRAME_HEIGHT // 2 // 2 // 2 // 2 // 2) * (FRAME_WIDTH // 2 // 2 // 2 // 2 // 2)
+        )  # 3072
         pi, ps = cfg.dropout_image_fc, cfg.dropout_speed_fc
         self.image_fc = nn.Sequential(_fc(self.flat_dim, 512, pi), _fc(512, 512, pi))
         self.speed_fc = nn.Sequential(_fc(1, 128, ps), _fc(128, 128, ps))
@@ -192,8 +209,15 @@ class SNCMPolicy(nn.Module):
         f = self.perception(image, speed)
         return torch.stack([b(f) for b in self.branches], dim=1)
 
-    def forward(self, image: torch.Tensor, speed: torch.Tensor, command: torch.Tensor, *, clean: bool | None = None,
-                clean_grad: bool = True):
+    def forward(
+        self,
+        image: torch.Tensor,
+        speed: torch.Tensor,
+        command: torch.Tensor,
+        *,
+        clean: bool | None = None,
+        clean_grad: bool = True,
+    ):
         """The action of each sample's commanded branch: command (B,) branch indices -> (B, 3).
 
         With ``clean`` set (True or False) it is ``forward_train`` instead: the training outputs
@@ -202,8 +226,15 @@ class SNCMPolicy(nn.Module):
             return self.forward_train(image, speed, command, clean=clean, clean_grad=clean_grad)
         return self._branches(self.perception(image, speed), command)
 
-    def forward_train(self, image: torch.Tensor, speed: torch.Tensor, command: torch.Tensor, *,
-                      clean: bool, clean_grad: bool = True) -> TrainOutputs:
+    def forward_train(
+        self,
+        image: torch.Tensor,
+        speed: torch.Tensor,
+        command: torch.Tensor,
+        *,
+        clean: bool,
+        clean_grad: bool = True,
+    ) -> TrainOutputs:
         """Convs once; the FC stack with dropout and, if ``clean``, again without it (same weights; with
         gradient unless ``clean_grad`` is False, e.g. when the clean outputs are only logged)."""
         conv = self.perception.conv_features(image)

@@ -22,7 +22,9 @@ log = logging.getLogger(__name__)
 PRIOR_PSEUDO_COUNT = 1e-3  # as sncm.steering.smoothed_prior's default
 
 
-def priors_from_steers(steers: dict[Command, np.ndarray], pseudo_count: float = PRIOR_PSEUDO_COUNT) -> np.ndarray:
+def priors_from_steers(
+    steers: dict[Command, np.ndarray], pseudo_count: float = PRIOR_PSEUDO_COUNT
+) -> np.ndarray:
     """(4, 200) priors from expert steering values per command.
 
     A command with no frames gets a uniform prior, with a warning: its matching term then only
@@ -41,7 +43,9 @@ def validate_priors(priors: np.ndarray, where: str) -> np.ndarray:
     """Return ``priors`` as float64 (4, 200) rows that each sum to 1, or raise ``InvalidInputError``."""
     arr = np.asarray(priors, dtype=np.float64)
     if arr.shape != (N_COMMANDS, N_BINS):
-        raise InvalidInputError(f"priors must have shape ({N_COMMANDS}, {N_BINS}), got {arr.shape}", where=where)
+        raise InvalidInputError(
+            f"priors must have shape ({N_COMMANDS}, {N_BINS}), got {arr.shape}", where=where
+        )
     try:
         return np.stack([normalise(row) for row in arr])
     except ValueError as exc:
@@ -64,7 +68,9 @@ def load_priors(path: str | Path) -> np.ndarray:
         else:
             raise InvalidInputError(f"priors file must be .npy or .json, got {path.suffix!r}", where=where)
     except KeyError as exc:
-        raise InvalidInputError(f"priors JSON lacks command {exc}; needs {list(COMMAND_NAMES)}", where=where) from None
+        raise InvalidInputError(
+            f"priors JSON lacks command {exc}; needs {list(COMMAND_NAMES)}", where=where
+        ) from None
     except (ValueError, OSError) as exc:
         raise InvalidInputError(f"cannot read priors: {exc}", where=where) from None
     return validate_priors(raw, where)
@@ -73,11 +79,15 @@ def load_priors(path: str | Path) -> np.ndarray:
 def save_priors_json(priors: np.ndarray, path: str | Path) -> Path:
     """Write priors as ``{command name: [200 floats]}`` (readable by ``load_priors``)."""
     path = Path(path)
-    path.write_text(json.dumps({name: [float(x) for x in row] for name, row in zip(COMMAND_NAMES, priors, strict=True)}))
+    path.write_text(
+        json.dumps({name: [float(x) for x in row] for name, row in zip(COMMAND_NAMES, priors, strict=True)})
+    )
     return path
 
 
-def plot_priors(priors: np.ndarray, path: str | Path, outputs: np.ndarray | None = None, title: str = "") -> Path:
+def plot_priors(
+    priors: np.ndarray, path: str | Path, outputs: np.ndarray | None = None, title: str = ""
+) -> Path:
     """Four panels, one per command: the prior as bars; ``outputs`` (4, 200) drawn over it if given."""
     import matplotlib
 

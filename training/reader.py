@@ -149,7 +149,9 @@ class CILIndex:
     frame and targets row of frame ``i``; ``targets()`` reads (once) the targets of every file.
     """
 
-    def __init__(self, root: str | Path, *, skip_bad_files: bool = False, max_open_files: int = DEFAULT_MAX_OPEN_FILES):
+    def __init__(
+        self, root: str | Path, *, skip_bad_files: bool = False, max_open_files: int = DEFAULT_MAX_OPEN_FILES
+    ):
         if max_open_files < 1:
             raise ValueError(f"max_open_files must be >= 1, got {max_open_files}")
         self.root = Path(root)
@@ -166,9 +168,13 @@ class CILIndex:
                 continue
             files.append(path)
         if not files:
-            raise DatasetError(f"every file was unreadable ({len(self.skipped)} skipped)", where=str(self.root))
+            raise DatasetError(
+                f"every file was unreadable ({len(self.skipped)} skipped)", where=str(self.root)
+            )
         self.files: list[Path] = files
-        self.offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)  # file f holds [off[f], off[f+1])
+        self.offsets = np.concatenate([[0], np.cumsum(counts)]).astype(
+            np.int64
+        )  # file f holds [off[f], off[f+1])
         self._handles: OrderedDict[int, object] = OrderedDict()
         self._pid = os.getpid()
         self._targets: TargetsTable | None = None
@@ -257,7 +263,9 @@ def _read_targets(files: list[Path]) -> TargetsTable:
     )
 
 
-def read_steer_by_command(source: str | Path | CILIndex, *, skip_bad_files: bool = False) -> dict[Command, np.ndarray]:
+def read_steer_by_command(
+    source: str | Path | CILIndex, *, skip_bad_files: bool = False
+) -> dict[Command, np.ndarray]:
     """Expert steering values per command, from the targets only (fast: no frame is read).
 
     ``source`` is a folder, one file or an existing ``CILIndex``. Every command is a key, with an

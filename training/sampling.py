@@ -108,7 +108,9 @@ class StepBatchSampler:
 
     def keys(self, step: int) -> list[tuple[int, int]]:
         """(frame index, augmentation seed) per sample of this rank's micro-batch at ``step``."""
-        return [(int(i), derive_seed(self.seed, step, self.rank, k)) for k, i in enumerate(self.indices(step))]
+        return [
+            (int(i), derive_seed(self.seed, step, self.rank, k)) for k, i in enumerate(self.indices(step))
+        ]
 
     def epoch(self, step: int) -> float:
         """Epochs of data seen (globally) after ``step`` steps."""

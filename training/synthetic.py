@@ -116,5 +116,7 @@ def write_synthetic_dataset(out_dir: str | Path, spec: SyntheticSpec | None = No
         if spec.quirks:
             _add_quirks(targets, rng)
         rgb = np.stack([render_road(float(s), rng) for s in targets[:, cil.STEER]])
-        paths.append(cil.write_cil_file(out / cil.file_name(i), rgb, targets, allow_short=n < cil.FRAMES_PER_FILE))
+        paths.append(
+            cil.write_cil_file(out / cil.file_name(i), rgb, targets, allow_short=n < cil.FRAMES_PER_FILE)
+        )
     return paths

@@ -83,7 +83,9 @@ class Run:
     window: list[dict[str, float]] = field(default_factory=list)  # train rows since the last log boundary
     precision: str = "fp32"  # resolved: fp32, bf16 or fp16
     scaler: torch.amp.GradScaler | None = None  # fp16 only
-    best: dict[str, float] = field(default_factory=dict)  # {"step", "action"} of best.pt (lowest val action MSE)
+    best: dict[str, float] = field(
+        default_factory=dict
+    )  # {"step", "action"} of best.pt (lowest val action MSE)
     train_seconds: float = 0.0  # wall time spent in the loop, summed over resumes
     stopped_by_budget: bool = False
 
@@ -143,8 +145,15 @@ def train_step(
     with autocast(precision, image.device):
         out_m = net(image, speed, command, clean=clean, clean_grad=cfg.matching_weight > 0)
     speed_target = speed.float() / MAX_SPEED_MS if out_m.speed is not None else None
-    out = loss_fn(out_m.action, action, command, generator, match_pred=out_m.clean, speed_pred=out_m.speed,
-                  speed_target=speed_target)
+    out = loss_fn(
+        out_m.action,
+        action,
+        command,
+        generator,
+        match_pred=out_m.clean,
+        speed_pred=out_m.speed,
+        speed_target=speed_target,
+    )
     optimizer.zero_grad(set_to_none=True)
     if scaler is not None:
         scaler.scale(out.total).backward()
@@ -180,7 +189,10 @@ def validate(run: Run) -> tuple[dict[str, float], np.ndarray]:
     idx = _val_indices(len(run.val_ds), cfg.val_max_frames)
     batches = [idx[i : i + cfg.val_batch_size].tolist() for i in range(0, len(idx), cfg.val_batch_size)]
     loader = torch.utils.data.DataLoader(
-        run.val_ds, batch_sampler=batches, num_workers=cfg.num_workers, collate_fn=collate,
+        run.val_ds,
+        batch_sampler=batches,
+        num_workers=cfg.num_workers,
+        collate_fn=collate,
         generator=torch.Generator().manual_seed(0),
     )
     was_training = run.model.training
@@ -192,7 +204,10 @@ def validate(run: Run) -> tuple[dict[str, float], np.ndarray]:
         for c in COMMANDS:
             sel = batch[COMMAND] == int(c)
             if sel.any():
-                sq_err[c].append(float(action_loss(pred[sel], batch[ACTION][sel], run.loss_fn.cfg.action_weights)) * int(sel.sum()))
+                sq_err[c].append(
+                    float(action_loss(pred[sel], batch[ACTION][sel], run.loss_fn.cfg.action_weights))
+                    * int(sel.sum())
+                )
                 steers[c].append(pred[sel, 0].cpu().numpy())
                 expert[c].append(batch[ACTION][sel, 0].cpu().numpy())
     run.model.train(was_training)
@@ -210,7 +225,9 @@ def validate(run: Run) -> tuple[dict[str, float], np.ndarray]:
             metrics[f"db_{c.label}"] = dbs[-1]
             # The same statistic for the val set's own expert steer: what a perfect imitator would score
             # with this many frames (a hard 200-bin histogram of few values is far from a smooth prior).
-            metrics[f"db_expert_{c.label}"] = float(bhattacharyya_distance(run.priors[c], histogram(np.concatenate(expert[c]))))
+            metrics[f"db_expert_{c.label}"] = float(
+                bhattacharyya_distance(run.priors[c], histogram(np.concatenate(expert[c])))
+            )
         total_err, total_n = total_err + sum(sq_err[c]), total_n + len(s)
     metrics["action"] = total_err / max(total_n, 1)
     metrics["matching"] = float(np.mean(dbs)) if dbs else float("nan")
@@ -237,12 +254,18 @@ def _load_resume(cfg: TrainConfig) -> dict | None:
     path = latest_checkpoint(cfg.out_dir)
     ckpt = load_checkpoint(path)
     if ckpt.step > cfg.steps:
-        raise CheckpointError(f"checkpoint is at step {ckpt.step}, beyond the requested {cfg.steps} steps", where=str(path))
+        raise CheckpointError(
+            f"checkpoint is at step {ckpt.step}, beyond the requested {cfg.steps} steps", where=str(path)
+        )
     if ckpt.config is None:
-        raise CheckpointError("checkpoint has no training config: it was not written by the trainer", where=str(path))
+        raise CheckpointError(
+            "checkpoint has no training config: it was not written by the trainer", where=str(path)
+        )
     bad = resume_mismatches(ckpt.config.to_dict(), cfg)
     if bad:
-        raise CheckpointError("cannot resume with a different configuration: " + "; ".join(bad), where=str(path))
+        raise CheckpointError(
+            "cannot resume with a different configuration: " + "; ".join(bad), where=str(path)
+        )
     return ckpt
 
 
@@ -253,8 +276,12 @@ def build_run(cfg: TrainConfig) -> Run:
         torch.set_num_threads(cfg.threads)
     info = distributed.setup(device)
     ckpt = _load_resume(cfg)
-    train_ds = CILDataset(cfg.data.train_dir, augment=cfg.data.augment, skip_bad_files=cfg.data.skip_bad_files)
-    val_ds = CILDataset(cfg.data.val_dir, skip_bad_files=cfg.data.skip_bad_files) if cfg.data.val_dir else None
+    train_ds = CILDataset(
+        cfg.data.train_dir, augment=cfg.data.augment, skip_bad_files=cfg.data.skip_bad_files
+    )
+    val_ds = (
+        CILDataset(cfg.data.val_dir, skip_bad_files=cfg.data.skip_bad_files) if cfg.data.val_dir else None
+    )
     priors = _resolve_priors(cfg, train_ds, ckpt)
     precision = resolve_precision(cfg.precision, device)
     torch.manual_seed(cfg.seed)  # identical initial weights on every rank (DDP also broadcasts rank 0's)
@@ -263,11 +290,17 @@ def build_run(cfg: TrainConfig) -> Run:
         model = model.to(memory_format=torch.channels_last)
     if cfg.sync_batchnorm and info.distributed:
         if device.type != "cuda":
-            raise ValueError("sync_batchnorm needs CUDA devices: torch's SyncBatchNorm has no CPU (gloo) implementation")
+            raise ValueError(
+                "sync_batchnorm needs CUDA devices: torch's SyncBatchNorm has no CPU (gloo) implementation"
+            )
         model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
-    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.optim.lr, betas=cfg.optim.betas, weight_decay=cfg.optim.weight_decay)
+    optimizer = torch.optim.Adam(
+        model.parameters(), lr=cfg.optim.lr, betas=cfg.optim.betas, weight_decay=cfg.optim.weight_decay
+    )
     gather = distributed.all_gather_variable if info.distributed else (lambda t: t)
-    loss_fn = SNCMLoss(cfg.loss, torch.as_tensor(priors, device=device), gather=gather, world_size=info.world_size)
+    loss_fn = SNCMLoss(
+        cfg.loss, torch.as_tensor(priors, device=device), gather=gather, world_size=info.world_size
+    )
     run = Run(cfg, info, device, model, model, optimizer, loss_fn, priors, train_ds, val_ds)
     run.precision = precision
     run.scaler = torch.amp.GradScaler("cuda") if precision == "fp16" else None
@@ -285,7 +318,9 @@ def build_run(cfg: TrainConfig) -> Run:
             run.scaler.load_state_dict(ckpt.extra["scaler"])
         torch.set_rng_state(ckpt.rng["torch"])
     if info.distributed:
-        run.net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+        run.net = torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None
+        )
     return run
 
 
@@ -302,9 +337,15 @@ def _payload(run: Run) -> Checkpoint:
     if run.scaler is not None:
         extra["scaler"] = run.scaler.state_dict()
     return Checkpoint(
-        model=run.model.state_dict(), model_config=run.cfg.model, priors=torch.as_tensor(run.priors, dtype=torch.float64),
-        step=run.step, config=run.cfg, memory=run.loss_fn.memory.state_dict(), optimizer=run.optimizer.state_dict(),
-        rng={"torch": torch.get_rng_state(), "seed": run.cfg.seed, "scheme": RNG_SCHEME}, metrics=run.metrics,
+        model=run.model.state_dict(),
+        model_config=run.cfg.model,
+        priors=torch.as_tensor(run.priors, dtype=torch.float64),
+        step=run.step,
+        config=run.cfg,
+        memory=run.loss_fn.memory.state_dict(),
+        optimizer=run.optimizer.state_dict(),
+        rng={"torch": torch.get_rng_state(), "seed": run.cfg.seed, "scheme": RNG_SCHEME},
+        metrics=run.metrics,
         extra=extra,
     )
 
@@ -350,7 +391,12 @@ def _validate_and_log(run: Run, logger: MetricsLogger) -> None:
     run.metrics["val"] = metrics
     logger.log("val", run.step, metrics)
     _save_if_best(run)
-    plot_priors(run.priors, run.cfg.out_dir / "val_steering.png", hists, title=f"validation outputs at step {run.step}")
+    plot_priors(
+        run.priors,
+        run.cfg.out_dir / "val_steering.png",
+        hists,
+        title=f"validation outputs at step {run.step}",
+    )
 
 
 class _StopFlag:
@@ -390,7 +436,10 @@ def _should_stop(run: Run, requested: bool) -> bool:
 
 def _log_train(run: Run, logger: MetricsLogger, sampler, timed_steps: int, elapsed: float) -> None:
     rows = run.window
-    mean = {k: float(np.nanmean([r[k] for r in rows])) if any(np.isfinite(r[k]) for r in rows) else float("nan") for k in rows[0]}
+    mean = {
+        k: float(np.nanmean([r[k] for r in rows])) if any(np.isfinite(r[k]) for r in rows) else float("nan")
+        for k in rows[0]
+    }
     if run.dist.distributed:  # the action loss is per rank; the matching terms are already global
         t = torch.tensor([mean["action"], mean["loss"] - mean["action"]], dtype=torch.float64)
         dist.all_reduce(t)
@@ -421,27 +470,50 @@ def _loop(run: Run) -> Path:
     logger = MetricsLogger(cfg.out_dir, enabled=main, resume_step=run.step if cfg.resume else None)
     table = run.train_ds.targets() if cfg.data.balanced else None
     sampler = StepBatchSampler(
-        len(run.train_ds), cfg.batch_size, seed=cfg.seed, start_step=run.step, stop_step=cfg.steps,
-        rank=run.dist.rank, world_size=run.dist.world_size, balanced=cfg.data.balanced,
+        len(run.train_ds),
+        cfg.batch_size,
+        seed=cfg.seed,
+        start_step=run.step,
+        stop_step=cfg.steps,
+        rank=run.dist.rank,
+        world_size=run.dist.world_size,
+        balanced=cfg.data.balanced,
         commands=None if table is None else table.command,
     )
-    bar = progress_bar(total=cfg.steps, initial=run.step, disable=not (main and cfg.progress), desc="sncm-train", unit="step")
+    bar = progress_bar(
+        total=cfg.steps, initial=run.step, disable=not (main and cfg.progress), desc="sncm-train", unit="step"
+    )
     last, timed, t0 = None, 0, time.perf_counter()
     budget_s = cfg.max_minutes * 60.0
     with _graceful_stop() as stop:
         tick = time.perf_counter()
         for batch in make_loader(run.train_ds, sampler, cfg.data.num_workers):
             torch.manual_seed(derive_seed(cfg.seed, run.step, run.dist.rank, _DROPOUT_STREAM))
-            gen = torch.Generator().manual_seed(derive_seed(cfg.seed, run.step, _MEMORY_STREAM))  # same on all ranks
+            gen = torch.Generator().manual_seed(
+                derive_seed(cfg.seed, run.step, _MEMORY_STREAM)
+            )  # same on all ranks
             batch = _to_device(batch, run.device)
-            run.window.append(train_step(run.net, batch, run.loss_fn, run.optimizer, lr=cfg.optim.lr_at(run.step),
-                                         generator=gen, precision=run.precision, scaler=run.scaler))
+            run.window.append(
+                train_step(
+                    run.net,
+                    batch,
+                    run.loss_fn,
+                    run.optimizer,
+                    lr=cfg.optim.lr_at(run.step),
+                    generator=gen,
+                    precision=run.precision,
+                    scaler=run.scaler,
+                )
+            )
             run.step, timed = run.step + 1, timed + 1
             bar.update(1)
             if run.step % cfg.log_every == 0 or run.step == cfg.steps:
                 _log_train(run, logger, sampler, timed, time.perf_counter() - t0)
-                bar.set_postfix(loss=f"{run.metrics['train']['loss']:.4f}", match=f"{run.metrics['train']['matching']:.3f}",
-                                refresh=False)
+                bar.set_postfix(
+                    loss=f"{run.metrics['train']['loss']:.4f}",
+                    match=f"{run.metrics['train']['matching']:.3f}",
+                    refresh=False,
+                )
                 timed, t0 = 0, time.perf_counter()
                 if run.step % cfg.log_every == 0:  # a final partial window stays open for a resume
                     run.window = []
@@ -471,5 +543,7 @@ def _loop(run: Run) -> Path:
 def summarise(ckpt: Checkpoint) -> str:
     """One line about a loaded checkpoint, for logs and the CLI."""
     val = ckpt.val_metrics
-    parts = [f"step {ckpt.step}"] + [f"val {k} {v:.4g}" for k, v in sorted(val.items()) if k in ("action", "matching")]
+    parts = [f"step {ckpt.step}"] + [
+        f"val {k} {v:.4g}" for k, v in sorted(val.items()) if k in ("action", "matching")
+    ]
     return ", ".join(parts)

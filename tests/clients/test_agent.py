@@ -32,7 +32,10 @@ def test_cil_rules(raw, speed, want):
 def test_each_rule_can_be_switched_off():
     raw = Action(0.0, 0.8, 0.05)
     assert post_process(raw, 20.0, PostProcessConfig.none()) == raw
-    assert post_process(Action(0.0, 0.5, 0.3), 1.0, PostProcessConfig(drop_brake_when_throttle=False)).brake == 0.3
+    assert (
+        post_process(Action(0.0, 0.5, 0.3), 1.0, PostProcessConfig(drop_brake_when_throttle=False)).brake
+        == 0.3
+    )
     assert post_process(raw, 20.0, PostProcessConfig(speed_cap=None)).throttle == 0.8
     assert post_process(Action(0.0, 0.8, 0.0), 20.0, PostProcessConfig(speed_cap=25.0)).throttle == 0.8
     assert post_process(Action(0.0, 0.0, 0.15), 1.0, PostProcessConfig(brake_threshold=0.2)).brake == 0.0

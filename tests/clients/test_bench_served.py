@@ -12,8 +12,17 @@ from sncm.clients.bench import main
 from sncm.clients.harness import AgentDriver, Scene, run_episode
 from sncm.clients.protocol import Protocol, build_episodes
 
-ARGS = ["--tasks", "straight", "--conditions", "new_town_weather", "--episodes", "1", "--workers", "1",
-        "--no-progress"]
+ARGS = [
+    "--tasks",
+    "straight",
+    "--conditions",
+    "new_town_weather",
+    "--episodes",
+    "1",
+    "--workers",
+    "1",
+    "--no-progress",
+]
 
 
 class InProcess:
@@ -57,7 +66,11 @@ def test_outputs_resume_report_and_compare(bench_runs, capsys):
     res = json.loads((bench_runs / "served" / "results.json").read_text())
     assert res["format"] == "sncm-bench/1" and res["finished"] == res["episodes_total"] == 2
     assert res["policy"]["model_version"] == "tiny" and res["policy"]["name"] == "tiny"
-    assert res["post_process"] == {"brake_threshold": 0.1, "drop_brake_when_throttle": True, "speed_cap_ms": 10.0}
+    assert res["post_process"] == {
+        "brake_threshold": 0.1,
+        "drop_brake_when_throttle": True,
+        "speed_cap_ms": 10.0,
+    }
     for name in ("report.md", "success.png", "confusion.png"):
         assert (bench_runs / "served" / name).stat().st_size > 0
     assert (bench_runs / "served" / "serve.log").exists()  # the server's log (quiet unless it fails)
@@ -88,6 +101,21 @@ def test_bad_arguments_exit_2(tmp_path, capsys):
     assert main(["--policy", "expert", "--out", str(tmp_path), "--episodes", "0"]) == 2
     assert "episodes" in capsys.readouterr().err
     assert main(["compare", str(tmp_path / "missing.json"), str(tmp_path / "missing.json")]) == 2
-    assert main(["--bundle", str(tmp_path), "--out", str(tmp_path / "o"), "--tasks", "straight",
-                 "--conditions", "new_town_weather", "--episodes", "1"]) == 2
+    assert (
+        main(
+            [
+                "--bundle",
+                str(tmp_path),
+                "--out",
+                str(tmp_path / "o"),
+                "--tasks",
+                "straight",
+                "--conditions",
+                "new_town_weather",
+                "--episodes",
+                "1",
+            ]
+        )
+        == 2
+    )
     assert "sncm-serve" in capsys.readouterr().err

@@ -36,10 +36,10 @@ def test_bgra_becomes_rgb():
 
 def test_the_cil_crop_keeps_rows_115_to_510_and_resizes_to_88x200():
     img = np.zeros((600, 800, 3), np.uint8)
-    img[:CIL_CROP_ROWS[0]] = (255, 0, 0)  # sky band CIL cut away
-    img[CIL_CROP_ROWS[1]:] = (0, 0, 255)  # bonnet band cut away
-    img[CIL_CROP_ROWS[0]:CIL_CROP_ROWS[1], :400] = (0, 200, 0)
-    img[CIL_CROP_ROWS[0]:CIL_CROP_ROWS[1], 400:] = (200, 200, 200)
+    img[: CIL_CROP_ROWS[0]] = (255, 0, 0)  # sky band CIL cut away
+    img[CIL_CROP_ROWS[1] :] = (0, 0, 255)  # bonnet band cut away
+    img[CIL_CROP_ROWS[0] : CIL_CROP_ROWS[1], :400] = (0, 200, 0)
+    img[CIL_CROP_ROWS[0] : CIL_CROP_ROWS[1], 400:] = (200, 200, 200)
     out = cil_frame(img)
     assert out.shape == (88, 200, 3) and out.dtype == np.uint8
     assert (out[:, :95] == (0, 200, 0)).all() and (out[:, 105:] == (200, 200, 200)).all()
@@ -62,7 +62,14 @@ def test_road_options_map_to_commands():
         def __init__(self, name, value):
             self.name, self.value = name, value
 
-    opts = [RoadOption("LANEFOLLOW", 4), RoadOption("LEFT", 1), "RIGHT", 3, -1, RoadOption("CHANGELANELEFT", 5)]
+    opts = [
+        RoadOption("LANEFOLLOW", 4),
+        RoadOption("LEFT", 1),
+        "RIGHT",
+        3,
+        -1,
+        RoadOption("CHANGELANELEFT", 5),
+    ]
     assert commands_from_road_options(opts) == [F, L, R, S, F, F]
     with pytest.raises(UnknownCommandError):
         commands_from_road_options([7])
@@ -74,7 +81,7 @@ def test_turn_commands_are_stretched_before_and_after_the_junction():
     first = out.index(L)
     last = len(out) - 1 - out[::-1].index(L)
     assert first == 20 - 5 and last == 22 + 2  # 10 m = 5 waypoints before, 4 m = 2 after
-    assert all(c is F for c in out[:first]) and all(c is F for c in out[last + 1:])
+    assert all(c is F for c in out[:first]) and all(c is F for c in out[last + 1 :])
     assert stretch_turn_commands([F, F, F], before_m=50.0) == [F, F, F]
 
 
@@ -92,8 +99,14 @@ def test_stretching_never_overwrites_another_junction_and_uses_real_distances():
 
 def test_vehicle_control_fields():
     fields = control_fields(Action(-0.25, 0.7, 0.0))
-    assert fields == {"steer": -0.25, "throttle": 0.7, "brake": 0.0, "hand_brake": False, "reverse": False,
-                      "manual_gear_shift": False}
+    assert fields == {
+        "steer": -0.25,
+        "throttle": 0.7,
+        "brake": 0.0,
+        "hand_brake": False,
+        "reverse": False,
+        "manual_gear_shift": False,
+    }
     assert control_fields(Action(2.0, -1.0, 3.0))["steer"] == 1.0  # clipped to CARLA's ranges
 
 

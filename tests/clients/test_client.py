@@ -29,15 +29,25 @@ COMMANDS = ["follow_lane", "left", "right", "straight"]
 
 
 def expected(in_process, frames, speeds, commands):
-    return in_process.act(frames, np.asarray(speeds, dtype=np.float32), np.array([int(Command[c.upper()]) for c in commands]))
+    return in_process.act(
+        frames, np.asarray(speeds, dtype=np.float32), np.array([int(Command[c.upper()]) for c in commands])
+    )
 
 
 def test_public_surface_is_pinned():
     assert sorted(clients.__all__) == sorted(set(clients.__all__))
     for name in clients.__all__:
         assert hasattr(clients, name), name
-    for exc in ("ClientInputError", "ConnectError", "RequestTimeoutError", "RequestRejectedError", "ServerError",
-                "ResponseDecodingError", "TransportError", "HTTPStatusError"):
+    for exc in (
+        "ClientInputError",
+        "ConnectError",
+        "RequestTimeoutError",
+        "RequestRejectedError",
+        "ServerError",
+        "ResponseDecodingError",
+        "TransportError",
+        "HTTPStatusError",
+    ):
         assert issubclass(getattr(clients, exc), ActClientError)
 
 
@@ -69,8 +79,13 @@ def test_act_batch_and_oip_infer(served, in_process, frames):
         np.testing.assert_allclose(np.stack([r.as_array() for r in batch]), want, atol=1e-6)
         assert [r.command.label for r in batch] == COMMANDS
         for binary in (True, False):
-            out = client.infer(frames, speeds, [Command[c.upper()].cil_code for c in COMMANDS], binary=binary,
-                               request_id="req-1")
+            out = client.infer(
+                frames,
+                speeds,
+                [Command[c.upper()].cil_code for c in COMMANDS],
+                binary=binary,
+                request_id="req-1",
+            )
             np.testing.assert_allclose(out.actions, want, atol=1e-6)
             assert out.consistency.shape == (4,) and out.request_id == "req-1"
         meta = client.model_metadata()
@@ -104,16 +119,27 @@ def test_4xx_raises_the_base_exception_once_and_names_the_problem(served, frames
         assert client.attempts == 1  # an answer is never retried
         # a frame the server refuses: 422 naming the field (sent raw, past the client's own checks)
         with pytest.raises(RequestRejectedError) as info:
-            client._send(clients.wire.Prepared("POST", "/act", json.dumps(
-                {"image": "@@@", "speed": 1.0, "command": "left"}).encode(), {"Content-Type": "application/json"}))
+            client._send(
+                clients.wire.Prepared(
+                    "POST",
+                    "/act",
+                    json.dumps({"image": "@@@", "speed": 1.0, "command": "left"}).encode(),
+                    {"Content-Type": "application/json"},
+                )
+            )
         assert info.value.status_code == 422 and "image" in info.value.error
         assert client.attempts == 2
 
 
 def test_bad_input_fails_before_sending(served, frames):
     with ActClient(served.url) as client:
-        for args in ((frames[0][:, :100], 1.0, "left"), (frames[0], -1.0, "left"), (frames[0], 1.0, "up"),
-                     (frames[0].astype(np.float32), 1.0, "left"), (frames[0], float("nan"), 2)):
+        for args in (
+            (frames[0][:, :100], 1.0, "left"),
+            (frames[0], -1.0, "left"),
+            (frames[0], 1.0, "up"),
+            (frames[0].astype(np.float32), 1.0, "left"),
+            (frames[0], float("nan"), 2),
+        ):
             with pytest.raises(ClientInputError):
                 client.act(*args)
         assert client.attempts == 0
@@ -174,8 +200,11 @@ def test_5xx_is_not_retried(tmp_path, tiny_bundle):
     from sncm.clients.serve import serve_command
 
     port = free_port()
-    proc = subprocess.Popen([*serve_command(), "--port", str(port), "--log-level", "warning"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [*serve_command(), "--port", str(port), "--log-level", "warning"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         with ActClient(f"http://127.0.0.1:{port}", retries=20, backoff_s=0.1) as client:
             assert client.live()  # connection retries cover the start-up

@@ -16,8 +16,14 @@ def test_quick_demo_from_a_clean_folder(tmp_path):
     exe = Path(sys.executable).with_name("sncm")
     out = tmp_path / "run"
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    proc = subprocess.run([str(exe), "demo", "--quick", "--out", str(out), "--no-progress"], cwd=tmp_path, env=env,
-                          capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [str(exe), "demo", "--quick", "--out", str(out), "--no-progress"],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     text = proc.stdout
     for stage in ("[1/5] collect", "[2/5] train", "[3/5] export", "[4/5] serve and drive", "[5/5] report"):
@@ -25,7 +31,9 @@ def test_quick_demo_from_a_clean_folder(tmp_path):
     assert "| Method | New town & weather T1 |" in text and "| expert | 100 |" in text
     assert "Drift verdicts" in text and "follow_lane" in text
 
-    assert list((out / "data" / "train").glob("data_*.h5")) and list((out / "data" / "val").rglob("data_*.h5"))
+    assert list((out / "data" / "train").glob("data_*.h5")) and list(
+        (out / "data" / "val").rglob("data_*.h5")
+    )
     assert list((out / "train" / "checkpoints").glob("*.pt")) and (out / "train" / "priors.png").exists()
     manifest = json.loads((out / "bundle" / "manifest.json").read_text())
     assert manifest["model_name"] == "sncm-demo"
@@ -38,10 +46,14 @@ def test_quick_demo_from_a_clean_folder(tmp_path):
     assert served["policy"]["model_name"] == "sncm-demo"
     monitor = json.loads((out / "monitor.json").read_text())
     assert sum(c["served"] for c in monitor["commands"].values()) >= sum(
-        r["steps"] for r in map(json.loads, (out / "bench" / "policy" / "episodes.jsonl").read_text().splitlines()))
+        r["steps"]
+        for r in map(json.loads, (out / "bench" / "policy" / "episodes.jsonl").read_text().splitlines())
+    )
     summary = json.loads((out / "demo.json").read_text())
     assert set(summary["stages_s"]) == {"collect", "train", "export", "serve and drive", "report"}
     assert summary["success_pct"]["expert"] == 100.0 and (out / "compare.md").exists()
 
-    again = subprocess.run([str(exe), "demo", "--quick", "--out", str(out)], env=env, capture_output=True, text=True)
+    again = subprocess.run(
+        [str(exe), "demo", "--quick", "--out", str(out)], env=env, capture_output=True, text=True
+    )
     assert again.returncode == 2 and "--force" in again.stderr  # an earlier run is never overwritten silently

@@ -33,10 +33,22 @@ def loop():
     east = [i for i, p in enumerate(spawns) if abs(p.heading) < 1e-6 and p.y < 10]
     start, goal = east[0], east[10]  # 100 m apart on the same lane
     route = plan_route(town.lanes, spawns[start], spawns[goal])
-    spec = EpisodeSpec(id="loop/straight/w01/e000", condition="training", task="straight", town="loop", weather=1,
-                       index=0, start=start, goal=goal, seed=3, n_vehicles=0, n_pedestrians=0,
-                       route_length_m=route.length, n_turns=route.n_turns,
-                       time_budget_s=time_budget_s(route.length))
+    spec = EpisodeSpec(
+        id="loop/straight/w01/e000",
+        condition="training",
+        task="straight",
+        town="loop",
+        weather=1,
+        index=0,
+        start=start,
+        goal=goal,
+        seed=3,
+        n_vehicles=0,
+        n_pedestrians=0,
+        route_length_m=route.length,
+        n_turns=route.n_turns,
+        time_budget_s=time_budget_s(route.length),
+    )
     return Scene(towns={"loop": town}), spec
 
 
@@ -80,9 +92,22 @@ def test_time_budget_and_success_rule_on_a_hand_made_route(loop):
 
 def test_nocrash_ends_an_episode_at_the_first_collision():
     r = pose_pairs(load_town("town01"), "straight", 1, seed=0)[0]
-    spec = EpisodeSpec(id="training/straight/w01/e000", condition="training", task="straight", town="town01",
-                       weather=1, index=0, start=r.start_index, goal=r.goal_index, seed=1, n_vehicles=0,
-                       n_pedestrians=0, route_length_m=r.length, n_turns=0, time_budget_s=time_budget_s(r.length))
+    spec = EpisodeSpec(
+        id="training/straight/w01/e000",
+        condition="training",
+        task="straight",
+        town="town01",
+        weather=1,
+        index=0,
+        start=r.start_index,
+        goal=r.goal_index,
+        seed=1,
+        n_vehicles=0,
+        n_pedestrians=0,
+        route_length_m=r.length,
+        n_turns=0,
+        time_budget_s=time_budget_s(r.length),
+    )
 
     class Wall:  # full throttle, hard left: into the kerb-side objects or off the road
         name, needs_frames = "wall", False
@@ -148,10 +173,24 @@ def _left_turn_episodes(town_name: str, n: int) -> list[EpisodeSpec]:
     out = []
     for r in pose_pairs(town, "one_turn", 25, seed=0):
         if "left" in r.junction_turns:
-            out.append(EpisodeSpec(id=f"training/one_turn/w01/e{len(out):03d}", condition="training", task="one_turn",
-                                   town=town_name, weather=1, index=len(out), start=r.start_index, goal=r.goal_index,
-                                   seed=0, n_vehicles=0, n_pedestrians=0, route_length_m=r.length, n_turns=1,
-                                   time_budget_s=time_budget_s(r.length)))
+            out.append(
+                EpisodeSpec(
+                    id=f"training/one_turn/w01/e{len(out):03d}",
+                    condition="training",
+                    task="one_turn",
+                    town=town_name,
+                    weather=1,
+                    index=len(out),
+                    start=r.start_index,
+                    goal=r.goal_index,
+                    seed=0,
+                    n_vehicles=0,
+                    n_pedestrians=0,
+                    route_length_m=r.length,
+                    n_turns=1,
+                    time_budget_s=time_budget_s(r.length),
+                )
+            )
         if len(out) == n:
             return out
     raise AssertionError("not enough left-turn episodes")
@@ -175,27 +214,43 @@ def test_mismatch_metric_on_scripted_drives():
 
 def test_metrics_on_hand_written_records():
     def rec(cond, task, success, junctions, km=1.0, col=0):
-        return {"condition": cond, "task": task, "success": success, "completion": 1.0 if success else 0.5,
-                "distance_m": km * 1000, "collisions": {"vehicle": col, "pedestrian": 0, "other": 0},
-                "infractions": {"opposite_lane": 1, "off_road": 0}, "wall_s": 2.0,
-                "junctions": [{"command": c, "exit": x} for c, x in junctions]}
+        return {
+            "condition": cond,
+            "task": task,
+            "success": success,
+            "completion": 1.0 if success else 0.5,
+            "distance_m": km * 1000,
+            "collisions": {"vehicle": col, "pedestrian": 0, "other": 0},
+            "infractions": {"opposite_lane": 1, "off_road": 0},
+            "wall_s": 2.0,
+            "junctions": [{"command": c, "exit": x} for c, x in junctions],
+        }
 
-    records = [rec("training", "one_turn", True, [("left", "left"), ("follow_lane", "right")]),
-               rec("training", "one_turn", False, [("left", "right"), ("straight", "straight")], col=2),
-               rec("new_town", "straight", True, [("straight", "left")])]
+    records = [
+        rec("training", "one_turn", True, [("left", "left"), ("follow_lane", "right")]),
+        rec("training", "one_turn", False, [("left", "right"), ("straight", "straight")], col=2),
+        rec("new_town", "straight", True, [("straight", "left")]),
+    ]
     s = summarise(records, ["training", "new_town"], ["straight", "one_turn"])
     cell = s["cells"]["training"]["one_turn"]
     assert cell["success_pct"] == 50.0 and cell["avg_completion"] == 0.75
-    assert (cell["junctions_commanded"], cell["mismatches"]) == (3, 1) and cell["mismatch_rate"] == pytest.approx(1 / 3)
+    assert (cell["junctions_commanded"], cell["mismatches"]) == (3, 1) and cell[
+        "mismatch_rate"
+    ] == pytest.approx(1 / 3)
     assert cell["confusion"]["follow_lane"]["right"] == 1  # kept in the table, not in the rate
-    assert cell["km_per_infraction"]["collision_vehicle"] == 1.0 and cell["km_per_infraction"]["off_road"] is None
+    assert (
+        cell["km_per_infraction"]["collision_vehicle"] == 1.0
+        and cell["km_per_infraction"]["off_road"] is None
+    )
     assert cell["km_per_infraction"]["opposite_lane"] == 1.0
     assert s["overall"]["mismatch_rate"] == pytest.approx(2 / 4)
     assert "one_turn" not in s["cells"]["new_town"] and s["by_task"]["straight"]["episodes"] == 1
 
 
 def test_the_expert_scores_near_100_percent_without_traffic():
-    proto = Protocol(tasks=("straight", "one_turn", "navigation"), conditions=("training", "new_town"), episodes=6)
+    proto = Protocol(
+        tasks=("straight", "one_turn", "navigation"), conditions=("training", "new_town"), episodes=6
+    )
     first_weather = {c: condition(c).weathers[0] for c in proto.conditions}  # the expert ignores the weather
     specs = [s for s in build_episodes(proto) if s.weather == first_weather[s.condition]]
     scene, driver = Scene(), ExpertDriver()
@@ -220,8 +275,9 @@ def test_results_are_resumable_and_workers_give_the_same_records(tmp_path):
     resumed, stats = run_episodes(specs, ExpertDriver, policy="expert", results_path=path, progress=False)
     assert stats.ran == 2 and stats.resumed == 4
     assert _strip(resumed[:4]) == _strip(first)
-    parallel, stats = run_episodes(specs, ExpertDriver, policy="expert", results_path=tmp_path / "p.jsonl",
-                                   workers=2, progress=False)
+    parallel, stats = run_episodes(
+        specs, ExpertDriver, policy="expert", results_path=tmp_path / "p.jsonl", workers=2, progress=False
+    )
     assert stats.ran == 6 and _strip(parallel) == _strip(resumed)
     with pytest.raises(ResultsFileError, match="driven by 'expert'"):
         run_episodes(specs, ExpertDriver, policy="other", results_path=path, progress=False)

@@ -44,9 +44,13 @@ def test_every_approach_with_every_allowed_command(town):
         assert len(arms) == deg  # every arm is an approach
         for arm in arms:
             assert got[(n, arm)] == {2: 1, 3: 2, 4: 3}[deg]  # exits: all but the way back
-    kinds = Counter(p.kind for p in build_probes(("training",) if town == "town01" else ("new_town",), weathers=(1,)))
+    kinds = Counter(
+        p.kind for p in build_probes(("training",) if town == "town01" else ("new_town",), weathers=(1,))
+    )
     n_t = sum(lay.degree(n) == 3 for n in range(len(lay.nodes)))
-    assert kinds["T_stem"] == 2 * n_t and kinds["T_side"] == 4 * n_t  # one stem and two sides, two commands each
+    assert (
+        kinds["T_stem"] == 2 * n_t and kinds["T_side"] == 4 * n_t
+    )  # one stem and two sides, two commands each
     assert kinds["X"] == 12 * sum(lay.degree(n) == 4 for n in range(len(lay.nodes)))
 
 
@@ -79,7 +83,10 @@ def test_always_straight_and_over_the_kerb(probes, scene):
         else:  # X or T side with a turn command: straight on is the wrong exit
             assert (r["exit"], r["outcome"]) == ("straight", "wrong_exit"), p.id
     conf = summarise_probes(list(recs.values()))["all"]["confusion"]
-    assert conf["right"]["right"] == 0 and conf["right"]["off_road"] == sum(p.kind == "T_stem" for p in probes) / 2
+    assert (
+        conf["right"]["right"] == 0
+        and conf["right"]["off_road"] == sum(p.kind == "T_stem" for p in probes) / 2
+    )
 
 
 def test_always_left(probes, scene):
@@ -93,7 +100,11 @@ def test_always_left(probes, scene):
     s = summarise_probes(list(recs.values()))["all"]["by_command"]
     # every junction that offers 'right' also offers left or straight, so a right command is never followed;
     # corners have one way on, so follow_lane always is
-    assert s["left"]["follow_rate"] == 1.0 and s["right"]["followed"] == 0 and s["follow_lane"]["follow_rate"] == 1.0
+    assert (
+        s["left"]["follow_rate"] == 1.0
+        and s["right"]["followed"] == 0
+        and s["follow_lane"]["follow_rate"] == 1.0
+    )
 
 
 def test_stop_in_the_junction_is_no_exit(probes, scene):
@@ -111,8 +122,20 @@ def test_wilson_interval():
 
 
 def test_cli_outputs_resume_and_run_key(tmp_path, capsys):
-    args = ["junctions", "--policy", "straight", "--conditions", "new_town", "--weathers", "1", "--workers", "1",
-            "--no-progress", "--out", str(tmp_path / "j")]  # fmt: skip
+    args = [
+        "junctions",
+        "--policy",
+        "straight",
+        "--conditions",
+        "new_town",
+        "--weathers",
+        "1",
+        "--workers",
+        "1",
+        "--no-progress",
+        "--out",
+        str(tmp_path / "j"),
+    ]
     assert main(args) == 0
     doc = json.loads((tmp_path / "j" / "junctions.json").read_text())
     assert doc["format"] == "sncm-junctions/1" and doc["finished"] == doc["probes_total"] > 0
@@ -125,9 +148,15 @@ def test_cli_outputs_resume_and_run_key(tmp_path, capsys):
     # the same probes under another run key (other settings) are refused, not reused
     specs = build_probes(("new_town",), weathers=(1,))
     with pytest.raises(ResultsFileError, match="other settings"):
-        run_episodes(specs, DriverSpec("scripted", "scripted-straight", script="straight"), policy="scripted-straight",
-                     results_path=tmp_path / "j" / "probes.jsonl", run_key="another", episode_fn=run_probe,
-                     progress=False)  # fmt: skip
+        run_episodes(
+            specs,
+            DriverSpec("scripted", "scripted-straight", script="straight"),
+            policy="scripted-straight",
+            results_path=tmp_path / "j" / "probes.jsonl",
+            run_key="another",
+            episode_fn=run_probe,
+            progress=False,
+        )
     capsys.readouterr()
     assert main(["junctions", "--policy", "expert", "--weathers", "99", "--out", str(tmp_path / "k")]) == 2
     assert "no probes" in capsys.readouterr().err
@@ -135,9 +164,22 @@ def test_cli_outputs_resume_and_run_key(tmp_path, capsys):
 
 def _one_turn_episode(town: str) -> EpisodeSpec:
     r = next(r for r in pose_pairs(load_town(town), "one_turn", 25, seed=0) if r.n_junctions >= 1)
-    return EpisodeSpec(id="training/one_turn/w01/e000", condition="training", task="one_turn", town=town, weather=1,
-                       index=0, start=r.start_index, goal=r.goal_index, seed=0, n_vehicles=0, n_pedestrians=0,
-                       route_length_m=r.length, n_turns=r.n_turns, time_budget_s=time_budget_s(r.length))  # fmt: skip
+    return EpisodeSpec(
+        id="training/one_turn/w01/e000",
+        condition="training",
+        task="one_turn",
+        town=town,
+        weather=1,
+        index=0,
+        start=r.start_index,
+        goal=r.goal_index,
+        seed=0,
+        n_vehicles=0,
+        n_pedestrians=0,
+        route_length_m=r.length,
+        n_turns=r.n_turns,
+        time_budget_s=time_budget_s(r.length),
+    )
 
 
 def test_corl_passage_that_never_exits_is_counted(scene):
@@ -161,13 +203,23 @@ def test_bench_resume_key_refuses_other_settings(tmp_path):
     again = benchmark(proto, DriverSpec("expert", "expert"), tmp_path, workers=1, progress=False)
     assert again["resumed"] == again["finished"] == 2
     with pytest.raises(ResultsFileError, match="other settings"):
-        benchmark(Protocol(tasks=("straight",), conditions=("new_town_weather",), episodes=1, nocrash=True),
-                  DriverSpec("expert", "expert"), tmp_path, workers=1, progress=False)  # fmt: skip
+        benchmark(
+            Protocol(tasks=("straight",), conditions=("new_town_weather",), episodes=1, nocrash=True),
+            DriverSpec("expert", "expert"),
+            tmp_path,
+            workers=1,
+            progress=False,
+        )
     http = DriverSpec("http", "p", url="http://127.0.0.1:1")
     capped = DriverSpec("http", "p", url="http://127.0.0.1:1", post=PostProcessConfig(speed_cap=5.0))
     info = {"source_checkpoint_sha256": "a" * 64, "int8": False, "model_version": "1"}
-    keys = {run_key(http, info), run_key(capped, info), run_key(http, {**info, "source_checkpoint_sha256": "b" * 64}),
-            run_key(http, {**info, "int8": True}), run_key(http, info, traffic_scale=0.5)}
+    keys = {
+        run_key(http, info),
+        run_key(capped, info),
+        run_key(http, {**info, "source_checkpoint_sha256": "b" * 64}),
+        run_key(http, {**info, "int8": True}),
+        run_key(http, info, traffic_scale=0.5),
+    }
     assert len(keys) == 5  # speed cap, bundle sha256, int8 and traffic scale each change the key
 
 

@@ -31,10 +31,17 @@ def _ids_and_prints(protocol):
 def test_episode_sets_are_fixed_and_identical_across_runs_and_processes():
     first = _ids_and_prints(SMALL)
     assert first == _ids_and_prints(SMALL)
-    code = ("import json; from sncm.clients.protocol import Protocol, build_episodes; "
-            "print(json.dumps([(s.id, s.fingerprint()) for s in build_episodes(Protocol(episodes=3))]))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
-                         env={"PYTHONHASHSEED": "123", "PATH": ""})
+    code = (
+        "import json; from sncm.clients.protocol import Protocol, build_episodes; "
+        "print(json.dumps([(s.id, s.fingerprint()) for s in build_episodes(Protocol(episodes=3))]))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        check=True,
+        env={"PYTHONHASHSEED": "123", "PATH": ""},
+    )
     assert [tuple(x) for x in json.loads(out.stdout)] == first
 
 
@@ -44,8 +51,11 @@ def test_layout_of_the_default_protocol():
     assert len(specs) == 4 * n_weathers * 3
     assert len({s.id for s in specs}) == len(specs)
     assert {c.name: (c.town, c.weathers) for c in CONDITIONS} == {
-        "training": ("town01", (1, 3, 6, 8)), "new_weather": ("town01", (4, 14)),
-        "new_town": ("town02", (1, 3, 6, 8)), "new_town_weather": ("town02", (4, 14))}
+        "training": ("town01", (1, 3, 6, 8)),
+        "new_weather": ("town01", (4, 14)),
+        "new_town": ("town02", (1, 3, 6, 8)),
+        "new_town_weather": ("town02", (4, 14)),
+    }
     assert Protocol().episodes == 25
 
 
@@ -79,14 +89,20 @@ def test_routes_fit_their_tasks_and_navigation_pairs_are_reused_with_traffic():
         route = plan_route(town.lanes, sp[s.start], sp[s.goal])
         assert route.length == pytest.approx(s.route_length_m, abs=1e-3)
         assert task_accepts(s.task, route.n_turns, route.length) and route.n_turns == s.n_turns
-        assert {"straight": route.n_turns == 0, "one_turn": route.n_turns == 1}.get(s.task, route.n_turns >= 2)
+        assert {"straight": route.n_turns == 0, "one_turn": route.n_turns == 1}.get(
+            s.task, route.n_turns >= 2
+        )
         assert s.time_budget_s == pytest.approx(route.length / (10 / 3.6) + 10, abs=1e-3)
         if s.task == "navigation_dynamic":
             assert (s.n_vehicles, s.n_pedestrians) == TRAFFIC[s.town]
         else:
             assert (s.n_vehicles, s.n_pedestrians) == (0, 0)
     nav = [(s.start, s.goal, s.seed) for s in specs if s.task == "navigation" and s.condition == "training"]
-    dyn = [(s.start, s.goal, s.seed) for s in specs if s.task == "navigation_dynamic" and s.condition == "training"]
+    dyn = [
+        (s.start, s.goal, s.seed)
+        for s in specs
+        if s.task == "navigation_dynamic" and s.condition == "training"
+    ]
     assert [p[:2] for p in nav] == [p[:2] for p in dyn]
 
 

@@ -21,17 +21,51 @@ from sncm.clients.visualize import main as visualize
 
 
 def _study_args(out, data, val):
-    return ["study", "--out", str(out), "--preset", "tiny", "--seeds", "1", "--steps", "4", "--train-minutes", "0",
-            "--batch-size", "8", "--data", str(data), "--val", str(val), "--junction-conditions", "new_town",
-            "--junction-weathers", "1", "--junction-kinds", "T_stem", "--bench-episodes", "1", "--bench-tasks",
-            "straight", "--bench-conditions", "new_town_weather", "--jobs", "1", "--eval-workers", "1",
-            "--no-progress"]  # fmt: skip
+    return [
+        "study",
+        "--out",
+        str(out),
+        "--preset",
+        "tiny",
+        "--seeds",
+        "1",
+        "--steps",
+        "4",
+        "--train-minutes",
+        "0",
+        "--batch-size",
+        "8",
+        "--data",
+        str(data),
+        "--val",
+        str(val),
+        "--junction-conditions",
+        "new_town",
+        "--junction-weathers",
+        "1",
+        "--junction-kinds",
+        "T_stem",
+        "--bench-episodes",
+        "1",
+        "--bench-tasks",
+        "straight",
+        "--bench-conditions",
+        "new_town_weather",
+        "--jobs",
+        "1",
+        "--eval-workers",
+        "1",
+        "--no-progress",
+    ]
 
 
 def test_arms_and_settings(tmp_path):
     assert Arm.parse("cil").loss == {"matching_weight": 0.0} and Arm.parse("sncm").loss == {}
     arm = Arm.parse("sncm:w=1,bw=0.01,pass=dropout")
-    assert arm.loss == {"matching_weight": 1.0, "bandwidth": 0.01, "matching_pass": "dropout"} and ":" not in arm.name
+    assert (
+        arm.loss == {"matching_weight": 1.0, "bandwidth": 0.01, "matching_pass": "dropout"}
+        and ":" not in arm.name
+    )
     with pytest.raises(ValueError, match="base must be"):
         Arm.parse("bc")
     with pytest.raises(ValueError, match="options are"):
@@ -63,7 +97,9 @@ def test_study_end_to_end_killed_and_resumed(tmp_path, tiny_data_dir, tiny_val_d
     out = tmp_path / "study"
     cmd = [sys.executable, "-m", "sncm.clients.cli", *_study_args(out, tiny_data_dir, tiny_val_dir)]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    proc = subprocess.Popen(
+        cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
     first = out / "runs" / "cil-s0" / "done.json"
     deadline = time.monotonic() + 240
     while not first.exists() and proc.poll() is None and time.monotonic() < deadline:
@@ -97,8 +133,23 @@ def test_visualize_checkpoint_and_bundle(tmp_path, tiny_checkpoint, tiny_bundle,
     frames = load_frames(h5, count=3)
     assert frames.shape == (3, 88, 200, 3) and frames.dtype == np.uint8
     out = tmp_path / "heat.png"
-    assert visualize(["--checkpoint", str(tiny_checkpoint), "--bundle", str(tiny_bundle), "--frames", str(h5),
-                      "--count", "3", "--out", str(out)]) == 0  # fmt: skip
+    assert (
+        visualize(
+            [
+                "--checkpoint",
+                str(tiny_checkpoint),
+                "--bundle",
+                str(tiny_bundle),
+                "--frames",
+                str(h5),
+                "--count",
+                "3",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     assert out.stat().st_size > 10_000
     from sncm.clients.visualize import bundle_activations, checkpoint_activations
 
@@ -108,5 +159,8 @@ def test_visualize_checkpoint_and_bundle(tmp_path, tiny_checkpoint, tiny_bundle,
     m = heatmaps(a_b)
     assert m.shape == (3, 88, 200) and m.min() >= 0 and m.max() <= 1
     capsys.readouterr()
-    assert visualize(["--bundle", str(tiny_bundle), "--frames", str(tmp_path / "none.npy"), "--out", str(out)]) == 2
+    assert (
+        visualize(["--bundle", str(tiny_bundle), "--frames", str(tmp_path / "none.npy"), "--out", str(out)])
+        == 2
+    )
     assert "sncm-visualize: error" in capsys.readouterr().err

@@ -51,8 +51,13 @@ def serve_venv(tmp_path_factory, request) -> ServeVenv:
     log_path = root / "install.log"
     t0 = time.perf_counter()
     with log_path.open("w") as log_file:
-        proc = subprocess.Popen(["sh", str(script), str(root / "venv"), str(ctx)], env=env, cwd=root,
-                                stdout=log_file, stderr=subprocess.STDOUT)  # fmt: skip
+        proc = subprocess.Popen(
+            ["sh", str(script), str(root / "venv"), str(ctx)],
+            env=env,
+            cwd=root,
+            stdout=log_file,
+            stderr=subprocess.STDOUT,
+        )
         try:
             request.getfixturevalue("tiny_bundle")
             returncode = proc.wait(timeout=600)
@@ -84,7 +89,9 @@ def _wait_ready(url: str, proc: subprocess.Popen, log: Path) -> None:
 def _traffic(url: str, bundle: Path) -> None:
     """Requests that make every labelled metric exist: each command, a bad input, a reload."""
     for i, command in enumerate(COMMAND_NAMES):
-        status, _, body = http("POST", url + "/act", {"image": raw_frame(40 * i), "speed": 3.0, "command": command})
+        status, _, body = http(
+            "POST", url + "/act", {"image": raw_frame(40 * i), "speed": 3.0, "command": command}
+        )
         assert status == 200, body
     frames = [{"image": raw_frame(90), "speed": 1.0, "command": c} for c in COMMAND_NAMES]
     assert http("POST", url + "/act/batch", {"frames": frames})[0] == 200
@@ -96,18 +103,32 @@ def _traffic(url: str, bundle: Path) -> None:
 @pytest.fixture(scope="session")
 def served(serve_venv, tiny_bundle, tmp_path_factory):
     """``sncm-serve`` from the fresh venv, configured by the Dockerfile's ENV alone (no flags)."""
-    env = {k: v for k, v in os.environ.items() if not k.startswith("SNCM_") and k not in ("VIRTUAL_ENV", "PYTHONPATH")}
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if not k.startswith("SNCM_") and k not in ("VIRTUAL_ENV", "PYTHONPATH")
+    }
     image_env = dockerfile_env(DOCKER / "Dockerfile", "runtime")
     port = free_port()
     sncm_env = {k: v for k, v in image_env.items() if k.startswith("SNCM_")}
-    sncm_env.update(SNCM_BUNDLE=str(tiny_bundle), SNCM_HOST="127.0.0.1", SNCM_PORT=str(port),
-                    SNCM_INTRA_OP_THREADS="1", SNCM_ADMIN_TOKEN=ADMIN_TOKEN)  # fmt: skip
+    sncm_env.update(
+        SNCM_BUNDLE=str(tiny_bundle),
+        SNCM_HOST="127.0.0.1",
+        SNCM_PORT=str(port),
+        SNCM_INTRA_OP_THREADS="1",
+        SNCM_ADMIN_TOKEN=ADMIN_TOKEN,
+    )
     env.update(sncm_env)
     env["OMP_NUM_THREADS"] = "1"
     log = tmp_path_factory.mktemp("served") / "sncm-serve.log"
     with log.open("w") as out:
-        proc = subprocess.Popen([str(serve_venv.serve)], env=env, stdout=out, stderr=subprocess.STDOUT,
-                                cwd=tmp_path_factory.getbasetemp())  # fmt: skip
+        proc = subprocess.Popen(
+            [str(serve_venv.serve)],
+            env=env,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            cwd=tmp_path_factory.getbasetemp(),
+        )
     url = f"http://127.0.0.1:{port}"
     try:
         _wait_ready(url, proc, log)
@@ -121,5 +142,3 @@ def served(serve_venv, tiny_bundle, tmp_path_factory):
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
-
-

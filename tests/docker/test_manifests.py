@@ -72,8 +72,18 @@ def compose() -> dict:
 
 
 def test_compose_passes_the_compose_spec_schema():
-    proc = subprocess.run([sys.executable, "-m", "check_jsonschema", "--builtin-schema", "vendor.compose-spec",
-                           str(DOCKER / "compose.yaml")], capture_output=True, text=True)  # fmt: skip
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "check_jsonschema",
+            "--builtin-schema",
+            "vendor.compose-spec",
+            str(DOCKER / "compose.yaml"),
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 0, proc.stdout + proc.stderr
 
 
@@ -105,10 +115,14 @@ def test_compose_monitoring_files_exist_and_connect(compose):
     assert job["metrics_path"] == METRICS
     sd = job["dns_sd_configs"][0]
     assert sd["names"] == ["sncm"] and sd["port"] == DEFAULT_PORT, "Prometheus must find every sncm replica"
-    ds = yaml.safe_load((DOCKER / "grafana/provisioning/datasources/prometheus.yml").read_text())["datasources"][0]
+    ds = yaml.safe_load((DOCKER / "grafana/provisioning/datasources/prometheus.yml").read_text())[
+        "datasources"
+    ][0]
     assert ds["url"] == "http://prometheus:9090" and "9090:9090" in compose["services"]["prometheus"]["ports"]
     home = compose["services"]["grafana"]["environment"]["GF_DASHBOARDS_DEFAULT_HOME_DASHBOARD_PATH"]
-    provider = yaml.safe_load((DOCKER / "grafana/provisioning/dashboards/sncm.yml").read_text())["providers"][0]
+    provider = yaml.safe_load((DOCKER / "grafana/provisioning/dashboards/sncm.yml").read_text())["providers"][
+        0
+    ]
     assert home.startswith(provider["options"]["path"] + "/")
     assert (DOCKER / "grafana/dashboards" / home.rsplit("/", 1)[1]).is_file()
 
@@ -122,8 +136,17 @@ def test_kustomization_lists_every_manifest():
     assert set(kust["resources"]) == files
 
 
-@pytest.mark.parametrize("kind", ["Namespace", "PersistentVolumeClaim", "Deployment", "Service",
-                                  "HorizontalPodAutoscaler", "PodDisruptionBudget"])  # fmt: skip
+@pytest.mark.parametrize(
+    "kind",
+    [
+        "Namespace",
+        "PersistentVolumeClaim",
+        "Deployment",
+        "Service",
+        "HorizontalPodAutoscaler",
+        "PodDisruptionBudget",
+    ],
+)
 def test_builtin_objects_pass_strict_schema(kind):
     # strict: an unknown or misspelt field (readinessprobe, containerport) is an error, as kubectl would say
     kubernetes_validate.validate(k8s_docs()[kind], K8S_VERSION, strict=True)
@@ -132,12 +155,19 @@ def test_builtin_objects_pass_strict_schema(kind):
 def test_kustomize_builds():
     kubectl = shutil.which("kubectl")
     if kubectl is None:
-        pytest.skip("kubectl not installed: `kubectl kustomize docker/k8s` not checked (the YAML checks still ran)")
+        pytest.skip(
+            "kubectl not installed: `kubectl kustomize docker/k8s` not checked (the YAML checks still ran)"
+        )
     proc = subprocess.run([kubectl, "kustomize", str(K8S)], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     objs = [d for d in yaml.safe_load_all(proc.stdout) if d]
-    assert {o["kind"] for o in objs} >= {"Deployment", "Service", "HorizontalPodAutoscaler", "ServiceMonitor",
-                                         "PrometheusRule"}  # fmt: skip
+    assert {o["kind"] for o in objs} >= {
+        "Deployment",
+        "Service",
+        "HorizontalPodAutoscaler",
+        "ServiceMonitor",
+        "PrometheusRule",
+    }
     assert all(o["metadata"].get("namespace") == "sncm" for o in objs if o["kind"] != "Namespace")
 
 
@@ -156,21 +186,28 @@ def test_deployment_probes_ports_and_settings(routes):
         get = c[probe]["httpGet"]
         assert get["path"] in routes and get["port"] in ports
     env = {e["name"]: e.get("value") for e in c["env"]}
-    threads = next(e for e in c["env"] if e["name"] == "SNCM_INTRA_OP_THREADS")["valueFrom"]["resourceFieldRef"]
+    threads = next(e for e in c["env"] if e["name"] == "SNCM_INTRA_OP_THREADS")["valueFrom"][
+        "resourceFieldRef"
+    ]
     assert threads["resource"] == "limits.cpu" and threads["containerName"] == c["name"]
     env["SNCM_INTRA_OP_THREADS"] = str(-(-int(c["resources"]["limits"]["cpu"]) // 1))
     env.pop("SNCM_ADMIN_TOKEN")  # from a Secret
     settings = Settings(**sncm_env(env))
     assert settings.port == DEFAULT_PORT and settings.host == "0.0.0.0"
     mounts = [m["mountPath"] for m in c["volumeMounts"]]
-    assert any(str(settings.bundle).startswith(m + "/") for m in mounts), "SNCM_BUNDLE must lie on a mounted volume"
+    assert any(str(settings.bundle).startswith(m + "/") for m in mounts), (
+        "SNCM_BUNDLE must lie on a mounted volume"
+    )
     assert c["resources"]["requests"] == c["resources"]["limits"], "Guaranteed QoS: requests = limits"
 
 
 def test_deployment_runs_as_the_image_user():
     pod = k8s_docs()["Deployment"]["spec"]["template"]["spec"]
-    uid = next(a for st, i, a in dockerfile_instructions(DOCKER / "Dockerfile")
-               if st == "runtime" and i == "ARG" and a.startswith("SNCM_UID=")).split("=")[1]  # fmt: skip
+    uid = next(
+        a
+        for st, i, a in dockerfile_instructions(DOCKER / "Dockerfile")
+        if st == "runtime" and i == "ARG" and a.startswith("SNCM_UID=")
+    ).split("=")[1]
     assert pod["securityContext"]["runAsNonRoot"] is True
     assert pod["securityContext"]["runAsUser"] == int(uid)
 
@@ -187,10 +224,15 @@ def test_service_hpa_pdb_monitor_select_the_pods(routes):
     assert selects(svc["spec"]["selector"])
     assert svc["spec"]["ports"][0]["targetPort"] in {p["name"] for p in c["ports"]}
     hpa = docs["HorizontalPodAutoscaler"]["spec"]
-    assert hpa["scaleTargetRef"] == {"apiVersion": "apps/v1", "kind": "Deployment",
-                                     "name": docs["Deployment"]["metadata"]["name"]}  # fmt: skip
+    assert hpa["scaleTargetRef"] == {
+        "apiVersion": "apps/v1",
+        "kind": "Deployment",
+        "name": docs["Deployment"]["metadata"]["name"],
+    }
     assert hpa["minReplicas"] >= 2, "one replica cannot roll out without a gap"
-    assert "requests" in c["resources"] and "cpu" in c["resources"]["requests"], "CPU utilisation needs a request"
+    assert "requests" in c["resources"] and "cpu" in c["resources"]["requests"], (
+        "CPU utilisation needs a request"
+    )
     assert selects(docs["PodDisruptionBudget"]["spec"]["selector"]["matchLabels"])
     sm = docs["ServiceMonitor"]
     assert sm["spec"]["selector"]["matchLabels"].items() <= svc["metadata"]["labels"].items()

@@ -34,8 +34,12 @@ SUBSTITUTIONS = {"$__rate_interval": "15s", "$instance": ".*", "$command": "left
 
 promtool = shutil.which("promtool")
 prometheus = shutil.which("prometheus")
-needs_promtool = pytest.mark.skipif(promtool is None, reason="promtool not installed (apt-get install prometheus)")
-needs_prometheus = pytest.mark.skipif(prometheus is None, reason="prometheus not installed (apt-get install prometheus)")
+needs_promtool = pytest.mark.skipif(
+    promtool is None, reason="promtool not installed (apt-get install prometheus)"
+)
+needs_prometheus = pytest.mark.skipif(
+    prometheus is None, reason="prometheus not installed (apt-get install prometheus)"
+)
 
 
 def dashboard_panels() -> list[dict]:
@@ -89,8 +93,14 @@ def test_every_metric_in_dashboard_and_rules_is_exported(served):
     missing = sorted(m for m in set(METRIC_RE.findall(prose)) if m not in samples | families)
     assert not missing, f"named but not exported: {missing}"
     # and the dashboard covers what the issue asks for
-    for needed in ("sncm_steering_distance", "sncm_drift_threshold", "sncm_drift", "sncm_requests_total",
-                   "sncm_request_duration_seconds_bucket", "sncm_batch_size_frames_bucket"):  # fmt: skip
+    for needed in (
+        "sncm_steering_distance",
+        "sncm_drift_threshold",
+        "sncm_drift",
+        "sncm_requests_total",
+        "sncm_request_duration_seconds_bucket",
+        "sncm_batch_size_frames_bucket",
+    ):
         assert needed in queried
 
 
@@ -99,9 +109,13 @@ def test_exported_metrics_are_the_services_declared_list(served):
     samples, _ = sample_names(served.metrics_text)
     ours = {s for s in samples if s.startswith("sncm_")}
     suffixes = ("_bucket", "_sum", "_count", "_created")
-    undeclared = sorted(s for s in ours if s not in METRIC_NAMES and not any(
-        s.endswith(x) and s[: -len(x)] in METRIC_NAMES for x in suffixes) and s.removesuffix("_created") + "_total"
-        not in METRIC_NAMES)  # fmt: skip
+    undeclared = sorted(
+        s
+        for s in ours
+        if s not in METRIC_NAMES
+        and not any(s.endswith(x) and s[: -len(x)] in METRIC_NAMES for x in suffixes)
+        and s.removesuffix("_created") + "_total" not in METRIC_NAMES
+    )
     assert not undeclared, f"exported but not in sncm.service.metrics.METRIC_NAMES: {undeclared}"
 
 
@@ -161,14 +175,17 @@ def test_promtool_checks_config_and_rules():
 @needs_promtool
 def test_promtool_rule_unit_tests():
     """Synthetic replicas: drift on 2 of 3 fires SNCMCommandDrift, 1 of 3 only SNCMReplicaDrift, ..."""
-    proc = subprocess.run([promtool, "test", "rules", str(RULE_TESTS)], capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        [promtool, "test", "rules", str(RULE_TESTS)], capture_output=True, text=True, timeout=60
+    )
     assert proc.returncode == 0, proc.stdout + proc.stderr
 
 
 @needs_promtool
 def test_promtool_lints_the_exposition(served):
-    proc = subprocess.run([promtool, "check", "metrics"], input=served.metrics_text, capture_output=True, text=True,
-                          timeout=60)  # fmt: skip
+    proc = subprocess.run(
+        [promtool, "check", "metrics"], input=served.metrics_text, capture_output=True, text=True, timeout=60
+    )
     assert proc.returncode == 0, proc.stdout + proc.stderr
 
 
@@ -201,9 +218,17 @@ def live_prometheus(served, tmp_path_factory):
     tmp = tmp_path_factory.mktemp("prometheus")
     port = free_port()
     config = _test_prometheus_config(tmp, f"127.0.0.1:{served.port}")
-    proc = subprocess.Popen([prometheus, f"--config.file={config}", f"--storage.tsdb.path={tmp / 'data'}",
-                             f"--web.listen-address=127.0.0.1:{port}", "--log.level=warn"],
-                            stdout=subprocess.DEVNULL, stderr=(tmp / "log").open("w"))  # fmt: skip
+    proc = subprocess.Popen(
+        [
+            prometheus,
+            f"--config.file={config}",
+            f"--storage.tsdb.path={tmp / 'data'}",
+            f"--web.listen-address=127.0.0.1:{port}",
+            "--log.level=warn",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=(tmp / "log").open("w"),
+    )
     base = f"http://127.0.0.1:{port}"
     try:
         deadline = time.monotonic() + 30

@@ -41,7 +41,9 @@ def test_failed_forced_export_keeps_the_old_bundle(tiny_checkpoint, tiny_bundle,
     assert _leftovers(tmp_path) == []
 
 
-def test_forced_export_without_val_replaces_and_calibrates_on_the_prior(tiny_checkpoint, tiny_bundle, tmp_path, capsys):
+def test_forced_export_without_val_replaces_and_calibrates_on_the_prior(
+    tiny_checkpoint, tiny_bundle, tmp_path, capsys
+):
     old = shutil.copytree(tiny_bundle, tmp_path / "bundle")
     rc = main([str(tiny_checkpoint), "--out", str(old), "--force", "--version", "v-cli"])
     assert rc == 0

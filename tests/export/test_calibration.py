@@ -40,8 +40,12 @@ def fresh_outputs(tiny_bundle, tmp_path_factory):
 
 
 def _window_hits(values, prior, window, threshold, rng):
-    d = np.array([bhattacharyya_distance(histogram(rng.choice(values, window, replace=False)), prior)
-                  for _ in range(WINDOWS)])
+    d = np.array(
+        [
+            bhattacharyya_distance(histogram(rng.choice(values, window, replace=False)), prior)
+            for _ in range(WINDOWS)
+        ]
+    )
     return int((d > threshold).sum())
 
 
@@ -65,13 +69,17 @@ def test_mismatched_traffic_flags(tiny_bundle, fresh_outputs):
     right_frames = val.commands == int(Command.RIGHT)
     steer = runner.act(val.images[right_frames], val.speeds[right_frames], val.commands[right_frames])[:, 0]
     t = m.drift.thresholds["straight"]
-    hits = _window_hits(steer, np.asarray(m.priors["straight"]), m.drift.window, t.threshold, np.random.default_rng(5))
+    hits = _window_hits(
+        steer, np.asarray(m.priors["straight"]), m.drift.window, t.threshold, np.random.default_rng(5)
+    )
     assert hits == WINDOWS
 
 
 def test_prior_sampling_false_alarms_within_what_it_claims():
     rng = np.random.default_rng(0)
-    priors = np.stack([histogram(rng.normal(mu, 0.1, 5000)) * 0.999 + 0.001 / 200 for mu in (0, -0.4, 0.4, 0)])
+    priors = np.stack(
+        [histogram(rng.normal(mu, 0.1, 5000)) * 0.999 + 0.001 / 200 for mu in (0, -0.4, 0.4, 0)]
+    )
     cal, _ = calibrate(priors, window=150, cfg=CalibrationConfig(trials=4000, seed=1))
     assert cal.method == "prior_sampling"
     sim = np.random.default_rng(99)

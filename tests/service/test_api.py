@@ -39,13 +39,25 @@ def test_every_act_form_returns_the_bundles_action(client, direct, frames):
         forms = {
             "json png": dict(json={"image": b64(png_bytes(frame)), "speed": speed, "command": cmd}),
             "json raw": dict(json={"image": b64(frame.tobytes()), "speed": speed, "command": i % 4 + 2}),
-            "json raw explicit": dict(json={"image": b64(frame.tobytes()), "format": "raw", "speed": speed,
-                                            "command": str(i % 4 + 2)}),
-            "binary raw": dict(content=frame.tobytes(), headers={"Content-Type": "application/octet-stream"},
-                               params={"speed": speed, "command": cmd}),
-            "binary png": dict(content=png_bytes(frame), headers={"Content-Type": "image/png"},
-                               params={"speed": speed, "command": i % 4 + 2}),
-        }  # fmt: skip
+            "json raw explicit": dict(
+                json={
+                    "image": b64(frame.tobytes()),
+                    "format": "raw",
+                    "speed": speed,
+                    "command": str(i % 4 + 2),
+                }
+            ),
+            "binary raw": dict(
+                content=frame.tobytes(),
+                headers={"Content-Type": "application/octet-stream"},
+                params={"speed": speed, "command": cmd},
+            ),
+            "binary png": dict(
+                content=png_bytes(frame),
+                headers={"Content-Type": "image/png"},
+                params={"speed": speed, "command": i % 4 + 2},
+            ),
+        }
         for name, kw in forms.items():
             r = client.post("/act", **kw)
             assert r.status_code == 200, (name, r.text)
@@ -56,9 +68,14 @@ def test_every_act_form_returns_the_bundles_action(client, direct, frames):
             assert 0.0 <= body["consistency"] <= 1.0
             assert body["consistency"] == pytest.approx(body["command_probabilities"][cmd])
             assert sum(body["command_probabilities"].values()) == pytest.approx(1.0)
-        for kw in (dict(json={"image": b64(jpeg), "speed": speed, "command": cmd, "agent_id": "car-7"}),
-                   dict(content=jpeg, headers={"Content-Type": "image/jpeg"},
-                        params={"speed": speed, "command": cmd, "agent_id": "car-7"})):  # fmt: skip
+        for kw in (
+            dict(json={"image": b64(jpeg), "speed": speed, "command": cmd, "agent_id": "car-7"}),
+            dict(
+                content=jpeg,
+                headers={"Content-Type": "image/jpeg"},
+                params={"speed": speed, "command": cmd, "agent_id": "car-7"},
+            ),
+        ):
             r = client.post("/act", **kw)
             assert r.status_code == 200, r.text
             assert np.allclose(_action(r.json()), want_jpeg, atol=ATOL)
@@ -67,8 +84,12 @@ def test_every_act_form_returns_the_bundles_action(client, direct, frames):
 
 def test_mixed_command_batch_goes_to_each_frames_branch(client, direct, frames):
     cmds = [0, 1, 2, 3, 2, 1]
-    body = {"frames": [{"image": b64(png_bytes(f)), "speed": 4.0, "command": COMMAND_NAMES[c]}
-                       for f, c in zip(frames, cmds, strict=True)]}  # fmt: skip
+    body = {
+        "frames": [
+            {"image": b64(png_bytes(f)), "speed": 4.0, "command": COMMAND_NAMES[c]}
+            for f, c in zip(frames, cmds, strict=True)
+        ]
+    }
     r = client.post("/act/batch", json=body)
     assert r.status_code == 200, r.text
     got = np.array([_action(a) for a in r.json()["actions"]])
@@ -100,7 +121,10 @@ def test_oip_metadata_health_and_json_infer(client, direct, frames):
     meta = client.get("/v2/models/sncm").json()
     assert meta["name"] == "sncm" and meta["versions"] == ["tiny"]
     assert {i["name"]: (i["datatype"], i["shape"]) for i in meta["inputs"]} == {
-        "image": ("UINT8", [-1, 88, 200, 3]), "speed": ("FP32", [-1, 1]), "command": ("INT32", [-1])}  # fmt: skip
+        "image": ("UINT8", [-1, 88, 200, 3]),
+        "speed": ("FP32", [-1, 1]),
+        "command": ("INT32", [-1]),
+    }
     assert "binary_tensor_data" in client.get("/v2").json()["extensions"]
     codes = [2, 3, 4, 5, 0, 3]  # 0 = REACH_GOAL -> follow_lane
     r = client.post("/v2/models/sncm/infer", json=_oip_json(frames, [3.0] * 6, codes))
@@ -121,16 +145,37 @@ def test_oip_binary_tensor_extension_both_ways(client, direct, frames):
     codes = np.array([5, 4, 3, 2, 2, 4], dtype=np.int32)
     header = {
         "inputs": [
-            {"name": "image", "datatype": "UINT8", "shape": [b, 88, 200, 3], "parameters": {"binary_data_size": frames.nbytes}},
-            {"name": "speed", "datatype": "FP32", "shape": [b, 1], "parameters": {"binary_data_size": speeds.nbytes}},
-            {"name": "command", "datatype": "INT32", "shape": [b], "parameters": {"binary_data_size": codes.nbytes}},
+            {
+                "name": "image",
+                "datatype": "UINT8",
+                "shape": [b, 88, 200, 3],
+                "parameters": {"binary_data_size": frames.nbytes},
+            },
+            {
+                "name": "speed",
+                "datatype": "FP32",
+                "shape": [b, 1],
+                "parameters": {"binary_data_size": speeds.nbytes},
+            },
+            {
+                "name": "command",
+                "datatype": "INT32",
+                "shape": [b],
+                "parameters": {"binary_data_size": codes.nbytes},
+            },
         ],
         "outputs": [{"name": "action", "parameters": {"binary_data": True}}, {"name": "consistency"}],
-    }  # fmt: skip
+    }
     head = json.dumps(header).encode()
     body = head + frames.tobytes() + speeds.tobytes() + codes.tobytes()
-    r = client.post("/v2/models/sncm/infer", content=body, headers={
-        "Inference-Header-Content-Length": str(len(head)), "Content-Type": "application/octet-stream"})  # fmt: skip
+    r = client.post(
+        "/v2/models/sncm/infer",
+        content=body,
+        headers={
+            "Inference-Header-Content-Length": str(len(head)),
+            "Content-Type": "application/octet-stream",
+        },
+    )
     assert r.status_code == 200, r.text
     n = int(r.headers["Inference-Header-Content-Length"])
     doc = json.loads(r.content[:n])
@@ -150,7 +195,9 @@ def test_metrics_parse_and_name_every_exported_family(client):
     # the parser names counters without _total
     exposed = {n.removesuffix("_total") for n in METRIC_NAMES}
     assert exposed <= set(families), exposed - set(families)
-    samples = {(s.name, tuple(sorted(s.labels.items()))): s.value for f in families.values() for s in f.samples}
+    samples = {
+        (s.name, tuple(sorted(s.labels.items()))): s.value for f in families.values() for s in f.samples
+    }
     assert samples[("sncm_ready", ())] == 1.0
     assert samples[("sncm_requests_total", (("command", "left"), ("outcome", "invalid")))] >= 1
     assert any(k[0] == "sncm_requests_total" and ("outcome", "ok") in k[1] for k in samples)
@@ -189,7 +236,9 @@ def test_dashboard_loads_nothing_from_outside(client):
     assert {f.name for f in files} >= {"dashboard.html", "dashboard.js", "dashboard.css"}
     for f in files:
         text = f.read_text()
-        assert not re.search(r"(https?:)?//[a-z0-9.-]+\.[a-z]{2,}", text, re.I), f"{f.name} references an outside URL"
+        assert not re.search(r"(https?:)?//[a-z0-9.-]+\.[a-z]{2,}", text, re.I), (
+            f"{f.name} references an outside URL"
+        )
         assert client.get(f"/static/{f.name}").status_code == 200
     html = (STATIC_DIR / "dashboard.html").read_text()
     for ref in re.findall(r'(?:src|href)="([^"]+)"', html):

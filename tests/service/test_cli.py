@@ -56,8 +56,13 @@ def test_sncm_serve_runs_for_real(tiny_bundle):
     env = {k: v for k, v in os.environ.items() if not k.startswith("SNCM_")}
     env.update(SNCM_BUNDLE=str(tiny_bundle), SNCM_LOG_LEVEL="warning", OMP_NUM_THREADS="1")
     serve = os.path.join(os.path.dirname(sys.executable), "sncm-serve")
-    proc = subprocess.Popen([serve, "--port", str(port), "--max-batch-size", "4"], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
+    proc = subprocess.Popen(
+        [serve, "--port", str(port), "--max-batch-size", "4"],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
         deadline = time.monotonic() + 30
         while True:
@@ -66,7 +71,9 @@ def test_sncm_serve_runs_for_real(tiny_bundle):
                     break
             except httpx.TransportError:
                 pass
-            assert proc.poll() is None and time.monotonic() < deadline, proc.stdout.read() if proc.poll() else "timeout"
+            assert proc.poll() is None and time.monotonic() < deadline, (
+                proc.stdout.read() if proc.poll() else "timeout"
+            )
             time.sleep(0.1)
         meta = httpx.get(f"http://127.0.0.1:{port}/v2/models/sncm").json()
         assert meta["versions"] == ["tiny"]

@@ -28,11 +28,20 @@ def plane(tiny_bundle):
 
 
 def _oip_json(frames: np.ndarray, speeds, codes) -> bytes:
-    return json.dumps({"inputs": [
-        {"name": "image", "datatype": "UINT8", "shape": list(frames.shape), "data": frames.reshape(-1).tolist()},
-        {"name": "speed", "datatype": "FP32", "shape": [len(speeds)], "data": list(speeds)},
-        {"name": "command", "datatype": "INT32", "shape": [len(codes)], "data": list(codes)},
-    ]}).encode()  # fmt: skip
+    return json.dumps(
+        {
+            "inputs": [
+                {
+                    "name": "image",
+                    "datatype": "UINT8",
+                    "shape": list(frames.shape),
+                    "data": frames.reshape(-1).tolist(),
+                },
+                {"name": "speed", "datatype": "FP32", "shape": [len(speeds)], "data": list(speeds)},
+                {"name": "command", "datatype": "INT32", "shape": [len(codes)], "data": list(codes)},
+            ]
+        }
+    ).encode()
 
 
 def test_oip_infer_without_a_transport(plane, direct):
@@ -41,7 +50,9 @@ def test_oip_infer_without_a_transport(plane, direct):
     doc = json.loads(body)
     assert headers["Content-Type"] == "application/json" and doc["model_name"] == "sncm"
     action = np.array(next(o for o in doc["outputs"] if o["name"] == "action")["data"]).reshape(2, 3)
-    assert np.allclose(action, direct.act(frames, [2.0, 3.0], [1, 2]), atol=1e-5)  # CIL codes 3, 4 -> branches 1, 2
+    assert np.allclose(
+        action, direct.act(frames, [2.0, 3.0], [1, 2]), atol=1e-5
+    )  # CIL codes 3, 4 -> branches 1, 2
     with pytest.raises(ModelNotFoundError, match="unknown model"):
         asyncio.run(plane.infer_oip(b"{}", None, "other"))
     with pytest.raises(ModelNotFoundError, match="no version"):

@@ -18,13 +18,17 @@ AUTH = {"Authorization": f"Bearer {ADMIN_TOKEN}"}
 
 
 def _bodies(rgb, speeds, commands, command_override=None):
-    return [{"image": b64(f.tobytes()), "speed": float(s), "command": command_override or COMMAND_NAMES[c]}
-            for f, s, c in zip(rgb, speeds, commands, strict=True)]  # fmt: skip
+    return [
+        {"image": b64(f.tobytes()), "speed": float(s), "command": command_override or COMMAND_NAMES[c]}
+        for f, s, c in zip(rgb, speeds, commands, strict=True)
+    ]
 
 
 def _batches(rgb, speeds, commands, idx, size=40):
-    return [{"frames": _bodies(rgb[idx[i : i + size]], speeds[idx[i : i + size]], commands[idx[i : i + size]])}
-            for i in range(0, len(idx), size)]  # fmt: skip
+    return [
+        {"frames": _bodies(rgb[idx[i : i + size]], speeds[idx[i : i + size]], commands[idx[i : i + size]])}
+        for i in range(0, len(idx), size)
+    ]
 
 
 def test_healthy_validation_traffic_does_not_drift(tiny_bundle, tiny_val_dir):
@@ -33,14 +37,22 @@ def test_healthy_validation_traffic_does_not_drift(tiny_bundle, tiny_val_dir):
         window = c.get("/monitor").json()["window"]
         # The model's own validation traffic, each frame twice so every window is full (N = 200),
         # in /act/batch calls of 40 from 4 concurrent clients.
-        replies = post_all(s.url, _batches(rgb, speeds, commands, np.tile(np.arange(len(rgb)), 2)), workers=4,
-                           path="/act/batch")  # fmt: skip
+        replies = post_all(
+            s.url,
+            _batches(rgb, speeds, commands, np.tile(np.arange(len(rgb)), 2)),
+            workers=4,
+            path="/act/batch",
+        )
         assert all(r.status_code == 200 for r in replies)
         mon = c.get("/monitor").json()
         for name in COMMAND_NAMES:
             m = mon["commands"][name]
             assert m["samples"] == window >= m["min_samples"], name  # a verdict is due...
-            assert not m["drifting"] and m["distance"] <= m["threshold"], (name, m["distance"], m["threshold"])
+            assert not m["drifting"] and m["distance"] <= m["threshold"], (
+                name,
+                m["distance"],
+                m["threshold"],
+            )
         actions = [a for r in replies for a in r.json()["actions"]]
         assert np.median([a["consistency"] for a in actions]) > 0.5
         assert 'sncm_drift{command="left"} 0.0' in c.get("/metrics").text
@@ -52,11 +64,19 @@ def test_left_requests_on_right_bending_roads_flag_left(tiny_bundle, tiny_val_di
     with serve(settings_for(tiny_bundle)) as s, httpx.Client(base_url=s.url) as c:
         window = c.get("/monitor").json()["window"]
         others = np.flatnonzero(commands != Command.LEFT)  # the other commands get healthy traffic
-        assert all(r.status_code == 200 for r in post_all(s.url, _batches(rgb, speeds, commands, np.tile(others, 2)),
-                                                          workers=2, path="/act/batch"))  # fmt: skip
+        assert all(
+            r.status_code == 200
+            for r in post_all(
+                s.url, _batches(rgb, speeds, commands, np.tile(others, 2)), workers=2, path="/act/batch"
+            )
+        )
         flagged_at = None
         for i in range(window):
-            body = {"image": b64(right_roads[i % len(right_roads)].tobytes()), "speed": 4.0, "command": "left"}
+            body = {
+                "image": b64(right_roads[i % len(right_roads)].tobytes()),
+                "speed": 4.0,
+                "command": "left",
+            }
             reply = c.post("/act", json=body).json()
             assert reply["steer"] > 0 and reply["consistency"] < 0.5  # the road, not the command, steers
             if flagged_at is None and c.get("/monitor").json()["commands"]["left"]["drifting"]:

@@ -14,8 +14,10 @@ from .conftest import ADMIN_TOKEN, b64, copy_bundle, road_frames, serve, setting
 
 AUTH = {"Authorization": f"Bearer {ADMIN_TOKEN}"}
 FRAMES = road_frames(np.linspace(-0.5, 0.5, 8), seed=9)
-BODIES = [{"image": b64(f.tobytes()), "speed": 2.0, "command": ["follow_lane", "left", "right", "straight"][i % 4]}
-          for i, f in enumerate(FRAMES)]  # fmt: skip
+BODIES = [
+    {"image": b64(f.tobytes()), "speed": 2.0, "command": ["follow_lane", "left", "right", "straight"][i % 4]}
+    for i, f in enumerate(FRAMES)
+]
 
 
 def test_not_ready_until_a_bundle_is_loaded(tiny_bundle):
@@ -24,7 +26,9 @@ def test_not_ready_until_a_bundle_is_loaded(tiny_bundle):
         r = c.get("/v2/health/ready")
         assert r.status_code == 503 and r.json()["ready"] is False
         r = c.post("/act", json=BODIES[0])
-        assert r.status_code == 503 and "no bundle is loaded" in r.json()["error"] and r.headers["Retry-After"]
+        assert (
+            r.status_code == 503 and "no bundle is loaded" in r.json()["error"] and r.headers["Retry-After"]
+        )
         assert c.get("/monitor").status_code == 503
         assert "sncm_ready 0.0" in c.get("/metrics").text
         r = c.post("/admin/reload", headers=AUTH)
@@ -66,18 +70,28 @@ def test_reload_under_load_loses_no_request(tiny_bundle, tmp_path):
                 results.append((r.status_code, body.get("model_version"), body.get("steer")))
                 i += 1
 
-    with serve(settings_for(tiny_bundle, max_batch_size=8)) as s, httpx.Client(base_url=s.url, timeout=30) as admin:
+    with (
+        serve(settings_for(tiny_bundle, max_batch_size=8)) as s,
+        httpx.Client(base_url=s.url, timeout=30) as admin,
+    ):
         threads = [threading.Thread(target=hammer, args=(k,)) for k in range(6)]
         for t in threads:
             t.start()
-        steps = [(b, 200, "tiny-b"), (tampered, 409, "tiny-b"), (tiny_bundle, 200, "tiny"), (b, 200, "tiny-b")]
+        steps = [
+            (b, 200, "tiny-b"),
+            (tampered, 409, "tiny-b"),
+            (tiny_bundle, 200, "tiny"),
+            (b, 200, "tiny-b"),
+        ]
         try:
             for path, status, serving in steps:
                 time.sleep(0.3)
                 r = admin.post("/admin/reload", headers=AUTH, json={"bundle": str(path)})
                 assert r.status_code == status, r.text
                 if status == 409:
-                    assert "still serving tiny-b" in r.json()["error"] and "perception.onnx" in r.json()["error"]
+                    assert (
+                        "still serving tiny-b" in r.json()["error"] and "perception.onnx" in r.json()["error"]
+                    )
                 assert admin.get("/v2/models/sncm").json()["versions"] == [serving]
             time.sleep(0.3)
         finally:
@@ -106,8 +120,9 @@ class GatedPolicy(BundleRunner):
 def test_full_queue_answers_503_with_retry_after(tiny_bundle):
     policy = GatedPolicy.load(tiny_bundle, RuntimeOptions())
     policy.gate, policy.entered = threading.Event(), threading.Event()
-    settings = settings_for(tiny_bundle, queue_size=2, max_request_frames=2, max_batch_size=1, max_wait_ms=0.0,
-                            retry_after_s=3)  # fmt: skip
+    settings = settings_for(
+        tiny_bundle, queue_size=2, max_request_frames=2, max_batch_size=1, max_wait_ms=0.0, retry_after_s=3
+    )
     codes: list[int] = []
     with serve(settings, policy=policy) as s:
 

@@ -15,7 +15,9 @@ SDS = (0.06, 0.15, 0.15, 0.03)
 
 def _priors(seed=0) -> np.ndarray:
     rng = np.random.default_rng(seed)
-    return np.stack([smoothed_prior(np.clip(rng.normal(m, s, 5000), -1, 1)) for m, s in zip(MEANS, SDS, strict=True)])
+    return np.stack(
+        [smoothed_prior(np.clip(rng.normal(m, s, 5000), -1, 1)) for m, s in zip(MEANS, SDS, strict=True)]
+    )
 
 
 def test_running_distance_matches_the_batch_formula_through_evictions():
@@ -65,7 +67,9 @@ def test_consistency_is_the_posterior_under_equal_odds():
     assert np.allclose(table.sum(axis=1), 1.0)
     mon = SteeringMonitor(priors, np.full(4, 1.0), 100, 50)
     p, post = mon.consistency(np.array([1, 1, 2]), np.array([-0.45, 0.45, 0.45]))
-    assert p[0] > 0.9 and p[1] < 0.1 and p[2] > 0.9  # left steer under left: consistent; right under left: not
+    assert (
+        p[0] > 0.9 and p[1] < 0.1 and p[2] > 0.9
+    )  # left steer under left: consistent; right under left: not
     assert np.allclose(post.sum(axis=1), 1.0)
     b = 55  # steer -0.445
     assert post[0] == pytest.approx(priors[:, b] / priors[:, b].sum())
@@ -75,7 +79,9 @@ def test_snapshot_is_plain_json_with_history():
     import json
 
     clock = iter(np.arange(0, 100, 0.5).tolist())
-    mon = SteeringMonitor(_priors(), np.full(4, 1.0), 20, 10, history_interval_s=1.0, clock=lambda: next(clock))
+    mon = SteeringMonitor(
+        _priors(), np.full(4, 1.0), 20, 10, history_interval_s=1.0, clock=lambda: next(clock)
+    )
     for _ in range(6):
         mon.observe(np.array([0, 3]), np.array([0.01, -0.02]))
     snap = json.loads(json.dumps(mon.snapshot(), allow_nan=False))

@@ -112,5 +112,12 @@ def test_the_int8_setting_reaches_the_served_policy(tiny_int8_bundle):
     with serve(settings_for(tiny_int8_bundle, int8=True)) as s, httpx.Client(base_url=s.url) as c:
         assert c.get("/monitor").json()["model"]["int8"] is True
         assert 'int8="true"' in c.get("/metrics").text
-        assert c.post("/act", content=road_frames([0.2])[0].tobytes(), params={"speed": 2, "command": "right"},
-                      headers={"Content-Type": "application/octet-stream"}).status_code == 200  # fmt: skip
+        assert (
+            c.post(
+                "/act",
+                content=road_frames([0.2])[0].tobytes(),
+                params={"speed": 2, "command": "right"},
+                headers={"Content-Type": "application/octet-stream"},
+            ).status_code
+            == 200
+        )

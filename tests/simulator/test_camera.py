@@ -51,7 +51,9 @@ def place_cars(world, ahead: list[tuple[float, int]], lane=("A", "B")) -> None:
     from sncm.simulator.traffic import Traffic
 
     t = Traffic(world.town.lanes, np.random.default_rng(0), 0)
-    piece = world.town.lanes.lane_of[(world.town.layout.roads.index((0, 1)), 0)] if lane == ("A", "B") else None
+    piece = (
+        world.town.lanes.lane_of[(world.town.layout.roads.index((0, 1)), 0)] if lane == ("A", "B") else None
+    )
     t.piece = np.array([piece] * len(ahead))
     t.s = np.array([world.start.s + d for d, _ in ahead])
     t.v = np.zeros(len(ahead))
@@ -60,7 +62,9 @@ def place_cars(world, ahead: list[tuple[float, int]], lane=("A", "B")) -> None:
     world.traffic = t
 
 
-@pytest.mark.parametrize("rig", [CameraRig(), CameraRig(pitch_deg=-5.0, height=2.0), CameraRig(fov_deg=80.0, pitch_deg=-10.0)])
+@pytest.mark.parametrize(
+    "rig", [CameraRig(), CameraRig(pitch_deg=-5.0, height=2.0), CameraRig(fov_deg=80.0, pitch_deg=-10.0)]
+)
 def test_horizon_is_where_the_rig_says(scene, rig):
     h = expected_horizon(rig)
     assert rig.horizon_row == pytest.approx(h)
@@ -90,7 +94,9 @@ def test_a_car_ahead_lands_in_its_projected_box(scene):
     assert rows.min() >= math.floor(v.min()) - 1 and rows.max() <= math.ceil(v.max()) + 1
     # the rear face (x = d - hl, |y| < 0.8, 0.4 < z < 0.9) is covered
     ur, vr = pinhole(rig, np.array([[d - hl, 0.8, 0.9], [d - hl, -0.8, 0.4]]))
-    face = changed[int(math.ceil(vr[0])):int(math.floor(vr[1])), int(math.ceil(ur[0])):int(math.floor(ur[1]))]
+    face = changed[
+        int(math.ceil(vr[0])) : int(math.floor(vr[1])), int(math.ceil(ur[0])) : int(math.floor(ur[1]))
+    ]
     assert face.size >= 20 and face.mean() > 0.95
 
 

@@ -11,9 +11,30 @@ from sncm.simulator.cli import main
 
 
 def test_collect_writes_cil_files_with_two_workers(tmp_path, capsys):
-    rc = main(["collect", "--town", "town02", "--weathers", "1,3", "--episodes", "2", "--out", str(tmp_path),
-               "--workers", "2", "--max-frames", "120", "--min-route-length", "60", "--vehicles", "3",
-               "--pedestrians", "5", "--quiet"])
+    rc = main(
+        [
+            "collect",
+            "--town",
+            "town02",
+            "--weathers",
+            "1,3",
+            "--episodes",
+            "2",
+            "--out",
+            str(tmp_path),
+            "--workers",
+            "2",
+            "--max-frames",
+            "120",
+            "--min-route-length",
+            "60",
+            "--vehicles",
+            "3",
+            "--pedestrians",
+            "5",
+            "--quiet",
+        ]
+    )
     assert rc == 0
     files = sorted(tmp_path.glob("data_*.h5"))
     assert files and "wrote" in capsys.readouterr().out
@@ -23,8 +44,26 @@ def test_collect_writes_cil_files_with_two_workers(tmp_path, capsys):
 
 
 def test_show_writes_strip_map_and_gif(tmp_path, capsys):
-    rc = main(["show", "--town", "town01", "--weather", "8", "--seed", "1", "--steps", "60", "--task", "one_turn",
-               "--every", "6", "--gif", "--out", str(tmp_path)])
+    rc = main(
+        [
+            "show",
+            "--town",
+            "town01",
+            "--weather",
+            "8",
+            "--seed",
+            "1",
+            "--steps",
+            "60",
+            "--task",
+            "one_turn",
+            "--every",
+            "6",
+            "--gif",
+            "--out",
+            str(tmp_path),
+        ]
+    )
     assert rc == 0
     out = capsys.readouterr().out
     pngs = sorted(tmp_path.glob("*.png"))

@@ -8,20 +8,31 @@ from sncm.simulator.simulator import Simulator
 
 
 def episode(sim: Simulator, seed: int, steps: int = 40):
-    obs = sim.reset(seed=seed, n_vehicles=15, n_pedestrians=40, weather=6)  # rain: streaks and noise are random
+    obs = sim.reset(
+        seed=seed, n_vehicles=15, n_pedestrians=40, weather=6
+    )  # rain: streaks and noise are random
     expert = sim.expert()
     frames, states = [obs.frame], []
     for _ in range(steps):
         obs = sim.step(expert(obs))
         frames.append(obs.frame)
-        states.append((obs.info["position"], obs.speed, obs.command, sim.world.traffic.x.copy(),
-                       sim.world.pedestrians.xy.copy()))
+        states.append(
+            (
+                obs.info["position"],
+                obs.speed,
+                obs.command,
+                sim.world.traffic.x.copy(),
+                sim.world.pedestrians.xy.copy(),
+            )
+        )
     return np.stack(frames), states
 
 
 def same_states(a, b) -> bool:
-    return all(p == q and v == w and c == d and np.array_equal(tx, ux) and np.array_equal(px, qx)
-               for (p, v, c, tx, px), (q, w, d, ux, qx) in zip(a, b, strict=True))
+    return all(
+        p == q and v == w and c == d and np.array_equal(tx, ux) and np.array_equal(px, qx)
+        for (p, v, c, tx, px), (q, w, d, ux, qx) in zip(a, b, strict=True)
+    )
 
 
 def test_same_seed_same_episode():

@@ -48,12 +48,16 @@ def test_running_into_a_parked_car_is_a_vehicle_collision(bare_theta):
 
 def test_running_over_a_pedestrian_on_the_crosswalk(bare_theta):
     world = World(bare_theta)
-    world.reset(seed=0, start=pose(bare_theta, "A", "B", 10.0), goal=pose(bare_theta, "B", "C", 30.0), n_pedestrians=1)
+    world.reset(
+        seed=0, start=pose(bare_theta, "A", "B", 10.0), goal=pose(bare_theta, "B", "C", 30.0), n_pedestrians=1
+    )
     walk = bare_theta.walk
     b = bare_theta.layout.nodes[1]
     x_cross = b[0] - crosswalk_distance(bare_theta.layout)
     # the crossing over the west arm of B, walked from south to north
-    e = next(i for i in np.flatnonzero(walk.crossing) if abs(walk.a[i, 0] - x_cross) < 1e-6 and walk.a[i, 1] < 0)
+    e = next(
+        i for i in np.flatnonzero(walk.crossing) if abs(walk.a[i, 0] - x_cross) < 1e-6 and walk.a[i, 1] < 0
+    )
     peds = world.pedestrians
     peds.edge[:] = e
     peds.s[:] = (-1.75 - walk.a[e, 1]) / (walk.b[e, 1] - walk.a[e, 1]) * walk.length[e]  # on the ego's lane
@@ -67,7 +71,9 @@ def test_running_over_a_pedestrian_on_the_crosswalk(bare_theta):
 def test_driving_into_a_tree_is_a_collision_with_other(theta):
     world = World(theta)
     world.reset(seed=0, start=pose(theta, "A", "B", 10.0), goal=pose(theta, "B", "C", 30.0))
-    tree = theta.decor.trees[np.argmin(np.abs(theta.decor.trees[:, 1] + 4.3) + np.abs(theta.decor.trees[:, 0] - 50))]
+    tree = theta.decor.trees[
+        np.argmin(np.abs(theta.decor.trees[:, 1] + 4.3) + np.abs(theta.decor.trees[:, 0] - 50))
+    ]
     world.ego = VehicleState(tree[0] - 8.0, tree[1], 0.0)  # on the sidewalk, heading for the trunk
     info = drive(world, Control(0.0, 0.6, 0.0), 10.0, until=lambda i: i["collided"])
     assert info["collisions"] == {"vehicle": 0, "pedestrian": 0, "other": 1}
@@ -113,7 +119,12 @@ def test_corners_are_recorded_without_a_command(theta):
     expert = Expert(world)
     info = drive_policy(world, expert, 40.0)
     [event] = info["junctions"]
-    assert (event.kind, event.command, event.exit, event.mismatch) == ("corner", Command.FOLLOW_LANE, Turn.RIGHT, None)
+    assert (event.kind, event.command, event.exit, event.mismatch) == (
+        "corner",
+        Command.FOLLOW_LANE,
+        Turn.RIGHT,
+        None,
+    )
 
 
 def drive_policy(world, policy, seconds: float) -> dict:

@@ -49,14 +49,18 @@ def test_expert_completes_routes_cleanly_without_traffic(town):
 @pytest.mark.parametrize("town", ["town01", "town02"])
 def test_expert_completes_routes_with_traffic(town):
     world = World(town)
-    results = [run(world, ep, seed=100 + k, traffic=TRAFFIC[town])[0]
-               for k, ep in enumerate(episode_routes(town, "navigation", 6, seed=21))]
+    results = [
+        run(world, ep, seed=100 + k, traffic=TRAFFIC[town])[0]
+        for k, ep in enumerate(episode_routes(town, "navigation", 6, seed=21))
+    ]
     success = np.mean([i["goal_reached"] and not sum(i["collisions"].values()) for i in results])
     assert success >= MIN_TRAFFIC_SUCCESS
 
 
 def test_noise_pulses_are_triangular_and_flagged():
-    noise = SteerNoise(np.random.default_rng(0), NoiseConfig(rate=5.0, duration=(1.0, 1.0), amplitude=(0.3, 0.3)))
+    noise = SteerNoise(
+        np.random.default_rng(0), NoiseConfig(rate=5.0, duration=(1.0, 1.0), amplitude=(0.3, 0.3))
+    )
     clean = Control(0.1, 0.5, 0.0)
     values, flags = [], []
     for _ in range(40):

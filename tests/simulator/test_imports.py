@@ -19,7 +19,9 @@ print(sorted(m for m in ("torch", "h5py", "gymnasium", "matplotlib", "PIL") if m
 
 
 def test_simulating_imports_no_torch_and_no_optional_packages():
-    out = subprocess.run([sys.executable, "-c", CODE], capture_output=True, text=True, timeout=120, check=True)
+    out = subprocess.run(
+        [sys.executable, "-c", CODE], capture_output=True, text=True, timeout=120, check=True
+    )
     assert out.stdout.strip() == "[]"
 
 
@@ -38,5 +40,7 @@ print(sorted(m for m in drawing if "sncm.simulator." + m in sys.modules))
 
 
 def test_the_simulation_core_runs_without_the_drawing_modules():
-    out = subprocess.run([sys.executable, "-c", CORE], capture_output=True, text=True, timeout=120, check=True)
+    out = subprocess.run(
+        [sys.executable, "-c", CORE], capture_output=True, text=True, timeout=120, check=True
+    )
     assert out.stdout.strip() == "[]"

@@ -34,7 +34,10 @@ def test_load_by_path(tmp_path):
     "change, message",
     [
         (lambda d: d["roads"].append(["A", "Z"]), "names a node that is not in nodes"),
-        (lambda d: d["nodes"].update(G=[300, 40]) or d["roads"].extend([["C", "G"], ["G", "F"]]), "not axis-aligned"),
+        (
+            lambda d: d["nodes"].update(G=[300, 40]) or d["roads"].extend([["C", "G"], ["G", "F"]]),
+            "not axis-aligned",
+        ),
         (lambda d: d["roads"].remove(["C", "F"]), "dead end"),
         (lambda d: d["roads"].append(["A", "B"]), "listed twice"),
         (lambda d: d["nodes"].update(B=[30, 0]) or d["nodes"].update(E=[30, 80]), "must be at least"),

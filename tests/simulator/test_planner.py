@@ -37,7 +37,11 @@ def commands_along(route) -> list[tuple[float, float, Command]]:
 
 @pytest.mark.parametrize(
     "start, goal, turn",
-    [(("A", "B"), ("B", "E"), Turn.LEFT), (("E", "B"), ("B", "A"), Turn.RIGHT), (("A", "B"), ("B", "C"), Turn.STRAIGHT)],
+    [
+        (("A", "B"), ("B", "E"), Turn.LEFT),
+        (("E", "B"), ("B", "A"), Turn.RIGHT),
+        (("A", "B"), ("B", "C"), Turn.STRAIGHT),
+    ],
 )
 def test_t_junction_commands_before_and_after(theta, start, goal, turn):
     route = plan_route(theta.lanes, pose(theta, *start, 20.0), pose(theta, *goal, 30.0))
@@ -127,4 +131,9 @@ def test_driving_a_left_turn_the_world_says_left_before_and_follow_lane_after(th
     assert after and set(after) == {Command.FOLLOW_LANE}
     assert far and set(far) == {Command.FOLLOW_LANE}
     [event] = world.junctions.events
-    assert (event.node_name, event.command, event.exit, event.mismatch) == ("B", Command.LEFT, Turn.LEFT, False)
+    assert (event.node_name, event.command, event.exit, event.mismatch) == (
+        "B",
+        Command.LEFT,
+        Turn.LEFT,
+        False,
+    )

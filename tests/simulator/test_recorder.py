@@ -11,8 +11,17 @@ from sncm.commands import from_cil_code
 from sncm.simulator.collect import CollectConfig, collect, run_episode
 from sncm.simulator.expert import NoiseConfig
 
-CFG = CollectConfig(town="town02", weathers=(1, 14), episodes=2, seed=3, n_vehicles=5, n_pedestrians=10,
-                    noise=NoiseConfig(rate=0.5), min_route_length=80.0, max_frames=260)
+CFG = CollectConfig(
+    town="town02",
+    weathers=(1, 14),
+    episodes=2,
+    seed=3,
+    n_vehicles=5,
+    n_pedestrians=10,
+    noise=NoiseConfig(rate=0.5),
+    min_route_length=80.0,
+    max_frames=260,
+)
 
 
 @pytest.fixture(scope="module")

@@ -38,7 +38,15 @@ def test_parse_names_and_codes():
 
 
 def test_road_option_mapping():
-    expected = {-1: "follow_lane", 1: "left", 2: "right", 3: "straight", 4: "follow_lane", 5: "follow_lane", 6: "follow_lane"}
+    expected = {
+        -1: "follow_lane",
+        1: "left",
+        2: "right",
+        3: "straight",
+        4: "follow_lane",
+        5: "follow_lane",
+        6: "follow_lane",
+    }
     for value, name in expected.items():
         assert from_road_option(value).label == name
     assert from_road_option("CHANGELANELEFT") is Command.FOLLOW_LANE

@@ -45,7 +45,9 @@ def tiny_config(train_dir: Path, out_dir: Path, val_dir: Path | None = None, **o
         loss=LossConfig(matching_weight=0.1, memory_capacity=16, memory_sample_size=8),
     )
     fields.update(overrides)
-    return TrainConfig(data=DataConfig(train_dir=train_dir, val_dir=val_dir, val_max_frames=24), out_dir=out_dir, **fields)
+    return TrainConfig(
+        data=DataConfig(train_dir=train_dir, val_dir=val_dir, val_max_frames=24), out_dir=out_dir, **fields
+    )
 
 
 @pytest.fixture

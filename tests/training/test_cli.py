@@ -16,13 +16,33 @@ from sncm.training.metrics import read_csv
 
 
 def _args(train, val, out, *extra):
-    return ["--data", str(train), "--val", str(val), "--out", str(out), "--steps", "4", "--config", "tiny",
-            "--batch-size", "4", "--log-every", "2", "--no-progress", "--threads", "1", *extra]  # fmt: skip
+    return [
+        "--data",
+        str(train),
+        "--val",
+        str(val),
+        "--out",
+        str(out),
+        "--steps",
+        "4",
+        "--config",
+        "tiny",
+        "--batch-size",
+        "4",
+        "--log-every",
+        "2",
+        "--no-progress",
+        "--threads",
+        "1",
+        *extra,
+    ]
 
 
 def test_writes_checkpoint_priors_png_and_logs(synth_train, synth_val, tmp_path, capsys):
     out = tmp_path / "run"
-    assert main(_args(synth_train, synth_val, out, "--matching-weight", "0.3", "--balanced", "--augment")) == 0
+    assert (
+        main(_args(synth_train, synth_val, out, "--matching-weight", "0.3", "--balanced", "--augment")) == 0
+    )
     assert "checkpoint:" in capsys.readouterr().out
     ckpt = load_checkpoint(out / "checkpoints" / "step_0000004.pt")
     assert ckpt.config.loss.matching_weight == 0.3 and ckpt.config.data.balanced is True
@@ -52,7 +72,21 @@ def test_bad_input_is_a_clear_error(tmp_path, capsys):
     assert main(["--data", str(tmp_path / "missing"), "--out", str(tmp_path / "run"), "--steps", "1"]) == 2
     err = capsys.readouterr().err
     assert "sncm-train: error" in err and str(tmp_path / "missing") in err
-    assert main(["--data", str(tmp_path), "--out", str(tmp_path / "run"), "--steps", "1", "--matching-weight", "-1"]) == 2
+    assert (
+        main(
+            [
+                "--data",
+                str(tmp_path),
+                "--out",
+                str(tmp_path / "run"),
+                "--steps",
+                "1",
+                "--matching-weight",
+                "-1",
+            ]
+        )
+        == 2
+    )
     assert "matching_weight must be >= 0" in capsys.readouterr().err
 
 
@@ -60,5 +94,15 @@ def test_help_is_documented():
     script = Path(sys.executable).with_name("sncm-train")  # the console script the install declares
     res = subprocess.run([str(script), "--help"], capture_output=True, text=True, timeout=60)
     assert res.returncode == 0
-    for option in ("--data", "--val", "--out", "--steps", "--matching-weight", "--resume", "--config", "--priors", "--balanced"):
+    for option in (
+        "--data",
+        "--val",
+        "--out",
+        "--steps",
+        "--matching-weight",
+        "--resume",
+        "--config",
+        "--priors",
+        "--balanced",
+    ):
         assert option in res.stdout

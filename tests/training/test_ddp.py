@@ -39,10 +39,18 @@ train(TrainConfig(
 
 def _config(train_dir: Path, out: Path, batch: int) -> TrainConfig:
     return TrainConfig(
-        data=DataConfig(train_dir=train_dir), out_dir=out, steps=3, batch_size=batch, log_every=1, ckpt_every=0,
-        progress=False, threads=1, precision="fp32", model=ModelConfig.no_dropout(batch_norm=False),
+        data=DataConfig(train_dir=train_dir),
+        out_dir=out,
+        steps=3,
+        batch_size=batch,
+        log_every=1,
+        ckpt_every=0,
+        progress=False,
+        threads=1,
+        precision="fp32",
+        model=ModelConfig.no_dropout(batch_norm=False),
         loss=LossConfig(matching_weight=1.0, memory_capacity=20, memory_sample_size=6),
-    )  # fmt: skip
+    )
 
 
 @pytest.mark.slow
@@ -51,7 +59,16 @@ def test_two_process_torchrun_equals_one_process(synth_train, tmp_path):
     script.write_text(SCRIPT)
     torchrun = Path(sys.executable).with_name("torchrun")
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    cmd = [str(torchrun), "--standalone", "--nproc_per_node", "2", str(script), str(synth_train), str(tmp_path / "ddp"), "4"]
+    cmd = [
+        str(torchrun),
+        "--standalone",
+        "--nproc_per_node",
+        "2",
+        str(script),
+        str(synth_train),
+        str(tmp_path / "ddp"),
+        "4",
+    ]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=180, env=env)
     assert res.returncode == 0, res.stderr[-3000:]
     ddp = load_checkpoint(tmp_path / "ddp" / "checkpoints" / "step_0000003.pt")
@@ -63,7 +80,9 @@ def test_two_process_torchrun_equals_one_process(synth_train, tmp_path):
     assert int((diff > 1e-6).sum()) <= diff.numel() * 1e-5, f"{int((diff > 1e-6).sum())} elements differ"
     assert float(diff.max()) < 3 * 1e-4  # 3 Adam steps of lr 1e-4 at most
     for name, mem in one["memory"]["units"].items():  # every rank's steering, gathered in rank order
-        assert mem.shape == ddp["memory"]["units"][name].shape and torch.allclose(mem, ddp["memory"]["units"][name], atol=1e-6)
+        assert mem.shape == ddp["memory"]["units"][name].shape and torch.allclose(
+            mem, ddp["memory"]["units"][name], atol=1e-6
+        )
     rows_ddp, rows_one = read_csv(tmp_path / "ddp" / "train.csv"), read_csv(tmp_path / "one" / "train.csv")
     assert [r["step"] for r in rows_ddp] == [1, 2, 3]  # rank 0 alone wrote the log
     for a, b in zip(rows_ddp, rows_one, strict=True):

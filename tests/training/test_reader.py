@@ -48,7 +48,9 @@ def _frames(n: int, base: int) -> np.ndarray:
 def handmade(tmp_path):
     """Two files in nested folders: 5 rows of ROWS, then 3 rows (first three of ROWS)."""
     cil.write_cil_file(tmp_path / "a" / "data_00000.h5", _frames(5, 10), _targets(ROWS), allow_short=True)
-    cil.write_cil_file(tmp_path / "b" / "deep" / "data_00001.h5", _frames(3, 100), _targets(ROWS[:3]), allow_short=True)
+    cil.write_cil_file(
+        tmp_path / "b" / "deep" / "data_00001.h5", _frames(3, 100), _targets(ROWS[:3]), allow_short=True
+    )
     (tmp_path / "a" / "notes.txt").write_text("not a CIL file, ignored")
     return tmp_path
 
@@ -72,7 +74,12 @@ def test_summary_counts_quirks(handmade):
     assert s["frames"] == 8 and s["files"] == 2 and s["skipped_files"] == 0
     assert s["clamped_speeds"] == 4  # two negative, two above 90 km/h
     assert s["reach_goal_commands"] == 1 and s["noise_frames"] == 1  # noise frame kept, counted
-    assert (s["frames_follow_lane"], s["frames_left"], s["frames_right"], s["frames_straight"]) == (3, 2, 2, 1)
+    assert (s["frames_follow_lane"], s["frames_left"], s["frames_right"], s["frames_straight"]) == (
+        3,
+        2,
+        2,
+        1,
+    )
 
 
 def test_steer_by_command_reads_targets_only(handmade):
@@ -89,7 +96,16 @@ def test_worker_processes_read_the_same(handmade):
     loader = DataLoader(ds, batch_size=4, num_workers=2)
     batches = list(loader)
     image = torch.cat([b[IMAGE] for b in batches])
-    assert image.shape == (8, *FRAME_SHAPE) and image[:, 0, 0, 0].tolist() == [10, 11, 12, 13, 14, 100, 101, 102]
+    assert image.shape == (8, *FRAME_SHAPE) and image[:, 0, 0, 0].tolist() == [
+        10,
+        11,
+        12,
+        13,
+        14,
+        100,
+        101,
+        102,
+    ]
     assert torch.cat([b[COMMAND] for b in batches]).tolist() == COMMANDS + COMMANDS[:3]
 
 
@@ -172,7 +188,9 @@ def test_augmentation_is_seeded_and_keeps_labels(handmade):
 def test_each_augmentation_changes_a_frame():
     rng = np.random.default_rng(0)
     frame = np.random.default_rng(1).integers(60, 200, FRAME_SHAPE).astype(np.uint8)
-    off = {k: 0.0 for k in ("p_brightness", "p_contrast", "p_blur", "p_noise", "p_dropout", "p_coarse_dropout")}
+    off = {
+        k: 0.0 for k in ("p_brightness", "p_contrast", "p_blur", "p_noise", "p_dropout", "p_coarse_dropout")
+    }
     for op in off:
         out = augment(frame, rng, AugmentConfig(**{**off, op: 1.0}))
         assert out.shape == FRAME_SHAPE and out.dtype == np.uint8 and not np.array_equal(out, frame), op

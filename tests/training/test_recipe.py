@@ -36,7 +36,8 @@ def _batch(n: int = 16, seed: int = 0) -> dict[str, torch.Tensor]:
         "image": torch.randint(0, 256, (n, 88, 200, 3), dtype=torch.uint8, generator=g),
         "speed": torch.rand(n, 1, generator=g) * 10,
         "command": torch.arange(n) % N_COMMANDS,
-        "action": torch.rand(n, 3, generator=g) * torch.tensor([2.0, 1.0, 1.0]) - torch.tensor([1.0, 0.0, 0.0]),
+        "action": torch.rand(n, 3, generator=g) * torch.tensor([2.0, 1.0, 1.0])
+        - torch.tensor([1.0, 0.0, 0.0]),
     }
 
 
@@ -63,7 +64,9 @@ def test_dropout_configurable_and_legacy_checkpoints_read():
     assert _drop_ps(m.branches[0]) == [0.2, 0.3]
     assert ModelConfig.from_dict(cfg.to_dict()) == cfg
     legacy = ModelConfig.from_dict({"feature_dim": 64, "dropout": 0.5, "batch_norm": True})
-    assert legacy.dropout_branch == (0.5, 0.5) and legacy.dropout_image_fc == 0.5 and legacy.dropout_conv == 0.0
+    assert (
+        legacy.dropout_branch == (0.5, 0.5) and legacy.dropout_image_fc == 0.5 and legacy.dropout_conv == 0.0
+    )
     with pytest.raises(ValueError, match="dropout_join"):
         ModelConfig(dropout_join=1.0)
 
@@ -75,8 +78,21 @@ def test_default_preset_is_seed_plus_cil_recipe(tmp_path):
     assert cfg.optim.lr_decay_every == CIL_LR_DECAY_EVERY and cfg.optim.lr_at(CIL_LR_DECAY_EVERY) == 5e-5
     assert cfg.precision == "auto" and cfg.loss.matching_pass == "clean"
     # the CLI can switch the recipe's parts off again
-    args = build_parser().parse_args(["--data", str(tmp_path), "--out", str(tmp_path / "r"), "--no-balanced",
-                                      "--no-augment", "--speed-head", "--dropout", "0,0,0,0.5,0", "--precision", "fp32"])
+    args = build_parser().parse_args(
+        [
+            "--data",
+            str(tmp_path),
+            "--out",
+            str(tmp_path / "r"),
+            "--no-balanced",
+            "--no-augment",
+            "--speed-head",
+            "--dropout",
+            "0,0,0,0.5,0",
+            "--precision",
+            "fp32",
+        ]
+    )
     c = config_from_args(args)
     assert not c.data.balanced and c.data.augment is None and c.model.speed_head and c.precision == "fp32"
     assert c.model.dropout_image_fc == 0.0 and c.model.dropout_branch == (0.5, 0.0)
@@ -84,7 +100,9 @@ def test_default_preset_is_seed_plus_cil_recipe(tmp_path):
 
 def test_clean_pass_is_the_eval_policy_and_carries_the_matching_gradient():
     torch.manual_seed(0)
-    model = SNCMPolicy(ModelConfig(feature_dim=64, batch_norm=False))  # no BN: train/eval differ by dropout alone
+    model = SNCMPolicy(
+        ModelConfig(feature_dim=64, batch_norm=False)
+    )  # no BN: train/eval differ by dropout alone
     batch = _batch()
     model.train()
     out = model(batch["image"], batch["speed"], batch["command"], clean=True)
@@ -108,7 +126,9 @@ def test_memory_units_hold_the_outputs_the_matching_term_saw(matching_pass):
     batch = _batch(seed=2)
     with torch.no_grad():
         eval_steer = model.eval()(batch["image"], batch["speed"], batch["command"])[:, 0]
-    loss = SNCMLoss(LossConfig(memory_capacity=64, memory_sample_size=8, matching_pass=matching_pass), _uniform_priors())
+    loss = SNCMLoss(
+        LossConfig(memory_capacity=64, memory_sample_size=8, matching_pass=matching_pass), _uniform_priors()
+    )
     opt = torch.optim.Adam(model.parameters(), lr=1e-4)
     train_step(model, batch, loss, opt, lr=1e-4, generator=torch.Generator().manual_seed(0))
     held = torch.cat([loss.memory[c].values for c in range(N_COMMANDS)])
@@ -118,7 +138,9 @@ def test_memory_units_hold_the_outputs_the_matching_term_saw(matching_pass):
 
 
 def test_speed_head_trains_and_is_not_needed_for_serving(tmp_path, synth_train, make_config):
-    cfg = make_config(synth_train, tmp_path / "run", steps=2, model=ModelConfig(feature_dim=64, speed_head=True))
+    cfg = make_config(
+        synth_train, tmp_path / "run", steps=2, model=ModelConfig(feature_dim=64, speed_head=True)
+    )
     ckpt = load_checkpoint(train(cfg))
     assert any(k.startswith("speed_head.") for k in ckpt.model)
     assert "speed" in read_csv(tmp_path / "run" / "train.csv")[-1]
@@ -143,8 +165,18 @@ def test_bf16_step_matches_fp32_within_tolerance():
         model = SNCMPolicy(ModelConfig.no_dropout(feature_dim=64))
         loss = SNCMLoss(LossConfig(memory_capacity=32, memory_sample_size=8), _uniform_priors())
         opt = torch.optim.Adam(model.parameters(), lr=1e-3)
-        rows = [train_step(model, batch, loss, opt, lr=1e-3, generator=torch.Generator().manual_seed(0),
-                           precision=precision) for _ in range(3)]  # fmt: skip
+        rows = [
+            train_step(
+                model,
+                batch,
+                loss,
+                opt,
+                lr=1e-3,
+                generator=torch.Generator().manual_seed(0),
+                precision=precision,
+            )
+            for _ in range(3)
+        ]
         assert all(p.dtype == torch.float32 for p in model.parameters())  # weights and optimizer stay fp32
         results[precision] = (rows, model.branches[0].out.weight.detach().clone())
     (r32, w32), (r16, w16) = results["fp32"], results["bf16"]

@@ -23,7 +23,19 @@ from sncm.training.metrics import read_csv
 from sncm.training.priors import save_priors_json
 from sncm.training.trainer import train
 
-CKPT_KEYS = {"format", "version", "model", "model_config", "priors", "memory", "config", "step", "optimizer", "rng", "metrics"}
+CKPT_KEYS = {
+    "format",
+    "version",
+    "model",
+    "model_config",
+    "priors",
+    "memory",
+    "config",
+    "step",
+    "optimizer",
+    "rng",
+    "metrics",
+}
 
 
 def _same_state(a: Checkpoint, b: Checkpoint) -> None:
@@ -46,20 +58,48 @@ def test_resume_equals_one_run(synth_train, tmp_path, make_config):
     part = one.replace(out_dir=tmp_path / "two", steps=3)
     assert load_checkpoint(train(part)).step == 3
     # the second leg reads through a worker process: the order (and augmentation) must not change
-    resumed = load_checkpoint(train(part.replace(steps=6, resume=True, data=dataclasses.replace(part.data, num_workers=1))))
+    resumed = load_checkpoint(
+        train(part.replace(steps=6, resume=True, data=dataclasses.replace(part.data, num_workers=1)))
+    )
     _same_state(full, resumed)
     rows_one, rows_two = read_csv(tmp_path / "one" / "train.csv"), read_csv(tmp_path / "two" / "train.csv")
-    assert [r["step"] for r in rows_one] == [2, 4, 6] and [r["step"] for r in rows_two] == [2, 3, 4, 6]  # 3: end of leg 1
+    assert [r["step"] for r in rows_one] == [2, 4, 6] and [r["step"] for r in rows_two] == [
+        2,
+        3,
+        4,
+        6,
+    ]  # 3: end of leg 1
     assert [r["loss"] for r in rows_two if r["step"] != 3] == [r["loss"] for r in rows_one]
 
 
 @pytest.mark.slow
 def test_interrupted_by_signal_then_resumed(synth_train, tmp_path):
     """A real sncm-train process stopped by SIGTERM checkpoints where it is; resuming gives the one-run weights."""
-    argv = ["--data", str(synth_train), "--config", "tiny", "--steps", "20", "--batch-size", "4", "--ckpt-every", "2",
-            "--keep-checkpoints", "0", "--log-every", "2", "--val-every", "0", "--no-progress", "--threads", "1"]  # fmt: skip
+    argv = [
+        "--data",
+        str(synth_train),
+        "--config",
+        "tiny",
+        "--steps",
+        "20",
+        "--batch-size",
+        "4",
+        "--ckpt-every",
+        "2",
+        "--keep-checkpoints",
+        "0",
+        "--log-every",
+        "2",
+        "--val-every",
+        "0",
+        "--no-progress",
+        "--threads",
+        "1",
+    ]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    proc = subprocess.Popen([sys.executable, "-m", "sncm.training.cli", *argv, "--out", str(tmp_path / "cut")], env=env)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sncm.training.cli", *argv, "--out", str(tmp_path / "cut")], env=env
+    )
     deadline = time.monotonic() + 60
     while not list_checkpoints(tmp_path / "cut") and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.05)
@@ -80,7 +120,9 @@ def test_checkpoint_contract(synth_train, synth_val, tmp_path, make_config):
     assert CKPT_KEYS <= raw.keys() and raw["format"] == "sncm-checkpoint" and raw["step"] == 4
     assert raw["priors"].dtype == torch.float64 and raw["priors"].shape == (4, N_BINS)
     assert torch.allclose(raw["priors"].sum(1), torch.ones(4, dtype=torch.float64))
-    assert raw["config"]["loss"]["matching_weight"] == 0.1 and raw["config"]["data"]["train_dir"] == str(synth_train)
+    assert raw["config"]["loss"]["matching_weight"] == 0.1 and raw["config"]["data"]["train_dir"] == str(
+        synth_train
+    )
     assert TrainConfig.from_dict(raw["config"]).to_dict() == raw["config"]
     held = sum(t.numel() for t in raw["memory"]["units"].values())
     assert raw["memory"]["capacity"] == 16 and 0 < held <= 4 * 16
@@ -125,7 +167,9 @@ def test_priors_from_file_travel_in_the_checkpoint(synth_train, tmp_path, make_c
     priors = np.random.default_rng(0).random((4, N_BINS)) + 0.01
     priors /= priors.sum(1, keepdims=True)
     save_priors_json(priors, tmp_path / "p.json")
-    ckpt = load_checkpoint(train(make_config(synth_train, tmp_path / "run", steps=2, priors_file=tmp_path / "p.json")))
+    ckpt = load_checkpoint(
+        train(make_config(synth_train, tmp_path / "run", steps=2, priors_file=tmp_path / "p.json"))
+    )
     assert np.allclose(ckpt.priors.numpy(), priors)
 
 
