@@ -99,7 +99,12 @@ def run_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=2, help="episode worker processes (default 2)")
     p.add_argument("--restart", action="store_true", help="discard the episodes already in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    g = p.add_argument_group("the agent (served policies)")
+    add_agent_args(p.add_argument_group("the agent (served policies)"))
+    return p
+
+
+def add_agent_args(g) -> None:
+    """The served agent's options (wire form, CIL's post-processing), shared with ``sncm-bench junctions``."""
     g.add_argument(
         "--json-body", action="store_true", help="send /act as JSON with base64 (default: the binary body)"
     )
@@ -118,7 +123,6 @@ def run_parser() -> argparse.ArgumentParser:
         default=CIL_SPEED_CAP,
         help="[m/s] no throttle above this unless braking (CIL 10; <= 0 disables)",
     )
-    return p
 
 
 def _post(args: argparse.Namespace) -> PostProcessConfig:

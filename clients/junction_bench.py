@@ -17,8 +17,7 @@ import sys
 import time
 from pathlib import Path
 
-from sncm.clients.agent import CIL_BRAKE_THRESHOLD, CIL_SPEED_CAP
-from sncm.clients.bench import BENCH_SERVE_ARGS, _csv, run_key, served_spec
+from sncm.clients.bench import BENCH_SERVE_ARGS, _csv, add_agent_args, run_key, served_spec
 from sncm.clients.errors import ActClientError
 from sncm.clients.junctions import (
     DEFAULT_CONDITIONS,
@@ -261,24 +260,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=2, help="probe worker processes (default 2)")
     p.add_argument("--restart", action="store_true", help="discard the probes already in --out")
     p.add_argument("--no-progress", action="store_true")
-    p.add_argument(
-        "--json-body", action="store_true", help="send /act as JSON with base64 (default: the binary body)"
-    )
-    p.add_argument(
-        "--image-format", choices=("raw", "png", "jpeg"), default="raw", help="frame encoding (default raw)"
-    )
-    p.add_argument(
-        "--no-post-process", action="store_true", help="the raw network output, without CIL's rules"
-    )
-    p.add_argument(
-        "--brake-threshold", type=float, default=CIL_BRAKE_THRESHOLD, help="brake below this -> 0 (CIL 0.1)"
-    )
-    p.add_argument(
-        "--speed-cap",
-        type=float,
-        default=CIL_SPEED_CAP,
-        help="[m/s] no throttle above this unless braking (CIL 10; <= 0 disables)",
-    )
+    add_agent_args(p.add_argument_group("the agent (served policies)"))
     return p
 
 
