@@ -188,13 +188,16 @@ def _plain(x: Any) -> Any:
 
 _PRESETS: dict[str, dict[str, Any]] = {
     # The seed's settings (batch 64, Adam lr 1e-4, memory units of 1000) with CIL's recipe on:
-    # command-balanced batches, CIL's augmentations, CIL's per-layer dropout (ModelConfig's defaults)
-    # and a step decay of the learning rate (halved every 50 000 steps as CIL; shorter runs pass
+    # command-balanced batches, CIL's augmentations, CIL's per-layer dropout (ModelConfig's defaults),
+    # CIL's speed head and a step decay of the learning rate (halved every 50 000 steps as CIL; shorter runs pass
     # --lr-decay-every). bf16 autocast where the hardware has it.
     "default": {
         "data": {"balanced": True, "augment": AugmentConfig()},
         "optim": OptimConfig(lr_decay_every=CIL_LR_DECAY_EVERY),
         "precision": "auto",
+        # CIL's speed-prediction head: chosen on validation data (benchmarks/results/recipe/README.md,
+        # "Recipe options"): lower eval-mode D_B on every command, action MSE within 1 %.
+        "model": ModelConfig(speed_head=True),
     },
     # About a minute on 2 CPU cores: small batches, few steps, frequent logs. Tests and the demo use it.
     "tiny": {

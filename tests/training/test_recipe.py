@@ -76,7 +76,7 @@ def test_default_preset_is_seed_plus_cil_recipe(tmp_path):
     assert (cfg.batch_size, cfg.optim.lr, cfg.loss.memory_capacity) == (64, 1e-4, 1000)  # the seed's
     assert cfg.data.balanced and cfg.data.augment is not None  # CIL's
     assert cfg.optim.lr_decay_every == CIL_LR_DECAY_EVERY and cfg.optim.lr_at(CIL_LR_DECAY_EVERY) == 5e-5
-    assert cfg.precision == "auto" and cfg.loss.matching_pass == "clean"
+    assert cfg.precision == "auto" and cfg.loss.matching_pass == "clean" and cfg.model.speed_head
     # the CLI can switch the recipe's parts off again
     args = build_parser().parse_args(
         [
@@ -86,7 +86,7 @@ def test_default_preset_is_seed_plus_cil_recipe(tmp_path):
             str(tmp_path / "r"),
             "--no-balanced",
             "--no-augment",
-            "--speed-head",
+            "--no-speed-head",
             "--dropout",
             "0,0,0,0.5,0",
             "--precision",
@@ -94,7 +94,7 @@ def test_default_preset_is_seed_plus_cil_recipe(tmp_path):
         ]
     )
     c = config_from_args(args)
-    assert not c.data.balanced and c.data.augment is None and c.model.speed_head and c.precision == "fp32"
+    assert not c.data.balanced and c.data.augment is None and not c.model.speed_head and c.precision == "fp32"
     assert c.model.dropout_image_fc == 0.0 and c.model.dropout_branch == (0.5, 0.0)
 
 
