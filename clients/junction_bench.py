@@ -206,7 +206,7 @@ def plot(result: dict, path: Path) -> Path:
     ax.set_ylim(0, 105)
     ax.set_ylabel("command followed [%] (95 % interval)")
     ax.set_title(f"junction test: {result['policy'].get('name', 'policy')}")
-    ax.legend(fontsize=8, loc="lower left")
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=len(KINDS), frameon=False)
     rows = [c for c in PROBE_COMMANDS if c in s["confusion"]]
     counts = np.array([[s["confusion"][c][e] for e in EXIT_COLUMNS] for c in rows], dtype=float)
     share = counts / np.maximum(counts.sum(axis=1, keepdims=True), 1)
