@@ -12,6 +12,8 @@ from sncm.clients.bench import main
 from sncm.clients.harness import AgentDriver, Scene, run_episode
 from sncm.clients.protocol import Protocol, build_episodes
 
+pytestmark = pytest.mark.slow  # end-to-end: `make test-fast` leaves this module out
+
 ARGS = [
     "--tasks",
     "straight",

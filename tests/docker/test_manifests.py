@@ -87,6 +87,7 @@ def test_compose_passes_the_compose_spec_schema():
     assert proc.returncode == 0, proc.stdout + proc.stderr
 
 
+@pytest.mark.slow
 def test_compose_service_matches_image_and_settings(compose, routes):
     svc = compose["services"]["sncm"]
     context = (DOCKER / svc["build"]["context"]).resolve()
@@ -104,6 +105,7 @@ def test_compose_service_matches_image_and_settings(compose, routes):
     assert int(env["SNCM_INTRA_OP_THREADS"]) == svc["cpus"], "onnxruntime threads should equal the CPUs given"
 
 
+@pytest.mark.slow
 def test_compose_monitoring_files_exist_and_connect(compose):
     for name in ("prometheus", "grafana"):
         for vol in compose["services"][name]["volumes"]:
@@ -175,6 +177,7 @@ def _container(docs):
     return docs["Deployment"]["spec"]["template"]["spec"]["containers"][0]
 
 
+@pytest.mark.slow
 def test_deployment_probes_ports_and_settings(routes):
     docs = k8s_docs()
     c = _container(docs)
@@ -212,6 +215,7 @@ def test_deployment_runs_as_the_image_user():
     assert pod["securityContext"]["runAsUser"] == int(uid)
 
 
+@pytest.mark.slow
 def test_service_hpa_pdb_monitor_select_the_pods(routes):
     docs = k8s_docs()
     pod_labels = docs["Deployment"]["spec"]["template"]["metadata"]["labels"]

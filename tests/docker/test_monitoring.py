@@ -82,6 +82,7 @@ def substitute(expr: str) -> str:
 # --- names --------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_every_metric_in_dashboard_and_rules_is_exported(served):
     samples, families = sample_names(served.metrics_text)
     queried = {m for _, e in dashboard_exprs() for m in METRIC_RE.findall(e)}
@@ -104,6 +105,7 @@ def test_every_metric_in_dashboard_and_rules_is_exported(served):
         assert needed in queried
 
 
+@pytest.mark.slow
 def test_exported_metrics_are_the_services_declared_list(served):
     """The service's METRIC_NAMES is what it exports (with histogram suffixes), nothing undeclared."""
     samples, _ = sample_names(served.metrics_text)
@@ -182,6 +184,7 @@ def test_promtool_rule_unit_tests():
 
 
 @needs_promtool
+@pytest.mark.slow
 def test_promtool_lints_the_exposition(served):
     proc = subprocess.run(
         [promtool, "check", "metrics"], input=served.metrics_text, capture_output=True, text=True, timeout=60
@@ -255,6 +258,7 @@ def live_prometheus(served, tmp_path_factory):
 
 @needs_prometheus
 @pytest.mark.parametrize("title_expr", dashboard_exprs(), ids=lambda te: te[0])
+@pytest.mark.slow
 def test_dashboard_query_returns_series(live_prometheus, title_expr):
     title, expr = title_expr
     query = substitute(expr)
@@ -268,6 +272,7 @@ def test_dashboard_query_returns_series(live_prometheus, title_expr):
 
 
 @needs_prometheus
+@pytest.mark.slow
 def test_rules_evaluate_in_prometheus(live_prometheus):
     status, _, body = http("GET", live_prometheus + "/api/v1/rules")
     groups = json.loads(body)["data"]["groups"]

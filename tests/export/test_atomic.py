@@ -13,6 +13,7 @@ def _leftovers(folder):
     return sorted(p.name for p in folder.iterdir() if p.name.startswith("."))
 
 
+@pytest.mark.slow
 def test_failed_parity_leaves_nothing(tiny_checkpoint, tmp_path):
     out = tmp_path / "new_bundle"
     with pytest.raises(ParityError, match="above the tolerance") as exc:
@@ -30,6 +31,7 @@ def test_existing_bundle_is_refused_without_force(tiny_checkpoint, tiny_bundle):
     assert sha256_file(tiny_bundle / MANIFEST_FILE) == before
 
 
+@pytest.mark.slow
 def test_failed_forced_export_keeps_the_old_bundle(tiny_checkpoint, tiny_bundle, tmp_path, capsys):
     old = shutil.copytree(tiny_bundle, tmp_path / "bundle")
     before = sha256_file(old / MANIFEST_FILE)
@@ -41,6 +43,7 @@ def test_failed_forced_export_keeps_the_old_bundle(tiny_checkpoint, tiny_bundle,
     assert _leftovers(tmp_path) == []
 
 
+@pytest.mark.slow
 def test_forced_export_without_val_replaces_and_calibrates_on_the_prior(
     tiny_checkpoint, tiny_bundle, tmp_path, capsys
 ):

@@ -1,10 +1,13 @@
 """--int8: static quantization calibrated on validation frames, its error against fp32 in the manifest."""
 
 import numpy as np
+import pytest
 
 from sncm.export.frames import read_validation_frames
 from sncm.manifest import GRAPH_KEYS, graph_file, load_bundle_manifest, verify_bundle_files
 from sncm.runtime import BundleRunner, RuntimeOptions
+
+pytestmark = pytest.mark.slow  # end-to-end: `make test-fast` leaves this module out
 
 
 def test_int8_graphs_are_verified_and_close_to_fp32(tiny_int8_bundle, tiny_val_dir):

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import httpx
 import numpy as np
+import pytest
 
 from sncm.commands import COMMAND_NAMES, Command
 
@@ -58,6 +59,7 @@ def test_healthy_validation_traffic_does_not_drift(tiny_bundle, tiny_val_dir):
         assert 'sncm_drift{command="left"} 0.0' in c.get("/metrics").text
 
 
+@pytest.mark.slow
 def test_left_requests_on_right_bending_roads_flag_left(tiny_bundle, tiny_val_dir, tmp_path):
     rgb, speeds, commands = val_frames(tiny_val_dir)
     right_roads = road_frames(np.random.default_rng(7).uniform(0.5, 0.8, 64), seed=7)

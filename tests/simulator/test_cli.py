@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import h5py
 import numpy as np
+import pytest
 from PIL import Image
 
 from sncm import cil
@@ -43,6 +44,7 @@ def test_collect_writes_cil_files_with_two_workers(tmp_path, capsys):
         assert np.all(f[cil.TARGETS_KEY][:, cil.CAMERA] == 1.0)
 
 
+@pytest.mark.slow
 def test_show_writes_strip_map_and_gif(tmp_path, capsys):
     rc = main(
         [

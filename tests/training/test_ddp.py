@@ -79,9 +79,9 @@ def test_two_process_torchrun_equals_one_process(synth_train, tmp_path):
     # rounding into a full step of up to lr for that element, so allow a handful of such elements.
     assert int((diff > 1e-6).sum()) <= diff.numel() * 1e-5, f"{int((diff > 1e-6).sum())} elements differ"
     assert float(diff.max()) < 3 * 1e-4  # 3 Adam steps of lr 1e-4 at most
-    for name, mem in one["memory"]["units"].items():  # every rank's steering, gathered in rank order
-        assert mem.shape == ddp["memory"]["units"][name].shape and torch.allclose(
-            mem, ddp["memory"]["units"][name], atol=1e-6
+    for name, mem in one.memory["units"].items():  # every rank's steering, gathered in rank order
+        assert mem.shape == ddp.memory["units"][name].shape and torch.allclose(
+            mem, ddp.memory["units"][name], atol=1e-6
         )
     rows_ddp, rows_one = read_csv(tmp_path / "ddp" / "train.csv"), read_csv(tmp_path / "one" / "train.csv")
     assert [r["step"] for r in rows_ddp] == [1, 2, 3]  # rank 0 alone wrote the log

@@ -49,6 +49,7 @@ def _same_state(a: Checkpoint, b: Checkpoint) -> None:
         assert torch.equal(st["exp_avg"], b.optimizer["state"][pid]["exp_avg"])
 
 
+@pytest.mark.slow
 def test_resume_equals_one_run(synth_train, tmp_path, make_config):
     """Balanced batches, augmentation, dropout, the matching loss, a worker process: interrupted + resumed == one run, bitwise."""
     extra = dict(steps=6, ckpt_every=3)
