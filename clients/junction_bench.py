@@ -33,6 +33,7 @@ from sncm.clients.protocol import condition
 from sncm.clients.runner import DriverSpec, run_episodes
 from sncm.clients.scripted import SCRIPTED
 from sncm.clients.serve import ServeProcess
+from sncm.clients.study import int_list
 from sncm.errors import SNCMError
 
 JUNCTION_FORMAT = "sncm-junctions/1"
@@ -255,7 +256,10 @@ def parser() -> argparse.ArgumentParser:
         help=f"comma list of {', '.join(DEFAULT_CONDITIONS)} (their towns and weathers)",
     )
     p.add_argument(
-        "--weathers", default=None, help="comma list of weather ids to keep (default: all of each condition)"
+        "--weathers",
+        type=int_list,
+        default=None,
+        help="comma list of weather ids to keep (default: all of each condition)",
     )
     p.add_argument("--workers", type=int, default=2, help="probe worker processes (default 2)")
     p.add_argument("--restart", action="store_true", help="discard the probes already in --out")
@@ -269,12 +273,9 @@ def main(argv: list[str]) -> int:
     try:
         if args.workers < 1:
             raise ValueError(f"--workers must be >= 1, got {args.workers}")
-        weathers = None
-        if args.weathers:
-            weathers = tuple(int(w) for w in args.weathers.split(","))
         common = {
             "conditions": args.conditions,
-            "weathers": weathers,
+            "weathers": args.weathers or None,
             "workers": args.workers,
             "restart": args.restart,
             "progress": not args.no_progress,

@@ -28,6 +28,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import time
 import zlib
 from dataclasses import asdict, dataclass
 
@@ -192,10 +193,6 @@ def build_probes(
 
 
 # -- driving one probe -------------------------------------------------------------------------
-def route_length_m(world) -> float:
-    return float(world.route.length)
-
-
 def _last_event(info: dict, node: int):
     for e in reversed(info["junctions"]):
         if e.node == node:
@@ -207,8 +204,6 @@ def run_probe(probe: JunctionProbe, driver, scene: Scene, *, nocrash: bool = Fal
     """Drive one probe with ``driver`` (a harness ``Driver``); returns its record.
 
     ``nocrash`` is accepted for the runner's interface; a collision before the exit always ends a probe."""
-    import time
-
     t0 = time.perf_counter()
     sim = scene.simulator(probe.town)
     lanes = sim.town.lanes
@@ -226,7 +221,9 @@ def run_probe(probe: JunctionProbe, driver, scene: Scene, *, nocrash: bool = Fal
     max_steps = int(math.ceil(probe.time_budget_s / world.cfg.dt))
     event, exit_distance, ended, entered = None, None, "timeout", False
     roadmap = sim.town.roadmap
-    bypass_m = route_length_m(world) + 10.0  # further than this without a passage: it went round the junction
+    bypass_m = (
+        float(world.route.length) + 10.0
+    )  # further than this without a passage: it went round the junction
     for _ in range(max_steps):
         if driver.needs_frames:
             obs = obs._replace(frame=sim.render())

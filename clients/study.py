@@ -358,8 +358,12 @@ def run_study(out: Path, st: StudySettings, *, jobs: int = 1, progress: bool = T
 
 
 # -- CLI -------------------------------------------------------------------------------------------
-def _ints(text: str) -> tuple[int, ...]:
-    return tuple(int(t) for t in text.split(",") if t.strip())
+def int_list(text: str) -> tuple[int, ...]:
+    """A comma list of whole numbers (weather ids), for argparse: a clear error otherwise."""
+    try:
+        return tuple(int(t) for t in text.split(",") if t.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated whole numbers, got {text!r}") from None
 
 
 def _strs(text: str) -> tuple[str, ...]:
@@ -389,11 +393,11 @@ def add_parser(sub) -> None:
     p.add_argument("--val-episodes", type=int, default=12, help="recorded validation episodes")
     p.add_argument("--town", default="town01", help="recording town (the training town)")
     p.add_argument(
-        "--weathers", type=_ints, default=(1, 3, 6, 8), help="recording weathers (the training ones)"
+        "--weathers", type=int_list, default=(1, 3, 6, 8), help="recording weathers (the training ones)"
     )
     p.add_argument("--junction-conditions", type=_strs, default=DEFAULT_CONDITIONS)
     p.add_argument(
-        "--junction-weathers", type=_ints, default=None, help="limit the junction test to these weathers"
+        "--junction-weathers", type=int_list, default=None, help="limit the junction test to these weathers"
     )
     p.add_argument(
         "--junction-kinds", type=_strs, default=KINDS, help=f"junction kinds probed ({', '.join(KINDS)})"

@@ -426,12 +426,14 @@ def _graceful_stop():
             signal.signal(s, h)
 
 
-def _should_stop(run: Run, requested: bool) -> bool:
+def _agree(run: Run, *flags: bool) -> tuple[bool, ...]:
+    """Each flag true on any rank is true on every rank (one all-reduce for all of them), so every
+    rank stops, validates and checkpoints at the same step."""
     if not run.dist.distributed:
-        return requested
-    t = torch.tensor([int(requested)])
-    dist.all_reduce(t, op=dist.ReduceOp.MAX)  # every rank stops at the same step
-    return bool(t.item())
+        return tuple(flags)
+    t = torch.tensor([int(f) for f in flags])
+    dist.all_reduce(t, op=dist.ReduceOp.MAX)
+    return tuple(bool(v) for v in t.tolist())
 
 
 def _log_train(run: Run, logger: MetricsLogger, sampler, timed_steps: int, elapsed: float) -> None:
@@ -519,7 +521,9 @@ def _loop(run: Run) -> Path:
                     run.window = []
             now = time.perf_counter()
             run.train_seconds, tick = run.train_seconds + (now - tick), now
-            over_budget = _should_stop(run, bool(budget_s) and run.train_seconds >= budget_s)
+            over_budget, stop_asked = _agree(
+                run, bool(budget_s) and run.train_seconds >= budget_s, stop.requested
+            )
             validated = False
             if (cfg.val_every and run.step % cfg.val_every == 0) or run.step == cfg.steps or over_budget:
                 _validate_and_log(run, logger)
@@ -528,7 +532,7 @@ def _loop(run: Run) -> Path:
             if over_budget:
                 run.stopped_by_budget = True
                 log.info("time budget of %.1f min reached at step %d", cfg.max_minutes, run.step)
-            stopping = _should_stop(run, stop.requested) or over_budget
+            stopping = stop_asked or over_budget
             if (cfg.ckpt_every and run.step % cfg.ckpt_every == 0) or run.step == cfg.steps or stopping:
                 last = save(run)
             if stopping:
