@@ -1,5 +1,5 @@
 # syntax=docker/dockerfile:1.7
-# sncm-serve image: FastAPI + onnxruntime, the [serve] extra only (no torch), as a non-root user.
+# sncm-serve image: FastAPI + onnxruntime + OpenVINO, the [serve,openvino] extras only (no torch), as a non-root user.
 #
 #   docker build -f docker/Dockerfile -t sncm-serve .                      # bundle mounted at run time
 #   docker run -p 8000:8000 -v "$PWD/runs/demo/bundle:/models/bundle:ro" sncm-serve
@@ -11,7 +11,7 @@
 
 ARG PYTHON_IMAGE=python:3.11-slim-bookworm
 
-# ---- build: the project wheel and a venv holding it with [serve] under constraints.txt ----------
+# ---- build: the project wheel and a venv holding it with [serve,openvino] under constraints.txt ----------
 FROM ${PYTHON_IMAGE} AS build
 ENV PIP_DISABLE_PIP_VERSION_CHECK=1 PYTHONDONTWRITEBYTECODE=1
 WORKDIR /src
@@ -23,7 +23,7 @@ COPY service /src/service
 COPY simulator /src/simulator
 COPY clients /src/clients
 COPY docker/install-serve.sh /usr/local/bin/install-serve.sh
-# The same script tests/docker runs in a fresh venv: wheel, install .[serve], fail if torch imports.
+# The same script tests/docker runs in a fresh venv: wheel, install .[serve,openvino], fail if torch imports.
 RUN --mount=type=cache,target=/root/.cache/pip sh /usr/local/bin/install-serve.sh /opt/venv /src
 
 # ---- runtime: the venv, a non-root user, nothing else -------------------------------------------

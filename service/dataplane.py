@@ -126,8 +126,13 @@ class DataPlane:
         return Deployment(policy, monitor, time.time())
 
     def _load(self, path: Path) -> Deployment:
+        st = self.settings
         opts = RuntimeOptions(
-            self.settings.intra_op_threads, self.settings.inter_op_threads, self.settings.int8
+            st.intra_op_threads,
+            st.inter_op_threads,
+            st.int8,
+            backend=st.backend,
+            openvino_precision=st.openvino_precision,
         )
         return self._deploy(BundleRunner.load(path, opts))
 

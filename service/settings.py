@@ -27,8 +27,19 @@ class Settings(BaseSettings):
         default=False,
         description="Serve the bundle's int8 graphs when it has them (falls back to fp32, and says so, when not).",
     )
+    backend: Literal["auto", "onnxruntime", "openvino"] = Field(
+        default="auto",
+        description="Inference backend: onnxruntime (CPU provider), openvino (the same ONNX graphs, bf16 where "
+        "the CPU has BF16; pip install 'sncm[openvino]'), or auto (openvino where installed and the CPU has "
+        "BF16, else onnxruntime). A backend other than onnxruntime serves a bundle only after its actions "
+        "agree with onnxruntime's at load (steer within 0.005); auto falls back to onnxruntime, and says so "
+        "in /monitor, when they do not.",
+    )
+    openvino_precision: Literal["bf16", "f32"] = Field(
+        default="bf16", description="OpenVINO's inference precision (INFERENCE_PRECISION_HINT)."
+    )
     intra_op_threads: int = Field(
-        default=1, ge=0, description="onnxruntime intra-op threads per session (0 = onnxruntime decides)."
+        default=1, ge=0, description="Intra-op threads per graph session (0 = the backend decides)."
     )
     inter_op_threads: int = Field(
         default=1, ge=0, description="onnxruntime inter-op threads per session (0 = onnxruntime decides)."

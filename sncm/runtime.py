@@ -11,16 +11,29 @@ bundles through ``BundleRunner``, so the thresholds are calibrated by the code t
 - ``BundleRunner.from_graphs(folder, opts)``: the graphs of a folder that has no manifest yet (the
   exporter's temp folder), contract checked by tensor names and shapes only.
 
+Backends (``RuntimeOptions.backend``): ``onnxruntime`` (CPU provider, the reference) or ``openvino``
+(the same ONNX files, bf16 inference where the CPU has BF16: AMX / AVX-512-BF16); ``auto`` picks
+OpenVINO bf16 only where the package is installed and the CPU has BF16. A bundle stays ONNX: a
+backend other than the reference serves it only after the bundle's own graphs, run on both, agree
+within ``STEER_TOLERANCE`` / ``PEDAL_TOLERANCE`` on ``PARITY_FRAMES`` deterministic frames (``backend_parity``); under
+``auto`` a failing check falls back to onnxruntime and says so in ``notes``.
+
+Every graph is read once into memory, hashed, and the session is built from those bytes, so the
+file cannot change between the sha256 check and the load.
+
 One speed shape everywhere: ``speeds`` may be (B,) or (B, 1); it is fed as (B, 1) float32.
-Torch-free; onnxruntime is imported here only, and only when a runner is built, so ``import
-sncm`` stays light (DESIGN.md: the runner may live in ``sncm/``).
+Torch-free; onnxruntime and openvino are imported here only, and only when a runner is built, so
+``import sncm`` stays light (DESIGN.md: the runner may live in ``sncm/``).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import functools
+import hashlib
+import threading
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -30,28 +43,86 @@ from sncm.frame import FEATURES, FRAME_SHAPE, INPUT_IMAGE, INPUT_SPEED, OUTPUT_A
 from sncm.manifest import (
     GRAPH_KEYS,
     PERCEPTION,
+    GraphSpec,
     Manifest,
     graph_file,
     load_bundle_manifest,
-    verify_bundle_files,
 )
 
 N_ACTION = 3  # steer, throttle, brake
 ORT_TYPES = {"uint8": "tensor(uint8)", "float32": "tensor(float)", "int32": "tensor(int32)"}
 
 
+BACKENDS = ("auto", "onnxruntime", "openvino")
+OPENVINO_PRECISIONS = ("bf16", "f32")
+# Largest |difference| from onnxruntime a backend may serve with: steer (what the monitor and the car
+# read most finely) and throttle / brake.
+STEER_TOLERANCE = 0.005
+PEDAL_TOLERANCE = 0.02
+PARITY_FRAMES = 16  # deterministic frames of the load-time backend parity check
+
+
+class BackendUnavailableError(BundleError):
+    """A backend was named that this installation or CPU cannot run."""
+
+
+@functools.cache
+def cpu_has_bf16() -> bool:
+    """True when the CPU advertises native BF16 arithmetic (AVX-512-BF16 or AMX-BF16)."""
+    try:
+        flags = Path("/proc/cpuinfo").read_text().split()
+    except OSError:
+        return False
+    return "avx512_bf16" in flags or "amx_bf16" in flags
+
+
+@functools.cache
+def openvino_available() -> bool:
+    try:
+        import openvino  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def resolve_backend(name: str) -> str:
+    """``auto`` -> ``openvino`` where it is installed and the CPU has BF16, else ``onnxruntime``;
+    a named backend that cannot run here -> ``BackendUnavailableError``."""
+    if name not in BACKENDS:
+        raise BackendUnavailableError(
+            f"unknown backend {name!r}; one of {', '.join(BACKENDS)}", where="backend"
+        )
+    if name == "auto":
+        return "openvino" if openvino_available() and cpu_has_bf16() else "onnxruntime"
+    if name == "openvino" and not openvino_available():
+        raise BackendUnavailableError(
+            "backend 'openvino' asked for but the openvino package is not installed "
+            "(pip install 'sncm[openvino]', or use backend onnxruntime)",
+            where="backend",
+        )
+    return name
+
+
 @dataclass(frozen=True)
 class RuntimeOptions:
     """Session knobs: one set of options for every runner."""
 
-    intra_op_threads: int = 1  # 0 = onnxruntime decides
+    intra_op_threads: int = 1  # 0 = the backend decides
     inter_op_threads: int = 1
     int8: bool = False  # run the int8 graphs when the bundle has them
+    backend: str = "onnxruntime"  # auto | onnxruntime | openvino (the reference is onnxruntime)
+    openvino_precision: str = "bf16"  # OpenVINO's INFERENCE_PRECISION_HINT: bf16 | f32
 
     def __post_init__(self) -> None:
         if self.intra_op_threads < 0 or self.inter_op_threads < 0:
             raise ValueError(
                 f"thread counts must be >= 0, got intra={self.intra_op_threads} inter={self.inter_op_threads}"
+            )
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
+        if self.openvino_precision not in OPENVINO_PRECISIONS:
+            raise ValueError(
+                f"openvino_precision must be one of {OPENVINO_PRECISIONS}, got {self.openvino_precision!r}"
             )
 
     def session_options(self):
@@ -66,17 +137,116 @@ class RuntimeOptions:
         return so
 
 
-def make_session(path: str | Path, opts: RuntimeOptions | None = None):
-    """A CPU onnxruntime session; ``BundleError`` names a graph onnxruntime cannot load."""
-    import onnxruntime as ort
+class _Node(NamedTuple):
+    """A graph tensor as ``_check_session`` reads it (onnxruntime's NodeArg has the same three fields)."""
 
+    name: str
+    type: str
+    shape: list
+
+
+_OV_TYPES = {"u8": "tensor(uint8)", "f32": "tensor(float)", "i32": "tensor(int32)"}
+
+
+@functools.cache
+def _ov_core():
+    import openvino as ov
+
+    return ov.Core()
+
+
+class OpenVINOSession:
+    """An OpenVINO compiled model behind onnxruntime's ``run`` / ``get_inputs`` / ``get_outputs``.
+
+    One infer request per calling thread (an infer request is not thread-safe; the compiled model
+    is), so a runner stays safe to call from several threads like an onnxruntime session.
+    """
+
+    def __init__(self, model_bytes: bytes, opts: RuntimeOptions) -> None:
+        core = _ov_core()
+        model = core.read_model(model_bytes)
+        config = {
+            "INFERENCE_PRECISION_HINT": opts.openvino_precision,
+            "PERFORMANCE_HINT": "LATENCY",
+        }
+        if opts.intra_op_threads:
+            config["INFERENCE_NUM_THREADS"] = opts.intra_op_threads
+        self._compiled = core.compile_model(model, "CPU", config)
+        self._local = threading.local()
+
+    @staticmethod
+    def _node(port) -> _Node:
+        shape = [d.get_length() if d.is_static else "batch" for d in port.get_partial_shape()]
+        return _Node(port.get_any_name(), _OV_TYPES.get(port.get_element_type().get_type_name(), "?"), shape)
+
+    def get_inputs(self) -> list[_Node]:
+        return [self._node(p) for p in self._compiled.inputs]
+
+    def get_outputs(self) -> list[_Node]:
+        return [self._node(p) for p in self._compiled.outputs]
+
+    def run(self, output_names: list[str], feed: dict[str, np.ndarray]) -> list[np.ndarray]:
+        req = getattr(self._local, "request", None)
+        if req is None:
+            req = self._local.request = self._compiled.create_infer_request()
+        results = req.infer(feed)
+        by_name = {port.get_any_name(): value for port, value in results.items()}
+        return [np.array(by_name[n], copy=True) for n in output_names]  # the request reuses its buffers
+
+
+def make_session(source: str | Path | bytes, opts: RuntimeOptions | None = None, where: str | None = None):
+    """A session on ``opts.backend`` (``auto`` resolved) from a graph file or its bytes; ``BundleError``
+    names a graph the backend cannot load."""
     opts = opts or RuntimeOptions()
+    where = where or (str(source) if not isinstance(source, bytes) else "graph")
+    backend = resolve_backend(opts.backend)
     try:
+        if backend == "openvino":
+            data = source if isinstance(source, bytes) else Path(source).read_bytes()
+            return OpenVINOSession(data, opts)
+        import onnxruntime as ort
+
         return ort.InferenceSession(
-            str(path), sess_options=opts.session_options(), providers=["CPUExecutionProvider"]
+            source if isinstance(source, bytes) else str(source),
+            sess_options=opts.session_options(),
+            providers=["CPUExecutionProvider"],
         )
-    except Exception as exc:  # noqa: BLE001 (onnxruntime raises its own untyped errors for a bad graph)
-        raise BundleError(f"onnxruntime cannot load the graph: {exc}", where=str(path)) from None
+    except Exception as exc:  # noqa: BLE001 (both backends raise their own untyped errors for a bad graph)
+        raise BundleError(f"{backend} cannot load the graph: {_first_line(exc)}", where=where) from None
+
+
+def _first_line(exc: BaseException) -> str:
+    """An exception's first line, without the backend's stack dumps."""
+    text = str(exc).strip().splitlines()
+    return text[0][:300] if text else type(exc).__name__
+
+
+def read_verified(bundle_dir: Path, spec: GraphSpec) -> bytes:
+    """A graph file's bytes after checking them against the manifest's sha256 (the bytes that get loaded)."""
+    path = bundle_dir / spec.file
+    if not path.is_file():
+        raise BundleError("graph file named in the manifest is missing", where=spec.file)
+    data = path.read_bytes()
+    digest = hashlib.sha256(data).hexdigest()
+    if digest != spec.sha256:
+        raise BundleError(
+            f"sha256 mismatch: manifest says {spec.sha256[:12]}…, file has {digest[:12]}… "
+            "(the file was changed after export)",
+            where=spec.file,
+        )
+    return data
+
+
+def parity_frames(n: int = PARITY_FRAMES, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Deterministic test frames: smooth road-like gradients with noise, speeds 0..12 m/s."""
+    rng = np.random.default_rng(seed)
+    h, w, _ = FRAME_SHAPE
+    rows = np.linspace(0.0, 1.0, h)[None, :, None, None]
+    cols = np.linspace(-1.0, 1.0, w)[None, None, :, None]
+    base = rng.uniform(40, 200, (n, 1, 1, 3)) + 50 * rows * rng.uniform(-1, 1, (n, 1, 1, 3))
+    base = base + 30 * cols * rng.uniform(-1, 1, (n, 1, 1, 1))
+    images = np.clip(base + rng.normal(0, 12, (n, h, w, 3)), 0, 255).astype(np.uint8)
+    return images, np.linspace(0.0, 12.0, n, dtype=np.float32)
 
 
 def contract(key: str, feature_dim: int | None) -> tuple[list[tuple], list[tuple]]:
@@ -137,11 +307,15 @@ class BundleRunner:
         manifest: Manifest | None = None,
         int8: bool = False,
         notes: list[str] | None = None,
+        opts: RuntimeOptions | None = None,
     ) -> None:
         self.bundle_dir = Path(folder)
         self.manifest = manifest
         self.int8 = int8
         self.notes = list(notes or [])
+        self.opts = opts or RuntimeOptions()
+        self.backend = resolve_backend(self.opts.backend)
+        self.backend_parity: dict | None = None  # max |diff| from onnxruntime, for non-reference backends
         self._perception = sessions[PERCEPTION]
         self._branches = [sessions[n] for n in COMMAND_NAMES]  # index = branch index = CIL code - 2
 
@@ -156,19 +330,42 @@ class BundleRunner:
         use_int8 = opts.int8 and manifest.int8 is not None
         if opts.int8 and not use_int8:
             notes.append("int8 graphs were asked for but the bundle has none: serving fp32")
-        verify_bundle_files(bundle_dir, manifest, int8=use_int8)
         specs = manifest.int8.graphs if use_int8 else manifest.graphs
         missing = [k for k in GRAPH_KEYS if k not in specs]
         if missing:
-            raise BundleError(f"{'int8 ' if use_int8 else ''}graphs lack {missing}", where=str(bundle_dir))
-        sessions = {}
+            raise BundleError(f"{'int8 ' if use_int8 else ''}graphs lack {missing}", where="manifest.json")
+        graphs = {}
         for key in GRAPH_KEYS:
-            path = bundle_dir / specs[key].file
             inputs, outputs = contract(key, manifest.feature_dim)
-            _check_manifest(str(path), "inputs", specs[key].inputs, inputs)
-            _check_manifest(str(path), "outputs", specs[key].outputs, outputs)
-            sessions[key] = cls._session(path, key, manifest.feature_dim, opts)
-        runner = cls(bundle_dir, sessions, manifest=manifest, int8=use_int8, notes=notes)
+            _check_manifest(specs[key].file, "inputs", specs[key].inputs, inputs)
+            _check_manifest(specs[key].file, "outputs", specs[key].outputs, outputs)
+            graphs[key] = read_verified(bundle_dir, specs[key])
+        backend = resolve_backend(opts.backend)
+        build = functools.partial(cls._from_bytes, bundle_dir, graphs, manifest, use_int8, notes)
+        runner = build(replace(opts, backend=backend))
+        if backend != "onnxruntime":
+            steer, pedals = backend_parity(runner, build(replace(opts, backend="onnxruntime")))
+            steer_tol, pedal_tol = backend_tolerances(manifest, use_int8)
+            if steer > steer_tol or pedals > pedal_tol:
+                why = (
+                    f"{runner.backend_label} differs from onnxruntime on this bundle by {steer:.4f} in steer "
+                    f"and {pedals:.4f} in throttle/brake (tolerances {steer_tol:.4f}, {pedal_tol:.4f})"
+                )
+                if opts.backend != "auto":
+                    raise BundleError(f"{why}: not served on it; use backend onnxruntime", where="backend")
+                notes.append(f"{why}: serving on onnxruntime")
+                runner = build(replace(opts, backend="onnxruntime"))
+            else:
+                runner.backend_parity = {"steer": steer, "throttle_brake": pedals}
+        return runner
+
+    @classmethod
+    def _from_bytes(cls, bundle_dir, graphs, manifest, use_int8, notes, opts) -> BundleRunner:
+        sessions = {
+            key: cls._session(data, key, manifest.feature_dim, opts, where=graph_file(key, use_int8))
+            for key, data in graphs.items()
+        }
+        runner = cls(bundle_dir, sessions, manifest=manifest, int8=use_int8, notes=notes, opts=opts)
         runner.smoke_test()
         return runner
 
@@ -177,17 +374,18 @@ class BundleRunner:
         """The graphs of a folder without a manifest (an export in progress); ``opts.int8`` picks the twins."""
         opts = opts or RuntimeOptions()
         folder = Path(folder)
-        sessions = {
-            key: cls._session(folder / graph_file(key, opts.int8), key, None, opts) for key in GRAPH_KEYS
-        }
-        return cls(folder, sessions, int8=opts.int8)
+        sessions = {}
+        for key in GRAPH_KEYS:
+            path = folder / graph_file(key, opts.int8)
+            sessions[key] = cls._session(path.read_bytes(), key, None, opts, where=str(path))
+        return cls(folder, sessions, int8=opts.int8, opts=opts)
 
     @staticmethod
-    def _session(path: Path, key: str, feature_dim: int | None, opts: RuntimeOptions):
-        sess = make_session(path, opts)
+    def _session(data: bytes, key: str, feature_dim: int | None, opts: RuntimeOptions, where: str):
+        sess = make_session(data, opts, where=where)
         inputs, outputs = contract(key, feature_dim)
-        _check_session(str(path), "inputs", sess.get_inputs(), inputs)
-        _check_session(str(path), "outputs", sess.get_outputs(), outputs)
+        _check_session(where, "inputs", sess.get_inputs(), inputs)
+        _check_session(where, "outputs", sess.get_outputs(), outputs)
         return sess
 
     def smoke_test(self) -> None:
@@ -197,12 +395,10 @@ class BundleRunner:
             out = self.act(image, np.zeros(N_COMMANDS, np.float32), np.arange(N_COMMANDS))
         except Exception as exc:  # noqa: BLE001 (a graph that loads but cannot run is a bad bundle, not a bug here)
             raise BundleError(
-                f"the graphs fail on a blank frame: {exc}", where=str(self.bundle_dir)
+                f"the graphs fail on a blank frame: {_first_line(exc)}", where="graphs"
             ) from None
         if out.shape != (N_COMMANDS, N_ACTION) or not np.isfinite(out).all():
-            raise BundleError(
-                f"blank-frame actions are {out.shape} with non-finite values", where=str(self.bundle_dir)
-            )
+            raise BundleError(f"blank-frame actions are {out.shape} with non-finite values", where="graphs")
 
     # -- running -----------------------------------------------------------------------------------
     def features(self, images: np.ndarray, speeds: np.ndarray) -> np.ndarray:
@@ -241,6 +437,11 @@ class BundleRunner:
 
     # -- description -------------------------------------------------------------------------------
     @property
+    def backend_label(self) -> str:
+        """``onnxruntime`` or ``openvino bf16`` (the backend and, for OpenVINO, its inference precision)."""
+        return f"openvino {self.opts.openvino_precision}" if self.backend == "openvino" else self.backend
+
+    @property
     def model_version(self) -> str:
         return self.manifest.model_version if self.manifest else ""
 
@@ -255,9 +456,40 @@ class BundleRunner:
             "model_name": m.model_name if m else None,
             "model_version": m.model_version if m else None,
             "source_checkpoint_sha256": m.source_checkpoint_sha256 if m else None,
-            "bundle": str(self.bundle_dir),
+            "bundle": self.bundle_dir.name,
             "int8": self.int8,
+            "backend": self.backend_label,
+            "backend_parity_max_abs_diff": self.backend_parity,
             "created_at": m.created_at if m else None,
             "memory_capacity": m.memory_capacity if m else None,
             "notes": list(self.notes),
         }
+
+
+def backend_tolerances(manifest: Manifest, int8: bool) -> tuple[float, float]:
+    """(steer, throttle/brake) bounds on a backend's difference from onnxruntime on the same graphs.
+
+    fp32 graphs: ``STEER_TOLERANCE`` / ``PEDAL_TOLERANCE``. int8 graphs: outputs move in quantisation
+    steps, and two backends may round a frame to neighbouring steps, so the bound is int8's own error
+    against fp32 as the exporter measured it, plus the fp32 bound: whichever backend runs them, the
+    int8 graphs stay within about twice the error the exporter reported for them.
+    """
+    steer, pedals = STEER_TOLERANCE, PEDAL_TOLERANCE
+    if int8 and manifest.int8 is not None:
+        steer += manifest.int8.steer_max_abs_diff
+        pedals += manifest.int8.action_max_abs_diff
+    return steer, pedals
+
+
+def backend_parity(
+    runner: BundleRunner, reference: BundleRunner, n: int = PARITY_FRAMES
+) -> tuple[float, float]:
+    """Largest |difference| (steer, throttle/brake) between two runners of one bundle over every
+    branch on ``parity_frames``."""
+    images, speeds = parity_frames(n)
+    steer = pedals = 0.0
+    for c in range(N_COMMANDS):
+        commands = np.full(n, c)
+        diff = np.abs(runner.act(images, speeds, commands) - reference.act(images, speeds, commands))
+        steer, pedals = max(steer, float(diff[:, 0].max())), max(pedals, float(diff[:, 1:].max()))
+    return steer, pedals

@@ -32,7 +32,8 @@ def test_corrupted_graph_is_refused_by_hash(bundle):
     path.write_bytes(bytes(data))
     with pytest.raises(BundleError, match="sha256 mismatch") as exc:
         BundleRunner.load(bundle)
-    assert str(path) in str(exc.value)
+    # the runner names the file inside the bundle, never the host's absolute path (its errors reach clients)
+    assert path.name in str(exc.value) and str(path.parent) not in str(exc.value)
 
 
 def test_corrupted_graph_with_matching_hash_is_refused_by_onnxruntime(bundle):
@@ -41,7 +42,7 @@ def test_corrupted_graph_with_matching_hash_is_refused_by_onnxruntime(bundle):
     _edit_manifest(bundle, lambda m: m["graphs"]["perception"].update(sha256=sha256_file(path)))
     with pytest.raises(BundleError, match="onnxruntime cannot load") as exc:
         BundleRunner.load(bundle)
-    assert str(path) in str(exc.value)
+    assert path.name in str(exc.value) and str(path.parent) not in str(exc.value)
 
 
 def test_missing_branch_file_is_refused(bundle):

@@ -72,7 +72,12 @@ def serve(settings: Settings, policy=None, wait_ready: bool = True):
 
 def settings_for(bundle, **kw) -> Settings:
     base = dict(
-        bundle=bundle, intra_op_threads=1, inter_op_threads=1, admin_token=ADMIN_TOKEN, max_wait_ms=1.0
+        bundle=bundle,
+        intra_op_threads=1,
+        inter_op_threads=1,
+        admin_token=ADMIN_TOKEN,
+        max_wait_ms=1.0,
+        backend="onnxruntime",  # the exact reference: DirectBundle runs onnxruntime too
     )
     base.update(kw)
     return Settings(**base)
