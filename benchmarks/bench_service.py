@@ -76,10 +76,7 @@ def frames(n: int, seed: int = 0) -> np.ndarray:
 
 
 # -- bare loop: the bundle runner the service uses, called directly -----------------------------
-def bare_loop(bundle: Path, batch: int, seconds: float, threads: int) -> dict:
-    from sncm.runtime import BundleRunner, RuntimeOptions
-
-    runner = BundleRunner.load(bundle, RuntimeOptions(intra_op_threads=threads))
+def bare_loop(runner, batch: int, seconds: float) -> dict:
     imgs = frames(64)
     lat, n, i = [], 0, 0
 
@@ -179,7 +176,14 @@ def metric_sum(text: str, name: str) -> float:
     return sum(float(line.split()[-1]) for line in text.splitlines() if line.startswith(name + " "))
 
 
-def start_server(bundle: Path, port: int, threads: int, max_wait_ms: float) -> subprocess.Popen:
+def start_server(
+    bundle: Path,
+    port: int,
+    threads: int,
+    max_wait_ms: float,
+    backend: str = "onnxruntime",
+    int8: bool = False,
+) -> subprocess.Popen:
     import httpx
 
     env = {k: v for k, v in os.environ.items() if not k.startswith("SNCM_")}
@@ -198,6 +202,9 @@ def start_server(bundle: Path, port: int, threads: int, max_wait_ms: float) -> s
             "32",
             "--max-wait-ms",
             str(max_wait_ms),
+            "--backend",
+            backend,
+            "--int8" if int8 else "--no-int8",
         ],
         env=env,
     )
@@ -253,6 +260,76 @@ def serve_level(proc, port, clients, seconds, form) -> dict:
     }
 
 
+VARIANTS = {  # name -> (backend, int8)
+    "onnxruntime": ("onnxruntime", False),
+    "onnxruntime-int8": ("onnxruntime", True),
+    "openvino": ("openvino", False),
+    "openvino-int8": ("openvino", True),
+}
+
+
+def machine_line() -> str:
+    """CPU model, cores and the flags that decide the backends (BF16, AMX, VNNI)."""
+    model, flags = "unknown CPU", set()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name") and model == "unknown CPU":
+                model = line.split(":", 1)[1].strip()
+            if line.startswith("flags") and not flags:
+                flags = set(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    have = [f for f in ("avx512f", "avx512_bf16", "avx512_vnni", "amx_bf16", "amx_int8") if f in flags]
+    return f"{model}; {os.cpu_count()} CPUs; {' '.join(have) or 'no AVX-512'}"
+
+
+def run_variant(name: str, bundle: Path, args) -> dict:
+    from sncm.runtime import BundleRunner, RuntimeOptions
+
+    backend, int8 = VARIANTS[name]
+    runner = BundleRunner.load(
+        bundle, RuntimeOptions(intra_op_threads=args.threads, backend=backend, int8=int8)
+    )
+    bare = [bare_loop(runner, b, args.seconds) for b in (1, 8, 32)]
+    info = {"backend": runner.backend_label, "int8": runner.int8, "parity": runner.backend_parity}
+    del runner
+    port = free_port()
+    proc = start_server(bundle, port, args.threads, args.max_wait_ms, backend, int8)
+    try:
+        levels = [serve_level(proc, port, c, args.seconds, "binary") for c in args.clients]
+        if not args.no_json:
+            levels.append(serve_level(proc, port, 8, args.seconds, "json"))
+    finally:
+        proc.terminate()
+        proc.wait(10)
+    return {"variant": name, **info, "bare": bare, "served": levels}
+
+
+def print_variant(v: dict, ref: dict) -> None:
+    base = v["bare"][0]
+    print(f"\n== {v['variant']} ({v['backend']}{', int8 graphs' if v['int8'] else ''}; parity {v['parity']})")
+    print("bare loop: BundleRunner.act (same bundle, this process, no HTTP)")
+    print(f"{'batch':>5} {'frames/s':>9} {'p50 ms':>7} {'p99 ms':>7} {'CPU s/1000':>10} {'vs ref':>7}")
+    for b, rb in zip(v["bare"], ref["bare"], strict=True):
+        print(
+            f"{b['batch']:>5} {b['frames_per_s']:>9.1f} {b['p50_ms']:>7.2f} {b['p99_ms']:>7.2f} "
+            f"{b['cpu_s_per_1000']:>10.2f} {b['frames_per_s'] / rb['frames_per_s']:>7.2f}"
+        )
+    print("sncm-serve /act over loopback (load generator in its own process)")
+    print(
+        f"{'form':>6} {'clients':>7} {'req/s':>8} {'vs b1':>6} {'vs b32':>6} {'p50 ms':>7} {'p99 ms':>7} "
+        f"{'CPU s/1000':>10} {'vs b1':>6} {'batch':>5} {'errors':>6}"
+    )
+    b32 = v["bare"][2]
+    for r in v["served"]:
+        print(
+            f"{r['form']:>6} {r['clients']:>7} {r['requests_per_s']:>8.1f} "
+            f"{r['requests_per_s'] / base['frames_per_s']:>6.2f} {r['requests_per_s'] / b32['frames_per_s']:>6.2f} "
+            f"{r['p50_ms']:>7.2f} {r['p99_ms']:>7.2f} {r['server_cpu_s_per_1000']:>10.2f} "
+            f"{r['server_cpu_s_per_1000'] / base['cpu_s_per_1000']:>6.2f} {r['mean_batch']:>5.1f} {r['errors']:>6}"
+        )
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument(
@@ -260,12 +337,18 @@ def main(argv=None) -> int:
     )
     p.add_argument("--seconds", type=float, default=5.0, help="measured seconds per level [s]")
     p.add_argument("--clients", type=int, nargs="+", default=[1, 8, 32], help="concurrent keep-alive clients")
-    p.add_argument(
-        "--threads", type=int, default=1, help="onnxruntime intra-op threads, server and bare loop alike"
-    )
+    p.add_argument("--threads", type=int, default=1, help="intra-op threads, server and bare loop alike")
     p.add_argument(
         "--max-wait-ms", type=float, default=0.0, help="the server's micro-batch wait [ms] (its default: 0)"
     )
+    p.add_argument(
+        "--variants",
+        nargs="+",
+        default=["onnxruntime"],
+        choices=sorted(VARIANTS),
+        help="backend and graph variants to run, each against its own bare loop (first = reference)",
+    )
+    p.add_argument("--no-json", action="store_true", help="skip the JSON base64 level")
     p.add_argument("--out", type=Path, help="write the figures as JSON here")
     p.add_argument("--loadgen", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--port", type=int, help=argparse.SUPPRESS)
@@ -276,49 +359,28 @@ def main(argv=None) -> int:
         return 0
     tmp = tempfile.TemporaryDirectory(prefix="sncm-bench-")
     bundle = args.bundle or make_bundle(Path(tmp.name))
+    machine = machine_line()
     print(
-        f"bundle {bundle}; {os.cpu_count()} CPUs; {args.seconds:g} s per level; onnxruntime threads {args.threads}; "
+        f"bundle {bundle}; {machine}; {args.seconds:g} s per level; intra-op threads {args.threads}; "
         f"max wait {args.max_wait_ms:g} ms"
     )
-    bare = [bare_loop(bundle, b, args.seconds, args.threads) for b in (1, 8, 32)]
-    port = free_port()
-    proc = start_server(bundle, port, args.threads, args.max_wait_ms)
-    try:
-        levels = [serve_level(proc, port, c, args.seconds, "binary") for c in args.clients]
-        levels.append(serve_level(proc, port, 8, args.seconds, "json"))
-    finally:
-        proc.terminate()
-        proc.wait(10)
-    base = bare[0]
-    print("\nbare loop: BundleRunner.act (same bundle, this process, no HTTP)")
-    print(f"{'batch':>5} {'frames/s':>9} {'p50 ms':>7} {'p99 ms':>7} {'CPU s/1000':>10}")
-    for b in bare:
-        print(
-            f"{b['batch']:>5} {b['frames_per_s']:>9.1f} {b['p50_ms']:>7.2f} {b['p99_ms']:>7.2f} {b['cpu_s_per_1000']:>10.2f}"
-        )
-    print("\nsncm-serve /act over loopback (load generator in its own process)")
+    results = [run_variant(name, bundle, args) for name in args.variants]
+    for v in results:
+        print_variant(v, results[0])
     print(
-        f"{'form':>6} {'clients':>7} {'req/s':>8} {'vs bare':>7} {'p50 ms':>7} {'p99 ms':>7} {'CPU s/1000':>10} "
-        f"{'vs bare':>7} {'batch':>5} {'errors':>6}"
-    )
-    for r in levels:
-        print(
-            f"{r['form']:>6} {r['clients']:>7} {r['requests_per_s']:>8.1f} {r['requests_per_s'] / base['frames_per_s']:>7.2f} "
-            f"{r['p50_ms']:>7.2f} {r['p99_ms']:>7.2f} {r['server_cpu_s_per_1000']:>10.2f} "
-            f"{r['server_cpu_s_per_1000'] / base['cpu_s_per_1000']:>7.2f} {r['mean_batch']:>5.1f} {r['errors']:>6}"
-        )
-    print(
-        "\n'vs bare' = server / bare loop at batch 1 (req/s and CPU-s per 1000). The machine may be shared."
+        "\n'vs b1' / 'vs b32' = server / the same variant's bare loop at batch 1 / 32; 'vs ref' = bare loop / "
+        f"the first variant's ({results[0]['variant']}). Same run, same machine; it may be shared."
     )
     if args.out:
         args.out.write_text(
             json.dumps(
                 {
-                    "bare": bare,
-                    "served": levels,
+                    "machine": machine,
+                    "bundle": str(bundle),
                     "seconds": args.seconds,
                     "threads": args.threads,
-                    "cpus": os.cpu_count(),
+                    "max_wait_ms": args.max_wait_ms,
+                    "variants": results,
                 },
                 indent=2,
             )

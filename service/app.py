@@ -25,6 +25,7 @@ from sncm.errors import SNCMError
 from sncm.runtime import BundleRunner
 from sncm.service.dataplane import DataPlane
 from sncm.service.errors import PayloadTooLargeError, ValidationFailedError
+from sncm.service.fastpath import BinaryActFastPath
 from sncm.service.routes import ACT_ROUTES, STATIC_DIR, build_router
 from sncm.service.settings import Settings
 
@@ -195,6 +196,7 @@ def create_app(
     app.state.settings = settings
     app.include_router(build_router(plane, settings))
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
+    app.add_middleware(BinaryActFastPath, plane=plane, error_response=error_response)  # binary /act only
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
     app.add_middleware(TimingMiddleware, plane=plane)  # outermost: times everything, 413s included
     return app
