@@ -31,6 +31,9 @@ from sncm.service.settings import Settings
 
 log = logging.getLogger("sncm.service")
 DRAIN_FACTOR = 4  # read and drop up to this many times the body limit so the client sees its 413
+ACT_BODY_LIMIT = 256 * 1024  # [bytes] /act holds one frame: base64 of the largest accepted PNG fits
+# Served whatever the load (probes and scrapes must see an overloaded server as it is).
+UNLIMITED_PATHS = frozenset({"/v2/health/live", "/v2/health/ready", "/metrics"})
 
 
 def error_response(
@@ -83,11 +86,12 @@ class BodyLimitMiddleware:
 
     def __init__(self, app, max_bytes: int) -> None:
         self.app = app
+        self.default_max = max_bytes
         self.max_bytes = max_bytes
 
-    async def _drain(self, receive, already: int) -> None:
+    async def _drain(self, receive, already: int, limit: int) -> None:
         seen = already
-        while seen <= self.max_bytes * DRAIN_FACTOR:
+        while seen <= limit * DRAIN_FACTOR:
             msg = await receive()
             if msg["type"] != "http.request":
                 return
@@ -98,11 +102,13 @@ class BodyLimitMiddleware:
     async def __call__(self, scope, receive, send):
         if scope["type"] != "http":
             return await self.app(scope, receive, send)
+        limit = min(ACT_BODY_LIMIT, self.default_max) if scope["path"] == "/act" else self.default_max
+        name = "the /act limit" if limit < self.default_max else "the limit (SNCM_MAX_BODY_BYTES)"
         declared = dict(scope["headers"]).get(b"content-length")
-        if declared is not None and declared.isdigit() and int(declared) > self.max_bytes:
-            if int(declared) <= self.max_bytes * DRAIN_FACTOR:
-                await self._drain(receive, 0)
-            msg = f"body of {int(declared)} bytes is over the limit of {self.max_bytes} (SNCM_MAX_BODY_BYTES)"
+        if declared is not None and declared.isdigit() and len(declared) < 19 and int(declared) > limit:
+            if int(declared) <= limit * DRAIN_FACTOR:
+                await self._drain(receive, 0, limit)
+            msg = f"body of {int(declared)} bytes is over {name} of {limit} bytes"
             resp = error_response(413, msg, {"Connection": "close"})
             return await resp(scope, receive, send)
         received = 0
@@ -112,16 +118,52 @@ class BodyLimitMiddleware:
             msg = await receive()
             if msg["type"] == "http.request":
                 received += len(msg.get("body", b""))
-                if received > self.max_bytes:
+                if received > limit:
                     if msg.get("more_body", False):
-                        await self._drain(receive, received)
-                    raise PayloadTooLargeError(
-                        f"body is over the limit of {self.max_bytes} bytes (SNCM_MAX_BODY_BYTES)",
-                        where="body",
-                    )
+                        await self._drain(receive, received, limit)
+                    raise PayloadTooLargeError(f"body is over {name} of {limit} bytes", where="body")
             return msg
 
         return await self.app(scope, limited, send)
+
+
+def _host_name(value: bytes) -> str:
+    """``example.org:8000`` -> ``example.org``; ``[::1]:8000`` -> ``[::1]``."""
+    text = value.decode("latin-1").strip().lower()
+    if text.startswith("["):
+        return text.split("]", 1)[0] + "]"
+    return text.rsplit(":", 1)[0] if text.count(":") == 1 else text
+
+
+class GuardMiddleware:
+    """The Host allow-list (400 for another Host: no DNS rebinding from a browser page) and the bound on
+    requests in flight (503 + Retry-After past it; probes and scrapes exempt)."""
+
+    def __init__(self, app, hosts: list[str], max_concurrent: int) -> None:
+        self.app = app
+        self.any_host = "*" in hosts
+        self.hosts = frozenset(h.lower() for h in hosts)
+        self.max_concurrent = max_concurrent
+        self.in_flight = 0
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        if not self.any_host:
+            host = next((v for k, v in scope["headers"] if k == b"host"), b"")
+            if _host_name(host) not in self.hosts:
+                msg = f"Host {host.decode('latin-1')[:80]!r} is not served here (SNCM_ALLOWED_HOSTS)"
+                return await error_response(400, msg)(scope, receive, send)
+        if scope["path"] in UNLIMITED_PATHS:
+            return await self.app(scope, receive, send)
+        if self.in_flight >= self.max_concurrent:
+            msg = f"{self.in_flight} requests in flight, the limit is {self.max_concurrent} (SNCM_MAX_CONCURRENT_REQUESTS)"
+            return await error_response(503, msg, {"Retry-After": "1"})(scope, receive, send)
+        self.in_flight += 1
+        try:
+            return await self.app(scope, receive, send)
+        finally:
+            self.in_flight -= 1
 
 
 class TimingMiddleware:
@@ -198,5 +240,8 @@ def create_app(
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
     app.add_middleware(BinaryActFastPath, plane=plane, error_response=error_response)  # binary /act only
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
+    app.add_middleware(
+        GuardMiddleware, hosts=settings.hosts(), max_concurrent=settings.max_concurrent_requests
+    )
     app.add_middleware(TimingMiddleware, plane=plane)  # outermost: times everything, 413s included
     return app

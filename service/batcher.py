@@ -17,7 +17,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from sncm.service.errors import QueueFullError
+from sncm.errors import SNCMError
+from sncm.service.errors import BatchTimeoutError, InferenceFailedError, QueueFullError
 
 log = logging.getLogger("sncm.service")
 
@@ -30,6 +31,9 @@ class BatcherConfig:
     max_wait_s: float = 0.0  # [s] the first frame of a batch waits at most this long for company
     queue_size: int = 512  # [frames] waiting, beyond which requests are refused
     retry_after_s: float = 1.0  # [s] sent with the refusal
+    timeout_s: float = (
+        10.0  # [s] a caller waits at most this for its batch; the worker counts as hung after it
+    )
 
     def __post_init__(self) -> None:
         if self.max_batch < 1:
@@ -38,6 +42,8 @@ class BatcherConfig:
             raise ValueError(f"BatcherConfig.max_wait_s must be >= 0, got {self.max_wait_s}")
         if self.queue_size < 1:
             raise ValueError(f"BatcherConfig.queue_size must be >= 1, got {self.queue_size}")
+        if self.timeout_s <= 0:
+            raise ValueError(f"BatcherConfig.timeout_s must be > 0, got {self.timeout_s}")
 
 
 @dataclass
@@ -53,6 +59,11 @@ class Job:
 
 # runner(jobs) -> one result per job, in order; runs on the worker thread.
 Runner = Callable[[Sequence[Job]], Sequence[Any]]
+
+
+def _time_out(fut: asyncio.Future, seconds: float) -> None:
+    if not fut.done():
+        fut.set_exception(BatchTimeoutError(f"inference did not answer within {seconds:g} s"))
 
 
 def _resolve(fut: asyncio.Future, result: Any, exc: BaseException | None) -> None:
@@ -81,10 +92,21 @@ class MicroBatcher:
         self._cond = threading.Condition()
         self._stopping = False
         self._thread: threading.Thread | None = None
+        self._busy_since: float | None = None  # perf_counter when the running batch started
 
     @property
     def pending_frames(self) -> int:
         return self._pending
+
+    def health(self) -> str | None:
+        """``None`` when the worker is alive and not stuck; else why it is not."""
+        thread = self._thread
+        if thread is None or not thread.is_alive():
+            return "the inference worker is not running"
+        busy = self._busy_since
+        if busy is not None and time.perf_counter() - busy > self.config.timeout_s:
+            return f"the inference worker has been running one batch for over {self.config.timeout_s:g} s"
+        return None
 
     def start(self) -> None:
         if self._thread is None:
@@ -118,7 +140,11 @@ class MicroBatcher:
             self._queue.append(job)
             self._pending += n
             self._cond.notify()
-        return await job.future
+        timer = loop.call_later(self.config.timeout_s, _time_out, job.future, self.config.timeout_s)
+        try:
+            return await job.future
+        finally:
+            timer.cancel()
 
     def _take_batch(self) -> list[Job] | None:
         """Block for the oldest job, then gather more until the batch is full or its wait is up."""
@@ -148,12 +174,15 @@ class MicroBatcher:
 
     def _work(self) -> None:
         while (batch := self._take_batch()) is not None:
-            t0 = time.perf_counter()
+            t0 = self._busy_since = time.perf_counter()
             try:
                 results, exc = self._runner(batch), None
-            except Exception as e:  # delivered to every caller; the worker keeps serving
-                log.exception("inference failed for a batch of %d jobs", len(batch))
+            except SNCMError as e:  # e.g. no bundle: the callers get its status
                 results, exc = [None] * len(batch), e
+            except Exception:  # a bug or a runtime failure: logged here, a clean 500 for every caller
+                log.exception("inference failed for a batch of %d jobs", len(batch))
+                results, exc = [None] * len(batch), InferenceFailedError("inference failed for this batch")
+            self._busy_since = None
             elapsed = time.perf_counter() - t0
             if self._on_batch is not None:
                 self._on_batch(sum(j.n for j in batch), elapsed, t0 - batch[0].enqueued_at)

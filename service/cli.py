@@ -86,14 +86,24 @@ def main(argv: list[str] | None = None) -> int:
         level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s"
     )
     app = create_app(settings)
-    uvicorn.run(
-        app,
-        host=settings.host,
-        port=settings.port,
-        log_level=settings.log_level,
-        access_log=settings.access_log,
-    )
+    uvicorn.run(app, host=settings.host, port=settings.port, **uvicorn_options(settings))
     return 0
+
+
+def uvicorn_options(settings: Settings) -> dict:
+    """uvicorn's share of the server limits (the rest are the app's: see service/README.md)."""
+    from sncm.service.protocol import make_protocol
+
+    return {
+        "http": make_protocol(settings.header_timeout_s, settings.body_timeout_s, settings.max_header_bytes),
+        "timeout_keep_alive": settings.keep_alive_s,
+        "timeout_graceful_shutdown": settings.graceful_shutdown_s,
+        "limit_concurrency": settings.max_connections,
+        "log_level": settings.log_level,
+        "access_log": settings.access_log,
+        "server_header": False,
+        "lifespan": "on",
+    }
 
 
 if __name__ == "__main__":

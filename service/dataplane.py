@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import re
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,6 +28,7 @@ from sncm.service import oip
 from sncm.service.batcher import BatcherConfig, Job, MicroBatcher
 from sncm.service.decode import decode_base64, decode_frame
 from sncm.service.errors import (
+    ForbiddenPathError,
     ModelNotFoundError,
     NotReadyError,
     ReloadFailedError,
@@ -39,11 +42,19 @@ from sncm.service.schemas import (
     ActRequest,
     ActResponse,
     Frames,
+    json_body,
     validate_body,
 )
 from sncm.service.settings import Settings
 
 log = logging.getLogger("sncm.service")
+_ABS_PATH = re.compile(r"(?<![\w.])/(?:[^\s:'\"]+/)+([^\s:'\"/]+)")
+
+
+def _public(message: str) -> str:
+    """A message fit for a response body: absolute paths cut to their last part, memory addresses gone."""
+    message = _ABS_PATH.sub(lambda m: m.group(1), message)
+    return re.sub(r" at 0x[0-9a-fA-F]+", "", message)
 
 
 @dataclass(frozen=True)
@@ -89,7 +100,11 @@ class DataPlane:
             max_wait_s=settings.max_wait_ms / 1000.0,
             queue_size=settings.queue_size,
             retry_after_s=settings.retry_after_s,
+            timeout_s=settings.batch_timeout_s,
         )
+        # Decoding (PNG/JPEG/base64, JSON bodies, OIP tensors) runs here, off the event loop; the
+        # number of requests in flight (SNCM_MAX_CONCURRENT_REQUESTS) bounds what can wait for it.
+        self._decode_pool = ThreadPoolExecutor(settings.decode_threads, thread_name_prefix="sncm-decode")
         self.batcher = MicroBatcher(self._run, cfg, on_batch=self.metrics.observe_batch)
         self._deployment: Deployment | None = self._deploy(policy) if policy is not None else None
         self._reload_lock = asyncio.Lock()
@@ -104,10 +119,20 @@ class DataPlane:
 
     def stop(self) -> None:
         self.batcher.stop()
+        self._decode_pool.shutdown(wait=False, cancel_futures=True)
 
     @property
     def ready(self) -> bool:
-        return self._deployment is not None
+        return self._deployment is not None and self.batcher.health() is None
+
+    def not_ready_reason(self) -> str:
+        if self._deployment is None:
+            return _public(self.load_error) if self.load_error else "no bundle loaded yet"
+        return self.batcher.health() or ""
+
+    async def offload(self, fn, *args):
+        """``fn(*args)`` on the decode pool: CPU work that must not hold the event loop."""
+        return await asyncio.get_running_loop().run_in_executor(self._decode_pool, fn, *args)
 
     @property
     def deployment(self) -> Deployment:
@@ -136,11 +161,29 @@ class DataPlane:
         )
         return self._deploy(BundleRunner.load(path, opts))
 
+    def _reload_path(self, bundle: str | None) -> Path:
+        """The bundle a reload may load: the configured one, or a folder inside the bundle root.
+
+        Refusals never say whether a path exists (no probing of the host's files through this route).
+        """
+        if not bundle:
+            if self.settings.bundle is None:
+                raise InvalidInputError("no bundle given and SNCM_BUNDLE is not set", where="bundle")
+            return self.settings.bundle
+        root = self.settings.reload_root()
+        if root is None:
+            raise ForbiddenPathError("reloading another bundle needs SNCM_BUNDLE_ROOT", where="bundle")
+        candidate = Path(bundle)
+        if not candidate.is_absolute():
+            candidate = root / candidate
+        resolved = candidate.resolve()
+        if resolved != root and root not in resolved.parents:
+            raise ForbiddenPathError("the bundle must be a folder inside the bundle root", where="bundle")
+        return resolved
+
     async def reload(self, bundle: str | Path | None = None) -> dict:
         """Load and verify ``bundle`` (default: the configured one) beside the old, then swap atomically."""
-        path = Path(bundle) if bundle else self.settings.bundle
-        if path is None:
-            raise InvalidInputError("no bundle given and SNCM_BUNDLE is not set", where="bundle")
+        path = self._reload_path(str(bundle) if bundle else None)
         async with self._reload_lock:
             old = self._deployment
             try:
@@ -151,7 +194,8 @@ class DataPlane:
                 if not isinstance(exc, SNCMError):
                     log.exception("unexpected error loading %s", path)
                 self.load_error = str(exc)
-                raise ReloadFailedError(f"bundle not loaded ({serving}): {exc}") from None
+                reason = _public(str(exc)) if isinstance(exc, SNCMError) else "unexpected error (logged)"
+                raise ReloadFailedError(f"bundle {path.name!r} not loaded ({serving}): {reason}") from None
             self._deployment = new  # one reference store: atomic for every reader
             self.load_error = None
             self.metrics.reloads.labels(outcome="ok").inc()
@@ -171,6 +215,31 @@ class DataPlane:
         speeds = np.array([r.speed for r in reqs], dtype=np.float32)
         commands = np.array([int(parse_command(r.command)) for r in reqs], dtype=np.int64)
         return Frames(images, speeds, commands, [r.agent_id for r in reqs])
+
+    def parse_act_body(self, body: bytes) -> Frames:
+        """A JSON /act body (bytes) to one validated frame (decode pool)."""
+        try:
+            obj = json_body(body)
+        except InvalidInputError:
+            self.metrics.count_frames(["unknown"], "invalid")
+            raise
+        return self.parse_act(obj)
+
+    def parse_act_batch_body(self, body: bytes) -> Frames:
+        try:
+            obj = json_body(body)
+        except InvalidInputError:
+            self.metrics.count_frames(["unknown"], "invalid")
+            raise
+        return self.parse_act_batch(obj)
+
+    async def parse_binary_async(
+        self, body: bytes, fmt: str, speed: object, command: object, agent_id: str | None
+    ) -> Frames:
+        """``parse_binary``: raw frames inline (a bounded copy), PNG/JPEG on the decode pool."""
+        if fmt == "raw":
+            return self.parse_binary(body, fmt, speed, command, agent_id)
+        return await self.offload(self.parse_binary, body, fmt, speed, command, agent_id)
 
     def parse_act(self, obj: object) -> Frames:
         """A JSON /act body (already parsed) to one validated frame."""
@@ -310,9 +379,16 @@ class DataPlane:
             raise UnsupportedMediaTypeError(
                 f"Content-Encoding {encoding!r} is not supported", where="Content-Encoding"
             )
-        req = oip.parse_infer(body, header_length, self.settings.max_request_frames)
+        req = await self.offload(self._parse_oip, body, header_length)
         result = await self.infer(req.frames)
         return oip.infer_response(req, result.model_version, result.actions, result.consistency)
+
+    def _parse_oip(self, body: bytes, header_length: str | None) -> oip.InferRequest:
+        try:
+            return oip.parse_infer(body, header_length, self.settings.max_request_frames)
+        except InvalidInputError:
+            self.metrics.count_frames(["unknown"], "invalid")
+            raise
 
     def monitor_view(self) -> dict:
         """GET /monitor: the bundle, every command's window against its prior, and recent traffic."""

@@ -42,6 +42,32 @@ class QueueFullError(ServiceError):
         self.headers = {"Retry-After": str(max(1, round(retry_after_s)))}
 
 
+class BatchTimeoutError(ServiceError):
+    """The batch holding this request did not come back in time (503; the worker is reported unhealthy)."""
+
+    status_code = 503
+    headers = {"Retry-After": "1"}
+
+
+class InferenceFailedError(ServiceError):
+    """The runtime failed on a validated batch: a server fault, logged with its traceback, told plainly."""
+
+    status_code = 500
+
+
+class ForbiddenPathError(ServiceError):
+    """/admin/reload was given a bundle outside the bundle root (403, without saying what exists)."""
+
+    status_code = 403
+
+
+class TooManyRequestsError(ServiceError):
+    """More requests in flight than SNCM_MAX_CONCURRENT_REQUESTS (503 + Retry-After)."""
+
+    status_code = 503
+    headers = {"Retry-After": "1"}
+
+
 class NotReadyError(ServiceError):
     """No bundle is loaded yet (startup, or the first load failed)."""
 

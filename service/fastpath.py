@@ -60,7 +60,9 @@ class BinaryActFastPath:
                 raise InvalidInputError(
                     f"at most {MAX_AGENT_ID} characters, got {len(agent_id)}", where="agent_id"
                 )
-            frames = self.plane.parse_binary(body, fmt, params.get("speed"), params.get("command"), agent_id)
+            frames = await self.plane.parse_binary_async(
+                body, fmt, params.get("speed"), params.get("command"), agent_id
+            )
             payload = (await self.plane.act(frames))[0].model_dump_json().encode()
         except SNCMError as exc:
             resp = self.error_response(exc.status_code, str(exc), getattr(exc, "headers", None))

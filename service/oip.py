@@ -49,6 +49,8 @@ INPUTS: dict[str, tuple[tuple[str, ...], tuple[tuple[int, ...], ...]]] = {
     INPUT_COMMAND: (("INT32", "INT64"), ((), (1,))),
 }
 OUTPUTS = (OUTPUT_ACTION, OUTPUT_CONSISTENCY)
+MAX_RANK = 4  # no input has more dimensions (image: [B, 88, 200, 3])
+MAX_DIM = 1 << 20  # no dimension of a valid request comes near this
 
 
 def server_metadata() -> dict:
@@ -97,8 +99,10 @@ def _split_body(body: bytes, header_length: str | None) -> tuple[dict, bytes]:
         json_part, binary = body[:n], body[n:]
     try:
         header = json.loads(json_part)
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InvalidInputError(f"the inference header is not JSON ({exc})", where="body") from None
+    except ValueError as exc:  # JSONDecodeError, UnicodeDecodeError, an integer of too many digits
+        raise InvalidInputError(
+            f"the inference header is not JSON ({str(exc)[:120]})", where="body"
+        ) from None
     except RecursionError:
         raise InvalidInputError("the inference header is nested too deeply", where="body") from None
     if not isinstance(header, dict):
@@ -106,23 +110,34 @@ def _split_body(body: bytes, header_length: str | None) -> tuple[dict, bytes]:
     return header, binary
 
 
-def _shape(spec: dict, where: str) -> tuple[int, ...]:
+def _shape(spec: dict, where: str, max_elements: int) -> tuple[int, ...]:
+    """The declared shape, checked (rank, then each dimension, then the product) before any use."""
     shape = spec.get("shape")
-    if not isinstance(shape, list) or not all(
-        isinstance(d, int) and not isinstance(d, bool) and d >= 0 for d in shape
-    ):
-        raise InvalidInputError(f"shape must be a list of non-negative integers, got {shape!r}", where=where)
+    if not isinstance(shape, list) or not 1 <= len(shape) <= MAX_RANK:
+        raise InvalidInputError(f"shape must be a list of 1 to {MAX_RANK} dimensions", where=where)
+    if not all(isinstance(d, int) and not isinstance(d, bool) and 0 <= d <= MAX_DIM for d in shape):
+        raise InvalidInputError(
+            f"shape dimensions must be integers in [0, {MAX_DIM}], got {str(shape)[:80]}", where=where
+        )
+    count = math.prod(shape)  # at most MAX_DIM ** MAX_RANK: cheap
+    if count > max_elements:
+        raise InvalidInputError(
+            f"shape {shape} has {count} elements; a request holds at most {max_elements}", where=where
+        )
     return tuple(shape)
 
 
-def _tensor(spec: dict, binary: bytes, offset: int, where: str) -> tuple[np.ndarray, int]:
+def _tensor(spec: dict, binary: bytes, offset: int, where: str, max_frames: int) -> tuple[np.ndarray, int]:
     """One input's array (in its declared shape) and the new offset into the binary part."""
     name = spec["name"]
     datatype = spec.get("datatype")
-    allowed, _ = INPUTS[name]
-    if datatype not in allowed:
-        raise InvalidInputError(f"datatype must be {' or '.join(allowed)}, got {datatype!r}", where=where)
-    shape = _shape(spec, where + ".shape")
+    allowed, tails = INPUTS[name]
+    if not isinstance(datatype, str) or datatype not in allowed:
+        raise InvalidInputError(
+            f"datatype must be {' or '.join(allowed)}, got {str(datatype)[:40]!r}", where=where
+        )
+    per_frame = max(math.prod(t) for t in tails)
+    shape = _shape(spec, where + ".shape", max_frames * per_frame)
     dtype = DTYPES[datatype]
     count = math.prod(shape)
     params = spec.get("parameters") or {}
@@ -144,10 +159,17 @@ def _tensor(spec: dict, binary: bytes, offset: int, where: str) -> tuple[np.ndar
         raise InvalidInputError(
             "needs data, or parameters.binary_data_size with the binary extension", where=where
         )
+    data = spec["data"]
+    if not isinstance(data, list) or len(data) > count:  # bounded before numpy walks it
+        raise InvalidInputError(
+            f"data must be a list of at most {count} values (shape {list(shape)})", where=where + ".data"
+        )
     try:
-        raw = np.asarray(spec["data"])
-    except ValueError as exc:
-        raise InvalidInputError(f"data is not a regular nested list ({exc})", where=where + ".data") from None
+        raw = np.asarray(data)
+    except (ValueError, TypeError, OverflowError) as exc:
+        raise InvalidInputError(
+            f"data is not a regular nested list of numbers ({str(exc)[:120]})", where=where + ".data"
+        ) from None
     kinds = "iu" if dtype.kind in "iu" else "iuf"
     if raw.dtype.kind not in kinds:
         raise InvalidInputError(
@@ -168,16 +190,16 @@ def _requested_outputs(header: dict) -> list[tuple[str, bool]]:
     params = header.get("parameters") or {}
     all_binary = bool(params.get("binary_data_output", False)) if isinstance(params, dict) else False
     outs = header.get("outputs")
-    if outs is None:
-        return [(OUTPUT_ACTION, all_binary)]
+    if outs is None:  # the v2 protocol: no outputs named -> every output
+        return [(name, all_binary) for name in OUTPUTS]
     if not isinstance(outs, list):
         raise InvalidInputError("must be a list of {name, parameters}", where="outputs")
     result = []
     for i, o in enumerate(outs):
         name = o.get("name") if isinstance(o, dict) else None
-        if name not in OUTPUTS:
+        if not isinstance(name, str) or name not in OUTPUTS:
             raise InvalidInputError(
-                f"unknown output {name!r}: this model has {list(OUTPUTS)}", where=f"outputs.{i}"
+                f"unknown output {str(name)[:40]!r}: this model has {list(OUTPUTS)}", where=f"outputs.{i}"
             )
         p = o.get("parameters") or {}
         result.append((name, bool(p.get("binary_data", all_binary)) if isinstance(p, dict) else all_binary))
@@ -195,11 +217,13 @@ def parse_infer(body: bytes, header_length: str | None, max_frames: int) -> Infe
     for i, spec in enumerate(inputs):
         where = f"inputs.{i}"
         name = spec.get("name") if isinstance(spec, dict) else None
-        if name not in INPUTS:
-            raise InvalidInputError(f"unknown input {name!r}: this model takes {sorted(INPUTS)}", where=where)
+        if not isinstance(name, str) or name not in INPUTS:
+            raise InvalidInputError(
+                f"unknown input {str(name)[:40]!r}: this model takes {sorted(INPUTS)}", where=where
+            )
         if name in arrays:
             raise InvalidInputError(f"input {name!r} given twice", where=where)
-        arrays[name], offset = _tensor(spec, binary, offset, f"{where} ({name})")
+        arrays[name], offset = _tensor(spec, binary, offset, f"{where} ({name})", max_frames)
     if offset != len(binary):
         raise InvalidInputError(
             f"{len(binary) - offset} bytes of binary data belong to no input", where="body"
@@ -209,7 +233,9 @@ def parse_infer(body: bytes, header_length: str | None, max_frames: int) -> Infe
         raise InvalidInputError(f"missing input(s) {missing}", where="inputs")
     frames = _frames(arrays, max_frames)
     rid = header.get("id")
-    return InferRequest(frames, None if rid is None else str(rid), _requested_outputs(header))
+    if rid is not None and (not isinstance(rid, str) or len(rid) > 256):
+        raise InvalidInputError("id must be a string of at most 256 characters", where="id")
+    return InferRequest(frames, rid, _requested_outputs(header))
 
 
 def _frames(arrays: dict[str, np.ndarray], max_frames: int) -> Frames:

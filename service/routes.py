@@ -3,14 +3,12 @@
 from __future__ import annotations
 
 import hmac
-import json
 from pathlib import Path
 
 from fastapi import APIRouter, Header, Query, Request
 from fastapi.responses import FileResponse, JSONResponse, Response
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
-from sncm.errors import InvalidInputError
 from sncm.service import oip
 from sncm.service.dataplane import DataPlane
 from sncm.service.decode import MEDIA_TYPES, media_type_format
@@ -26,12 +24,15 @@ from sncm.service.schemas import (
     ActResponse,
     ErrorResponse,
     ReloadRequest,
+    json_body,
     validate_body,
 )
 from sncm.service.settings import Settings
 from sncm.wire import JSON_TYPE
+from sncm.wire import MEDIA_TYPES as WIRE_MEDIA_TYPES
 
 JSON = JSON_TYPE
+OIP_BODY_TYPES = (JSON, WIRE_MEDIA_TYPES["raw"])  # either form; Inference-Header-Content-Length decides
 STATIC_DIR = Path(__file__).parent / "static"
 ACT_ROUTES = (
     "/act",
@@ -55,18 +56,6 @@ _BATCH_BODY = {
         "content": {JSON: {"schema": ActBatchRequest.model_json_schema(ref_template="#/$defs/{model}")}},
     }
 }
-
-
-def json_body(body: bytes, where: str = "body") -> object:
-    """Parse a JSON body; ``InvalidInputError`` says why it is not JSON."""
-    if not body:
-        raise InvalidInputError("empty body; expected a JSON object", where=where)
-    try:
-        return json.loads(body)
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InvalidInputError(f"not valid JSON ({exc})", where=where) from None
-    except RecursionError:
-        raise InvalidInputError("JSON nested too deeply", where=where) from None
 
 
 def media_type(request: Request) -> str:
@@ -125,9 +114,9 @@ def act_router(plane: DataPlane) -> APIRouter:
     ) -> Response:
         mtype = media_type(request)
         if mtype == JSON:
-            frames = plane.parse_act(json_body(await request.body()))
+            frames = await plane.offload(plane.parse_act_body, await request.body())
         elif (fmt := media_type_format(mtype)) is not None:
-            frames = plane.parse_binary(await request.body(), fmt, speed, command, agent_id)
+            frames = await plane.parse_binary_async(await request.body(), fmt, speed, command, agent_id)
         else:
             accepted = ", ".join([JSON, *MEDIA_TYPES])
             got = request.headers.get("content-type") or "none"
@@ -145,7 +134,7 @@ def act_router(plane: DataPlane) -> APIRouter:
     )
     async def act_batch(request: Request) -> Response:
         require_json(request)
-        frames = plane.parse_act_batch(json_body(await request.body()))
+        frames = await plane.offload(plane.parse_act_batch_body, await request.body())
         actions = await plane.act(frames)
         return model_json(ActBatchResponse(actions=actions, model_version=actions[0].model_version))
 
@@ -170,7 +159,7 @@ def oip_router(plane: DataPlane) -> APIRouter:
         if plane.ready:
             return JSONResponse({"ready": True})
         # OIP: any non-200 means false; 503 is what load balancers and probes expect of a warming replica
-        body = {"ready": False, "error": plane.load_error or "no bundle loaded yet"}
+        body = {"ready": False, "error": plane.not_ready_reason()}
         return JSONResponse(body, status_code=503, headers={"Retry-After": "1"})
 
     @r.get("/v2/models/{model_name}", responses=ERRORS, summary="OIP model metadata")
@@ -186,6 +175,12 @@ def oip_router(plane: DataPlane) -> APIRouter:
         request: Request, model_name: str, version: str | None, header_length: str | None
     ) -> Response:
         served_version(model_name, version)  # before reading the body: an unknown model costs nothing
+        if media_type(request) not in OIP_BODY_TYPES:  # no CORS-simple type reaches the model or monitor
+            got = request.headers.get("content-type") or "none"
+            raise UnsupportedMediaTypeError(
+                f"Content-Type must be one of {', '.join(OIP_BODY_TYPES)}, got {got[:80]}",
+                where="Content-Type",
+            )
         body, headers = await plane.infer_oip(
             await request.body(),
             header_length,

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from sncm.commands import parse_command
+from sncm.errors import InvalidInputError
 from sncm.service.decode import ImageFormat
 from sncm.service.errors import ValidationFailedError
 
@@ -15,6 +17,18 @@ MAX_AGENT_ID = 128  # [chars]
 # [m/s] = 360 km/h: anything faster is a unit or encoding bug, and it would overflow float32 long before
 # the graph's speed / 25 normalisation could mean anything
 MAX_REQUEST_SPEED_MS = 100.0
+
+
+def json_body(body: bytes, where: str = "body") -> object:
+    """Parse a JSON body; ``InvalidInputError`` says why it is not JSON."""
+    if not body:
+        raise InvalidInputError("empty body; expected a JSON object", where=where)
+    try:
+        return json.loads(body)
+    except ValueError as exc:  # JSONDecodeError, UnicodeDecodeError, an integer of too many digits
+        raise InvalidInputError(f"not valid JSON ({str(exc)[:120]})", where=where) from None
+    except RecursionError:
+        raise InvalidInputError("JSON nested too deeply", where=where) from None
 
 
 class ActRequest(BaseModel):

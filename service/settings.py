@@ -5,10 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field, SecretStr, model_validator
+from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 MIB = 1 << 20
+MIN_TOKEN_CHARS = 16
 
 
 class Settings(BaseSettings):
@@ -71,10 +72,66 @@ class Settings(BaseSettings):
     max_body_bytes: int = Field(
         default=16 * MIB, ge=1024, description="Largest request body accepted [bytes]; 413 above."
     )
+    max_header_bytes: int = Field(
+        default=16 * 1024,
+        ge=1024,
+        le=MIB,
+        description="Largest request line + headers [bytes]; 431 and the connection closed above (sncm's "
+        "protocol layer on uvicorn).",
+    )
+    header_timeout_s: float = Field(
+        default=10.0,
+        gt=0,
+        description="A request's headers must all arrive within this time of the connection opening or the "
+        "previous response [s]; a client that trickles them is disconnected.",
+    )
+    body_timeout_s: float = Field(
+        default=30.0,
+        gt=0,
+        description="A declared body must arrive within this time of its headers [s]; 408 and close after.",
+    )
+    keep_alive_s: int = Field(
+        default=5, ge=1, description="Idle keep-alive connections are closed after this [s] (uvicorn)."
+    )
+    max_concurrent_requests: int = Field(
+        default=256,
+        ge=1,
+        description="Requests handled at once (health and metrics excluded); 503 + Retry-After beyond it.",
+    )
+    max_connections: int = Field(
+        default=2048,
+        ge=1,
+        description="Open connections + tasks beyond which uvicorn answers 503 itself (a backstop for floods).",
+    )
+    graceful_shutdown_s: int = Field(
+        default=15, ge=0, description="On SIGTERM, in-flight requests get this long to finish [s] (uvicorn)."
+    )
+    decode_threads: int = Field(
+        default=1,
+        ge=1,
+        le=16,
+        description="Threads that decode PNG/JPEG/base64 frames and OIP tensors off the event loop.",
+    )
+    batch_timeout_s: float = Field(
+        default=10.0,
+        gt=0,
+        description="A request whose batch has not come back within this time gets 503; a worker stuck "
+        "longer than this makes /v2/health/ready false.",
+    )
+    allowed_hosts: list[str] | None = Field(
+        default=None,
+        description="Host header values accepted (400 otherwise); '*' = any. Default: localhost names when "
+        "bound to loopback (no DNS rebinding from a browser), any otherwise. Comma-separated in the env.",
+    )
+    bundle_root: Path | None = Field(
+        default=None,
+        description="POST /admin/reload loads only bundles inside this folder. Default: the folder holding "
+        "SNCM_BUNDLE (none at all without SNCM_BUNDLE).",
+    )
     admin_token: SecretStr | None = Field(
         default=None,
-        description="Bearer token for POST /admin/reload and /monitor/reset; admin endpoints answer 403 when unset. "
-        "Prefer the SNCM_ADMIN_TOKEN variable to the flag (flags show in ps).",
+        description="Bearer token for POST /admin/reload and /monitor/reset (16 characters at least); admin "
+        "endpoints answer 403 when unset. Prefer the SNCM_ADMIN_TOKEN variable to the flag (flags show in ps).",
     )
     history_points: int = Field(
         default=600,
@@ -91,6 +148,33 @@ class Settings(BaseSettings):
         default="info", description="uvicorn and service log level."
     )
     access_log: bool = Field(default=False, description="Log one line per request (uvicorn's access log).")
+
+    @field_validator("allowed_hosts", mode="before")
+    @classmethod
+    def _split_hosts(cls, v):
+        if isinstance(v, str):
+            return [h.strip() for h in v.split(",") if h.strip()]
+        return v
+
+    @field_validator("admin_token")
+    @classmethod
+    def _token_length(cls, v: SecretStr | None) -> SecretStr | None:
+        if v is not None and 0 < len(v.get_secret_value()) < MIN_TOKEN_CHARS:
+            raise ValueError(f"must be at least {MIN_TOKEN_CHARS} characters")
+        return v
+
+    def hosts(self) -> list[str]:
+        """The Host allow-list in force (see ``allowed_hosts``)."""
+        if self.allowed_hosts is not None:
+            return self.allowed_hosts
+        if self.host in ("127.0.0.1", "localhost", "::1"):
+            return ["127.0.0.1", "localhost", "::1", "[::1]"]
+        return ["*"]
+
+    def reload_root(self) -> Path | None:
+        """The folder /admin/reload may load from, resolved; ``None``: only the configured bundle."""
+        root = self.bundle_root or (self.bundle.parent if self.bundle is not None else None)
+        return root.resolve() if root is not None else None
 
     @model_validator(mode="after")
     def _check(self) -> Settings:

@@ -8,6 +8,7 @@ heads, graph names, metric labels). CIL's REACH_GOAL (0) maps to follow_lane exp
 from __future__ import annotations
 
 import math
+import re
 from enum import IntEnum
 from numbers import Integral, Real
 
@@ -59,6 +60,13 @@ ROAD_OPTION_NAMES: dict[str, int] = {
 }
 
 _BY_NAME = {name: Command(i) for i, name in enumerate(COMMAND_NAMES)}
+_CODE_TEXT = re.compile(r"[+-]?[0-9]{1,6}")
+
+
+def _short(value: object, n: int = 40) -> str:
+    """``repr`` cut to ``n`` characters (error messages echo what was sent, never megabytes of it)."""
+    text = repr(value)
+    return text if len(text) <= n else text[: n - 1] + "…"
 
 
 def _as_int_code(value: object, what: str) -> int:
@@ -70,7 +78,7 @@ def _as_int_code(value: object, what: str) -> int:
         f = float(value)
         if math.isfinite(f) and f.is_integer():
             return int(f)
-    raise UnknownCommandError(f"{what} must be a whole number, got {value!r}")
+    raise UnknownCommandError(f"{what} must be a whole number, got {_short(value)}")
 
 
 def from_cil_code(code: object) -> Command:
@@ -99,7 +107,7 @@ def from_road_option(option: object) -> Command:
         if key in ROAD_OPTION_NAMES:
             return ROAD_OPTION_TO_COMMAND[ROAD_OPTION_NAMES[key]]
         raise UnknownCommandError(
-            f"unknown RoadOption {option!r}: expected one of {sorted(ROAD_OPTION_NAMES)}"
+            f"unknown RoadOption {_short(option)}: expected one of {sorted(ROAD_OPTION_NAMES)}"
         )
     value = getattr(option, "value", option)
     v = _as_int_code(value, "RoadOption value")
@@ -118,9 +126,9 @@ def parse_command(value: object) -> Command:
         key = value.strip().lower()
         if key in _BY_NAME:
             return _BY_NAME[key]
-        if key.lstrip("-").isdigit():
+        if _CODE_TEXT.fullmatch(key):  # ASCII digits only, a few of them: int() sees nothing exotic
             return from_cil_code(int(key))
         raise UnknownCommandError(
-            f"unknown command {value!r}: expected one of {', '.join(COMMAND_NAMES)} or a CIL code 2..5"
+            f"unknown command {_short(value)}: expected one of {', '.join(COMMAND_NAMES)} or a CIL code 2..5"
         )
     return from_cil_code(value)

@@ -52,14 +52,20 @@ def validate_frame(frame: np.ndarray, where: str = "frame") -> np.ndarray:
     return np.ascontiguousarray(arr)
 
 
+def _short(value: object, n: int = 40) -> str:
+    """``repr`` cut to ``n`` characters: error messages echo what was sent, never megabytes of it."""
+    text = repr(value)
+    return text if len(text) <= n else text[: n - 1] + "…"
+
+
 def validate_speed(speed: object, where: str = "speed") -> float:
     """Return a finite, non-negative speed in m/s or raise ``InvalidInputError``."""
     if isinstance(speed, bool):
         raise InvalidInputError("must be a number in m/s, got a boolean", where=where)
     try:
         v = float(speed)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        raise InvalidInputError(f"must be a number in m/s, got {speed!r}", where=where) from None
+    except (TypeError, ValueError, OverflowError):
+        raise InvalidInputError(f"must be a number in m/s, got {_short(speed)}", where=where) from None
     if not math.isfinite(v):
         raise InvalidInputError(f"must be finite, got {v}", where=where)
     if v < 0:

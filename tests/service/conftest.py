@@ -11,9 +11,11 @@ import base64
 import contextlib
 import io
 import socket
+import tempfile
 import threading
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import httpx
 import numpy as np
@@ -22,8 +24,9 @@ import uvicorn
 from prometheus_client import CollectorRegistry
 
 from sncm.service import Settings, create_app
+from sncm.service.cli import uvicorn_options
 
-ADMIN_TOKEN = "test-token-5b1c"
+ADMIN_TOKEN = "test-token-5b1c-0123456789"
 
 
 @dataclass
@@ -47,7 +50,7 @@ def serve(settings: Settings, policy=None, wait_ready: bool = True):
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
     sock.bind(("127.0.0.1", 0))
     port = sock.getsockname()[1]
-    config = uvicorn.Config(app, log_level="warning", access_log=False, lifespan="on")
+    config = uvicorn.Config(app, **{**uvicorn_options(settings), "log_level": "warning", "access_log": False})
     server = uvicorn.Server(config)
     thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
     thread.start()
@@ -78,6 +81,7 @@ def settings_for(bundle, **kw) -> Settings:
         admin_token=ADMIN_TOKEN,
         max_wait_ms=1.0,
         backend="onnxruntime",  # the exact reference: DirectBundle runs onnxruntime too
+        bundle_root=Path(tempfile.gettempdir()),  # every test's bundles live under pytest's temp folders
     )
     base.update(kw)
     return Settings(**base)

@@ -8,7 +8,7 @@ import threading
 import pytest
 
 from sncm.service.batcher import BatcherConfig, MicroBatcher
-from sncm.service.errors import QueueFullError
+from sncm.service.errors import InferenceFailedError, QueueFullError
 
 
 def _echo_runner(log):
@@ -81,8 +81,10 @@ def test_a_failing_batch_fails_its_callers_only():
     b.start()
 
     async def main():
-        with pytest.raises(RuntimeError, match="graph failed"):
+        # the caller gets a clean 500 (the traceback is logged, not sent)
+        with pytest.raises(InferenceFailedError, match="inference failed for this batch") as exc:
             await b.submit("boom", n=1)
+        assert exc.value.status_code == 500 and "graph failed" not in str(exc.value)
         return await b.submit("fine", n=1)
 
     try:

@@ -4,10 +4,14 @@ from __future__ import annotations
 
 import json
 import socket
+import tempfile
+from pathlib import Path
 
 import httpx
 import numpy as np
 import pytest
+
+from sncm.service.app import ACT_BODY_LIMIT
 
 from .conftest import ADMIN_TOKEN, b64, png_bytes, road_frames, serve, settings_for
 from .test_decode import png_bomb
@@ -194,7 +198,7 @@ OIP_CASES = [
         dict(
             content=b'{"inputs":[{"name":"image","datatype":"UINT8","shape":[1,88,200,3],'
             b'"parameters":{"binary_data_size":52800}}]}' + b"\0" * 10,
-            headers={"Inference-Header-Content-Length": "100"},
+            headers={"Inference-Header-Content-Length": "100", "Content-Type": "application/octet-stream"},
         ),
         422,
         ["inference header"],
@@ -217,18 +221,36 @@ OIP_CASES = [
                 ).encode()
             )
             + b"\0" * 10,
-            headers={"Inference-Header-Content-Length": str(len(h))},
+            headers={
+                "Inference-Header-Content-Length": str(len(h)),
+                "Content-Type": "application/octet-stream",
+            },
         ),
         422,
         ["binary data ends"],
     ),
     (
         "OIP header length not a number",
-        dict(content=b"{}", headers={"Inference-Header-Content-Length": "x"}),
+        dict(
+            content=b"{}",
+            headers={"Inference-Header-Content-Length": "x", "Content-Type": "application/octet-stream"},
+        ),
         422,
         ["Inference-Header-Content-Length"],
     ),
-    ("OIP gzip", dict(content=b"\x1f\x8b", headers={"Content-Encoding": "gzip"}), 415, ["gzip"]),
+    (
+        "OIP gzip",
+        dict(content=b"\x1f\x8b", headers={"Content-Encoding": "gzip", "Content-Type": "application/json"}),
+        415,
+        ["gzip"],
+    ),
+    (
+        "OIP text/plain (a CORS-simple type)",
+        dict(content=b"{}", headers={"Content-Type": "text/plain"}),
+        415,
+        ["Content-Type"],
+    ),
+    ("OIP no content type", dict(content=b"{}"), 415, ["Content-Type"]),
 ]
 
 
@@ -266,10 +288,15 @@ def test_routes_models_and_methods(client):
 
 def test_oversized_bodies_get_413(client, server):
     limit = server.app.state.settings.max_body_bytes
-    _check(
-        client.post("/act", content=b"x" * (limit + 1), headers={"Content-Type": RAW}),
+    _check(  # /act holds one frame: its own, smaller limit
+        client.post("/act", content=b"x" * (ACT_BODY_LIMIT + 1), headers={"Content-Type": RAW}),
         413,
-        ["limit", str(limit)],
+        ["/act limit", str(ACT_BODY_LIMIT)],
+    )
+    _check(
+        client.post("/act/batch", content=b"x" * (limit + 1), headers={"Content-Type": "application/json"}),
+        413,
+        ["SNCM_MAX_BODY_BYTES", str(limit)],
     )
 
     def chunks():  # no Content-Length: the limit is enforced as the body streams in
@@ -287,11 +314,11 @@ def test_declared_huge_body_is_refused_without_reading_it(server):
     host, port = server.url.removeprefix("http://").split(":")
     with socket.create_connection((host, int(port)), timeout=10) as s:
         s.sendall(
-            b"POST /act HTTP/1.1\r\nHost: x\r\nContent-Type: application/octet-stream\r\n"
+            b"POST /act HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/octet-stream\r\n"
             b"Content-Length: 10000000000\r\n\r\n" + b"\0" * 1000
         )
         reply = s.recv(65536).decode(errors="replace")
-    assert reply.startswith("HTTP/1.1 413") and "over the limit" in reply
+    assert reply.startswith("HTTP/1.1 413") and "over the /act limit" in reply
 
 
 def test_admin_tokens(client):
@@ -305,10 +332,16 @@ def test_admin_tokens(client):
         assert 'error="invalid_token"' in r.headers["WWW-Authenticate"]
     ok = client.post("/monitor/reset", headers={"Authorization": f"Bearer {ADMIN_TOKEN}"})
     assert ok.status_code == 200 and ok.json()["window"] == 200
+    outside = client.post(  # outside the bundle root: refused without saying whether it exists
+        "/admin/reload", headers={"Authorization": f"Bearer {ADMIN_TOKEN}"}, json={"bundle": "/etc"}
+    )
+    _check(outside, 403, ["inside the bundle root"])
+    missing = Path(tempfile.gettempdir()) / "no-such-bundle-here"
     bad = client.post(
-        "/admin/reload", headers={"Authorization": f"Bearer {ADMIN_TOKEN}"}, json={"bundle": "/nonexistent"}
+        "/admin/reload", headers={"Authorization": f"Bearer {ADMIN_TOKEN}"}, json={"bundle": str(missing)}
     )
     _check(bad, 409, ["still serving tiny", "manifest.json not found"])
+    assert str(missing.parent) not in bad.json()["error"]  # no host paths in error bodies
     _check(
         client.post("/admin/reload", headers={"Authorization": f"Bearer {ADMIN_TOKEN}"}, json={"path": "x"}),
         422,
