@@ -19,6 +19,7 @@ from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 from prometheus_client import CollectorRegistry
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from swagger_ui_bundle import swagger_ui_path
 
 from sncm import __version__
 from sncm.errors import SNCMError
@@ -233,11 +234,14 @@ def create_app(
         description="Command-conditional driving policy over HTTP: /act, OIP v2, per-command drift monitor.",
         lifespan=lifespan,
         exception_handlers=ERROR_TABLE,
+        docs_url=None,  # served by the operations router from the packaged Swagger UI (offline)
+        redoc_url=None,
     )
     app.state.plane = plane
     app.state.settings = settings
     app.include_router(build_router(plane, settings))
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
+    app.mount("/docs-static", StaticFiles(directory=swagger_ui_path), name="docs-static")
     app.add_middleware(BinaryActFastPath, plane=plane, error_response=error_response)  # binary /act only
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
     app.add_middleware(

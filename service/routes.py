@@ -6,6 +6,7 @@ import hmac
 from pathlib import Path
 
 from fastapi import APIRouter, Header, Query, Request
+from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import FileResponse, JSONResponse, Response
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
@@ -23,6 +24,7 @@ from sncm.service.schemas import (
     ActRequest,
     ActResponse,
     ErrorResponse,
+    NotReady,
     ReloadRequest,
     json_body,
     validate_body,
@@ -40,7 +42,7 @@ ACT_ROUTES = (
     "/v2/models/{model_name}/infer",
     "/v2/models/{model_name}/versions/{version}/infer",
 )
-ERRORS = {code: {"model": ErrorResponse} for code in (401, 403, 404, 409, 413, 415, 422, 503)}
+ERRORS = {code: {"model": ErrorResponse} for code in (400, 401, 403, 404, 409, 413, 415, 422, 500, 503)}
 _ACT_BODY = {
     "requestBody": {
         "required": True,
@@ -50,12 +52,30 @@ _ACT_BODY = {
         },
     }
 }
+def _inlined(schema: dict) -> dict:
+    """A pydantic JSON schema with its ``$defs`` inlined (so it stands alone inside an OpenAPI document)."""
+    defs = schema.pop("$defs", {})
+
+    def walk(node):
+        if isinstance(node, dict):
+            ref = node.get("$ref")
+            if isinstance(ref, str) and ref.startswith("#/$defs/"):
+                return walk(dict(defs[ref.rsplit("/", 1)[1]]))
+            return {k: walk(v) for k, v in node.items()}
+        if isinstance(node, list):
+            return [walk(v) for v in node]
+        return node
+
+    return walk(schema)
+
+
 _BATCH_BODY = {
     "requestBody": {
         "required": True,
-        "content": {JSON: {"schema": ActBatchRequest.model_json_schema(ref_template="#/$defs/{model}")}},
+        "content": {JSON: {"schema": _inlined(ActBatchRequest.model_json_schema())}},
     }
 }
+_METRICS = {200: {"description": "Prometheus text format", "content": {"text/plain": {"schema": {"type": "string"}}}}}
 
 
 def media_type(request: Request) -> str:
@@ -154,22 +174,49 @@ def oip_router(plane: DataPlane) -> APIRouter:
     async def v2_live() -> dict:
         return {"live": True}
 
-    @r.get("/v2/health/ready", summary="OIP readiness: 200 once a bundle is loaded, 503 before")
+    @r.get(
+        "/v2/health/ready",
+        summary="OIP readiness: 200 once a bundle is loaded and the worker is healthy, 400 otherwise",
+        responses={400: {"model": NotReady}},
+    )
     async def v2_ready() -> JSONResponse:
         if plane.ready:
             return JSONResponse({"ready": True})
-        # OIP: any non-200 means false; 503 is what load balancers and probes expect of a warming replica
-        body = {"ready": False, "error": plane.not_ready_reason()}
-        return JSONResponse(body, status_code=503, headers={"Retry-After": "1"})
+        # The v2 protocol: 200 means true, a 4xx false (Kubernetes probes fail on any status >= 400)
+        return JSONResponse({"ready": False, "error": plane.not_ready_reason()}, status_code=400)
 
     @r.get("/v2/models/{model_name}", responses=ERRORS, summary="OIP model metadata")
     async def v2_model(model_name: str) -> dict:
         return oip.model_metadata(served_version(model_name))
 
-    @r.get("/v2/models/{model_name}/ready", responses=ERRORS, summary="OIP model readiness")
-    async def v2_model_ready(model_name: str) -> dict:
-        served_version(model_name)
-        return {"name": model_name, "ready": True}
+    @r.get("/v2/models/{model_name}/versions/{version}", responses=ERRORS, summary="OIP model metadata, one version")
+    async def v2_model_version(model_name: str, version: str) -> dict:
+        return oip.model_metadata(served_version(model_name, version))
+
+    def _model_ready(model_name: str, version: str | None) -> JSONResponse:
+        if model_name != oip.MODEL_NAME:
+            served_version(model_name)  # the 404 naming the served model
+        if not plane.ready:
+            body = {"name": model_name, "ready": False, "error": plane.not_ready_reason()}
+            return JSONResponse(body, status_code=400)
+        served_version(model_name, version)
+        return JSONResponse({"name": model_name, "ready": True})
+
+    @r.get(
+        "/v2/models/{model_name}/ready",
+        responses={**ERRORS, 400: {"model": NotReady}},
+        summary="OIP model readiness (200 true, 400 false)",
+    )
+    async def v2_model_ready(model_name: str) -> JSONResponse:
+        return _model_ready(model_name, None)
+
+    @r.get(
+        "/v2/models/{model_name}/versions/{version}/ready",
+        responses={**ERRORS, 400: {"model": NotReady}},
+        summary="OIP model readiness, one version",
+    )
+    async def v2_model_version_ready(model_name: str, version: str) -> JSONResponse:
+        return _model_ready(model_name, version)
 
     async def _infer(
         request: Request, model_name: str, version: str | None, header_length: str | None
@@ -237,7 +284,7 @@ def operations_router(plane: DataPlane, settings: Settings) -> APIRouter:
             ],
         }
 
-    @r.get("/metrics", summary="Prometheus text format")
+    @r.get("/metrics", summary="Prometheus text format", response_class=Response, responses=_METRICS)
     async def metrics() -> Response:
         return Response(generate_latest(plane.metrics.registry), media_type=CONTENT_TYPE_LATEST)
 
@@ -251,6 +298,17 @@ def operations_router(plane: DataPlane, settings: Settings) -> APIRouter:
     async def monitor_reset(authorization: str | None = Header(None)) -> dict:
         check_bearer(settings, authorization)
         return plane.reset_monitor()
+
+    @r.get("/docs", include_in_schema=False)
+    async def docs() -> Response:
+        # Swagger UI from the swagger-ui-bundle package, served here: /docs works with no internet
+        return get_swagger_ui_html(
+            openapi_url="/openapi.json",
+            title="sncm-serve API",
+            swagger_js_url="/docs-static/swagger-ui-bundle.js",
+            swagger_css_url="/docs-static/swagger-ui.css",
+            swagger_favicon_url="/docs-static/favicon-32x32.png",
+        )
 
     @r.get("/dashboard", include_in_schema=False)
     async def dashboard() -> FileResponse:

@@ -96,6 +96,14 @@ class ActBatchResponse(BaseModel):
     model_version: str
 
 
+class NotReady(BaseModel):
+    """A readiness probe's answer when not ready (status 400, as the v2 protocol has it)."""
+
+    ready: bool
+    error: str
+    name: str | None = None
+
+
 class ReloadRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
 

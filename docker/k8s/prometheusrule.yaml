@@ -44,7 +44,7 @@ spec:
         severity: warning
       annotations:
         summary: Replica {{ $labels.instance }} has no bundle loaded
-        description: '/v2/health/ready answers 503: the bundle failed to load or verify. See the replica''s log
+        description: '/v2/health/ready answers 400: the bundle failed to load or verify. See the replica''s log
           and sncm_reloads_total{outcome="failed"}.'
     - alert: SNCMRequestsRejected
       expr: |

@@ -182,7 +182,7 @@ def test_image_with_a_corrupt_bundle_is_live_but_not_ready(serve_venv, tiny_bund
             except OSError:
                 pass
             time.sleep(0.2)
-        # a probe fails on any status outside 200-399; the service answers 503 with the reason
+        # a probe fails on any status outside 200-399; the service answers 400 with the reason
         assert ready[0] is not None and not 200 <= ready[0] < 400 and b"branch_left.onnx" in ready[1], ready
         assert http("GET", url + "/v2/health/live")[0] == 200
     finally:

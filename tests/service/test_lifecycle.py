@@ -24,7 +24,7 @@ def test_not_ready_until_a_bundle_is_loaded(tiny_bundle):
     with serve(settings_for(None), wait_ready=False) as s, httpx.Client(base_url=s.url) as c:
         assert c.get("/v2/health/live").status_code == 200
         r = c.get("/v2/health/ready")
-        assert r.status_code == 503 and r.json()["ready"] is False
+        assert r.status_code == 400 and r.json()["ready"] is False  # the v2 protocol: 4xx = false
         r = c.post("/act", json=BODIES[0])
         assert (
             r.status_code == 503 and "no bundle is loaded" in r.json()["error"] and r.headers["Retry-After"]
@@ -48,7 +48,7 @@ def test_background_load_at_startup_and_a_bad_bundle_keeps_the_server_not_ready(
         while "sha256 mismatch" not in c.get("/v2/health/ready").text and time.monotonic() < deadline:
             time.sleep(0.05)
         r = c.get("/v2/health/ready")
-        assert r.status_code == 503 and "branch_right.onnx" in r.json()["error"]
+        assert r.status_code == 400 and "branch_right.onnx" in r.json()["error"]
         assert 'sncm_reloads_total{outcome="failed"} 1.0' in c.get("/metrics").text
 
 

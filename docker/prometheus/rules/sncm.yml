@@ -47,7 +47,7 @@ groups:
         annotations:
           summary: "Replica {{ $labels.instance }} has no bundle loaded"
           description: >-
-            /v2/health/ready answers 503: the bundle failed to load or verify. See the replica's log
+            /v2/health/ready answers 400: the bundle failed to load or verify. See the replica's log
             and sncm_reloads_total{outcome="failed"}.
       - alert: SNCMRequestsRejected
         # A full micro-batcher queue answers 503 with Retry-After; sustained, the replicas are too few.

@@ -125,7 +125,7 @@ tests:
             exp_annotations:
               summary: "Replica a:8000 has no bundle loaded"
               description: >-
-                /v2/health/ready answers 503: the bundle failed to load or verify. See the replica's log
+                /v2/health/ready answers 400: the bundle failed to load or verify. See the replica's log
                 and sncm_reloads_total{outcome="failed"}.
       - eval_time: 10m
         alertname: SNCMRequestsRejected
