@@ -143,10 +143,14 @@ class DataPlane:
         return dep
 
     def _deploy(self, policy: BundleRunner) -> Deployment:
+        st = self.settings
         monitor = SteeringMonitor.from_manifest(
             policy.manifest,
-            history_points=self.settings.history_points,
-            history_interval_s=self.settings.history_interval_s,
+            history_points=st.history_points,
+            history_interval_s=st.history_interval_s,
+            min_speed=st.monitor_min_speed_ms,
+            agent_share=st.monitor_agent_share,
+            skip_repeats=st.monitor_skip_repeats,
         )
         return Deployment(policy, monitor, time.time())
 
@@ -300,7 +304,11 @@ class DataPlane:
         commands = np.concatenate([f.commands for f in frames])  # (B,)
         actions = dep.policy.act(images, speeds, commands)  # (B, 3)
         consistency, posterior = dep.monitor.consistency(commands, actions[:, STEER])
-        dep.monitor.observe(commands, actions[:, STEER])
+        agents = [a for f in frames for a in (f.agent_ids or [None] * len(f))]
+        digests = (
+            [hash(images[i].tobytes()) for i in range(len(images))] if dep.monitor.skip_repeats else None
+        )
+        dep.monitor.observe(commands, actions[:, STEER], speeds, agents, digests)
         out, start = [], 0
         for f in frames:
             s = slice(start, start + len(f))

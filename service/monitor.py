@@ -6,6 +6,22 @@ prior. Adding or evicting one steer changes one count, so S moves by sqrt(q_b)(s
 O(1) per request. The Bhattacharyya coefficient of the normalised window is then S / sqrt(n), and
 D_B = -ln BC as ``sncm.steering`` defines it (same floor). S is recomputed exactly once per N adds
 so float error cannot build up (amortised O(200 / N) per add).
+
+What enters a window (``SteeringMonitor.observe``), so that no single client can push a command into
+"drifting" and ordinary closed-loop traffic does not cry wolf:
+
+- frames at speed below ``min_speed`` are left out: a car standing at a junction or behind traffic
+  sends a near-constant steer for seconds, which says nothing about how the command is followed;
+- a frame byte-identical to the same agent's previous frame is left out (a repeated frame is one
+  observation, however often it is sent);
+- one agent (``agent_id``; requests without one share the ``anonymous`` key) may hold at most
+  ``agent_share`` of a command's window while other agents are in it: a flood from one client can
+  move the window by that share and no more. With a single agent in the window there is no cap.
+
+Every sample left out is counted by reason, and every agent's observed / left-out counts are kept
+(the most recent ``MAX_AGENTS`` agents), so one client's flood shows as one client's in /monitor.
+Agent ids are not authenticated: a client that invents a new id per request defeats the share cap;
+restrict who may reach the service (network policy) where that matters.
 """
 
 from __future__ import annotations
@@ -13,14 +29,19 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections import deque
+from collections import OrderedDict, deque
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from sncm.commands import COMMAND_NAMES, N_COMMANDS
+from sncm.errors import BundleError
 from sncm.manifest import Manifest
 from sncm.steering import BC_FLOOR, BIN_CENTERS, N_BINS, STEER_HIGH, STEER_LOW, steer_to_bin
+
+ANONYMOUS = "anonymous"
+MAX_AGENTS = 1024  # agents whose counts and last frame are remembered (least recently seen dropped)
+SKIP_REASONS = ("stationary", "repeated", "agent_share")
 
 
 def consistency_table(priors: np.ndarray) -> np.ndarray:
@@ -42,7 +63,10 @@ class CommandWindow:
     capacity: int  # N [samples]
     threshold: float  # D_B above which the command drifts
     min_samples: int  # no verdict below this many samples
+    agent_share: float = 1.0  # most of the window one agent may hold while others are in it
     _ring: list[int] = field(init=False, repr=False)
+    _ring_agent: list[str] = field(init=False, repr=False)
+    _agents: dict[str, int] = field(init=False, repr=False)  # agent -> samples it holds in the window
     _counts: list[int] = field(init=False, repr=False)
     _sqrt_q: list[float] = field(init=False, repr=False)
     _sqrt_n: list[float] = field(init=False, repr=False)
@@ -58,6 +82,9 @@ class CommandWindow:
         if self.prior.shape != (N_BINS,):
             raise ValueError(f"CommandWindow.prior must have {N_BINS} bins, got {self.prior.shape}")
         self._ring = [0] * self.capacity
+        self._ring_agent = [""] * self.capacity
+        self._agents = {}
+        self._cap = max(1, int(self.agent_share * self.capacity))
         self._counts = [0] * N_BINS
         self._sqrt_q = np.sqrt(self.prior).tolist()
         self._sqrt_n = np.sqrt(np.arange(self.capacity + 2, dtype=np.float64)).tolist()
@@ -66,15 +93,28 @@ class CommandWindow:
     def size(self) -> int:
         return self._size
 
-    def add(self, b: int) -> None:
+    def over_share(self, agent: str) -> bool:
+        """True when ``agent`` already holds its share of the window and other agents are in it too."""
+        held = self._agents.get(agent, 0)
+        return held >= self._cap and held < self._size
+
+    def add(self, b: int, agent: str = ANONYMOUS) -> None:
         """Record one served steer's bin, evicting the oldest when the window is full."""
         if self._size == self.capacity:
             old = self._ring[self._head]
             c = self._counts[old]
             self._s += self._sqrt_q[old] * (self._sqrt_n[c - 1] - self._sqrt_n[c])
             self._counts[old] = c - 1
+            gone = self._ring_agent[self._head]
+            left = self._agents[gone] - 1
+            if left:
+                self._agents[gone] = left
+            else:
+                del self._agents[gone]
         else:
             self._size += 1
+        self._agents[agent] = self._agents.get(agent, 0) + 1
+        self._ring_agent[self._head] = agent
         c = self._counts[b]
         self._s += self._sqrt_q[b] * (self._sqrt_n[c + 1] - self._sqrt_n[c])
         self._counts[b] = c + 1
@@ -84,6 +124,10 @@ class CommandWindow:
         self._adds_since_exact += 1
         if self._adds_since_exact >= self.capacity:
             self._s = self.exact_sum()
+
+    def agents(self) -> dict[str, int]:
+        """Samples each agent holds in the window."""
+        return dict(self._agents)
 
     def exact_sum(self) -> float:
         """S computed from the counts (what the running sum tracks)."""
@@ -126,6 +170,9 @@ class SteeringMonitor:
         history_points: int = 600,
         history_interval_s: float = 1.0,
         clock=time.time,
+        min_speed: float = 0.0,
+        agent_share: float = 1.0,
+        skip_repeats: bool = False,
     ) -> None:
         priors = np.asarray(priors, dtype=np.float64)
         if priors.shape != (N_COMMANDS, N_BINS):
@@ -134,6 +181,15 @@ class SteeringMonitor:
         self.thresholds = np.asarray(thresholds, dtype=np.float64)
         self.capacity = capacity
         self.min_samples = min_samples
+        if not 0 < agent_share <= 1:
+            raise ValueError(f"agent_share must be in (0, 1], got {agent_share}")
+        if min_samples > capacity:
+            raise ValueError(
+                f"min_samples ({min_samples}) > window ({capacity}): no verdict could ever be given"
+            )
+        self.min_speed = min_speed
+        self.agent_share = agent_share
+        self.skip_repeats = skip_repeats
         self.table = consistency_table(priors)
         self._history_points = history_points
         self._history_interval_s = history_interval_s
@@ -143,16 +199,43 @@ class SteeringMonitor:
 
     @classmethod
     def from_manifest(cls, manifest: Manifest, **kwargs) -> SteeringMonitor:
-        """Windows of ``manifest.memory_capacity`` with the manifest's priors and drift thresholds."""
+        """Windows of ``manifest.memory_capacity`` with the manifest's priors and drift thresholds.
+
+        The thresholds are only meaningful for the window they were calibrated on: a manifest whose
+        drift window is not its memory capacity, whose min_samples exceed the window, or whose
+        thresholds are not positive finite numbers is refused (``BundleError``).
+        """
+        drift = manifest.drift
+        if drift.window != manifest.memory_capacity:
+            raise BundleError(
+                f"drift thresholds were calibrated for windows of {drift.window} samples but the window is "
+                f"memory_capacity = {manifest.memory_capacity}",
+                where="manifest.json: drift.window",
+            )
+        if drift.min_samples > drift.window:
+            raise BundleError(
+                f"drift.min_samples {drift.min_samples} exceeds the window of {drift.window}: no verdict ever",
+                where="manifest.json: drift.min_samples",
+            )
+        thresholds = np.array([drift.thresholds[name].threshold for name in COMMAND_NAMES])
+        if not (np.isfinite(thresholds).all() and (thresholds > 0).all()):
+            raise BundleError(
+                f"drift thresholds must be positive and finite, got {thresholds.tolist()}",
+                where="manifest.json: drift.thresholds",
+            )
         priors = np.array([manifest.priors[name] for name in COMMAND_NAMES])
-        thresholds = np.array([manifest.drift.thresholds[name].threshold for name in COMMAND_NAMES])
-        return cls(priors, thresholds, manifest.memory_capacity, manifest.drift.min_samples, **kwargs)
+        return cls(priors, thresholds, manifest.memory_capacity, drift.min_samples, **kwargs)
 
     def _new_windows(self) -> None:
         self.windows = [
-            CommandWindow(self.priors[i], self.capacity, float(self.thresholds[i]), self.min_samples)
+            CommandWindow(
+                self.priors[i], self.capacity, float(self.thresholds[i]), self.min_samples, self.agent_share
+            )
             for i in range(N_COMMANDS)
         ]
+        self.skipped = dict.fromkeys(SKIP_REASONS, 0)
+        self._agent_stats: OrderedDict[str, list[int]] = OrderedDict()  # agent -> [observed, left out]
+        self._last_frame: OrderedDict[str, int] = OrderedDict()  # agent -> digest of its previous frame
         self.history: list[deque] = [deque(maxlen=self._history_points) for _ in range(N_COMMANDS)]
         self._last_point = -math.inf
         self.started_at = self._clock()
@@ -167,12 +250,52 @@ class SteeringMonitor:
         post = self.table[steer_to_bin(steers)]  # (B, 4)
         return post[np.arange(len(commands)), commands], post
 
-    def observe(self, commands: np.ndarray, steers: np.ndarray) -> None:
-        """Add each served steer to its command's window; O(1) per sample."""
+    def observe(
+        self,
+        commands: np.ndarray,
+        steers: np.ndarray,
+        speeds: np.ndarray | None = None,
+        agents: list[str | None] | None = None,
+        digests: list[int] | None = None,
+    ) -> None:
+        """Add each served steer to its command's window (O(1) per sample), after the filters of the
+        module doc: ``speeds`` [m/s] for the stationary rule, ``agents`` for the share cap and the
+        accounting, ``digests`` (one hash per frame) for the repeated-frame rule."""
         bins = steer_to_bin(steers).tolist()
+        n = len(bins)
+        speeds_ = np.asarray(speeds, dtype=np.float64).tolist() if speeds is not None else [math.inf] * n
+        agents_ = [a or ANONYMOUS for a in agents] if agents else [ANONYMOUS] * n
+        digests_ = digests if digests is not None and self.skip_repeats else [None] * n
         with self._lock:
-            for c, b in zip(np.asarray(commands).tolist(), bins, strict=True):
-                self.windows[c].add(b)
+            for c, b, v, a, d in zip(
+                np.asarray(commands).tolist(), bins, speeds_, agents_, digests_, strict=True
+            ):
+                reason = None
+                if v < self.min_speed:
+                    reason = "stationary"
+                if d is not None:
+                    if self._last_frame.get(a) == d and reason is None:
+                        reason = "repeated"
+                    self._last_frame[a] = d
+                    self._last_frame.move_to_end(a)
+                    if len(self._last_frame) > MAX_AGENTS:
+                        self._last_frame.popitem(last=False)
+                w = self.windows[c]
+                if reason is None and w.over_share(a):
+                    reason = "agent_share"
+                stats = self._agent_stats.get(a)
+                if stats is None:
+                    stats = self._agent_stats[a] = [0, 0]
+                    if len(self._agent_stats) > MAX_AGENTS:
+                        self._agent_stats.popitem(last=False)
+                else:
+                    self._agent_stats.move_to_end(a)
+                if reason is None:
+                    w.add(b, a)
+                    stats[0] += 1
+                else:
+                    self.skipped[reason] += 1
+                    stats[1] += 1
             now = self._clock()
             if now - self._last_point >= self._history_interval_s:
                 self._last_point = now
@@ -212,10 +335,28 @@ class SteeringMonitor:
                     "prior": self.priors[i].round(6).tolist(),
                     "history": [[round(t, 3), d] for t, d in self.history[i]],
                 }
+            top = sorted(self._agent_stats.items(), key=lambda kv: -(kv[1][0] + kv[1][1]))[:20]
             return {
                 "window": self.capacity,
                 "min_samples": self.min_samples,
                 "started_at": self.started_at,
+                "filters": {
+                    "min_speed_ms": self.min_speed,
+                    "agent_share": self.agent_share,
+                    "skip_repeats": self.skip_repeats,
+                },
+                "left_out": dict(self.skipped),
+                "agents": [
+                    {
+                        "agent": a,
+                        "observed": obs,
+                        "left_out": out,
+                        "in_window": {
+                            COMMAND_NAMES[i]: w.agents().get(a, 0) for i, w in enumerate(self.windows)
+                        },
+                    }
+                    for a, (obs, out) in top
+                ],
                 "bins": {"n": N_BINS, "low": STEER_LOW, "high": STEER_HIGH},
                 "commands": commands,
             }

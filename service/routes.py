@@ -52,6 +52,8 @@ _ACT_BODY = {
         },
     }
 }
+
+
 def _inlined(schema: dict) -> dict:
     """A pydantic JSON schema with its ``$defs`` inlined (so it stands alone inside an OpenAPI document)."""
     defs = schema.pop("$defs", {})
@@ -75,7 +77,9 @@ _BATCH_BODY = {
         "content": {JSON: {"schema": _inlined(ActBatchRequest.model_json_schema())}},
     }
 }
-_METRICS = {200: {"description": "Prometheus text format", "content": {"text/plain": {"schema": {"type": "string"}}}}}
+_METRICS = {
+    200: {"description": "Prometheus text format", "content": {"text/plain": {"schema": {"type": "string"}}}}
+}
 
 
 def media_type(request: Request) -> str:
@@ -189,7 +193,11 @@ def oip_router(plane: DataPlane) -> APIRouter:
     async def v2_model(model_name: str) -> dict:
         return oip.model_metadata(served_version(model_name))
 
-    @r.get("/v2/models/{model_name}/versions/{version}", responses=ERRORS, summary="OIP model metadata, one version")
+    @r.get(
+        "/v2/models/{model_name}/versions/{version}",
+        responses=ERRORS,
+        summary="OIP model metadata, one version",
+    )
     async def v2_model_version(model_name: str, version: str) -> dict:
         return oip.model_metadata(served_version(model_name, version))
 

@@ -141,6 +141,22 @@ class Settings(BaseSettings):
     history_interval_s: float = Field(
         default=1.0, gt=0, description="Seconds between two D_B history points on the dashboard [s]."
     )
+    monitor_min_speed_ms: float = Field(
+        default=0.5,
+        ge=0,
+        description="Frames slower than this [m/s] are left out of the drift monitor (a car waiting at a "
+        "junction says nothing about command following).",
+    )
+    monitor_agent_share: float = Field(
+        default=0.5,
+        gt=0,
+        le=1,
+        description="Most of a command's monitor window one agent_id may hold while other agents are in it.",
+    )
+    monitor_skip_repeats: bool = Field(
+        default=True,
+        description="Leave out of the monitor a frame identical to the same agent's previous one.",
+    )
     latency_window: int = Field(
         default=2000, ge=10, description="Recent request latencies kept for the dashboard's p50/p99."
     )

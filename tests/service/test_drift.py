@@ -36,11 +36,12 @@ def test_healthy_validation_traffic_does_not_drift(tiny_bundle, tiny_val_dir):
     rgb, speeds, commands = val_frames(tiny_val_dir)
     with serve(settings_for(tiny_bundle)) as s, httpx.Client(base_url=s.url) as c:
         window = c.get("/monitor").json()["window"]
-        # The model's own validation traffic, each frame twice so every window is full (N = 200),
-        # in /act/batch calls of 40 from 4 concurrent clients.
+        # The model's own validation traffic, each frame three times so every window is full (N = 200)
+        # even without the frames slower than 0.5 m/s (left out of the monitor), in /act/batch calls
+        # of 40 from 4 concurrent clients.
         replies = post_all(
             s.url,
-            _batches(rgb, speeds, commands, np.tile(np.arange(len(rgb)), 2)),
+            _batches(rgb, speeds, commands, np.tile(np.arange(len(rgb)), 3)),
             workers=4,
             path="/act/batch",
         )
@@ -93,8 +94,14 @@ def test_left_requests_on_right_bending_roads_flag_left(tiny_bundle, tiny_val_di
         # a new window forgets it; so does a reload (the new bundle's priors and thresholds)
         assert c.post("/monitor/reset", headers=AUTH).status_code == 200
         assert not c.get("/monitor").json()["commands"]["left"]["drifting"]
-        for _ in range(window):
+        for _ in range(window):  # one frame sent over and over is one observation
             c.post("/act", json={"image": b64(right_roads[0].tobytes()), "speed": 4.0, "command": "left"})
+        mon = c.get("/monitor").json()
+        assert mon["commands"]["left"]["samples"] == 1 and mon["left_out"]["repeated"] == window - 1
+        assert not mon["commands"]["left"]["drifting"]
+        for i in range(window):
+            img = right_roads[(i + 1) % len(right_roads)]
+            c.post("/act", json={"image": b64(img.tobytes()), "speed": 4.0, "command": "left"})
         assert c.get("/monitor").json()["commands"]["left"]["drifting"]
         relabelled = copy_bundle(tiny_bundle, tmp_path / "v2", version="v2")
         r = c.post("/admin/reload", headers=AUTH, json={"bundle": str(relabelled)})

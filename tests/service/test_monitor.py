@@ -89,3 +89,57 @@ def test_snapshot_is_plain_json_with_history():
     assert fl["samples"] == 6 and len(fl["histogram"]) == 200 and len(fl["prior"]) == 200
     assert len(fl["history"]) == 3  # one point a second, observations every half second
     assert snap["commands"]["left"]["distance"] is None
+
+
+def _monitor(**kw):
+    priors = np.stack(
+        [
+            smoothed_prior(np.clip(np.random.default_rng(i).normal(m, 0.1, 5000), -1, 1))
+            for i, m in enumerate((0.0, -0.4, 0.4, 0.0))
+        ]
+    )
+    return SteeringMonitor(priors, np.full(4, 0.2), 100, 100, **kw)
+
+
+def test_one_agent_cannot_hold_more_than_its_share_while_others_are_in_the_window():
+    mon = _monitor(agent_share=0.25)
+    rng = np.random.default_rng(0)
+    mon.observe(np.full(50, 1), np.clip(rng.normal(-0.4, 0.1, 50), -1, 1), agents=["car-1"] * 50)
+    mon.observe(np.full(500, 1), np.full(500, 0.9), agents=["flood"] * 500)  # a flood of right steers
+    w = mon.windows[1]
+    assert w.agents()["flood"] <= 25 + 1 and w.size <= 76
+    snap = mon.snapshot()
+    flood = next(a for a in snap["agents"] if a["agent"] == "flood")
+    assert flood["left_out"] >= 474 and snap["left_out"]["agent_share"] == flood["left_out"]
+    assert flood["in_window"]["left"] == w.agents()["flood"]
+    alone = _monitor(agent_share=0.25)  # a lone agent is not capped: one car fills its own window
+    alone.observe(np.full(100, 1), np.full(100, -0.4), agents=["car-1"] * 100)
+    assert alone.windows[1].size == 100
+
+
+def test_stationary_and_repeated_frames_are_left_out():
+    mon = _monitor(min_speed=0.5, skip_repeats=True)
+    mon.observe(
+        np.zeros(4, int),
+        np.zeros(4),
+        speeds=np.array([0.0, 0.2, 3.0, 3.0]),
+        agents=["a", "a", "a", "a"],
+        digests=[1, 2, 3, 3],
+    )
+    assert mon.windows[0].size == 1
+    assert mon.skipped == {"stationary": 2, "repeated": 1, "agent_share": 0}
+    mon.observe(np.zeros(2, int), np.zeros(2), speeds=np.array([3.0, 3.0]), agents=["b", "a"], digests=[3, 4])
+    assert mon.windows[0].size == 3  # the same frame from another agent counts; a new one from "a" too
+
+
+def test_a_manifest_whose_window_and_thresholds_disagree_is_refused(tiny_bundle):
+    from sncm.errors import BundleError
+    from sncm.manifest import load_bundle_manifest
+
+    m = load_bundle_manifest(tiny_bundle)
+    bad = m.model_copy(update={"drift": m.drift.model_copy(update={"window": m.memory_capacity * 2})})
+    with pytest.raises(BundleError, match="calibrated for windows of"):
+        SteeringMonitor.from_manifest(bad)
+    bad = m.model_copy(update={"drift": m.drift.model_copy(update={"min_samples": m.memory_capacity + 1})})
+    with pytest.raises(BundleError, match="no verdict ever"):
+        SteeringMonitor.from_manifest(bad)
