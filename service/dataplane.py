@@ -10,6 +10,7 @@ so requests in flight during a swap finish on the old one.
 from __future__ import annotations
 
 import asyncio
+import json
 import logging
 import re
 import time
@@ -105,6 +106,7 @@ class DataPlane:
         # Decoding (PNG/JPEG/base64, JSON bodies, OIP tensors) runs here, off the event loop; the
         # number of requests in flight (SNCM_MAX_CONCURRENT_REQUESTS) bounds what can wait for it.
         self._decode_pool = ThreadPoolExecutor(settings.decode_threads, thread_name_prefix="sncm-decode")
+        self._traffic = open(settings.traffic_log, "a", buffering=1 << 16) if settings.traffic_log else None  # noqa: SIM115
         self.batcher = MicroBatcher(self._run, cfg, on_batch=self.metrics.observe_batch)
         self._deployment: Deployment | None = self._deploy(policy) if policy is not None else None
         self._reload_lock = asyncio.Lock()
@@ -120,6 +122,9 @@ class DataPlane:
     def stop(self) -> None:
         self.batcher.stop()
         self._decode_pool.shutdown(wait=False, cancel_futures=True)
+        if self._traffic is not None:
+            self._traffic.close()
+            self._traffic = None
 
     @property
     def ready(self) -> bool:
@@ -309,12 +314,24 @@ class DataPlane:
             [hash(images[i].tobytes()) for i in range(len(images))] if dep.monitor.skip_repeats else None
         )
         dep.monitor.observe(commands, actions[:, STEER], speeds, agents, digests)
+        if self._traffic is not None:
+            self._log_traffic(agents, commands, actions[:, STEER], speeds, images)
         out, start = [], 0
         for f in frames:
             s = slice(start, start + len(f))
             out.append(BatchResult(actions[s], consistency[s], posterior[s], dep.policy.model_version))
             start += len(f)
         return out
+
+    def _log_traffic(self, agents, commands, steers, speeds, images) -> None:
+        now = round(time.time(), 3)
+        lines = [
+            json.dumps(
+                [now, a, COMMAND_NAMES[c], round(float(st), 5), round(float(v), 3), hash(img.tobytes())]
+            )
+            for a, c, st, v, img in zip(agents, commands.tolist(), steers, speeds, images, strict=True)
+        ]
+        self._traffic.write("\n".join(lines) + "\n")
 
     async def infer(self, frames: Frames) -> BatchResult:
         """Run validated frames through the batcher; counts each frame's outcome."""

@@ -157,6 +157,12 @@ class Settings(BaseSettings):
         default=True,
         description="Leave out of the monitor a frame identical to the same agent's previous one.",
     )
+    traffic_log: Path | None = Field(
+        default=None,
+        description="Append one JSON line per served frame here (time, agent, command, steer, speed, frame "
+        "digest): the closed-loop traffic benchmarks/bench_monitor.py calibrates and checks the monitor on. "
+        "Off by default (it costs a write per frame).",
+    )
     latency_window: int = Field(
         default=2000, ge=10, description="Recent request latencies kept for the dashboard's p50/p99."
     )

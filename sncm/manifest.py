@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import re
 from pathlib import Path
 from typing import Any, Literal
 
@@ -42,11 +43,24 @@ class TensorSpec(_Strict):
     shape: list[int | str]  # a string names a dynamic dimension ("batch")
 
 
+_PLAIN_FILE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.\-]{0,127}")
+
+
 class GraphSpec(_Strict):
     file: str
     sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
     inputs: list[TensorSpec]
     outputs: list[TensorSpec]
+
+    @field_validator("file")
+    @classmethod
+    def _plain_file_name(cls, v: str) -> str:
+        """A graph is a file directly inside the bundle: no folders, no '..', nothing absolute."""
+        if not _PLAIN_FILE.fullmatch(v) or v in (".", ".."):
+            raise ValueError(
+                f"must be a plain file name inside the bundle (letters, digits, . _ -), got {v[:80]!r}"
+            )
+        return v
 
 
 class FrameSpec(_Strict):

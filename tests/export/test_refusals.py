@@ -104,3 +104,20 @@ def test_bad_validation_file_is_named_and_nothing_written(tiny_checkpoint, tmp_p
         export_bundle(tiny_checkpoint, tmp_path / "out", ExportConfig(val_dir=val))
     assert str(val / "data_00000.h5") in str(exc.value)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["val"]
+
+
+@pytest.mark.parametrize("name", ["../outside.onnx", "/etc/passwd", "sub/perception.onnx", "..", "a\\b.onnx"])
+def test_graph_file_names_must_be_plain_names_inside_the_bundle(bundle, name):
+    _edit_manifest(bundle, lambda m: m["graphs"]["perception"].update(file=name))
+    with pytest.raises(BundleError, match="plain file name inside the bundle"):
+        load_bundle_manifest(bundle)
+
+
+def test_int8_graph_file_names_are_checked_too(tiny_int8_bundle, tmp_path):
+    import shutil
+
+    bundle = tmp_path / "b"
+    shutil.copytree(tiny_int8_bundle, bundle)
+    _edit_manifest(bundle, lambda m: m["int8"]["graphs"]["left"].update(file="../../x.onnx"))
+    with pytest.raises(BundleError, match="plain file name"):
+        load_bundle_manifest(bundle)

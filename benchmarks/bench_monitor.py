@@ -1,0 +1,178 @@
+"""The drift monitor on healthy closed-loop traffic: false alarms, and how soon it catches a drift.
+
+    .venv/bin/python benchmarks/bench_monitor.py --bundle DIR --out DIR [--episodes 2] [--log traffic.jsonl]
+
+1. Traffic: CoRL2017 episodes (``--episodes`` per task and weather, every condition) driven by the
+   bundle through ``sncm-serve`` with ``SNCM_TRAFFIC_LOG`` on, so the log holds exactly what the
+   monitor saw: per served frame its time, agent, command, steer, speed and frame digest. ``--log``
+   reuses a log instead of driving.
+2. Replay: the log through ``SteeringMonitor`` (the service's code, the bundle's priors, window and
+   thresholds) under each rule set, evaluated after every ``--stride`` samples of a command once
+   its window holds ``min_samples``:
+   - ``raw``: every frame, as the monitor worked before issue 13;
+   - ``filtered``: stationary frames (< 0.5 m/s) and an agent's repeated frames left out, one agent
+     at most half a window (the service's defaults).
+   A healthy model's traffic should never flag: each evaluation that does is a false alarm.
+3. Detection: the same traffic with the ``left`` command's steers replaced, in order, by the
+   ``right`` command's (a bundle whose left branch steers like its right one; "drift"). Delay = the
+   left samples served (and seconds of left traffic) until ``left`` flags.
+
+Prints a table; writes ``monitor.json`` (and the traffic log) under ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from sncm.commands import COMMAND_NAMES
+from sncm.manifest import load_bundle_manifest
+from sncm.service.monitor import SteeringMonitor
+
+RULES = {
+    "raw": dict(min_speed=0.0, agent_share=1.0, skip_repeats=False),
+    "filtered": dict(min_speed=0.5, agent_share=0.5, skip_repeats=True),
+}
+
+
+def drive(bundle: Path, out: Path, episodes: int, workers: int) -> Path:
+    from sncm.clients.bench import BENCH_SERVE_ARGS, benchmark, served_policy_info
+    from sncm.clients.protocol import Protocol
+    from sncm.clients.runner import DriverSpec
+    from sncm.clients.serve import ServeProcess
+
+    log = out / "traffic.jsonl"
+    log.unlink(missing_ok=True)
+    env = {"SNCM_TRAFFIC_LOG": str(log), "SNCM_BACKEND": "onnxruntime"}
+    with ServeProcess(bundle, log_path=out / "serve.log", extra_args=BENCH_SERVE_ARGS, env=env) as server:
+        info = served_policy_info(server.url)
+        spec = DriverSpec("http", "monitor-bench", url=server.url)
+        benchmark(Protocol(episodes=episodes), spec, out / "corl", info=info, workers=workers, restart=True)
+    return log
+
+
+def read_log(path: Path) -> dict[str, np.ndarray | list]:
+    t, agents, cmds, steers, speeds, digests = [], [], [], [], [], []
+    for line in path.read_text().splitlines():
+        if not line.strip():
+            continue
+        a, b, c, d, e, f = json.loads(line)
+        t.append(a)
+        agents.append(b)
+        cmds.append(COMMAND_NAMES.index(c))
+        steers.append(d)
+        speeds.append(e)
+        digests.append(f)
+    return {
+        "t": np.array(t),
+        "agents": agents,
+        "commands": np.array(cmds),
+        "steers": np.array(steers),
+        "speeds": np.array(speeds),
+        "digests": digests,
+    }
+
+
+def replay(manifest, traffic: dict, rules: dict, stride: int, watch: int | None = None) -> dict:
+    """Feed the traffic in order; per command, evaluations and how many flagged (and when ``watch`` first did)."""
+    mon = SteeringMonitor.from_manifest(manifest, **rules)
+    n = len(traffic["steers"])
+    evals = np.zeros(4, int)
+    alarms = np.zeros(4, int)
+    last_eval = np.zeros(4, int)
+    first_flag = None
+    for i in range(n):
+        c = int(traffic["commands"][i])
+        mon.observe(
+            np.array([c]),
+            traffic["steers"][i : i + 1],
+            traffic["speeds"][i : i + 1],
+            [traffic["agents"][i]],
+            [traffic["digests"][i]],
+        )
+        w = mon.windows[c]
+        if w.size >= mon.min_samples and w.served - last_eval[c] >= stride:
+            last_eval[c] = w.served
+            evals[c] += 1
+            if w.drifting():
+                alarms[c] += 1
+                if watch == c and first_flag is None:
+                    first_flag = {"frame": i, "served": w.served, "t": float(traffic["t"][i])}
+    return {
+        "evaluations": dict(zip(COMMAND_NAMES, evals.tolist(), strict=True)),
+        "alarms": dict(zip(COMMAND_NAMES, alarms.tolist(), strict=True)),
+        "left_out": dict(mon.skipped),
+        "first_flag": first_flag,
+    }
+
+
+def drifted(traffic: dict, bad: int, like: int) -> dict:
+    """``bad``'s steers replaced in order by ``like``'s (cycled): a branch that steers like another."""
+    out = {k: (v.copy() if isinstance(v, np.ndarray) else list(v)) for k, v in traffic.items()}
+    src = traffic["steers"][traffic["commands"] == like]
+    idx = np.flatnonzero(traffic["commands"] == bad)
+    out["steers"][idx] = src[np.arange(len(idx)) % len(src)]
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--bundle", type=Path, required=True)
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--episodes", type=int, default=2, help="CoRL2017 episodes per task and weather")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--log", type=Path, help="replay this traffic log instead of driving")
+    p.add_argument(
+        "--stride", type=int, default=50, help="evaluate a command's window every N of its samples"
+    )
+    args = p.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    log = args.log or drive(args.bundle, args.out, args.episodes, args.workers)
+    manifest = load_bundle_manifest(args.bundle)
+    traffic = read_log(log)
+    n = len(traffic["steers"])
+    counts = {c: int((traffic["commands"] == i).sum()) for i, c in enumerate(COMMAND_NAMES)}
+    print(f"traffic: {n} frames from {len(set(traffic['agents']))} agents; per command {counts}")
+    print(
+        f"window {manifest.memory_capacity}, min_samples {manifest.drift.min_samples}; stride {args.stride}"
+    )
+    results = {"frames": n, "per_command": counts, "stride": args.stride, "healthy": {}, "drift": {}}
+    left, right = COMMAND_NAMES.index("left"), COMMAND_NAMES.index("right")
+    bad = drifted(traffic, left, right)
+    left_t = traffic["t"][traffic["commands"] == left]
+    for name, rules in RULES.items():
+        h = replay(manifest, traffic, rules, args.stride)
+        d = replay(manifest, bad, rules, args.stride, watch=left)
+        results["healthy"][name], results["drift"][name] = h, d
+        total_e, total_a = sum(h["evaluations"].values()), sum(h["alarms"].values())
+        print(f"\n[{name}] {rules}")
+        print(f"  left out: {h['left_out']}")
+        print("  healthy traffic: alarms / evaluations per command")
+        for c in COMMAND_NAMES:
+            e, a = h["evaluations"][c], h["alarms"][c]
+            print(
+                f"    {c:>12}: {a:>5} / {e:<5} ({100 * a / e:.1f} %)" if e else f"    {c:>12}: no full window"
+            )
+        print(
+            f"    {'all':>12}: {total_a} / {total_e}"
+            + (f" ({100 * total_a / total_e:.2f} %)" if total_e else "")
+        )
+        ff = d["first_flag"]
+        if ff is None:
+            print("  drift (left steers like right): never flagged")
+        else:
+            secs = float(np.clip(ff["t"] - left_t[0], 0, None)) if len(left_t) else float("nan")
+            print(
+                f"  drift (left steers like right): flagged after {ff['served']} left frames served "
+                f"({secs:.0f} s of traffic since the first left frame)"
+            )
+    (args.out / "monitor.json").write_text(json.dumps(results, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
