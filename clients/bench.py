@@ -146,6 +146,7 @@ def served_policy_info(url: str) -> dict:
         "source_checkpoint_sha256": model.get("source_checkpoint_sha256"),
         "bundle": model.get("bundle"),
         "int8": model.get("int8"),
+        "backend": model.get("backend"),
     }
 
 

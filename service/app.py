@@ -26,7 +26,7 @@ from sncm.errors import SNCMError
 from sncm.runtime import BundleRunner
 from sncm.service.dataplane import DataPlane
 from sncm.service.errors import PayloadTooLargeError, ValidationFailedError
-from sncm.service.fastpath import BinaryActFastPath
+from sncm.service.fastpath import ActFastPath
 from sncm.service.routes import ACT_ROUTES, STATIC_DIR, build_router
 from sncm.service.settings import Settings
 
@@ -242,7 +242,7 @@ def create_app(
     app.include_router(build_router(plane, settings))
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
     app.mount("/docs-static", StaticFiles(directory=swagger_ui_path), name="docs-static")
-    app.add_middleware(BinaryActFastPath, plane=plane, error_response=error_response)  # binary /act only
+    app.add_middleware(ActFastPath, plane=plane, error_response=error_response)  # POST /act, both forms
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
     app.add_middleware(
         GuardMiddleware, hosts=settings.hosts(), max_concurrent=settings.max_concurrent_requests
