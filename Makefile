@@ -20,11 +20,15 @@ lint: install
 	$(VENV)/bin/ruff format --check .
 
 # promtool/prometheus (Debian's `prometheus`) check the alert rules and run every dashboard query in
-# tests/docker; installed here when missing so a fresh machine runs those tests instead of skipping them.
+# tests/docker; chromium (Debian's) loads the dashboard of a live server in tests/service. Installed
+# here when missing so a fresh machine runs those tests instead of skipping them.
 system-deps:
 	@command -v promtool >/dev/null 2>&1 || { command -v apt-get >/dev/null 2>&1 && [ "$$(id -u)" = 0 ] && \
 	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends prometheus >/dev/null; } \
 	  || echo "warning: promtool not installed; tests/docker skips its promtool checks"
+	@command -v chromium >/dev/null 2>&1 || { command -v apt-get >/dev/null 2>&1 && [ "$$(id -u)" = 0 ] && \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium >/dev/null; } \
+	  || echo "warning: chromium not installed; tests/service skips the dashboard-in-a-browser test"
 
 test: install lint system-deps
 	$(PY) -m pytest -q
