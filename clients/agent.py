@@ -6,7 +6,12 @@ three ways before it reaches the car; here each is a named, switchable setting
 
 1. a brake below ``brake_threshold`` (0.1) is set to 0 ("to avoid fake braking");
 2. the brake is dropped when the throttle exceeds it;
-3. above ``speed_cap`` (10 m/s, "35 km/h") the throttle is cut unless the car brakes.
+3. above ``speed_cap`` (10 m/s, "35 km/h") the throttle is cut unless the car brakes;
+4. ``avoid_stopping``: when the car is slower than 2 m/s but the network's speed head predicts more
+   than 3 m/s (the scene says "move"), the brake is dropped and the throttle raised by
+   (5.6 − speed) / 25 — CIL's fix for a car that stops and never starts again. It needs a bundle
+   whose model has the speed head (``predicted_speed`` in the /act answer); without one it does
+   nothing.
 
 The agent is simulator-neutral: ``act`` returns an ``Action``; ``sim_control`` turns it into the
 embedded simulator's ``Control`` and ``sncm.clients.carla_agent.vehicle_control`` into CARLA's
@@ -23,9 +28,13 @@ import numpy as np
 
 from sncm.clients.client import ActClient
 from sncm.commands import Command, parse_command
+from sncm.frame import MAX_SPEED_MS
 
 CIL_BRAKE_THRESHOLD = 0.1  # brakes below this are noise (CIL)
 CIL_SPEED_CAP = 10.0  # [m/s] = 36 km/h; CIL's comment says "35 km/h"
+CIL_STOPPED_BELOW = 2.0  # [m/s] avoid_stopping: the car counts as stopped below this
+CIL_SHOULD_MOVE_ABOVE = 3.0  # [m/s] ... and should move when the speed head predicts more than this
+CIL_RESTART_TARGET = 5.6  # [m/s] throttle += (this - speed) / 25
 
 
 @dataclass(frozen=True)
@@ -55,6 +64,7 @@ class PostProcessConfig:
     brake_threshold: float = CIL_BRAKE_THRESHOLD  # brake < this -> 0; 0 disables
     drop_brake_when_throttle: bool = True  # throttle > brake -> brake = 0
     speed_cap: float | None = CIL_SPEED_CAP  # [m/s]; above it and not braking -> throttle 0; None disables
+    avoid_stopping: bool = True  # CIL's restart rule (needs the speed head's prediction)
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.brake_threshold <= 1.0:
@@ -67,19 +77,31 @@ class PostProcessConfig:
     @classmethod
     def none(cls) -> PostProcessConfig:
         """The raw network output, unchanged (only clipped to the ranges)."""
-        return cls(brake_threshold=0.0, drop_brake_when_throttle=False, speed_cap=None)
+        return cls(brake_threshold=0.0, drop_brake_when_throttle=False, speed_cap=None, avoid_stopping=False)
 
     def to_dict(self) -> dict:
         return {
             "brake_threshold": self.brake_threshold,
             "drop_brake_when_throttle": self.drop_brake_when_throttle,
             "speed_cap_ms": self.speed_cap,
+            "avoid_stopping": self.avoid_stopping,
         }
 
 
-def post_process(raw: Action, speed: float, cfg: PostProcessConfig) -> Action:
-    """CIL's rules, in CIL's order, on a clipped action at ``speed`` [m/s]."""
+def post_process(
+    raw: Action, speed: float, cfg: PostProcessConfig, predicted_speed: float | None = None
+) -> Action:
+    """CIL's rules, in CIL's order, on a clipped action at ``speed`` [m/s] (``predicted_speed``: the
+    speed head's, for ``avoid_stopping``)."""
     steer, throttle, brake = raw.as_tuple()
+    if (
+        cfg.avoid_stopping
+        and predicted_speed is not None
+        and speed < CIL_STOPPED_BELOW
+        and predicted_speed > CIL_SHOULD_MOVE_ABOVE
+    ):
+        throttle = min(1.0, throttle + (CIL_RESTART_TARGET - speed) / MAX_SPEED_MS)
+        brake = 0.0
     if brake < cfg.brake_threshold:
         brake = 0.0
     if cfg.drop_brake_when_throttle and throttle > brake:
@@ -101,6 +123,7 @@ class HttpPolicy:
     def __init__(self, client: ActClient) -> None:
         self.client = client
         self.model_version: str | None = None
+        self.predicted_speed: float | None = None  # the last answer's speed-head prediction [m/s]
 
     @classmethod
     def connect(
@@ -111,6 +134,7 @@ class HttpPolicy:
     def act(self, frame: np.ndarray, speed: float, command: Command) -> tuple[float, float, float]:
         r = self.client.act(frame, speed, command)
         self.model_version = r.model_version
+        self.predicted_speed = r.predicted_speed
         return (r.steer, r.throttle, r.brake)
 
     def close(self) -> None:
@@ -130,7 +154,8 @@ class DrivingAgent:
         cmd = parse_command(command)
         raw = Action.clipped(*(float(v) for v in self.policy.act(frame, float(speed), cmd)))
         self.last_raw = raw
-        return post_process(raw, float(speed), self.post)
+        predicted = getattr(self.policy, "predicted_speed", None)
+        return post_process(raw, float(speed), self.post, predicted)
 
     def sim_control(self, frame: np.ndarray, speed: float, command: object):
         """The embedded simulator's ``Control`` for this step."""

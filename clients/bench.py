@@ -123,13 +123,20 @@ def add_agent_args(g) -> None:
         default=CIL_SPEED_CAP,
         help="[m/s] no throttle above this unless braking (CIL 10; <= 0 disables)",
     )
+    g.add_argument(
+        "--no-avoid-stopping",
+        action="store_true",
+        help="drop CIL's restart rule (it acts only with a bundle that predicts speed)",
+    )
 
 
 def _post(args: argparse.Namespace) -> PostProcessConfig:
     if args.no_post_process:
         return PostProcessConfig.none()
     return PostProcessConfig(
-        brake_threshold=args.brake_threshold, speed_cap=args.speed_cap if args.speed_cap > 0 else None
+        brake_threshold=args.brake_threshold,
+        speed_cap=args.speed_cap if args.speed_cap > 0 else None,
+        avoid_stopping=not args.no_avoid_stopping,
     )
 
 

@@ -71,6 +71,7 @@ class ActResult:
     command_probabilities: dict[str, float]
     model_version: str
     agent_id: str | None = None
+    predicted_speed: float | None = None  # [m/s] CIL's speed head; None when the bundle has none
 
     def as_array(self) -> np.ndarray:
         """``[steer, throttle, brake]`` float32."""
@@ -186,6 +187,7 @@ def _act_result(obj: object) -> ActResult:
             command_probabilities={str(k): float(v) for k, v in obj["command_probabilities"].items()},
             model_version=str(obj["model_version"]),
             agent_id=obj.get("agent_id"),
+            predicted_speed=None if obj.get("predicted_speed") is None else float(obj["predicted_speed"]),
         )
     except (KeyError, TypeError, ValueError, AttributeError, SNCMError) as exc:
         raise ResponseDecodingError(

@@ -20,7 +20,15 @@ from torch import nn
 
 from sncm.commands import COMMAND_NAMES
 from sncm.export.errors import ExportError
-from sncm.frame import FEATURES, FRAME_SHAPE, INPUT_IMAGE, INPUT_SPEED, OUTPUT_ACTION
+from sncm.frame import (
+    FEATURES,
+    FRAME_SHAPE,
+    INPUT_IMAGE,
+    INPUT_SPEED,
+    MAX_SPEED_MS,
+    OUTPUT_ACTION,
+    PREDICTED_SPEED,
+)
 from sncm.manifest import PERCEPTION, GraphSpec, TensorSpec, graph_file, sha256_file
 from sncm.training.model import SNCMPolicy
 
@@ -102,15 +110,32 @@ def describe_graph(
     return GraphSpec(file=file or graph_file(key), sha256=sha256_file(path), inputs=inputs, outputs=outputs)
 
 
-def perception_io(feature_dim: int) -> tuple[list[TensorSpec], list[TensorSpec]]:
-    """The contract's perception inputs and outputs (DESIGN.md "Bundle")."""
+def perception_io(feature_dim: int, speed_output: bool = False) -> tuple[list[TensorSpec], list[TensorSpec]]:
+    """The contract's perception inputs and outputs (DESIGN.md "Bundle"), with the optional
+    ``predicted_speed`` output of a model that has CIL's speed head."""
+    outputs = [TensorSpec(name=FEATURES, dtype="float32", shape=[BATCH, feature_dim])]
+    if speed_output:
+        outputs.append(TensorSpec(name=PREDICTED_SPEED, dtype="float32", shape=[BATCH, 1]))
     return (
         [
             TensorSpec(name=INPUT_IMAGE, dtype="uint8", shape=[BATCH, *FRAME_SHAPE]),
             TensorSpec(name=INPUT_SPEED, dtype="float32", shape=[BATCH, 1]),
         ],
-        [TensorSpec(name=FEATURES, dtype="float32", shape=[BATCH, feature_dim])],
+        outputs,
     )
+
+
+class PerceptionWithSpeed(nn.Module):
+    """Perception plus CIL's speed head in one graph: (features, predicted speed [m/s], >= 0)."""
+
+    def __init__(self, model: SNCMPolicy) -> None:
+        super().__init__()
+        self.perception = model.perception
+        self.speed_head = model.speed_head
+
+    def forward(self, image: torch.Tensor, speed: torch.Tensor):
+        features, image_features = self.perception.head(self.perception.conv_features(image), speed)
+        return features, torch.relu(self.speed_head(image_features)) * MAX_SPEED_MS
 
 
 def branch_io(feature_dim: int) -> tuple[list[TensorSpec], list[TensorSpec]]:
@@ -133,10 +158,16 @@ def export_graphs(model: SNCMPolicy, out_dir: Path, opset: int = DEFAULT_OPSET) 
     speed = torch.ones((2, 1), dtype=torch.float32)
     features = torch.rand((2, f), dtype=torch.float32)
     specs: dict[str, GraphSpec] = {}
-    p_in, p_out = perception_io(f)
+    with_speed = model.speed_head is not None
+    p_in, p_out = perception_io(f, with_speed)
     path = out_dir / graph_file(PERCEPTION)
+    module, names = (
+        (PerceptionWithSpeed(model), [FEATURES, PREDICTED_SPEED])
+        if with_speed
+        else (model.perception, [FEATURES])
+    )
     with torch.no_grad():
-        _export(model.perception, (image, speed), ([INPUT_IMAGE, INPUT_SPEED], [FEATURES]), path, opset)
+        _export(module, (image, speed), ([INPUT_IMAGE, INPUT_SPEED], names), path, opset)
     specs[PERCEPTION] = describe_graph(path, PERCEPTION, p_in, p_out, opset=opset)
     b_in, b_out = branch_io(f)
     for name, branch in zip(COMMAND_NAMES, model.branches, strict=True):

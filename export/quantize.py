@@ -72,7 +72,7 @@ def quantize_bundle(folder: Path, val: ValidationFrames, fp32: BundleRunner, thr
         perception_feeds = [{INPUT_IMAGE: images[s], INPUT_SPEED: speeds[s]} for s in _batches(n)]
         dst = folder / graph_file(PERCEPTION, int8=True)
         _quantize(folder / graph_file(PERCEPTION), dst, perception_feeds, Path(work))
-        specs[PERCEPTION] = _spec(dst, PERCEPTION, *perception_io(feats.shape[1]))
+        specs[PERCEPTION] = _spec(dst, PERCEPTION, *perception_io(feats.shape[1], fp32.speed_output))
         # Branches are calibrated on every frame's fp32 features: wider ranges than one command's frames.
         branch_feeds = [{FEATURES: feats[s]} for s in _batches(n)]
         for name in COMMAND_NAMES:

@@ -75,6 +75,7 @@ class BatchResult:
     consistency: np.ndarray  # (n,)
     posterior: np.ndarray  # (n, 4)
     model_version: str
+    predicted_speed: np.ndarray | None = None  # (n,) m/s, bundles with CIL's speed head only
 
 
 def _command_labels(frames: list) -> list[str]:
@@ -307,7 +308,7 @@ class DataPlane:
         images = np.concatenate([f.images for f in frames])  # (B, 88, 200, 3)
         speeds = np.concatenate([f.speeds for f in frames])  # (B,)
         commands = np.concatenate([f.commands for f in frames])  # (B,)
-        actions = dep.policy.act(images, speeds, commands)  # (B, 3)
+        actions, predicted = dep.policy.act_full(images, speeds, commands)  # (B, 3), (B,) or None
         consistency, posterior = dep.monitor.consistency(commands, actions[:, STEER])
         agents = [a for f in frames for a in (f.agent_ids or [None] * len(f))]
         digests = (
@@ -319,7 +320,8 @@ class DataPlane:
         out, start = [], 0
         for f in frames:
             s = slice(start, start + len(f))
-            out.append(BatchResult(actions[s], consistency[s], posterior[s], dep.policy.model_version))
+            pred = predicted[s] if predicted is not None else None
+            out.append(BatchResult(actions[s], consistency[s], posterior[s], dep.policy.model_version, pred))
             start += len(f)
         return out
 
@@ -366,6 +368,7 @@ class DataPlane:
                 },
                 model_version=r.model_version,
                 agent_id=frames.agent_ids[i] if frames.agent_ids else None,
+                predicted_speed=None if r.predicted_speed is None else float(r.predicted_speed[i]),
             )
             for i, c in enumerate(frames.commands.tolist())
         ]

@@ -89,6 +89,11 @@ class ActResponse(BaseModel):
     command_probabilities: dict[str, float] = Field(description="P(command | steer) for every command")
     model_version: str
     agent_id: str | None = None
+    predicted_speed: float | None = Field(
+        default=None,
+        description="the speed [m/s] the network predicts from the image (CIL's speed head); null when the "
+        "bundle's model has none. The driving agent's avoid-stopping rule reads it.",
+    )
 
 
 class ActBatchResponse(BaseModel):

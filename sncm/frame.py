@@ -38,6 +38,9 @@ INPUT_IMAGE = "image"  # uint8 [B, 88, 200, 3]
 INPUT_SPEED = "speed"  # float32 [B, 1], m/s
 FEATURES = "features"  # float32 [B, F]; perception output and branch input
 OUTPUT_ACTION = "action"  # float32 [B, 3]
+# float32 [B, 1] m/s: CIL's speed head, an optional second perception output (bundles of models
+# trained with a speed head); the driving agent's avoid-stopping rule reads it
+PREDICTED_SPEED = "predicted_speed"
 
 
 def validate_frame(frame: np.ndarray, where: str = "frame") -> np.ndarray:

@@ -39,7 +39,7 @@ import numpy as np
 
 from sncm.commands import COMMAND_NAMES, N_COMMANDS
 from sncm.errors import BundleError
-from sncm.frame import FEATURES, FRAME_SHAPE, INPUT_IMAGE, INPUT_SPEED, OUTPUT_ACTION
+from sncm.frame import FEATURES, FRAME_SHAPE, INPUT_IMAGE, INPUT_SPEED, OUTPUT_ACTION, PREDICTED_SPEED
 from sncm.manifest import (
     GRAPH_KEYS,
     PERCEPTION,
@@ -249,14 +249,22 @@ def parity_frames(n: int = PARITY_FRAMES, seed: int = 0) -> tuple[np.ndarray, np
     return images, np.linspace(0.0, 12.0, n, dtype=np.float32)
 
 
-def contract(key: str, feature_dim: int | None) -> tuple[list[tuple], list[tuple]]:
-    """(name, dtype, trailing dims) of a graph's inputs and outputs; ``None`` dims are not checked."""
+def contract(
+    key: str, feature_dim: int | None, speed_output: bool = False
+) -> tuple[list[tuple], list[tuple]]:
+    """(name, dtype, trailing dims) of a graph's inputs and outputs; ``None`` dims are not checked.
+    ``speed_output``: perception also gives ``predicted_speed`` (CIL's speed head), an optional extra."""
     feat = [feature_dim] if feature_dim is not None else None
     if key == PERCEPTION:
-        return [(INPUT_IMAGE, "uint8", list(FRAME_SHAPE)), (INPUT_SPEED, "float32", [1])], [
-            (FEATURES, "float32", feat)
-        ]
+        outputs = [(FEATURES, "float32", feat)]
+        if speed_output:
+            outputs.append((PREDICTED_SPEED, "float32", [1]))
+        return [(INPUT_IMAGE, "uint8", list(FRAME_SHAPE)), (INPUT_SPEED, "float32", [1])], outputs
     return [(FEATURES, "float32", feat)], [(OUTPUT_ACTION, "float32", [N_ACTION])]
+
+
+def _has_speed_output(names) -> bool:
+    return PREDICTED_SPEED in list(names)
 
 
 def _check_session(where: str, what: str, nodes, expected: list[tuple]) -> None:
@@ -318,6 +326,8 @@ class BundleRunner:
         self.backend_parity: dict | None = None  # max |diff| from onnxruntime, for non-reference backends
         self._perception = sessions[PERCEPTION]
         self._branches = [sessions[n] for n in COMMAND_NAMES]  # index = branch index = CIL code - 2
+        # perception also predicts the speed (CIL's speed head) in bundles of models trained with one
+        self.speed_output = _has_speed_output(o.name for o in self._perception.get_outputs())
 
     # -- construction ------------------------------------------------------------------------------
     @classmethod
@@ -335,8 +345,9 @@ class BundleRunner:
         if missing:
             raise BundleError(f"{'int8 ' if use_int8 else ''}graphs lack {missing}", where="manifest.json")
         graphs = {}
+        speed_output = _has_speed_output(t.name for t in specs[PERCEPTION].outputs)
         for key in GRAPH_KEYS:
-            inputs, outputs = contract(key, manifest.feature_dim)
+            inputs, outputs = contract(key, manifest.feature_dim, speed_output)
             _check_manifest(specs[key].file, "inputs", specs[key].inputs, inputs)
             _check_manifest(specs[key].file, "outputs", specs[key].outputs, outputs)
             graphs[key] = read_verified(bundle_dir, specs[key])
@@ -361,8 +372,9 @@ class BundleRunner:
 
     @classmethod
     def _from_bytes(cls, bundle_dir, graphs, manifest, use_int8, notes, opts) -> BundleRunner:
+        speed_output = _has_speed_output(t.name for t in manifest.graphs[PERCEPTION].outputs)
         sessions = {
-            key: cls._session(data, key, manifest.feature_dim, opts, where=graph_file(key, use_int8))
+            key: cls._session(data, key, manifest.feature_dim, opts, graph_file(key, use_int8), speed_output)
             for key, data in graphs.items()
         }
         runner = cls(bundle_dir, sessions, manifest=manifest, int8=use_int8, notes=notes, opts=opts)
@@ -377,13 +389,26 @@ class BundleRunner:
         sessions = {}
         for key in GRAPH_KEYS:
             path = folder / graph_file(key, opts.int8)
-            sessions[key] = cls._session(path.read_bytes(), key, None, opts, where=str(path))
+            sess = make_session(path.read_bytes(), opts, where=str(path))
+            speed_output = key == PERCEPTION and _has_speed_output(o.name for o in sess.get_outputs())
+            sessions[key] = cls._checked(sess, key, None, str(path), speed_output)
         return cls(folder, sessions, int8=opts.int8, opts=opts)
 
+    @classmethod
+    def _session(
+        cls,
+        data: bytes,
+        key: str,
+        feature_dim: int | None,
+        opts: RuntimeOptions,
+        where: str,
+        speed_output: bool,
+    ):
+        return cls._checked(make_session(data, opts, where=where), key, feature_dim, where, speed_output)
+
     @staticmethod
-    def _session(data: bytes, key: str, feature_dim: int | None, opts: RuntimeOptions, where: str):
-        sess = make_session(data, opts, where=where)
-        inputs, outputs = contract(key, feature_dim)
+    def _checked(sess, key: str, feature_dim: int | None, where: str, speed_output: bool):
+        inputs, outputs = contract(key, feature_dim, speed_output)
         _check_session(where, "inputs", sess.get_inputs(), inputs)
         _check_session(where, "outputs", sess.get_outputs(), outputs)
         return sess
@@ -409,6 +434,19 @@ class BundleRunner:
         }
         return self._perception.run([FEATURES], feed)[0]
 
+    def features_and_speed(
+        self, images: np.ndarray, speeds: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """Perception with its predicted speed: (B, F) and (B,) m/s, or ``None`` without a speed head."""
+        if not self.speed_output:
+            return self.features(images, speeds), None
+        feed = {
+            INPUT_IMAGE: np.ascontiguousarray(images, np.uint8),
+            INPUT_SPEED: np.asarray(speeds, np.float32).reshape(-1, 1),
+        }
+        feats, predicted = self._perception.run([FEATURES, PREDICTED_SPEED], feed)
+        return feats, predicted.reshape(-1)
+
     def branch(self, index: int, features: np.ndarray) -> np.ndarray:
         """Branch ``index`` (CIL code - 2): (B, F) -> (B, 3) [steer, throttle, brake]."""
         return self._branches[index].run(
@@ -417,7 +455,16 @@ class BundleRunner:
 
     def act(self, images: np.ndarray, speeds: np.ndarray, commands: np.ndarray) -> np.ndarray:
         """(B, 88, 200, 3) uint8, (B,) m/s, (B,) branch indices -> (B, 3); perception once per batch."""
-        feats = self.features(images, speeds)
+        return self._route(self.features(images, speeds), commands)
+
+    def act_full(
+        self, images: np.ndarray, speeds: np.ndarray, commands: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """``act`` plus the predicted speed [m/s] (B,), or ``None`` when the bundle has no speed head."""
+        feats, predicted = self.features_and_speed(images, speeds)
+        return self._route(feats, commands), predicted
+
+    def _route(self, feats: np.ndarray, commands: np.ndarray) -> np.ndarray:
         commands = np.asarray(commands)
         out = np.empty((len(commands), N_ACTION), dtype=np.float32)
         for c in np.unique(commands):
@@ -458,6 +505,7 @@ class BundleRunner:
             "source_checkpoint_sha256": m.source_checkpoint_sha256 if m else None,
             "bundle": self.bundle_dir.name,
             "int8": self.int8,
+            "speed_output": self.speed_output,
             "backend": self.backend_label,
             "backend_parity_max_abs_diff": self.backend_parity,
             "created_at": m.created_at if m else None,

@@ -12,7 +12,10 @@ from sncm.clients.serve import ServeProcess
 def served(tiny_bundle, tmp_path_factory):
     """A running ``sncm-serve --bundle tiny_bundle`` (subprocess, started by ``ServeProcess``)."""
     log = tmp_path_factory.mktemp("serve") / "serve.log"
-    with ServeProcess(tiny_bundle, log_path=log, extra_args=("--max-wait-ms", "0")) as server:
+    # onnxruntime: the exact reference the client tests compare against (auto would pick OpenVINO bf16 here)
+    with ServeProcess(
+        tiny_bundle, log_path=log, extra_args=("--max-wait-ms", "0", "--backend", "onnxruntime")
+    ) as server:
         yield server
 
 

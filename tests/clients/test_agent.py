@@ -72,3 +72,21 @@ def test_agent_parses_the_command_and_returns_a_simulator_control():
     assert agent.last_raw.brake == pytest.approx(0.05)
     agent.act(np.zeros((88, 200, 3), np.uint8), 1.0, 5)  # CIL code 5 = straight
     assert policy.seen[-1][2] is Command.STRAIGHT
+
+
+@pytest.mark.parametrize(
+    ("speed", "predicted", "want_throttle", "want_brake"),
+    [
+        (0.0, 6.0, 0.2 + 5.6 / 25, 0.0),  # stopped, the scene says move: restart (brake dropped)
+        (1.5, 6.0, 0.2 + (5.6 - 1.5) / 25, 0.0),
+        (0.0, 2.0, 0.2, 0.8),  # the head agrees the car should wait: unchanged
+        (3.0, 6.0, 0.2, 0.8),  # already moving: unchanged
+        (0.0, None, 0.2, 0.8),  # a bundle without the speed head: the rule cannot act
+    ],
+)
+def test_avoid_stopping(speed, predicted, want_throttle, want_brake):
+    out = post_process(Action(0.1, 0.2, 0.8), speed, PostProcessConfig(), predicted)
+    assert math.isclose(out.throttle, want_throttle, abs_tol=1e-9) and out.brake == want_brake
+    off = post_process(Action(0.1, 0.2, 0.8), speed, PostProcessConfig(avoid_stopping=False), predicted)
+    assert (off.throttle, off.brake) == (0.2, 0.8)
+    assert post_process(Action(0.1, 0.2, 0.8), speed, PostProcessConfig.none(), predicted).brake == 0.8

@@ -110,11 +110,11 @@ class GatedPolicy(BundleRunner):
     gate: threading.Event | None = None  # None while loading: the load's own smoke test runs freely
     entered: threading.Event | None = None
 
-    def act(self, images, speeds, commands):
+    def act_full(self, images, speeds, commands):  # what the data plane calls
         if self.gate is not None:
             self.entered.set()
             self.gate.wait(20)
-        return super().act(images, speeds, commands)
+        return super().act_full(images, speeds, commands)
 
 
 def test_full_queue_answers_503_with_retry_after(tiny_bundle):
