@@ -10,12 +10,14 @@
    thresholds) under each rule set, evaluated after every ``--stride`` samples of a command once
    its window holds ``min_samples``:
    - ``raw``: every frame, as the monitor worked before issue 13;
+   - ``moving only``: frames slower than 0.5 m/s left out;
    - ``filtered``: stationary frames (< 0.5 m/s) and an agent's repeated frames left out, one agent
-     at most half a window (the service's defaults).
+     at most half a full window (the service's defaults).
    A healthy model's traffic should never flag: each evaluation that does is a false alarm.
-3. Detection: the same traffic with the ``left`` command's steers replaced, in order, by the
-   ``right`` command's (a bundle whose left branch steers like its right one; "drift"). Delay = the
-   left samples served (and seconds of left traffic) until ``left`` flags.
+3. Detection: the same traffic with one command's steers replaced, in order, by another's (a bundle
+   whose ``right`` branch steers like its ``left`` one, and whose ``follow_lane`` branch steers like
+   its ``right`` one: "drift"). Delay = that command's samples served (and seconds of its traffic)
+   until it flags.
 
 Prints a table; writes ``monitor.json`` (and the traffic log) under ``--out``.
 """
@@ -35,6 +37,7 @@ from sncm.service.monitor import SteeringMonitor
 
 RULES = {
     "raw": dict(min_speed=0.0, agent_share=1.0, skip_repeats=False),
+    "moving only": dict(min_speed=0.5, agent_share=1.0, skip_repeats=False),
     "filtered": dict(min_speed=0.5, agent_share=0.5, skip_repeats=True),
 }
 
@@ -141,13 +144,10 @@ def main(argv=None) -> int:
         f"window {manifest.memory_capacity}, min_samples {manifest.drift.min_samples}; stride {args.stride}"
     )
     results = {"frames": n, "per_command": counts, "stride": args.stride, "healthy": {}, "drift": {}}
-    left, right = COMMAND_NAMES.index("left"), COMMAND_NAMES.index("right")
-    bad = drifted(traffic, left, right)
-    left_t = traffic["t"][traffic["commands"] == left]
+    drifts = [("right", "left"), ("follow_lane", "right")]
     for name, rules in RULES.items():
         h = replay(manifest, traffic, rules, args.stride)
-        d = replay(manifest, bad, rules, args.stride, watch=left)
-        results["healthy"][name], results["drift"][name] = h, d
+        results["healthy"][name] = h
         total_e, total_a = sum(h["evaluations"].values()), sum(h["alarms"].values())
         print(f"\n[{name}] {rules}")
         print(f"  left out: {h['left_out']}")
@@ -161,14 +161,21 @@ def main(argv=None) -> int:
             f"    {'all':>12}: {total_a} / {total_e}"
             + (f" ({100 * total_a / total_e:.2f} %)" if total_e else "")
         )
-        ff = d["first_flag"]
-        if ff is None:
-            print("  drift (left steers like right): never flagged")
-        else:
-            secs = float(np.clip(ff["t"] - left_t[0], 0, None)) if len(left_t) else float("nan")
+        for bad_name, like_name in drifts:
+            bad_c, like_c = COMMAND_NAMES.index(bad_name), COMMAND_NAMES.index(like_name)
+            d = replay(manifest, drifted(traffic, bad_c, like_c), rules, args.stride, watch=bad_c)
+            results["drift"].setdefault(name, {})[f"{bad_name} like {like_name}"] = d
+            ff = d["first_flag"]
+            what = f"  drift ({bad_name} steers like {like_name})"
+            if ff is None:
+                print(f"{what}: never flagged ({d['evaluations'][bad_name]} evaluations)")
+                continue
+            t_bad = traffic["t"][traffic["commands"] == bad_c]
+            secs = float(np.clip(ff["t"] - t_bad[0], 0, None)) if len(t_bad) else float("nan")
             print(
-                f"  drift (left steers like right): flagged after {ff['served']} left frames served "
-                f"({secs:.0f} s of traffic since the first left frame)"
+                f"{what}: flagged after {ff['served']} {bad_name} samples in the window's stream "
+                f"({secs:.0f} s of traffic after its first frame); "
+                f"{d['alarms'][bad_name]}/{d['evaluations'][bad_name]} of its evaluations flag"
             )
     (args.out / "monitor.json").write_text(json.dumps(results, indent=1))
     return 0

@@ -14,9 +14,11 @@ What enters a window (``SteeringMonitor.observe``), so that no single client can
   sends a near-constant steer for seconds, which says nothing about how the command is followed;
 - a frame byte-identical to the same agent's previous frame is left out (a repeated frame is one
   observation, however often it is sent);
-- one agent (``agent_id``; requests without one share the ``anonymous`` key) may hold at most
-  ``agent_share`` of a command's window while other agents are in it: a flood from one client can
-  move the window by that share and no more. With a single agent in the window there is no cap.
+- one agent (``agent_id``; requests without one share the ``anonymous`` key) holding more than
+  ``agent_share`` (at least one half) of a full window that other agents also feed is left out
+  until the others' samples push its old ones out. A flood from one client therefore holds about
+  that share and no more once another agent sends traffic, whatever its rate; the window still
+  fills (nothing is refused below capacity) and a lone agent is not capped.
 
 Every sample left out is counted by reason, and every agent's observed / left-out counts are kept
 (the most recent ``MAX_AGENTS`` agents), so one client's flood shows as one client's in /monitor.
@@ -94,9 +96,14 @@ class CommandWindow:
         return self._size
 
     def over_share(self, agent: str) -> bool:
-        """True when ``agent`` already holds its share of the window and other agents are in it too."""
+        """True when ``agent``'s sample must not enter: the window is full, other agents are in it,
+        and ``agent`` holds more than its share. Below capacity nothing is refused (the window
+        fills); a lone agent is never refused; and with a share of at least one half at most one
+        agent can be over it, so some agent can always add and the window never freezes."""
+        if self._size < self.capacity:
+            return False
         held = self._agents.get(agent, 0)
-        return held >= self._cap and held < self._size
+        return self._cap < held < self._size
 
     def add(self, b: int, agent: str = ANONYMOUS) -> None:
         """Record one served steer's bin, evicting the oldest when the window is full."""
@@ -181,8 +188,10 @@ class SteeringMonitor:
         self.thresholds = np.asarray(thresholds, dtype=np.float64)
         self.capacity = capacity
         self.min_samples = min_samples
-        if not 0 < agent_share <= 1:
-            raise ValueError(f"agent_share must be in (0, 1], got {agent_share}")
+        if not 0.5 <= agent_share <= 1:
+            raise ValueError(
+                f"agent_share must be in [0.5, 1] (below one half the window can freeze), got {agent_share}"
+            )
         if min_samples > capacity:
             raise ValueError(
                 f"min_samples ({min_samples}) > window ({capacity}): no verdict could ever be given"

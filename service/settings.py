@@ -149,9 +149,10 @@ class Settings(BaseSettings):
     )
     monitor_agent_share: float = Field(
         default=0.5,
-        gt=0,
+        ge=0.5,
         le=1,
-        description="Most of a command's monitor window one agent_id may hold while other agents are in it.",
+        description="Most of a full monitor window one agent_id may hold while other agents feed it too "
+        "(0.5 to 1; 1 = no cap).",
     )
     monitor_skip_repeats: bool = Field(
         default=True,

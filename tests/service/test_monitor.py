@@ -101,20 +101,28 @@ def _monitor(**kw):
     return SteeringMonitor(priors, np.full(4, 0.2), 100, 100, **kw)
 
 
-def test_one_agent_cannot_hold_more_than_its_share_while_others_are_in_the_window():
-    mon = _monitor(agent_share=0.25)
+def test_one_agent_cannot_hold_more_than_its_share_of_a_full_window():
+    mon = _monitor(agent_share=0.5)
     rng = np.random.default_rng(0)
-    mon.observe(np.full(50, 1), np.clip(rng.normal(-0.4, 0.1, 50), -1, 1), agents=["car-1"] * 50)
-    mon.observe(np.full(500, 1), np.full(500, 0.9), agents=["flood"] * 500)  # a flood of right steers
+    for _ in range(20):  # a car, then a flood of right steers at 10x its rate, interleaved
+        mon.observe(np.full(10, 1), np.clip(rng.normal(-0.4, 0.1, 10), -1, 1), agents=["car-1"] * 10)
+        mon.observe(np.full(100, 1), np.full(100, 0.9), agents=["flood"] * 100)
     w = mon.windows[1]
-    assert w.agents()["flood"] <= 25 + 1 and w.size <= 76
+    assert w.size == 100  # the window is full...
+    assert w.agents()["flood"] <= 51  # ...and the flood holds its share, not 10/11 of it
     snap = mon.snapshot()
     flood = next(a for a in snap["agents"] if a["agent"] == "flood")
-    assert flood["left_out"] >= 474 and snap["left_out"]["agent_share"] == flood["left_out"]
+    assert flood["left_out"] > 1000 and snap["left_out"]["agent_share"] >= flood["left_out"]
     assert flood["in_window"]["left"] == w.agents()["flood"]
-    alone = _monitor(agent_share=0.25)  # a lone agent is not capped: one car fills its own window
-    alone.observe(np.full(100, 1), np.full(100, -0.4), agents=["car-1"] * 100)
-    assert alone.windows[1].size == 100
+    alone = _monitor(agent_share=0.5)  # a lone agent is not capped: one car fills its own window
+    alone.observe(np.full(300, 1), np.full(300, -0.4), agents=["car-1"] * 300)
+    assert alone.windows[1].size == 100 and alone.skipped["agent_share"] == 0
+    two = _monitor(agent_share=0.5)  # two cars with uneven traffic still fill the window
+    two.observe(np.full(150, 1), np.full(150, -0.4), agents=["a"] * 150)
+    two.observe(np.full(20, 1), np.full(20, -0.4), agents=["b"] * 20)
+    assert two.windows[1].size == 100
+    with pytest.raises(ValueError, match="at least|0.5, 1"):
+        _monitor(agent_share=0.25)
 
 
 def test_stationary_and_repeated_frames_are_left_out():
