@@ -10,6 +10,8 @@ so requests in flight during a swap finish on the old one.
 from __future__ import annotations
 
 import asyncio
+import ctypes
+import gc
 import json
 import logging
 import re
@@ -50,6 +52,16 @@ from sncm.service.settings import Settings
 
 log = logging.getLogger("sncm.service")
 _ABS_PATH = re.compile(r"(?<![\w.])/(?:[^\s:'\"]+/)+([^\s:'\"/]+)")
+
+
+def _release_memory() -> None:
+    """After a reload: collect the old deployment's cycles, then hand freed heap back to the OS
+    (glibc keeps what onnxruntime freed in its arenas, which showed as RSS growing with each reload)."""
+    gc.collect()
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):  # not glibc: nothing to trim
+        pass
 
 
 def _public(message: str) -> str:
@@ -210,11 +222,10 @@ class DataPlane:
             self.load_error = None
             self.metrics.reloads.labels(outcome="ok").inc()
         log.info("serving %s from %s", new.policy.model_version, path)
-        return {
-            "status": "ok",
-            "serving": new.policy.describe(),
-            "previous": old.policy.describe() if old else None,
-        }
+        previous = old.policy.describe() if old else None
+        del old
+        await asyncio.to_thread(_release_memory)
+        return {"status": "ok", "serving": new.policy.describe(), "previous": previous}
 
     # -- parsing -------------------------------------------------------------------------------
     def _frames(self, reqs: list[ActRequest], prefix: str) -> Frames:

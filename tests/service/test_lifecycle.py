@@ -150,3 +150,18 @@ def test_full_queue_answers_503_with_retry_after(tiny_bundle):
             assert codes == [200, 200, 200]
             assert c.post("/act", json=BODIES[3]).status_code == 200
             assert 'sncm_requests_total{command="right",outcome="rejected"} 1.0' in c.get("/metrics").text
+
+
+def test_a_reload_leaves_nothing_of_the_old_bundle_referenced(tiny_bundle, tmp_path):
+    import gc
+    import weakref
+
+    b = copy_bundle(tiny_bundle, tmp_path / "b", version="tiny-b")
+    with serve(settings_for(tiny_bundle)) as s, httpx.Client(base_url=s.url, timeout=60) as c:
+        assert c.post("/act", json=BODIES[0]).status_code == 200
+        old = weakref.ref(s.plane.deployment.policy)
+        r = c.post("/admin/reload", headers=AUTH, json={"bundle": str(b)})
+        assert r.status_code == 200 and r.json()["previous"]["model_version"] == "tiny"
+        assert c.post("/act", json=BODIES[0]).json()["model_version"] == "tiny-b"
+        gc.collect()
+        assert old() is None  # the old runner and its sessions are gone, not merely unused
