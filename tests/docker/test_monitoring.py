@@ -238,8 +238,11 @@ def live_prometheus(served, tmp_path_factory):
         scrapes = 0.0
         while time.monotonic() < deadline and scrapes < 3:  # traffic while it scrapes, so rates move
             assert proc.poll() is None, (tmp / "log").read_text()
-            for c in COMMAND_NAMES:
-                http("POST", served.url + "/act", {"image": raw_frame(60), "speed": 2.0, "command": c})
+            for k, c in enumerate(
+                COMMAND_NAMES
+            ):  # distinct frames: the monitor keeps one of a repeated frame
+                body = {"image": raw_frame(60 + k + 4 * int(scrapes)), "speed": 2.0, "command": c}
+                http("POST", served.url + "/act", body)
             try:
                 result = _query(base, 'count_over_time(up{job="sncm"}[1m])')["result"]
                 up = _query(base, 'up{job="sncm"}')["result"]
