@@ -3,7 +3,8 @@
     .venv/bin/python benchmarks/bench_liveness.py --bundle DIR [--seconds 10] [--clients 4]
 
 ``--clients`` load generators (threads, keep-alive) post, back to back, each of these forms at its
-largest accepted size: OIP binary (64 frames), OIP JSON (64 frames of nested lists, ~13 MB),
+largest accepted size: OIP binary (64 frames), OIP JSON (1 frame of nested lists, its limit; and
+64 frames, 15 MB, which is refused before parsing),
 /act/batch JSON base64 (64 raw frames), and /act with a PNG at the encoded-frame limit. Meanwhile
 a prober sends ``GET /v2/health/live`` every 20 ms on its own connection and records each
 answer's latency. Prints, per form, the probe's p50 / p99 / max [ms] and the load's requests/s.
@@ -53,9 +54,17 @@ def _bodies() -> dict[str, tuple[str, bytes, dict]]:
     )
     j = json.loads(json.dumps(head))
     j["inputs"][0].pop("parameters")
-    j["inputs"][0]["data"] = imgs.tolist()
-    body = json.dumps(j, separators=(",", ":")).encode()  # 64 frames in 15 MB: under the 16 MiB limit
+    j["inputs"][0]["data"] = imgs[:1].tolist()  # the JSON form's largest: one frame (320 KiB)
+    for i, n in ((0, [1, 88, 200, 3]), (1, [1, 1]), (2, [1])):
+        j["inputs"][i]["shape"] = n
+    j["inputs"][1]["data"], j["inputs"][2]["data"] = [3.0], [3]
+    body = json.dumps(j, separators=(",", ":")).encode()
     oip_json = ("/v2/models/sncm/infer", body, {"Content-Type": "application/json"})
+    big = dict(j)
+    big["inputs"] = [dict(x) for x in j["inputs"]]
+    big["inputs"][0]["data"] = imgs.tolist()
+    huge = json.dumps(big, separators=(",", ":")).encode()  # 64 frames in 15 MB: refused before parsing
+    oip_json_huge = ("/v2/models/sncm/infer", huge, {"Content-Type": "application/json"})
     frames = [{"image": base64.b64encode(f.tobytes()).decode(), "speed": 3.0, "command": 3} for f in imgs]
     batch = ("/act/batch", json.dumps({"frames": frames}).encode(), {"Content-Type": "application/json"})
     from PIL import Image
@@ -65,7 +74,8 @@ def _bodies() -> dict[str, tuple[str, bytes, dict]]:
     png = ("/act?speed=3&command=left", buf.getvalue(), {"Content-Type": "image/png"})
     return {
         "oip binary x64": oip_bin,
-        "oip json x64": oip_json,
+        "oip json x1": oip_json,
+        "oip json x64 (refused)": oip_json_huge,
         "act/batch base64 x64": batch,
         "act png": png,
     }

@@ -136,12 +136,12 @@ def _requests(form: str) -> list[bytes]:
         cmd = ("follow_lane", "left", "right", "straight")[i % 4]
         if form == "binary":
             body = f.tobytes()
-            head = f"POST /act?speed=5.0&command={cmd} HTTP/1.1\r\nHost: b\r\nContent-Type: application/octet-stream\r\n"
+            head = f"POST /act?speed=5.0&command={cmd} HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/octet-stream\r\n"
         else:
             body = json.dumps(
                 {"image": base64.b64encode(f.tobytes()).decode(), "speed": 5.0, "command": cmd}
             ).encode()
-            head = "POST /act HTTP/1.1\r\nHost: b\r\nContent-Type: application/json\r\n"
+            head = "POST /act HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
         out.append((head + f"Content-Length: {len(body)}\r\n\r\n").encode() + body)
     return out
 

@@ -83,10 +83,13 @@ class MicroBatcher:
         runner: Runner,
         config: BatcherConfig,
         on_batch: Callable[[int, float, float], None] | None = None,
+        after_delivery: Callable[[], None] | None = None,
     ):
         self._runner = runner
         self.config = config
         self._on_batch = on_batch  # (frames, inference seconds, oldest queue wait seconds)
+        # bookkeeping that no caller waits for (the drift monitor): run once the answers are on their way
+        self._after_delivery = after_delivery
         self._queue: deque[Job] = deque()
         self._pending = 0  # frames in the queue
         self._cond = threading.Condition()
@@ -182,12 +185,17 @@ class MicroBatcher:
             except Exception:  # a bug or a runtime failure: logged here, a clean 500 for every caller
                 log.exception("inference failed for a batch of %d jobs", len(batch))
                 results, exc = [None] * len(batch), InferenceFailedError("inference failed for this batch")
-            self._busy_since = None
             elapsed = time.perf_counter() - t0
-            if self._on_batch is not None:
-                self._on_batch(sum(j.n for j in batch), elapsed, t0 - batch[0].enqueued_at)
             for job, result in zip(batch, results, strict=True):
                 try:
                     job.loop.call_soon_threadsafe(_resolve, job.future, result, exc)
                 except RuntimeError:  # that caller's event loop is closed (shutdown): nobody to tell
                     pass
+            if self._after_delivery is not None and exc is None:
+                try:
+                    self._after_delivery()
+                except Exception:  # bookkeeping must never stop the worker
+                    log.exception("after-batch bookkeeping failed")
+            self._busy_since = None
+            if self._on_batch is not None:
+                self._on_batch(sum(j.n for j in batch), elapsed, t0 - batch[0].enqueued_at)

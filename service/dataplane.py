@@ -120,7 +120,12 @@ class DataPlane:
         # number of requests in flight (SNCM_MAX_CONCURRENT_REQUESTS) bounds what can wait for it.
         self._decode_pool = ThreadPoolExecutor(settings.decode_threads, thread_name_prefix="sncm-decode")
         self._traffic = open(settings.traffic_log, "a", buffering=1 << 16) if settings.traffic_log else None  # noqa: SIM115
-        self.batcher = MicroBatcher(self._run, cfg, on_batch=self.metrics.observe_batch)
+        self.batcher = MicroBatcher(
+            self._run, cfg, on_batch=self.metrics.observe_batch, after_delivery=self._observe_last
+        )
+        self._last_batch: tuple | None = (
+            None  # what the monitor sees of the batch just answered (worker only)
+        )
         self._deployment: Deployment | None = self._deploy(policy) if policy is not None else None
         self._reload_lock = asyncio.Lock()
         self.load_error: str | None = None
@@ -321,13 +326,7 @@ class DataPlane:
         commands = np.concatenate([f.commands for f in frames])  # (B,)
         actions, predicted = dep.policy.act_full(images, speeds, commands)  # (B, 3), (B,) or None
         consistency, posterior = dep.monitor.consistency(commands, actions[:, STEER])
-        agents = [a for f in frames for a in (f.agent_ids or [None] * len(f))]
-        digests = (
-            [hash(images[i].tobytes()) for i in range(len(images))] if dep.monitor.skip_repeats else None
-        )
-        dep.monitor.observe(commands, actions[:, STEER], speeds, agents, digests)
-        if self._traffic is not None:
-            self._log_traffic(agents, commands, actions[:, STEER], speeds, images)
+        self._last_batch = (dep, frames, images, speeds, commands, actions[:, STEER].copy())
         out, start = [], 0
         for f in frames:
             s = slice(start, start + len(f))
@@ -335,6 +334,20 @@ class DataPlane:
             out.append(BatchResult(actions[s], consistency[s], posterior[s], dep.policy.model_version, pred))
             start += len(f)
         return out
+
+    def _observe_last(self) -> None:
+        """Worker thread, after the batch's answers went out: the drift monitor and the traffic log."""
+        if self._last_batch is None:
+            return
+        dep, frames, images, speeds, commands, steers = self._last_batch
+        self._last_batch = None
+        agents = [a for f in frames for a in (f.agent_ids or [None] * len(f))]
+        digests = (
+            [hash(images[i].tobytes()) for i in range(len(images))] if dep.monitor.skip_repeats else None
+        )
+        dep.monitor.observe(commands, steers, speeds, agents, digests)
+        if self._traffic is not None:
+            self._log_traffic(agents, commands, steers, speeds, images)
 
     def _log_traffic(self, agents, commands, steers, speeds, images) -> None:
         now = round(time.time(), 3)

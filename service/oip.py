@@ -19,6 +19,7 @@ from sncm import __version__
 from sncm.commands import from_cil_code
 from sncm.errors import InvalidInputError
 from sncm.frame import FRAME_SHAPE, INPUT_IMAGE, INPUT_SPEED, OUTPUT_ACTION
+from sncm.service.errors import PayloadTooLargeError
 from sncm.service.schemas import MAX_REQUEST_SPEED_MS, Frames
 from sncm.wire import (
     JSON_TYPE,
@@ -50,6 +51,12 @@ INPUTS: dict[str, tuple[tuple[str, ...], tuple[tuple[int, ...], ...]]] = {
 }
 OUTPUTS = (OUTPUT_ACTION, OUTPUT_CONSISTENCY)
 MAX_RANK = 4  # no input has more dimensions (image: [B, 88, 200, 3])
+# [bytes] the JSON part of an infer request (all of it without the binary extension). Parsing JSON
+# numbers holds the interpreter (a decode-pool thread cannot give the loop the GIL back mid-parse):
+# ~7 ms for one frame of nested lists here, ~40 ms for four (4 clients sending those back to back
+# held /v2/health/live at 56 ms p50, 195 ms max), 2 s at 64 frames; so the JSON form carries one frame
+# and batches use the binary extension, whose JSON header is a few hundred bytes.
+MAX_JSON_BYTES = 320 * 1024
 MAX_DIM = 1 << 20  # no dimension of a valid request comes near this
 
 
@@ -97,6 +104,12 @@ def _split_body(body: bytes, header_length: str | None) -> tuple[dict, bytes]:
         if not 0 < n <= len(body):
             raise InvalidInputError(f"{n} is outside the body's {len(body)} bytes", where=HEADER_LENGTH)
         json_part, binary = body[:n], body[n:]
+    if len(json_part) > MAX_JSON_BYTES:
+        raise PayloadTooLargeError(
+            f"the JSON part of an infer request is {len(json_part)} bytes, at most {MAX_JSON_BYTES}: send "
+            f"larger tensors with the binary tensor extension ({HEADER_LENGTH})",
+            where="body",
+        )
     try:
         header = json.loads(json_part)
     except ValueError as exc:  # JSONDecodeError, UnicodeDecodeError, an integer of too many digits

@@ -127,14 +127,17 @@ def test_oip_metadata_health_and_json_infer(client, direct, frames):
     }
     assert "binary_tensor_data" in client.get("/v2").json()["extensions"]
     codes = [2, 3, 4, 5, 0, 3]  # 0 = REACH_GOAL -> follow_lane
-    r = client.post("/v2/models/sncm/infer", json=_oip_json(frames, [3.0] * 6, codes))
+    big = client.post("/v2/models/sncm/infer", json=_oip_json(frames, [3.0] * 6, codes))
+    assert big.status_code == 413 and "binary tensor extension" in big.json()["error"]  # JSON: a few frames
+    frames, codes = frames[[4]], [0]  # one frame: the JSON form's limit (batches: the binary extension)
+    r = client.post("/v2/models/sncm/infer", json=_oip_json(frames, [3.0], codes))
     assert r.status_code == 200, r.text
     out = r.json()
     assert out["id"] == "req-1" and out["model_name"] == "sncm" and out["model_version"] == "tiny"
     (action,) = out["outputs"]
-    assert action["name"] == "action" and action["datatype"] == "FP32" and action["shape"] == [6, 3]
-    want = direct.act(frames, [3.0] * 6, [0, 1, 2, 3, 0, 1])
-    assert np.allclose(np.array(action["data"]).reshape(6, 3), want, atol=ATOL)
+    assert action["name"] == "action" and action["datatype"] == "FP32" and action["shape"] == [1, 3]
+    want = direct.act(frames, [3.0], [0])
+    assert np.allclose(np.array(action["data"]).reshape(1, 3), want, atol=ATOL)
     r = client.post("/v2/models/sncm/versions/tiny/infer", json=_oip_json(frames[:1], [3.0], [4]))
     assert r.status_code == 200
 
