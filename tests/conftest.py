@@ -152,3 +152,17 @@ def tiny_int8_bundle(tmp_path_factory, tiny_checkpoint, tiny_val_dir):
         tmp_path_factory.mktemp("tiny_int8") / "bundle",
         ExportConfig(val_dir=tiny_val_dir, version="tiny-int8", int8=True),
     )
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _reference_backend():
+    """Servers the suite starts as subprocesses (sncm-bench --bundle, the study, the demo) serve on
+    onnxruntime, the reference that the exact-parity tests compare against; ``auto`` would pick
+    OpenVINO bf16 on a BF16 CPU. The OpenVINO backend has its own tests (tests/service/test_backends.py)."""
+    old = os.environ.get("SNCM_BACKEND")
+    os.environ["SNCM_BACKEND"] = "onnxruntime"
+    yield
+    if old is None:
+        os.environ.pop("SNCM_BACKEND", None)
+    else:
+        os.environ["SNCM_BACKEND"] = old

@@ -72,6 +72,7 @@ def test_outputs_resume_report_and_compare(bench_runs, capsys):
         "brake_threshold": 0.1,
         "drop_brake_when_throttle": True,
         "speed_cap_ms": 10.0,
+        "avoid_stopping": True,
     }
     for name in ("report.md", "success.png", "confusion.png"):
         assert (bench_runs / "served" / name).stat().st_size > 0

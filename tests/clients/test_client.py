@@ -78,16 +78,14 @@ def test_act_batch_and_oip_infer(served, in_process, frames):
         batch = client.act_batch(list(frames), speeds, COMMANDS)
         np.testing.assert_allclose(np.stack([r.as_array() for r in batch]), want, atol=1e-6)
         assert [r.command.label for r in batch] == COMMANDS
-        for binary in (True, False):
-            out = client.infer(
-                frames,
-                speeds,
-                [Command[c.upper()].cil_code for c in COMMANDS],
-                binary=binary,
-                request_id="req-1",
-            )
-            np.testing.assert_allclose(out.actions, want, atol=1e-6)
-            assert out.consistency.shape == (4,) and out.request_id == "req-1"
+        codes = [Command[c.upper()].cil_code for c in COMMANDS]
+        out = client.infer(frames, speeds, codes, binary=True, request_id="req-1")
+        np.testing.assert_allclose(out.actions, want, atol=1e-6)
+        assert out.consistency.shape == (4,) and out.request_id == "req-1"
+        # the JSON form carries one frame (the server caps JSON tensors; batches use the binary form)
+        one = client.infer(frames[:1], speeds[:1], codes[:1], binary=False, request_id="req-2")
+        np.testing.assert_allclose(one.actions, want[:1], atol=1e-6)
+        assert one.consistency.shape == (1,) and one.request_id == "req-2"
         meta = client.model_metadata()
         assert meta["name"] == "sncm" and "tiny" in meta["versions"]
         assert set(client.monitor()["commands"]) == set(COMMANDS)

@@ -45,7 +45,9 @@ def test_quick_demo_from_a_clean_folder(tmp_path):
     served = json.loads((out / "bench" / "policy" / "results.json").read_text())
     assert served["policy"]["model_name"] == "sncm-demo"
     monitor = json.loads((out / "monitor.json").read_text())
-    assert sum(c["served"] for c in monitor["commands"].values()) >= sum(
+    # every served frame entered a window or was left out of it for a reason the monitor counts
+    entered = sum(c["served"] for c in monitor["commands"].values())
+    assert entered + sum(monitor["left_out"].values()) >= sum(
         r["steps"]
         for r in map(json.loads, (out / "bench" / "policy" / "episodes.jsonl").read_text().splitlines())
     )

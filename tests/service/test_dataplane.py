@@ -45,14 +45,12 @@ def _oip_json(frames: np.ndarray, speeds, codes) -> bytes:
 
 
 def test_oip_infer_without_a_transport(plane, direct):
-    frames = road_frames([-0.3, 0.3])
-    body, headers = asyncio.run(plane.infer_oip(_oip_json(frames, [2.0, 3.0], [3, 4]), None, "sncm"))
+    frames = road_frames([-0.3])  # the JSON form carries one frame
+    body, headers = asyncio.run(plane.infer_oip(_oip_json(frames, [2.0], [3]), None, "sncm"))
     doc = json.loads(body)
     assert headers["Content-Type"] == "application/json" and doc["model_name"] == "sncm"
-    action = np.array(next(o for o in doc["outputs"] if o["name"] == "action")["data"]).reshape(2, 3)
-    assert np.allclose(
-        action, direct.act(frames, [2.0, 3.0], [1, 2]), atol=1e-5
-    )  # CIL codes 3, 4 -> branches 1, 2
+    action = np.array(next(o for o in doc["outputs"] if o["name"] == "action")["data"]).reshape(1, 3)
+    assert np.allclose(action, direct.act(frames, [2.0], [1]), atol=1e-5)  # CIL code 3 -> branch 1
     with pytest.raises(ModelNotFoundError, match="unknown model"):
         asyncio.run(plane.infer_oip(b"{}", None, "other"))
     with pytest.raises(ModelNotFoundError, match="no version"):
