@@ -14,9 +14,10 @@ import ctypes
 import gc
 import json
 import logging
+import multiprocessing
 import re
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -51,6 +52,8 @@ from sncm.service.schemas import (
 from sncm.service.settings import Settings
 
 log = logging.getLogger("sncm.service")
+# OIP JSON bodies larger than this are parsed in a worker process (a small one is cheaper in a thread)
+JSON_IN_PROCESS_BYTES = 16 * 1024
 _ABS_PATH = re.compile(r"(?<![\w.])/(?:[^\s:'\"]+/)+([^\s:'\"/]+)")
 
 
@@ -119,6 +122,7 @@ class DataPlane:
         # Decoding (PNG/JPEG/base64, JSON bodies, OIP tensors) runs here, off the event loop; the
         # number of requests in flight (SNCM_MAX_CONCURRENT_REQUESTS) bounds what can wait for it.
         self._decode_pool = ThreadPoolExecutor(settings.decode_threads, thread_name_prefix="sncm-decode")
+        self._json_pool: ProcessPoolExecutor | None = None  # OIP JSON tensors: started on first use
         self._traffic = open(settings.traffic_log, "a", buffering=1 << 16) if settings.traffic_log else None  # noqa: SIM115
         self.batcher = MicroBatcher(
             self._run, cfg, on_batch=self.metrics.observe_batch, after_delivery=self._observe_last
@@ -140,6 +144,9 @@ class DataPlane:
     def stop(self) -> None:
         self.batcher.stop()
         self._decode_pool.shutdown(wait=False, cancel_futures=True)
+        if self._json_pool is not None:
+            self._json_pool.shutdown(wait=False, cancel_futures=True)
+            self._json_pool = None
         if self._traffic is not None:
             self._traffic.close()
             self._traffic = None
@@ -431,9 +438,27 @@ class DataPlane:
             raise UnsupportedMediaTypeError(
                 f"Content-Encoding {encoding!r} is not supported", where="Content-Encoding"
             )
-        req = await self.offload(self._parse_oip, body, header_length)
+        if header_length is None and len(body) > JSON_IN_PROCESS_BYTES:
+            req = await self._parse_oip_json_elsewhere(body)
+        else:
+            req = await self.offload(self._parse_oip, body, header_length)
         result = await self.infer(req.frames)
         return oip.infer_response(req, result.model_version, result.actions, result.consistency)
+
+    async def _parse_oip_json_elsewhere(self, body: bytes) -> oip.InferRequest:
+        """The JSON form (tensors as nested lists) parsed in a worker process: parsing JSON numbers holds
+        the GIL in C for milliseconds at a time, which a thread cannot hide from the event loop."""
+        if self._json_pool is None:
+            ctx = multiprocessing.get_context("spawn")
+            self._json_pool = ProcessPoolExecutor(1, mp_context=ctx)
+        loop = asyncio.get_running_loop()
+        result = await loop.run_in_executor(
+            self._json_pool, oip.parse_infer_portable, body, self.settings.max_request_frames
+        )
+        if result[0] == "ok":
+            return result[1]
+        self.metrics.count_frames(["unknown"], "invalid")
+        oip.raise_portable(*result[1:])
 
     def _parse_oip(self, body: bytes, header_length: str | None) -> oip.InferRequest:
         try:

@@ -17,7 +17,7 @@ import numpy as np
 
 from sncm import __version__
 from sncm.commands import from_cil_code
-from sncm.errors import InvalidInputError
+from sncm.errors import InvalidInputError, SNCMError
 from sncm.frame import FRAME_SHAPE, INPUT_IMAGE, INPUT_SPEED, OUTPUT_ACTION
 from sncm.service.errors import PayloadTooLargeError
 from sncm.service.schemas import MAX_REQUEST_SPEED_MS, Frames
@@ -53,9 +53,9 @@ OUTPUTS = (OUTPUT_ACTION, OUTPUT_CONSISTENCY)
 MAX_RANK = 4  # no input has more dimensions (image: [B, 88, 200, 3])
 # [bytes] the JSON part of an infer request (all of it without the binary extension). Parsing JSON
 # numbers holds the interpreter (a decode-pool thread cannot give the loop the GIL back mid-parse):
-# ~7 ms for one frame of nested lists here, ~40 ms for four (4 clients sending those back to back
-# held /v2/health/live at 56 ms p50, 195 ms max), 2 s at 64 frames; so the JSON form carries one frame
-# and batches use the binary extension, whose JSON header is a few hundred bytes.
+# ~7 ms for one frame of nested lists here, ~40 ms for four, and 64 frames stalled liveness for 2 s;
+# so the JSON form carries one frame (parsed in a worker process, see DataPlane) and batches use the
+# binary extension, whose JSON header is a few hundred bytes.
 MAX_JSON_BYTES = 320 * 1024
 MAX_DIM = 1 << 20  # no dimension of a valid request comes near this
 
@@ -217,6 +217,21 @@ def _requested_outputs(header: dict) -> list[tuple[str, bool]]:
         p = o.get("parameters") or {}
         result.append((name, bool(p.get("binary_data", all_binary)) if isinstance(p, dict) else all_binary))
     return result
+
+
+def parse_infer_portable(body: bytes, max_frames: int) -> tuple:
+    """``parse_infer`` of a JSON-form body for a worker process: ``("ok", request)`` or
+    ``("error", status, message, where)`` (errors travel as plain values, not as exceptions)."""
+    try:
+        return ("ok", parse_infer(body, None, max_frames))
+    except SNCMError as exc:
+        return ("error", exc.status_code, exc.message, exc.where)
+
+
+def raise_portable(status: int, message: str, where: str | None):
+    """Re-raise in the server what ``parse_infer_portable`` reported."""
+    cls = PayloadTooLargeError if status == 413 else InvalidInputError
+    raise cls(message, where=where)
 
 
 def parse_infer(body: bytes, header_length: str | None, max_frames: int) -> InferRequest:

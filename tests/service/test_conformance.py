@@ -110,3 +110,20 @@ def test_cors_simple_content_types_never_reach_the_model(client, ctype):
         assert r.status_code == 415, (path, r.text)
     assert client.get("/metrics").text.count('outcome="ok"') == before
     assert "access-control-allow-origin" not in {k.lower() for k in client.get("/monitor").headers}
+
+
+def test_large_json_infer_bodies_are_parsed_in_a_worker_process_with_the_same_errors(client, server):
+    frame = np.zeros((1, 88, 200, 3), np.uint8).ravel().tolist()
+    bad = {
+        "inputs": [
+            {"name": "image", "datatype": "UINT8", "shape": [1, 88, 200, 4], "data": frame},
+            {"name": "speed", "datatype": "FP32", "shape": [1, 1], "data": [2.0]},
+            {"name": "command", "datatype": "INT32", "shape": [1], "data": [3]},
+        ]
+    }
+    r = client.post("/v2/models/sncm/infer", json=bad)  # ~150 KB: over the in-thread size
+    assert r.status_code == 422 and "inputs.0 (image)" in r.json()["error"]
+    assert server.plane._json_pool is not None  # it went through the worker process
+    bad["inputs"][0]["shape"] = [1, 88, 200, 3]
+    ok = client.post("/v2/models/sncm/infer", json=bad)
+    assert ok.status_code == 200 and [o["name"] for o in ok.json()["outputs"]] == ["action", "consistency"]
