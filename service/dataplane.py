@@ -249,22 +249,20 @@ class DataPlane:
         commands = np.array([int(parse_command(r.command)) for r in reqs], dtype=np.int64)
         return Frames(images, speeds, commands, [r.agent_id for r in reqs])
 
+    def _json(self, body: bytes) -> object:
+        try:
+            return json_body(body)
+        except InvalidInputError:
+            self.metrics.count_frames(["unknown"], "invalid")
+            raise
+
     def parse_act_body(self, body: bytes) -> Frames:
         """A JSON /act body (bytes) to one validated frame (decode pool)."""
-        try:
-            obj = json_body(body)
-        except InvalidInputError:
-            self.metrics.count_frames(["unknown"], "invalid")
-            raise
-        return self.parse_act(obj)
+        return self.parse_act(self._json(body))
 
     def parse_act_batch_body(self, body: bytes) -> Frames:
-        try:
-            obj = json_body(body)
-        except InvalidInputError:
-            self.metrics.count_frames(["unknown"], "invalid")
-            raise
-        return self.parse_act_batch(obj)
+        """A JSON /act/batch body (bytes) to validated frames (decode pool)."""
+        return self.parse_act_batch(self._json(body))
 
     async def parse_binary_async(
         self, body: bytes, fmt: str, speed: object, command: object, agent_id: str | None

@@ -102,8 +102,7 @@ class CommandWindow:
         agent can be over it, so some agent can always add and the window never freezes."""
         if self._size < self.capacity:
             return False
-        held = self._agents.get(agent, 0)
-        return self._cap < held < self._size
+        return self._cap < self.held(agent) < self._size
 
     def add(self, b: int, agent: str = ANONYMOUS) -> None:
         """Record one served steer's bin, evicting the oldest when the window is full."""
@@ -135,6 +134,10 @@ class CommandWindow:
     def agents(self) -> dict[str, int]:
         """Samples each agent holds in the window."""
         return dict(self._agents)
+
+    def held(self, agent: str) -> int:
+        """Samples ``agent`` holds in the window."""
+        return self._agents.get(agent, 0)
 
     def exact_sum(self) -> float:
         """S computed from the counts (what the running sum tracks)."""
@@ -360,9 +363,7 @@ class SteeringMonitor:
                         "agent": a,
                         "observed": obs,
                         "left_out": out,
-                        "in_window": {
-                            COMMAND_NAMES[i]: w.agents().get(a, 0) for i, w in enumerate(self.windows)
-                        },
+                        "in_window": {COMMAND_NAMES[i]: w.held(a) for i, w in enumerate(self.windows)},
                     }
                     for a, (obs, out) in top
                 ],

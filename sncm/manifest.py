@@ -228,23 +228,31 @@ def load_bundle_manifest(bundle_dir: str | Path) -> Manifest:
         raise BundleError(f"invalid manifest: {_format_validation(exc)}", where=str(path)) from None
 
 
+def read_graph(bundle_dir: str | Path, spec: GraphSpec, where: str | None = None) -> bytes:
+    """A graph file's bytes, checked against the manifest's sha256 (callers load these very bytes);
+    ``BundleError`` names ``where`` (default: the file's path)."""
+    path = Path(bundle_dir) / spec.file
+    where = where or str(path)
+    if not path.is_file():
+        raise BundleError("graph file named in the manifest is missing", where=where)
+    data = path.read_bytes()
+    digest = hashlib.sha256(data).hexdigest()
+    if digest != spec.sha256:
+        raise BundleError(
+            f"sha256 mismatch: manifest says {spec.sha256[:12]}…, file has {digest[:12]}… "
+            "(the file was changed after export)",
+            where=where,
+        )
+    return data
+
+
 def verify_bundle_files(bundle_dir: str | Path, manifest: Manifest, *, int8: bool = True) -> None:
     """Check every graph the manifest names exists and has its sha256; raise ``BundleError`` naming the file."""
-    bundle_dir = Path(bundle_dir)
     specs = list(manifest.graphs.values())
     if int8 and manifest.int8 is not None:
         specs += list(manifest.int8.graphs.values())
     for spec in specs:
-        path = bundle_dir / spec.file
-        if not path.is_file():
-            raise BundleError("graph file named in the manifest is missing", where=str(path))
-        digest = sha256_file(path)
-        if digest != spec.sha256:
-            raise BundleError(
-                f"sha256 mismatch: manifest says {spec.sha256[:12]}…, file has {digest[:12]}… "
-                "(the file was changed after export)",
-                where=str(path),
-            )
+        read_graph(bundle_dir, spec)
 
 
 def write_manifest(bundle_dir: str | Path, manifest: Manifest) -> Path:

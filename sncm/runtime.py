@@ -29,7 +29,6 @@ Torch-free; onnxruntime and openvino are imported here only, and only when a run
 from __future__ import annotations
 
 import functools
-import hashlib
 import threading
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -43,10 +42,10 @@ from sncm.frame import FEATURES, FRAME_SHAPE, INPUT_IMAGE, INPUT_SPEED, OUTPUT_A
 from sncm.manifest import (
     GRAPH_KEYS,
     PERCEPTION,
-    GraphSpec,
     Manifest,
     graph_file,
     load_bundle_manifest,
+    read_graph,
 )
 
 N_ACTION = 3  # steer, throttle, brake
@@ -221,22 +220,6 @@ def _first_line(exc: BaseException) -> str:
     return text[0][:300] if text else type(exc).__name__
 
 
-def read_verified(bundle_dir: Path, spec: GraphSpec) -> bytes:
-    """A graph file's bytes after checking them against the manifest's sha256 (the bytes that get loaded)."""
-    path = bundle_dir / spec.file
-    if not path.is_file():
-        raise BundleError("graph file named in the manifest is missing", where=spec.file)
-    data = path.read_bytes()
-    digest = hashlib.sha256(data).hexdigest()
-    if digest != spec.sha256:
-        raise BundleError(
-            f"sha256 mismatch: manifest says {spec.sha256[:12]}…, file has {digest[:12]}… "
-            "(the file was changed after export)",
-            where=spec.file,
-        )
-    return data
-
-
 def parity_frames(n: int = PARITY_FRAMES, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Deterministic test frames: smooth road-like gradients with noise, speeds 0..12 m/s."""
     rng = np.random.default_rng(seed)
@@ -350,7 +333,7 @@ class BundleRunner:
             inputs, outputs = contract(key, manifest.feature_dim, speed_output)
             _check_manifest(specs[key].file, "inputs", specs[key].inputs, inputs)
             _check_manifest(specs[key].file, "outputs", specs[key].outputs, outputs)
-            graphs[key] = read_verified(bundle_dir, specs[key])
+            graphs[key] = read_graph(bundle_dir, specs[key], where=specs[key].file)  # no host path
         backend = resolve_backend(opts.backend)
         build = functools.partial(cls._from_bytes, bundle_dir, graphs, manifest, use_int8, notes)
         runner = build(replace(opts, backend=backend))
@@ -426,13 +409,16 @@ class BundleRunner:
             raise BundleError(f"blank-frame actions are {out.shape} with non-finite values", where="graphs")
 
     # -- running -----------------------------------------------------------------------------------
-    def features(self, images: np.ndarray, speeds: np.ndarray) -> np.ndarray:
-        """Perception: (B, 88, 200, 3) uint8 and (B,) or (B, 1) m/s -> (B, F) float32."""
-        feed = {
+    @staticmethod
+    def _feed(images: np.ndarray, speeds: np.ndarray) -> dict[str, np.ndarray]:
+        return {
             INPUT_IMAGE: np.ascontiguousarray(images, np.uint8),
             INPUT_SPEED: np.asarray(speeds, np.float32).reshape(-1, 1),
         }
-        return self._perception.run([FEATURES], feed)[0]
+
+    def features(self, images: np.ndarray, speeds: np.ndarray) -> np.ndarray:
+        """Perception: (B, 88, 200, 3) uint8 and (B,) or (B, 1) m/s -> (B, F) float32."""
+        return self._perception.run([FEATURES], self._feed(images, speeds))[0]
 
     def features_and_speed(
         self, images: np.ndarray, speeds: np.ndarray
@@ -440,11 +426,7 @@ class BundleRunner:
         """Perception with its predicted speed: (B, F) and (B,) m/s, or ``None`` without a speed head."""
         if not self.speed_output:
             return self.features(images, speeds), None
-        feed = {
-            INPUT_IMAGE: np.ascontiguousarray(images, np.uint8),
-            INPUT_SPEED: np.asarray(speeds, np.float32).reshape(-1, 1),
-        }
-        feats, predicted = self._perception.run([FEATURES, PREDICTED_SPEED], feed)
+        feats, predicted = self._perception.run([FEATURES, PREDICTED_SPEED], self._feed(images, speeds))
         return feats, predicted.reshape(-1)
 
     def branch(self, index: int, features: np.ndarray) -> np.ndarray:

@@ -24,6 +24,16 @@ from .test_lifecycle import GatedPolicy
 FRAME = np.zeros((88, 200, 3), np.uint8).tobytes()
 
 
+def _post_frame(c: httpx.Client) -> httpx.Response:
+    """One blank binary frame to /act, told ``left``."""
+    return c.post(
+        "/act",
+        content=FRAME,
+        params={"speed": 1, "command": "left"},
+        headers={"Content-Type": "application/octet-stream"},
+    )
+
+
 def _addr(url: str) -> tuple[str, int]:
     host, port = url.removeprefix("http://").split(":")
     return host, int(port)
@@ -138,12 +148,7 @@ def test_requests_in_flight_are_bounded_and_probes_still_answer(tiny_bundle):
 
         def send():
             with httpx.Client(base_url=srv.url, timeout=30) as c:
-                r = c.post(
-                    "/act",
-                    content=FRAME,
-                    params={"speed": 1, "command": "left"},
-                    headers={"Content-Type": "application/octet-stream"},
-                )
+                r = _post_frame(c)
                 codes.append(r.status_code)
 
         held = [threading.Thread(target=send) for _ in range(2)]
@@ -152,12 +157,7 @@ def test_requests_in_flight_are_bounded_and_probes_still_answer(tiny_bundle):
         assert policy.entered.wait(10)
         time.sleep(0.3)
         with httpx.Client(base_url=srv.url, timeout=10) as c:
-            r = c.post(
-                "/act",
-                content=FRAME,
-                params={"speed": 1, "command": "left"},
-                headers={"Content-Type": "application/octet-stream"},
-            )
+            r = _post_frame(c)
             assert r.status_code == 503 and r.headers["Retry-After"] == "1"
             assert "SNCM_MAX_CONCURRENT_REQUESTS" in r.json()["error"]
             t0 = time.monotonic()
@@ -176,12 +176,7 @@ def test_a_hung_batch_times_out_and_makes_the_server_not_ready(tiny_bundle):
     with serve(settings_for(tiny_bundle, batch_timeout_s=0.5), policy=policy) as srv:
         with httpx.Client(base_url=srv.url, timeout=30) as c:
             t0 = time.monotonic()
-            r = c.post(
-                "/act",
-                content=FRAME,
-                params={"speed": 1, "command": "left"},
-                headers={"Content-Type": "application/octet-stream"},
-            )
+            r = _post_frame(c)
             assert r.status_code == 503 and "within 0.5 s" in r.json()["error"]
             assert time.monotonic() - t0 < 3.0
             time.sleep(0.2)
@@ -193,12 +188,7 @@ def test_a_hung_batch_times_out_and_makes_the_server_not_ready(tiny_bundle):
             while c.get("/v2/health/ready").status_code != 200:
                 assert time.monotonic() < deadline
                 time.sleep(0.05)
-            ok = c.post(
-                "/act",
-                content=FRAME,
-                params={"speed": 1, "command": "left"},
-                headers={"Content-Type": "application/octet-stream"},
-            )
+            ok = _post_frame(c)
             assert ok.status_code == 200
 
 
