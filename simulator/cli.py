@@ -1,6 +1,7 @@
 """``sncm-sim``: collect CIL demonstrations, or show an episode as pictures.
 
 sncm-sim collect --town town01 --weathers 1,3,6,8 --episodes 20 --out data/town01 --workers 2
+sncm-sim collect --policy runs/demo/bundle --episodes 20 --seed 20000 --out data/dagger1   # DAgger
 sncm-sim show --town town02 --weather 14 --seed 3 --out runs/show --gif
 sncm-sim towns
 """
@@ -12,6 +13,7 @@ import sys
 from pathlib import Path
 
 from sncm.errors import SNCMError
+from sncm.simulator.collect import TakeoverConfig
 from sncm.simulator.expert import NoiseConfig
 
 
@@ -30,11 +32,21 @@ def _collect(args: argparse.Namespace) -> int:
         min_route_length=args.min_route_length,
         max_frames=args.max_frames,
         workers=args.workers,
+        policy=args.policy,
+        takeover=TakeoverConfig(
+            deviation=args.takeover_deviation,
+            stall_seconds=args.takeover_stall,
+            seconds=args.takeover_seconds,
+        ),
+        avoid_stopping=not args.no_avoid_stopping,
     )
     s = collect(cfg, args.out, progress=not args.quiet)
+    driven = ""
+    if cfg.policy is not None:
+        driven = f"; the policy drove {s.policy_frames} of them ({s.policy_frames / max(s.frames, 1):.0%}), {s.takeovers} take-overs"
     print(
-        f"wrote {len(s.files)} files, {s.frames} frames to {args.out}; goal reached in {s.goals_reached}/{s.episodes} "
-        f"episodes; collisions {s.collisions}"
+        f"wrote {len(s.files)} files, {s.frames} frames to {args.out}{driven}; goal reached in "
+        f"{s.goals_reached}/{s.episodes} episodes; collisions {s.collisions}"
     )
     return 0
 
@@ -100,6 +112,18 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--min-route-length", type=float, default=150.0, help="[m]")
     c.add_argument("--max-frames", type=int, default=3000, help="per episode")
     c.add_argument("--quiet", action="store_true")
+    d = c.add_argument_group("DAgger (the policy drives, the expert labels every frame)")
+    d.add_argument("--policy", type=Path, default=None, help="bundle folder whose policy drives")
+    d.add_argument(
+        "--takeover-deviation", type=float, default=TakeoverConfig().deviation, help="[m] from the route"
+    )
+    d.add_argument(
+        "--takeover-stall", type=float, default=TakeoverConfig().stall_seconds, help="[s] stopped where the expert goes"
+    )
+    d.add_argument(
+        "--takeover-seconds", type=float, default=TakeoverConfig().seconds, help="[s] the expert drives each time"
+    )
+    d.add_argument("--no-avoid-stopping", action="store_true", help="drop CIL's restart rule for the policy")
     c.set_defaults(func=_collect)
     s = sub.add_parser("show", help="drive one expert episode and write pictures of it")
     s.add_argument("--town", default="town01")

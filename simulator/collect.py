@@ -1,5 +1,15 @@
 """Collecting demonstrations: the noisy expert drives episodes and the frames go to CIL files.
 
+With ``CollectConfig.policy`` (a bundle folder) collection is DAgger-style (Ross et al. 2011): the
+*policy* drives, through the same post-processing as the benchmark, and every frame is labelled
+with what the clean expert would do there. So the data holds the states the policy itself gets
+into (the drift before a left turn, a car stopped where it should go) with the expert's answer to
+them -- the covariate shift that noise injection only samples. The expert takes over for
+``TakeoverConfig.seconds`` when the car strays more than ``deviation`` metres from the route, runs
+onto the sidewalk, or stands still for ``stall_seconds`` where the expert would drive, so an
+episode keeps moving along its route instead of ending at the first mistake (labels are recorded
+during take-overs too). A collision ends the episode, as for the expert.
+
 Episode ``i`` uses seed ``config.seed + i`` and weather ``weathers[i % len(weathers)]``; its
 start and goal are drawn from that seed with a route of at least ``min_route_length``. Episodes
 run in worker processes (spawned, so nothing is shared) and come back in order, so the files
@@ -19,6 +29,7 @@ from sncm.corl import TRAIN_WEATHERS
 from sncm.errors import InvalidInputError
 from sncm.progress import bar as progress_bar
 from sncm.simulator.expert import NoiseConfig, SteerNoise
+from sncm.simulator.kinematics import Control
 from sncm.simulator.recorder import CILWriter, targets_row
 from sncm.simulator.routes import time_budget
 from sncm.simulator.simulator import Simulator
@@ -27,6 +38,21 @@ from sncm.simulator.world import WorldConfig
 
 # CoRL2017's traffic: 20 cars and 50 pedestrians in Town01, 15 and 50 in Town02.
 DEFAULT_TRAFFIC = {"town01": (20, 50), "town02": (15, 50)}
+
+
+@dataclass(frozen=True)
+class TakeoverConfig:
+    """When the expert takes the wheel from the policy during DAgger collection, and for how long."""
+
+    deviation: float = 1.0  # [m] from the route's centre line (a lane is ~4 m wide, the car 2 m)
+    off_road: float = 0.2  # share of the car on the sidewalk or grass
+    stall_seconds: float = 2.0  # [s] stopped (< 0.5 m/s) while the expert asks for throttle
+    seconds: float = 3.0  # [s] the expert drives, then hands back
+
+    def __post_init__(self) -> None:
+        for name in ("deviation", "off_road", "stall_seconds", "seconds"):
+            if not getattr(self, name) > 0:
+                raise InvalidInputError(f"must be > 0, got {getattr(self, name)}", where=f"takeover.{name}")
 
 
 @dataclass(frozen=True)
@@ -43,12 +69,19 @@ class CollectConfig:
     min_route_length: float = 150.0  # [m]
     max_frames: int = 3000  # per episode (5 minutes at 10 Hz)
     workers: int = 1
+    policy: Path | None = None  # a bundle folder: DAgger collection (the policy drives, the expert labels)
+    takeover: TakeoverConfig = field(default_factory=TakeoverConfig)
+    avoid_stopping: bool = True  # the policy's post-processing, as sncm-bench applies it
 
     def __post_init__(self) -> None:
         if self.episodes <= 0:
             raise InvalidInputError(f"must be > 0, got {self.episodes}", where="episodes")
         if self.workers <= 0:
             raise InvalidInputError(f"must be > 0, got {self.workers}", where="workers")
+        if self.policy is not None:
+            object.__setattr__(self, "policy", Path(self.policy))
+            if not (self.policy / "manifest.json").is_file():
+                raise InvalidInputError("not a bundle folder (no manifest.json)", where=f"policy {self.policy.name}")
         if not self.weathers:
             raise InvalidInputError("give at least one weather", where="weathers")
         for w in self.weathers:
@@ -77,13 +110,64 @@ class EpisodeResult:
     goal_reached: bool
     collisions: dict
     route_length: float
+    policy_frames: int = 0  # frames the policy drove (DAgger collection)
+    takeovers: int = 0  # times the expert took the wheel
 
 
 _SIM: dict[str, Simulator] = {}  # one simulator per town in each worker
+_POLICY: dict[Path, object] = {}  # one loaded bundle per worker
+
+
+class PolicyDriver:
+    """The bundle's action for an observation, post-processed as ``sncm-bench`` does (in process)."""
+
+    def __init__(self, bundle: Path, avoid_stopping: bool = True) -> None:
+        from sncm.clients.agent import DrivingAgent, PostProcessConfig
+        from sncm.runtime import BundleRunner, RuntimeOptions
+
+        runner = _POLICY.get(bundle)
+        if runner is None:
+            runner = _POLICY[bundle] = BundleRunner.load(bundle, RuntimeOptions(backend="onnxruntime"))
+        self.runner = runner
+        self.predicted_speed: float | None = None
+        self.agent = DrivingAgent(self, PostProcessConfig(avoid_stopping=avoid_stopping))
+
+    def act(self, frame: np.ndarray, speed: float, command) -> tuple[float, float, float]:
+        actions, predicted = self.runner.act_full(frame[None], np.array([speed]), np.array([int(command)]))
+        self.predicted_speed = None if predicted is None else float(predicted[0])
+        return tuple(float(v) for v in actions[0])
+
+    def __call__(self, obs) -> Control:
+        return self.agent.sim_control(obs.frame, obs.speed, obs.command)
+
+
+class Takeover:
+    """Decides, step by step, whether the policy or the expert drives (``TakeoverConfig``)."""
+
+    def __init__(self, cfg: TakeoverConfig, dt: float) -> None:
+        self.cfg, self.dt = cfg, dt
+        self.expert_left = 0.0  # [s] of expert driving still to go
+        self.stalled = 0.0  # [s] the car has stood while the expert wanted to move
+        self.count = 0
+
+    def expert_drives(self, deviation: float, off_road: float, speed: float, expert: Control) -> bool:
+        cfg = self.cfg
+        wants_to_move = expert.throttle > 0.2 and expert.brake == 0.0
+        self.stalled = self.stalled + self.dt if (speed < 0.5 and wants_to_move) else 0.0
+        if self.expert_left <= 0 and (
+            deviation > cfg.deviation or off_road > cfg.off_road or self.stalled >= cfg.stall_seconds
+        ):
+            self.expert_left, self.stalled = cfg.seconds, 0.0
+            self.count += 1
+        if self.expert_left > 0:
+            self.expert_left -= self.dt
+            return True
+        return False
 
 
 def run_episode(config: CollectConfig, index: int) -> EpisodeResult:
-    """Drive episode ``index`` with the noisy expert and return what the camera saw."""
+    """Drive episode ``index`` (the noisy expert, or the policy with expert labels when
+    ``config.policy`` is set) and return what the camera saw."""
     sim = _SIM.get(config.town)
     if sim is None:
         sim = _SIM[config.town] = Simulator(
@@ -95,10 +179,20 @@ def run_episode(config: CollectConfig, index: int) -> EpisodeResult:
     expert = sim.expert()
     noise = SteerNoise(sim.world.rngs["noise"], config.noise, sim.world.cfg.dt)
     limit = min(config.max_frames, int(time_budget(obs.info["route_length"]) / sim.world.cfg.dt))
+    policy = PolicyDriver(config.policy, config.avoid_stopping) if config.policy is not None else None
+    takeover = Takeover(config.takeover, sim.world.cfg.dt)
     rgb, targets = [], []
+    policy_frames = 0
     for _ in range(limit):
         clean = expert(obs)
-        applied = noise(clean, obs.speed)
+        if policy is not None and not takeover.expert_drives(
+            _deviation(sim.world), obs.info["off_road"], obs.speed, clean
+        ):
+            applied = policy(obs)
+            policy_frames += 1
+            noise.active = False
+        else:
+            applied = noise(clean, obs.speed)
         rgb.append(obs.frame)
         targets.append(targets_row(obs.info, sim.world, clean, applied, noise.active))
         obs = sim.step(applied)
@@ -112,7 +206,14 @@ def run_episode(config: CollectConfig, index: int) -> EpisodeResult:
         bool(obs.info["goal_reached"]),
         dict(obs.info["collisions"]),
         float(obs.info["route_length"]),
+        policy_frames,
+        takeover.count,
     )
+
+
+def _deviation(world) -> float:
+    """Distance [m] from the ego to its route's centre line."""
+    return float(world.route.project(world.ego.x, world.ego.y, world.route_index)[1])
 
 
 def _worker(args: tuple[CollectConfig, int]) -> EpisodeResult:
@@ -127,6 +228,8 @@ class CollectSummary:
     episodes: int
     goals_reached: int
     collisions: dict
+    policy_frames: int = 0
+    takeovers: int = 0
 
 
 def collect(config: CollectConfig, out_dir: str | Path, progress: bool = True) -> CollectSummary:
@@ -138,6 +241,7 @@ def collect(config: CollectConfig, out_dir: str | Path, progress: bool = True) -
         total=config.episodes, unit="episode", disable=not progress, desc=f"collect {config.town}"
     )
     goals, hits = 0, {"vehicle": 0, "pedestrian": 0, "other": 0}
+    policy_frames = takeovers = 0
     if config.workers == 1:
         results = map(_worker, jobs)
         pool = None
@@ -148,6 +252,8 @@ def collect(config: CollectConfig, out_dir: str | Path, progress: bool = True) -
         for res in results:
             writer.add(res.rgb, res.targets)
             goals += res.goal_reached
+            policy_frames += res.policy_frames
+            takeovers += res.takeovers
             for k, v in res.collisions.items():
                 hits[k] += v
             bar.update(1)
@@ -158,4 +264,4 @@ def collect(config: CollectConfig, out_dir: str | Path, progress: bool = True) -
             pool.close()
             pool.join()
     files = writer.close()
-    return CollectSummary(files, writer.frames, config.episodes, goals, hits)
+    return CollectSummary(files, writer.frames, config.episodes, goals, hits, policy_frames, takeovers)
