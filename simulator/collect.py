@@ -145,29 +145,32 @@ class Takeover:
     """Decides, step by step, whether the policy or the expert drives (``TakeoverConfig``)."""
 
     def __init__(self, cfg: TakeoverConfig, dt: float) -> None:
-        self.cfg, self.dt = cfg, dt
-        self.expert_left = 0.0  # [s] of expert driving still to go
-        self.stalled = 0.0  # [s] the car has stood while the expert wanted to move
+        self.cfg = cfg
+        self.stall_steps = max(1, round(cfg.stall_seconds / dt))
+        self.hold_steps = max(1, round(cfg.seconds / dt))
+        self.expert_left = 0  # steps of expert driving still to go
+        self.stalled = 0  # steps the car has stood while the expert wanted to move
         self.count = 0
 
     def expert_drives(self, deviation: float, off_road: float, speed: float, expert: Control) -> bool:
         cfg = self.cfg
         wants_to_move = expert.throttle > 0.2 and expert.brake == 0.0
-        self.stalled = self.stalled + self.dt if (speed < 0.5 and wants_to_move) else 0.0
-        if self.expert_left <= 0 and (
-            deviation > cfg.deviation or off_road > cfg.off_road or self.stalled >= cfg.stall_seconds
+        self.stalled = self.stalled + 1 if (speed < 0.5 and wants_to_move) else 0
+        if self.expert_left == 0 and (
+            deviation > cfg.deviation or off_road > cfg.off_road or self.stalled >= self.stall_steps
         ):
-            self.expert_left, self.stalled = cfg.seconds, 0.0
+            self.expert_left, self.stalled = self.hold_steps, 0
             self.count += 1
         if self.expert_left > 0:
-            self.expert_left -= self.dt
+            self.expert_left -= 1
             return True
         return False
 
 
-def run_episode(config: CollectConfig, index: int) -> EpisodeResult:
+def run_episode(config: CollectConfig, index: int, policy=None) -> EpisodeResult:
     """Drive episode ``index`` (the noisy expert, or the policy with expert labels when
-    ``config.policy`` is set) and return what the camera saw."""
+    ``config.policy`` is set) and return what the camera saw. ``policy``: a callable
+    ``Observation -> Control`` to drive instead of ``config.policy``'s bundle."""
     sim = _SIM.get(config.town)
     if sim is None:
         sim = _SIM[config.town] = Simulator(
@@ -179,7 +182,8 @@ def run_episode(config: CollectConfig, index: int) -> EpisodeResult:
     expert = sim.expert()
     noise = SteerNoise(sim.world.rngs["noise"], config.noise, sim.world.cfg.dt)
     limit = min(config.max_frames, int(time_budget(obs.info["route_length"]) / sim.world.cfg.dt))
-    policy = PolicyDriver(config.policy, config.avoid_stopping) if config.policy is not None else None
+    if policy is None and config.policy is not None:
+        policy = PolicyDriver(config.policy, config.avoid_stopping)
     takeover = Takeover(config.takeover, sim.world.cfg.dt)
     rgb, targets = [], []
     policy_frames = 0
