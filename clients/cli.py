@@ -22,7 +22,7 @@ def build_parser() -> argparse.ArgumentParser:
         "demo",
         help="collect -> train -> export -> serve -> drive -> report, in one run folder",
         description="End to end on this machine: record expert driving in the simulator, train SNCM "
-        "briefly with the default recipe, export its best checkpoint, serve it, drive a reduced CoRL2017 "
+        "briefly with the default recipe and a DAgger round, export it, serve it, drive a reduced CoRL2017 "
         "benchmark and the junction test through /act, print the tables and the service's drift verdicts. Every artefact stays in --out.",
     )
     d.add_argument("--out", type=Path, default=Path("runs/demo"), help="run folder (default runs/demo)")
@@ -36,6 +36,10 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--bench-episodes", type=int, default=None, help="benchmark episodes per task and weather")
     d.add_argument("--workers", type=int, default=None, help="worker processes for collecting and driving")
     d.add_argument("--matching-weight", type=float, default=None, help="SNCM's w_a (0 = plain CIL)")
+    d.add_argument(
+        "--dagger-rounds", type=int, default=None, help="DAgger rounds after the first training (0 = none; default 1)"
+    )
+    d.add_argument("--dagger-episodes", type=int, default=None, help="episodes the policy drives per round")
     d.add_argument("--no-progress", action="store_true", help="no progress bars while driving")
     from sncm.clients.study import add_parser
 
@@ -65,6 +69,8 @@ def main(argv: list[str] | None = None) -> int:
             train_minutes=args.train_minutes,
             bench_workers=args.workers,
             matching_weight=args.matching_weight,
+            dagger_rounds=args.dagger_rounds,
+            dagger_episodes=args.dagger_episodes,
         )
         if args.bench_episodes is not None:
             cfg = replace(cfg, bench=replace(cfg.bench, episodes=args.bench_episodes))

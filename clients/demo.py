@@ -1,12 +1,20 @@
 """``sncm demo``: the whole system end to end on one machine, every artefact in one run folder.
 
     collect (sncm-sim collect) -> train (sncm.training, the default recipe, SNCM loss, bf16 where the
-      CPU has it) -> export best.pt (sncm.export) -> serve (sncm-serve subprocess) -> drive a reduced
+      CPU has it) -> DAgger rounds (export, the policy drives while the expert labels, training goes
+      on over both) -> export (sncm.export) -> serve (sncm-serve subprocess) -> drive a reduced
       benchmark and the junction test through /act -> report
+
+The training budget (``train_minutes``, ``train_steps``) is split evenly between the first training
+and the ``dagger_rounds`` that follow it. With DAgger the last round's final checkpoint is exported,
+not ``best.pt``: the validation loss is measured on expert frames and cannot see the states DAgger
+adds (decided before measuring, as for ``runs/dagger`` in benchmarks/results/recipe/).
 
 The run folder (``--out``) ends up holding::
 
     data/train/ data/val/     CIL HDF5 files recorded by the simulator's expert (with noise)
+    data/train/dagger_k/      round k's frames: the policy drove, the expert labelled (DAgger)
+    dagger_k/bundle/          the bundle that drove round k
     train/                    the trainer's run: checkpoints/, config.json, priors.png, train.csv, ...
     bundle/                   the exported bundle: manifest.json, perception.onnx, branch_*.onnx, ...
     bench/policy/             the served policy's benchmark: episodes.jsonl, results.json, report.md,
@@ -40,6 +48,7 @@ from sncm.commands import COMMAND_NAMES
 MIN_VAL_FRAMES = 60  # per command: the export's drift calibration needs a few windows of them
 MAX_VAL_PARTS = 6
 VAL_SEED_OFFSET = 10_000
+DAGGER_SEED_OFFSET = 20_000  # round k drives episodes from seed + 20 000 * k: new routes each round
 
 
 @dataclass(frozen=True)
@@ -55,6 +64,8 @@ class DemoConfig:
     batch_size: int = 64  # the default recipe's (seed: 64)
     preset: str = "default"  # the trainer's recipe: seed + CIL (balanced batches, augmentations, dropout)
     matching_weight: float | None = None  # None: the trainer's default
+    dagger_rounds: int = 1  # rounds of DAgger collection after the first training (0 = plain imitation)
+    dagger_episodes: int = 48  # episodes the policy drives per round
     bench: Protocol = field(default_factory=lambda: Protocol(episodes=1))
     junction_conditions: tuple[str, ...] = ("training", "new_town")  # the junction test, in weather 1 only
     junction_weathers: tuple[int, ...] = (1,)
@@ -76,6 +87,10 @@ class DemoConfig:
                 raise ValueError(f"DemoConfig.{name} must be >= 1, got {getattr(self, name)}")
         if self.train_minutes < 0:
             raise ValueError(f"DemoConfig.train_minutes must be >= 0, got {self.train_minutes}")
+        if self.dagger_rounds < 0 or self.dagger_episodes < 1:
+            raise ValueError(
+                f"DemoConfig.dagger_rounds must be >= 0 and dagger_episodes >= 1, got {self.dagger_rounds}, {self.dagger_episodes}"
+            )
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -91,6 +106,7 @@ QUICK = DemoConfig(
     train_steps=12,
     train_minutes=0.0,
     batch_size=8,
+    dagger_episodes=1,
     preset="tiny",
     bench=Protocol(tasks=("straight",), conditions=("new_town_weather",), episodes=1),
     bench_workers=1,
@@ -167,16 +183,20 @@ def collect(run: Path, cfg: DemoConfig) -> tuple[Path, Path]:
     raise RuntimeError(f"after {MAX_VAL_PARTS} rounds the validation data still lacks frames: {short}")
 
 
-def train(run: Path, cfg: DemoConfig, train_dir: Path, val_dir: Path) -> Path:
-    """Brief SNCM training with the trainer's Python API (``cfg.preset``, up to ``train_steps`` or
-    ``train_minutes``); returns ``best.pt`` (lowest validation action MSE) where there is one."""
+def train(run: Path, cfg: DemoConfig, train_dir: Path, val_dir: Path, rounds=None) -> Path:
+    """SNCM training with the trainer's Python API (``cfg.preset``, up to ``train_steps`` or
+    ``train_minutes``) over everything under ``train_dir``. Without DAgger rounds it returns
+    ``best.pt`` (lowest validation action MSE) where there is one; with them, each round exports the
+    newest checkpoint, lets it drive (``dagger_round``), and training resumes over the new frames
+    too, up to the next share of the budget; the last round's final checkpoint is returned."""
     import dataclasses
 
-    from sncm.training.checkpoint import best_or_latest
+    from sncm.training.checkpoint import best_or_latest, latest_checkpoint
     from sncm.training.config import DataConfig, preset
     from sncm.training.trainer import train as run_training
 
-    every = max(min(cfg.train_steps // 2, 250), 1)
+    parts = cfg.dagger_rounds + 1
+    every = max(min(cfg.train_steps // (2 * parts), 250), 1)
     tcfg = preset(
         cfg.preset,
         data=DataConfig(train_dir=train_dir, val_dir=val_dir, val_max_frames=600, num_workers=1),
@@ -192,8 +212,63 @@ def train(run: Path, cfg: DemoConfig, train_dir: Path, val_dir: Path) -> Path:
     )
     if cfg.matching_weight is not None:
         tcfg = tcfg.replace(loss=dataclasses.replace(tcfg.loss, matching_weight=cfg.matching_weight))
-    run_training(tcfg)
-    return best_or_latest(tcfg.out_dir)
+    for k in range(parts):
+        share = (k + 1) / parts
+        run_training(
+            tcfg.replace(
+                steps=max(1, round(cfg.train_steps * share)),
+                max_minutes=cfg.train_minutes * share,
+                resume=k > 0,
+            )
+        )
+        if k + 1 < parts:
+            dagger_round(run, cfg, k + 1, latest_checkpoint(tcfg.out_dir), train_dir, val_dir, rounds)
+    return best_or_latest(tcfg.out_dir) if cfg.dagger_rounds == 0 else latest_checkpoint(tcfg.out_dir)
+
+
+def dagger_round(
+    run: Path, cfg: DemoConfig, k: int, checkpoint: Path, train_dir: Path, val_dir: Path, rounds=None
+) -> dict:
+    """Export ``checkpoint``, let it drive ``cfg.dagger_episodes`` new episodes with the expert
+    labelling every frame (``sncm-sim collect --policy``), into ``train_dir/dagger_k``."""
+    from sncm.export import ExportConfig, export_bundle
+    from sncm.simulator.collect import CollectConfig
+    from sncm.simulator.collect import collect as record
+
+    bundle = export_bundle(
+        checkpoint,
+        run / f"dagger_{k}" / "bundle",
+        ExportConfig(val_dir=val_dir, name="sncm-demo", version=f"dagger-{k}", progress=False, force=True),
+    )
+    summary = record(
+        CollectConfig(
+            town=cfg.town,
+            weathers=cfg.weathers,
+            episodes=cfg.dagger_episodes,
+            seed=cfg.seed + DAGGER_SEED_OFFSET * k,
+            workers=cfg.bench_workers,
+            policy=bundle,
+        ),
+        train_dir / f"dagger_{k}",
+    )
+    info = {
+        "round": k,
+        "checkpoint": str(checkpoint),
+        "frames": summary.frames,
+        "policy_frames": summary.policy_frames,
+        "takeovers": summary.takeovers,
+        "goals_reached": summary.goals_reached,
+        "episodes": summary.episodes,
+    }
+    print(
+        f"   DAgger round {k}: {summary.frames} frames, the policy drove {summary.policy_frames} "
+        f"({summary.policy_frames / max(summary.frames, 1):.0%}), {summary.takeovers} take-overs, "
+        f"goal reached {summary.goals_reached}/{summary.episodes}",
+        flush=True,
+    )
+    if rounds is not None:
+        rounds.append(info)
+    return info
 
 
 def export(run: Path, checkpoint: Path, val_dir: Path, cfg: DemoConfig) -> Path:
@@ -284,10 +359,11 @@ def run_demo(
     stages = Stages(["collect", "train", "export", "serve and drive", "report"])
     stages.begin("collect")
     train_dir, val_dir = collect(run, cfg)
-    n_train = len(list(train_dir.glob("*.h5")))
+    n_train = len(list(train_dir.glob("*.h5")))  # the expert's (DAgger rounds add sub-folders later)
     stages.end("collect", f"{n_train} training files, {len(list(val_dir.rglob('*.h5')))} validation files")
     stages.begin("train")
-    ckpt = train(run, cfg, train_dir, val_dir)
+    rounds: list[dict] = []
+    ckpt = train(run, cfg, train_dir, val_dir, rounds)
     stages.end("train", str(ckpt))
     stages.begin("export")
     bundle = export(run, ckpt, val_dir, cfg)
@@ -309,6 +385,7 @@ def run_demo(
     summary = {
         "config": cfg.to_dict(),
         "stages_s": stages.times,
+        "dagger": rounds,
         "total_s": stages.total_s,
         "paths": {
             "train_data": str(train_dir),

@@ -52,6 +52,13 @@ def test_quick_demo_from_a_clean_folder(tmp_path):
         for r in map(json.loads, (out / "bench" / "policy" / "episodes.jsonl").read_text().splitlines())
     )
     summary = json.loads((out / "demo.json").read_text())
+    # one DAgger round: the first training's policy drove new episodes, the expert labelled them,
+    # and training went on over both (the exported checkpoint is the last one, past the round)
+    (round1,) = summary["dagger"]
+    assert 0 < round1["policy_frames"] <= round1["frames"]
+    assert list((out / "data" / "train" / "dagger_1").glob("data_*.h5"))
+    assert (out / "dagger_1" / "bundle" / "manifest.json").exists()
+    assert manifest["training"]["step"] == 12 and "step_0000006" in round1["checkpoint"]
     assert set(summary["stages_s"]) == {"collect", "train", "export", "serve and drive", "report"}
     assert summary["success_pct"]["expert"] == 100.0 and (out / "compare.md").exists()
 
