@@ -1,0 +1,50 @@
+#!/bin/bash
+# The recipe run of benchmarks/results/recipe/ (DAgger): start from a checkpoint of the default recipe
+# trained on expert data (START, here the study's sncm seed-0 run: 1800 steps, 13.8 min), then two
+# DAgger rounds of 100 policy-driven episodes each, training resumed over everything up to 37 and
+# 60 minutes in all; export the final checkpoint; junction test; CoRL2017 at 10 episodes per cell.
+#
+#   START=runs/study/runs/sncm-s0/train/checkpoints/step_0001800.pt EXPERT=runs/recipe/data/train \
+#   VAL=runs/recipe/data/val R=runs/dagger bash benchmarks/dagger_recipe.sh
+#
+# It was run from a frozen, non-editable install of the commit (PYTHONPATH=that folder, B=its bin/),
+# so edits made while it ran could not change it. Resumable: rerun it and finished rounds are kept.
+set -euo pipefail
+R=$(realpath -m "${R:-runs/dagger}")
+EXPERT=$(realpath "${EXPERT:-runs/recipe/data/train}")
+VAL=$(realpath "${VAL:-runs/recipe/data/val}")
+START=$(realpath "${START:-runs/study/runs/sncm-s0/train/checkpoints/step_0001800.pt}")
+PY=${PY:-$(command -v python)}
+B=${B:-$(dirname "$PY")}
+stage() { echo "=== $(date -u +%FT%TZ) $*"; }
+mkdir -p $R/data/expert $R/train/checkpoints
+if ! ls $R/train/checkpoints/step_*.pt >/dev/null 2>&1; then
+  cp "$START" $R/train/checkpoints/
+fi
+for f in $EXPERT/*.h5; do ln -sf $f $R/data/expert/; done
+train_to() {  # $1 = total minutes
+  $PY $B/sncm-train --data $R/data --val $VAL --out $R/train --resume --steps 100000 --max-minutes $1 \
+     --workers 1 --threads 2 --val-every 1000 --ckpt-every 500 --no-progress
+}
+round() {  # $1 = round, $2 = seed, $3 = total minutes after it
+  local ck; ck=$(ls $R/train/checkpoints/step_*.pt | sort | tail -1)
+  if [ ! -e $R/data/r$1/done ]; then
+    stage "round $1: export $ck"
+    rm -rf $R/bundle_r$1 && $PY $B/sncm-export $ck --out $R/bundle_r$1 --val $VAL
+    stage "round $1: collect"
+    rm -rf $R/data/r$1 && $PY $B/sncm-sim collect --policy $R/bundle_r$1 --episodes 100 --seed $2 --workers 2 --out $R/data/r$1 --quiet
+    touch $R/data/r$1/done
+  fi
+  stage "round $1: train to $3 min"
+  train_to $3
+}
+round 1 20000 37
+round 2 30000 60
+ck=$(ls $R/train/checkpoints/step_*.pt | sort | tail -1)
+stage "final export $ck"
+rm -rf $R/bundle && $PY $B/sncm-export $ck --out $R/bundle --val $VAL
+stage "junction test"
+$PY $B/sncm-bench junctions --bundle $R/bundle --out $R/junctions --workers 2
+stage "CoRL 10 episodes per cell"
+$PY $B/sncm-bench --bundle $R/bundle --episodes 10 --out $R/corl10 --workers 2
+stage done
