@@ -37,7 +37,10 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--workers", type=int, default=None, help="worker processes for collecting and driving")
     d.add_argument("--matching-weight", type=float, default=None, help="SNCM's w_a (0 = plain CIL)")
     d.add_argument(
-        "--dagger-rounds", type=int, default=None, help="DAgger rounds after the first training (0 = none; default 1)"
+        "--dagger-rounds",
+        type=int,
+        default=None,
+        help="DAgger rounds after the first training (0 = none; default 1)",
     )
     d.add_argument("--dagger-episodes", type=int, default=None, help="episodes the policy drives per round")
     d.add_argument("--no-progress", action="store_true", help="no progress bars while driving")

@@ -118,10 +118,16 @@ def build_parser() -> argparse.ArgumentParser:
         "--takeover-deviation", type=float, default=TakeoverConfig().deviation, help="[m] from the route"
     )
     d.add_argument(
-        "--takeover-stall", type=float, default=TakeoverConfig().stall_seconds, help="[s] stopped where the expert goes"
+        "--takeover-stall",
+        type=float,
+        default=TakeoverConfig().stall_seconds,
+        help="[s] stopped where the expert goes",
     )
     d.add_argument(
-        "--takeover-seconds", type=float, default=TakeoverConfig().seconds, help="[s] the expert drives each time"
+        "--takeover-seconds",
+        type=float,
+        default=TakeoverConfig().seconds,
+        help="[s] the expert drives each time",
     )
     d.add_argument("--no-avoid-stopping", action="store_true", help="drop CIL's restart rule for the policy")
     c.set_defaults(func=_collect)

@@ -81,7 +81,9 @@ class CollectConfig:
         if self.policy is not None:
             object.__setattr__(self, "policy", Path(self.policy))
             if not (self.policy / "manifest.json").is_file():
-                raise InvalidInputError("not a bundle folder (no manifest.json)", where=f"policy {self.policy.name}")
+                raise InvalidInputError(
+                    "not a bundle folder (no manifest.json)", where=f"policy {self.policy.name}"
+                )
         if not self.weathers:
             raise InvalidInputError("give at least one weather", where="weathers")
         for w in self.weathers:
@@ -122,7 +124,7 @@ class PolicyDriver:
     """The bundle's action for an observation, post-processed as ``sncm-bench`` does (in process)."""
 
     def __init__(self, bundle: Path, avoid_stopping: bool = True) -> None:
-        from sncm.clients.agent import DrivingAgent, PostProcessConfig
+        from sncm.driving import DrivingAgent, PostProcessConfig
         from sncm.runtime import BundleRunner, RuntimeOptions
 
         runner = _POLICY.get(bundle)

@@ -107,7 +107,16 @@ def test_a_bundle_drives_through_the_real_runner(tiny_bundle):
 
 def test_the_cli_refuses_a_folder_that_is_not_a_bundle(tmp_path):
     r = subprocess.run(
-        [sys.executable, "-m", "sncm.simulator.cli", "collect", "--policy", str(tmp_path), "--out", str(tmp_path / "o")],
+        [
+            sys.executable,
+            "-m",
+            "sncm.simulator.cli",
+            "collect",
+            "--policy",
+            str(tmp_path),
+            "--out",
+            str(tmp_path / "o"),
+        ],
         capture_output=True,
         text=True,
     )
