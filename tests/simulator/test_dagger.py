@@ -11,7 +11,7 @@ import pytest
 
 from sncm import cil
 from sncm.errors import InvalidInputError
-from sncm.simulator.collect import CollectConfig, TakeoverConfig, Takeover, run_episode
+from sncm.simulator.collect import CollectConfig, Takeover, TakeoverConfig, run_episode
 from sncm.simulator.expert import Expert, NoiseConfig
 from sncm.simulator.kinematics import Control
 from sncm.simulator.simulator import Simulator
