@@ -49,6 +49,8 @@ def build_parser() -> argparse.ArgumentParser:
         kwargs: dict = {"dest": name, "default": None, "help": help_text + f" (default: {default})"}
         if typing.get_origin(kind) is typing.Literal:
             kwargs["choices"] = list(typing.get_args(kind))
+            if "true" in kwargs["choices"]:  # a bare flag (--int8) means true, as when it was a boolean
+                kwargs.update(nargs="?", const="true")
         elif kind in (int, float, Path):
             kwargs["type"] = kind
         p.add_argument(flag, **kwargs)

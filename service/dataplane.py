@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 from prometheus_client import CollectorRegistry
 
+from sncm import machine
 from sncm.commands import COMMAND_NAMES, Command, parse_command
 from sncm.errors import InvalidInputError, SNCMError
 from sncm.frame import BRAKE, FRAME_SHAPE, STEER, THROTTLE, validate_speed
@@ -189,11 +190,21 @@ class DataPlane:
         opts = RuntimeOptions(
             st.intra_op_threads,
             st.inter_op_threads,
-            st.int8,
+            st.int8_option(),
             backend=st.backend,
             openvino_precision=st.openvino_precision,
         )
-        return self._deploy(BundleRunner.load(path, opts))
+        policy = BundleRunner.load(path, opts)
+        log.info(
+            "bundle %s: %s on %s (int8 setting %s, check %s)%s",
+            policy.model_version,
+            "int8" if policy.int8 else "fp32",
+            policy.backend_label,
+            st.int8,
+            policy.int8_check,
+            "".join(f"; {n}" for n in policy.notes),
+        )
+        return self._deploy(policy)
 
     def _reload_path(self, bundle: str | None) -> Path:
         """The bundle a reload may load: the configured one, or a folder inside the bundle root.
@@ -412,6 +423,25 @@ class DataPlane:
         return self.traffic_stats.view(self.batcher.pending_frames)
 
     # -- Open Inference Protocol (KServe v2) -----------------------------------------------------------
+    def model_parameters(self) -> dict:
+        """How the served bundle runs (OIP model metadata ``parameters``): backend, precision, and the
+        int8 check this CPU ran at load."""
+        policy = self.deployment.policy
+        check = policy.int8_check or {}
+        params = {
+            "backend": policy.backend_label,
+            "precision": "int8" if policy.int8 else "fp32",
+            "int8_setting": self.settings.int8,
+            "int8_check_passed": check.get("passed"),
+            "int8_check_steer_max_abs_diff": check.get("steer_max_abs_diff"),
+            "int8_check_steer_bound": check.get("steer_bound"),
+            "cpu_class": machine.cpu_class(),
+            "notes": "; ".join(policy.notes),
+        }
+        return {
+            k: v for k, v in params.items() if v is not None
+        }  # a protocol parameter is a bool, number or string
+
     def served_version(self, model_name: str, version: str | None = None) -> str:
         """The served model's version, after checking the OIP model name (and version, when given)."""
         if model_name != oip.MODEL_NAME:

@@ -64,9 +64,10 @@ def server_metadata() -> dict:
     return {"name": "sncm-serve", "version": __version__, "extensions": list(EXTENSIONS)}
 
 
-def model_metadata(model_version: str) -> dict:
-    """``GET /v2/models/sncm``: names, datatypes and shapes (-1 = the batch dimension)."""
-    return {
+def model_metadata(model_version: str, parameters: dict | None = None) -> dict:
+    """``GET /v2/models/sncm``: names, datatypes and shapes (-1 = the batch dimension), and
+    ``parameters`` (the protocol's optional extension object): how the model is being run."""
+    meta = {
         "name": MODEL_NAME,
         "versions": [model_version],
         "platform": PLATFORM,
@@ -80,6 +81,9 @@ def model_metadata(model_version: str) -> dict:
             {"name": OUTPUT_CONSISTENCY, "datatype": "FP32", "shape": [-1]},
         ],
     }
+    if parameters:
+        meta["parameters"] = parameters
+    return meta
 
 
 @dataclass

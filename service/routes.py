@@ -92,6 +92,27 @@ def require_json(request: Request) -> None:
         raise UnsupportedMediaTypeError(f"Content-Type must be {JSON}, got {got}", where="Content-Type")
 
 
+def check_oip_body_type(request: Request) -> None:
+    """An OIP infer body's type: JSON or the binary extension's octet-stream; or **no Content-Type at
+    all from a request without an ``Origin`` header**, read as the reference servers read it (JSON, or
+    binary when ``Inference-Header-Content-Length`` is present): the standard KServe v2 / Triton HTTP
+    clients send none. A browser adds ``Origin`` to every cross-origin POST, and a body without a type
+    is a CORS-simple request, so one with an ``Origin`` and no allowed type is refused (415): no page
+    on another site can reach the model or the monitor.
+    """
+    mtype = media_type(request)
+    if mtype in OIP_BODY_TYPES:
+        return
+    if not mtype and "origin" not in request.headers:
+        return
+    got = request.headers.get("content-type") or "none"
+    why = " (a request with an Origin header must name its Content-Type)" if not mtype else ""
+    raise UnsupportedMediaTypeError(
+        f"Content-Type must be one of {', '.join(OIP_BODY_TYPES)}, got {got[:80]}{why}",
+        where="Content-Type",
+    )
+
+
 def check_bearer(settings: Settings, authorization: str | None) -> None:
     """Bearer token check for admin routes (constant-time compare); 403 when admin is disabled."""
     token = settings.admin_token_value()
@@ -191,7 +212,7 @@ def oip_router(plane: DataPlane) -> APIRouter:
 
     @r.get("/v2/models/{model_name}", responses=ERRORS, summary="OIP model metadata")
     async def v2_model(model_name: str) -> dict:
-        return oip.model_metadata(served_version(model_name))
+        return oip.model_metadata(served_version(model_name), plane.model_parameters())
 
     @r.get(
         "/v2/models/{model_name}/versions/{version}",
@@ -199,7 +220,7 @@ def oip_router(plane: DataPlane) -> APIRouter:
         summary="OIP model metadata, one version",
     )
     async def v2_model_version(model_name: str, version: str) -> dict:
-        return oip.model_metadata(served_version(model_name, version))
+        return oip.model_metadata(served_version(model_name, version), plane.model_parameters())
 
     def _model_ready(model_name: str, version: str | None) -> JSONResponse:
         if model_name != oip.MODEL_NAME:
@@ -230,12 +251,7 @@ def oip_router(plane: DataPlane) -> APIRouter:
         request: Request, model_name: str, version: str | None, header_length: str | None
     ) -> Response:
         served_version(model_name, version)  # before reading the body: an unknown model costs nothing
-        if media_type(request) not in OIP_BODY_TYPES:  # no CORS-simple type reaches the model or monitor
-            got = request.headers.get("content-type") or "none"
-            raise UnsupportedMediaTypeError(
-                f"Content-Type must be one of {', '.join(OIP_BODY_TYPES)}, got {got[:80]}",
-                where="Content-Type",
-            )
+        check_oip_body_type(request)
         body, headers = await plane.infer_oip(
             await request.body(),
             header_length,

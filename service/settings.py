@@ -24,9 +24,12 @@ class Settings(BaseSettings):
     )
     host: str = Field(default="127.0.0.1", description="Address to listen on (0.0.0.0 in a container).")
     port: int = Field(default=8000, ge=0, le=65535, description="TCP port to listen on.")
-    int8: bool = Field(
-        default=False,
-        description="Serve the bundle's int8 graphs when it has them (falls back to fp32, and says so, when not).",
+    int8: Literal["auto", "true", "false"] = Field(
+        default="false",
+        description="int8 graphs: false (fp32), true (the bundle's int8 graphs, refused when they fail this CPU's "
+        "check; fp32, with a note, when the bundle has none), or auto (int8 where the bundle has them and they pass the check: on the bundle's check frames, within its "
+        "recorded int8 error plus a margin of fp32; else fp32). /v2/models/sncm, /monitor and the log say "
+        "which was chosen and what was measured.",
     )
     backend: Literal["auto", "onnxruntime", "openvino"] = Field(
         default="auto",
@@ -171,6 +174,28 @@ class Settings(BaseSettings):
         default="info", description="uvicorn and service log level."
     )
     access_log: bool = Field(default=False, description="Log one line per request (uvicorn's access log).")
+
+    @field_validator("int8", mode="before")
+    @classmethod
+    def _int8_mode(cls, v):
+        """Booleans and their usual spellings (1/0, yes/no, on/off) as ``true`` / ``false``."""
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            low = v.strip().lower()
+            return {
+                "1": "true",
+                "yes": "true",
+                "on": "true",
+                "0": "false",
+                "no": "false",
+                "off": "false",
+            }.get(low, low)
+        return v
+
+    def int8_option(self) -> bool | str:
+        """The runner's ``RuntimeOptions.int8``: ``False``, ``True`` or ``"auto"``."""
+        return {"false": False, "true": True, "auto": "auto"}[self.int8]
 
     @field_validator("allowed_hosts", mode="before")
     @classmethod

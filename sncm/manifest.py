@@ -21,8 +21,12 @@ from sncm.errors import BundleError
 from sncm.frame import FRAME_CHANNELS, FRAME_HEIGHT, FRAME_WIDTH
 from sncm.steering import N_BINS, STEER_HIGH, STEER_LOW
 
-FORMAT_VERSION = 1
+# Format 2 (this sncm writes it): an int8 bundle carries the frames its int8 graphs are checked on at
+# load (``Int8Report.check``). Format 1 manifests still load; their int8 graphs cannot be checked.
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
 MANIFEST_FILE = "manifest.json"
+INT8_CHECK_FILE = "int8_check.npz"
 PERCEPTION = "perception"
 GRAPH_KEYS: tuple[str, ...] = (PERCEPTION, *COMMAND_NAMES)
 
@@ -120,15 +124,44 @@ class DriftCalibration(_Strict):
         return v
 
 
+class Int8Check(_Strict):
+    """Frames shipped in the bundle (``int8_check.npz``: images, speeds, commands) and what int8
+    arithmetic gives on them, so every serving CPU checks its own int8 kernels at load.
+
+    ``steer_max_abs_diff`` / ``action_max_abs_diff``: the int8 graphs run node by node as written
+    (quantise, dequantise, fp32 operators: onnxruntime without graph optimisation), against the fp32
+    graphs: the quantisation error itself, the same on every CPU. ``kernel_*``: the exporting CPU's
+    fused int8 kernels on the same frames (``exported_on`` says which CPU).
+    """
+
+    file: str = INT8_CHECK_FILE
+    sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+    frames: int = Field(gt=0)
+    steer_max_abs_diff: float = Field(ge=0)
+    action_max_abs_diff: float = Field(ge=0)
+    kernel_steer_max_abs_diff: float = Field(ge=0)
+    kernel_action_max_abs_diff: float = Field(ge=0)
+    reduce_range: bool  # weights quantised to 7 bits (no 16-bit saturation on CPUs without VNNI)
+    exported_on: dict[str, Any] = Field(default_factory=dict)  # sncm.machine.describe()
+
+    @field_validator("file")
+    @classmethod
+    def _plain_file_name(cls, v: str) -> str:
+        if v != INT8_CHECK_FILE:
+            raise ValueError(f"must be {INT8_CHECK_FILE!r}, got {v[:80]!r}")
+        return v
+
+
 class Int8Report(_Strict):
     graphs: dict[str, GraphSpec]
-    steer_max_abs_diff: float  # int8 vs fp32 end to end, on the calibration frames
+    steer_max_abs_diff: float  # int8 vs fp32 end to end, on the calibration frames (the exporting CPU)
     action_max_abs_diff: float
     calibration_frames: int
+    check: Int8Check | None = None  # format 2 and later: what every serving CPU checks at load
 
 
 class Manifest(_Strict):
-    format_version: Literal[FORMAT_VERSION] = FORMAT_VERSION
+    format_version: Literal[1, 2] = FORMAT_VERSION
     model_name: str
     model_version: str
     created_at: str
@@ -187,6 +220,14 @@ class Manifest(_Strict):
                 raise ValueError(f"graph {key!r} must be stored as {graph_file(key)!r}, not {spec.file!r}")
         return self
 
+    @model_validator(mode="after")
+    def _int8_check_from_format_2(self) -> Manifest:
+        if self.format_version >= 2 and self.int8 is not None and self.int8.check is None:
+            raise ValueError(
+                "int8: a format-2 manifest with int8 graphs must carry their check frames (check)"
+            )
+        return self
+
 
 def sha256_file(path: str | Path, chunk: int = 1 << 20) -> str:
     """Hex sha256 of a file, read in chunks."""
@@ -217,9 +258,10 @@ def load_bundle_manifest(bundle_dir: str | Path) -> Manifest:
     if not isinstance(raw, dict):
         raise BundleError("the manifest must be a JSON object", where=str(path))
     version = raw.get("format_version")
-    if version != FORMAT_VERSION:
+    if version not in READABLE_VERSIONS:
         raise BundleError(
-            f"unknown format_version {version!r}; this sncm reads format version {FORMAT_VERSION}",
+            f"unknown format_version {version!r}; this sncm reads format versions "
+            f"{', '.join(map(str, READABLE_VERSIONS))}",
             where=str(path),
         )
     try:
@@ -228,9 +270,9 @@ def load_bundle_manifest(bundle_dir: str | Path) -> Manifest:
         raise BundleError(f"invalid manifest: {_format_validation(exc)}", where=str(path)) from None
 
 
-def read_graph(bundle_dir: str | Path, spec: GraphSpec, where: str | None = None) -> bytes:
-    """A graph file's bytes, checked against the manifest's sha256 (callers load these very bytes);
-    ``BundleError`` names ``where`` (default: the file's path)."""
+def read_graph(bundle_dir: str | Path, spec: GraphSpec | Int8Check, where: str | None = None) -> bytes:
+    """A graph file's (or the int8 check frames') bytes, checked against the manifest's sha256
+    (callers load these very bytes); ``BundleError`` names ``where`` (default: the file's path)."""
     path = Path(bundle_dir) / spec.file
     where = where or str(path)
     if not path.is_file():
@@ -251,6 +293,8 @@ def verify_bundle_files(bundle_dir: str | Path, manifest: Manifest, *, int8: boo
     specs = list(manifest.graphs.values())
     if int8 and manifest.int8 is not None:
         specs += list(manifest.int8.graphs.values())
+        if manifest.int8.check is not None:
+            specs.append(manifest.int8.check)
     for spec in specs:
         read_graph(bundle_dir, spec)
 

@@ -29,6 +29,7 @@ Torch-free; onnxruntime and openvino are imported here only, and only when a run
 from __future__ import annotations
 
 import functools
+import io
 import threading
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -36,6 +37,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from sncm import machine
 from sncm.commands import COMMAND_NAMES, N_COMMANDS
 from sncm.errors import BundleError
 from sncm.frame import FEATURES, FRAME_SHAPE, INPUT_IMAGE, INPUT_SPEED, OUTPUT_ACTION, PREDICTED_SPEED
@@ -53,12 +55,18 @@ ORT_TYPES = {"uint8": "tensor(uint8)", "float32": "tensor(float)", "int32": "ten
 
 
 BACKENDS = ("auto", "onnxruntime", "openvino")
+INT8_MODES = (False, True, "auto")
 OPENVINO_PRECISIONS = ("bf16", "f32")
 # Largest |difference| from onnxruntime a backend may serve with: steer (what the monitor and the car
 # read most finely) and throttle / brake.
 STEER_TOLERANCE = 0.005
 PEDAL_TOLERANCE = 0.02
 PARITY_FRAMES = 16  # deterministic frames of the load-time backend parity check
+# What a serving CPU's int8 kernels may add to the quantisation error the bundle records for its check
+# frames (``Int8Check``): a kernel that computes the int8 arithmetic exactly differs from it by float
+# rounding and at most one quantisation step (measured <= 0.004 of the feature scale).
+INT8_STEER_MARGIN = 0.02
+INT8_PEDAL_MARGIN = 0.05
 
 
 class BackendUnavailableError(BundleError):
@@ -108,9 +116,14 @@ class RuntimeOptions:
 
     intra_op_threads: int = 1  # 0 = the backend decides
     inter_op_threads: int = 1
-    int8: bool = False  # run the int8 graphs when the bundle has them
+    # int8 graphs: False (fp32), True (int8, refused when they fail this CPU's check), "auto" (int8 where
+    # the bundle has them and they pass this CPU's check, else fp32, with a note)
+    int8: bool | str = False
     backend: str = "onnxruntime"  # auto | onnxruntime | openvino (the reference is onnxruntime)
     openvino_precision: str = "bf16"  # OpenVINO's INFERENCE_PRECISION_HINT: bf16 | f32
+    # False: onnxruntime runs each graph node by node as written (no fusion). For int8 QDQ graphs that is
+    # the quantisation arithmetic in fp32, the same on every CPU: the reference the int8 check records.
+    graph_optimization: bool = True
 
     def __post_init__(self) -> None:
         if self.intra_op_threads < 0 or self.inter_op_threads < 0:
@@ -119,6 +132,8 @@ class RuntimeOptions:
             )
         if self.backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
+        if not any(self.int8 is m for m in INT8_MODES[:2]) and self.int8 != "auto":
+            raise ValueError(f"int8 must be False, True or 'auto', got {self.int8!r}")
         if self.openvino_precision not in OPENVINO_PRECISIONS:
             raise ValueError(
                 f"openvino_precision must be one of {OPENVINO_PRECISIONS}, got {self.openvino_precision!r}"
@@ -131,7 +146,11 @@ class RuntimeOptions:
         so.intra_op_num_threads = self.intra_op_threads
         so.inter_op_num_threads = self.inter_op_threads
         so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-        so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        so.graph_optimization_level = (
+            ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+            if self.graph_optimization
+            else ort.GraphOptimizationLevel.ORT_DISABLE_ALL
+        )
         so.log_severity_level = 3  # errors only: warnings about unused initialisers are not ours to fix
         return so
 
@@ -307,6 +326,7 @@ class BundleRunner:
         self.opts = opts or RuntimeOptions()
         self.backend = resolve_backend(self.opts.backend)
         self.backend_parity: dict | None = None  # max |diff| from onnxruntime, for non-reference backends
+        self.int8_check: dict | None = None  # what this CPU's int8 kernels gave on the check frames
         self._perception = sessions[PERCEPTION]
         self._branches = [sessions[n] for n in COMMAND_NAMES]  # index = branch index = CIL code - 2
         # perception also predicts the speed (CIL's speed head) in bundles of models trained with one
@@ -315,18 +335,37 @@ class BundleRunner:
     # -- construction ------------------------------------------------------------------------------
     @classmethod
     def load(cls, bundle_dir: str | Path, opts: RuntimeOptions | None = None) -> BundleRunner:
-        """A verified bundle; ``BundleError`` names the file and what is wrong with it."""
+        """A verified bundle; ``BundleError`` names the file and what is wrong with it.
+
+        int8 (``opts.int8`` True or ``"auto"``): the int8 graphs run on this CPU against the fp32
+        graphs on onnxruntime over the bundle's check frames, and must stay within the recorded
+        quantisation error plus ``INT8_*_MARGIN`` (``int8_check``). ``True`` refuses a bundle that
+        fails it; ``"auto"`` then serves fp32. Either way ``notes`` and ``describe()`` say what was
+        measured and chosen.
+        """
         opts = opts or RuntimeOptions()
         bundle_dir = Path(bundle_dir)
         manifest = load_bundle_manifest(bundle_dir)
-        notes = []
-        use_int8 = opts.int8 and manifest.int8 is not None
-        if opts.int8 and not use_int8:
+        notes: list[str] = []
+        fp32 = cls._read_graphs(bundle_dir, manifest, int8=False)
+        check = None
+        if opts.int8 and manifest.int8 is None:
             notes.append("int8 graphs were asked for but the bundle has none: serving fp32")
-        specs = manifest.int8.graphs if use_int8 else manifest.graphs
+        elif opts.int8:
+            runner, check = cls._load_int8(bundle_dir, manifest, fp32, opts, notes)
+            if runner is not None:
+                return runner
+        runner = cls._load_fp32(bundle_dir, manifest, fp32, opts, notes)
+        runner.int8_check = check
+        return runner
+
+    @staticmethod
+    def _read_graphs(bundle_dir: Path, manifest: Manifest, int8: bool) -> dict[str, bytes]:
+        """The five graphs' bytes (sha256-checked), after the manifest's tensor specs are checked."""
+        specs = manifest.int8.graphs if int8 else manifest.graphs
         missing = [k for k in GRAPH_KEYS if k not in specs]
         if missing:
-            raise BundleError(f"{'int8 ' if use_int8 else ''}graphs lack {missing}", where="manifest.json")
+            raise BundleError(f"{'int8 ' if int8 else ''}graphs lack {missing}", where="manifest.json")
         graphs = {}
         speed_output = _has_speed_output(t.name for t in specs[PERCEPTION].outputs)
         for key in GRAPH_KEYS:
@@ -334,24 +373,82 @@ class BundleRunner:
             _check_manifest(specs[key].file, "inputs", specs[key].inputs, inputs)
             _check_manifest(specs[key].file, "outputs", specs[key].outputs, outputs)
             graphs[key] = read_graph(bundle_dir, specs[key], where=specs[key].file)  # no host path
+        return graphs
+
+    @classmethod
+    def _load_fp32(cls, bundle_dir, manifest, graphs, opts: RuntimeOptions, notes) -> BundleRunner:
+        """fp32 graphs on the asked backend; a backend other than onnxruntime must agree with it."""
         backend = resolve_backend(opts.backend)
-        build = functools.partial(cls._from_bytes, bundle_dir, graphs, manifest, use_int8, notes)
+        build = functools.partial(cls._from_bytes, bundle_dir, graphs, manifest, False, notes)
         runner = build(replace(opts, backend=backend))
-        if backend != "onnxruntime":
-            steer, pedals = backend_parity(runner, build(replace(opts, backend="onnxruntime")))
-            steer_tol, pedal_tol = backend_tolerances(manifest, use_int8)
-            if steer > steer_tol or pedals > pedal_tol:
-                why = (
-                    f"{runner.backend_label} differs from onnxruntime on this bundle by {steer:.4f} in steer "
-                    f"and {pedals:.4f} in throttle/brake (tolerances {steer_tol:.4f}, {pedal_tol:.4f})"
-                )
-                if opts.backend != "auto":
-                    raise BundleError(f"{why}: not served on it; use backend onnxruntime", where="backend")
-                notes.append(f"{why}: serving on onnxruntime")
-                runner = build(replace(opts, backend="onnxruntime"))
-            else:
-                runner.backend_parity = {"steer": steer, "throttle_brake": pedals}
-        return runner
+        if backend == "onnxruntime":
+            return runner
+        steer, pedals = backend_parity(runner, build(replace(opts, backend="onnxruntime")))
+        if steer <= STEER_TOLERANCE and pedals <= PEDAL_TOLERANCE:
+            runner.backend_parity = {"steer": steer, "throttle_brake": pedals}
+            return runner
+        why = (
+            f"{runner.backend_label} differs from onnxruntime on this bundle by {steer:.4f} in steer "
+            f"and {pedals:.4f} in throttle/brake (tolerances {STEER_TOLERANCE:.4f}, {PEDAL_TOLERANCE:.4f})"
+        )
+        if opts.backend != "auto":
+            raise BundleError(f"{why}: not served on it; use backend onnxruntime", where="backend")
+        notes.append(f"{why}: serving on onnxruntime")
+        return build(replace(opts, backend="onnxruntime"))
+
+    @classmethod
+    def _load_int8(
+        cls, bundle_dir, manifest, fp32_graphs, opts: RuntimeOptions, notes
+    ) -> tuple[BundleRunner | None, dict | None]:
+        """The int8 runner when it passes this CPU's check (or cannot be checked and ``int8=True``),
+        else ``None`` (``"auto"``) or ``BundleError`` (``True``); with the check's record."""
+        graphs = cls._read_graphs(bundle_dir, manifest, int8=True)
+        check_spec = manifest.int8.check
+        frames = _read_check_frames(bundle_dir, check_spec) if check_spec is not None else None
+        backend = resolve_backend(opts.backend)
+        runner = cls._from_bytes(bundle_dir, graphs, manifest, True, notes, replace(opts, backend=backend))
+        if frames is None:
+            why = (
+                f"the bundle (manifest format {manifest.format_version}) carries no int8 check frames, "
+                "so its int8 graphs cannot be checked on this CPU"
+            )
+            if opts.int8 == "auto":
+                notes.append(f"{why}: serving fp32")
+                return None, {"checked": False, "passed": None}
+            runner.notes.append(f"{why}: serving int8 unchecked (int8=true)")
+            runner.int8_check = {"checked": False, "passed": None}
+            return runner, runner.int8_check
+        reference = cls._from_bytes(
+            bundle_dir, fp32_graphs, manifest, False, [], replace(opts, backend="onnxruntime")
+        )
+        steer, pedals = max_action_diff(runner, reference, *frames)
+        bounds = (
+            check_spec.steer_max_abs_diff + INT8_STEER_MARGIN,
+            check_spec.action_max_abs_diff + INT8_PEDAL_MARGIN,
+        )
+        record = {
+            "checked": True,
+            "passed": steer <= bounds[0] and pedals <= bounds[1],
+            "backend": runner.backend_label,
+            "frames": check_spec.frames,
+            "steer_max_abs_diff": steer,
+            "throttle_brake_max_abs_diff": pedals,
+            "steer_bound": bounds[0],
+            "throttle_brake_bound": bounds[1],
+        }
+        if record["passed"]:
+            runner.int8_check = record
+            return runner, record
+        why = (
+            f"the int8 graphs on {runner.backend_label} differ from fp32 on the bundle's "
+            f"{check_spec.frames} check frames by {steer:.4f} in steer and {pedals:.4f} in throttle/brake "
+            f"(bounds {bounds[0]:.4f}, {bounds[1]:.4f}: the recorded int8 error plus the margin) on this CPU "
+            f"({machine.one_line()})"
+        )
+        if opts.int8 is True:
+            raise BundleError(f"{why}: int8 not served; serve fp32 (int8 false or auto)", where="int8")
+        notes.append(f"{why}: serving fp32")
+        return None, record
 
     @classmethod
     def _from_bytes(cls, bundle_dir, graphs, manifest, use_int8, notes, opts) -> BundleRunner:
@@ -487,6 +584,8 @@ class BundleRunner:
             "source_checkpoint_sha256": m.source_checkpoint_sha256 if m else None,
             "bundle": self.bundle_dir.name,
             "int8": self.int8,
+            "int8_asked": self.opts.int8,
+            "int8_check": self.int8_check,
             "speed_output": self.speed_output,
             "backend": self.backend_label,
             "backend_parity_max_abs_diff": self.backend_parity,
@@ -496,19 +595,50 @@ class BundleRunner:
         }
 
 
-def backend_tolerances(manifest: Manifest, int8: bool) -> tuple[float, float]:
-    """(steer, throttle/brake) bounds on a backend's difference from onnxruntime on the same graphs.
+def _read_check_frames(bundle_dir: Path, spec) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The int8 check frames (images uint8, speeds m/s, branch indices) from their sha256-checked bytes."""
+    data = read_graph(bundle_dir, spec, where=spec.file)
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
+            images, speeds, commands = z["images"], z["speeds"], z["commands"]
+    except Exception as exc:  # noqa: BLE001 (numpy raises several types for a bad archive)
+        raise BundleError(f"cannot read the int8 check frames: {_first_line(exc)}", where=spec.file) from None
+    n = spec.frames
+    if (
+        images.shape != (n, *FRAME_SHAPE)
+        or images.dtype != np.uint8
+        or speeds.shape != (n,)
+        or commands.shape != (n,)
+        or not np.isin(commands, np.arange(N_COMMANDS)).all()
+    ):
+        raise BundleError(
+            f"int8 check frames are {images.shape} {images.dtype}, speeds {speeds.shape}, commands "
+            f"{commands.shape}; the manifest says {n} frames of {FRAME_SHAPE} uint8",
+            where=spec.file,
+        )
+    return images, speeds.astype(np.float32), commands.astype(np.int64)
 
-    fp32 graphs: ``STEER_TOLERANCE`` / ``PEDAL_TOLERANCE``. int8 graphs: outputs move in quantisation
-    steps, and two backends may round a frame to neighbouring steps, so the bound is int8's own error
-    against fp32 as the exporter measured it, plus the fp32 bound: whichever backend runs them, the
-    int8 graphs stay within about twice the error the exporter reported for them.
-    """
-    steer, pedals = STEER_TOLERANCE, PEDAL_TOLERANCE
-    if int8 and manifest.int8 is not None:
-        steer += manifest.int8.steer_max_abs_diff
-        pedals += manifest.int8.action_max_abs_diff
-    return steer, pedals
+
+def write_check_frames(path: Path, images: np.ndarray, speeds: np.ndarray, commands: np.ndarray) -> None:
+    """The int8 check frames as the runner reads them (``np.savez_compressed``, no pickles)."""
+    np.savez_compressed(
+        path,
+        images=np.ascontiguousarray(images, np.uint8),
+        speeds=np.asarray(speeds, np.float32).reshape(-1),
+        commands=np.asarray(commands, np.int64).reshape(-1),
+    )
+
+
+def max_action_diff(
+    runner: BundleRunner, reference: BundleRunner, images, speeds, commands, batch: int = 32
+) -> tuple[float, float]:
+    """Largest |difference| (steer, throttle/brake) between two runners on the same frames."""
+    a = runner.act_batched(images, speeds, commands, batch)
+    b = reference.act_batched(images, speeds, commands, batch)
+    diff = np.abs(a - b)
+    if not len(diff):
+        return 0.0, 0.0
+    return float(diff[:, 0].max()), float(diff[:, 1:].max())
 
 
 def backend_parity(

@@ -33,6 +33,7 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
+from sncm import machine
 from sncm.commands import COMMAND_NAMES, COMMANDS
 from sncm.errors import CheckpointError
 from sncm.frame import MAX_SPEED_MS
@@ -107,12 +108,9 @@ def resolve_precision(precision: str, device: torch.device) -> str:
 
 
 def cpu_has_bf16() -> bool:
-    """Whether this CPU has native bf16 arithmetic (AVX-512-BF16 or AMX-BF16 in /proc/cpuinfo)."""
-    try:
-        flags = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return False
-    return " avx512_bf16" in flags or " amx_bf16" in flags
+    """Whether this CPU has native bf16 arithmetic (AVX-512-BF16 or AMX-BF16; ``sncm.machine``, so
+    ``SNCM_CPU_FLAGS_CAP`` can take it away)."""
+    return machine.has("bf16")
 
 
 def autocast(precision: str, device: torch.device):

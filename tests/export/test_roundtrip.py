@@ -50,4 +50,4 @@ def test_manifest_describes_the_files(tiny_bundle, tiny_checkpoint):
     assert max(g.max_abs_diff for g in m.parity.random.values()) <= m.parity.tolerance
     assert (tiny_bundle / "drift_calibration.png").stat().st_size > 10_000
     raw = json.loads((tiny_bundle / "manifest.json").read_text())
-    assert raw["format_version"] == 1
+    assert raw["format_version"] == 2  # format 2: int8 bundles carry their check frames

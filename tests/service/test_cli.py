@@ -29,7 +29,9 @@ def test_env_then_flags(monkeypatch, tmp_path):
     monkeypatch.setenv("SNCM_MAX_WAIT_MS", "4.5")
     monkeypatch.setenv("SNCM_ADMIN_TOKEN", "s3cret-0123456789abcdef")
     s = settings_from_args(["--bundle", str(tmp_path), "--max-batch-size", "8", "--int8"])
-    assert (s.port, s.max_wait_ms, s.max_batch_size, s.int8) == (9123, 4.5, 8, True)
+    assert (s.port, s.max_wait_ms, s.max_batch_size, s.int8) == (9123, 4.5, 8, "true")
+    assert settings_from_args(["--int8", "auto"]).int8 == "auto"
+    assert Settings(int8=False).int8_option() is False and Settings(int8="on").int8_option() is True
     assert s.admin_token_value() == "s3cret-0123456789abcdef" and "s3cret-0123456789abcdef" not in repr(s)
     assert settings_from_args(["--port", "7000"]).port == 7000  # a flag beats the environment
 

@@ -250,7 +250,14 @@ OIP_CASES = [
         415,
         ["Content-Type"],
     ),
-    ("OIP no content type", dict(content=b"{}"), 415, ["Content-Type"]),
+    # no type and no Origin (the standard KServe / Triton clients): read as JSON, whose errors are 422
+    ("OIP no content type", dict(content=b"{}"), 422, ["inputs"]),
+    (
+        "OIP no content type, cross-origin (a CORS-simple request)",
+        dict(content=b"{}", headers={"Origin": "http://elsewhere.example"}),
+        415,
+        ["Content-Type", "Origin"],
+    ),
 ]
 
 
