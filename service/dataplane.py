@@ -15,6 +15,7 @@ import gc
 import json
 import logging
 import multiprocessing
+import os
 import re
 import time
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
@@ -146,7 +147,8 @@ class DataPlane:
         self.batcher.stop()
         self._decode_pool.shutdown(wait=False, cancel_futures=True)
         if self._json_pool is not None:
-            self._json_pool.shutdown(wait=False, cancel_futures=True)
+            # wait: the worker is joined, not left behind (its one task is a bounded parse)
+            self._json_pool.shutdown(wait=True, cancel_futures=True)
             self._json_pool = None
         if self._traffic is not None:
             self._traffic.close()
@@ -478,7 +480,9 @@ class DataPlane:
         the GIL in C for milliseconds at a time, which a thread cannot hide from the event loop."""
         if self._json_pool is None:
             ctx = multiprocessing.get_context("spawn")
-            self._json_pool = ProcessPoolExecutor(1, mp_context=ctx)
+            self._json_pool = ProcessPoolExecutor(
+                1, mp_context=ctx, initializer=oip.exit_with_parent, initargs=(os.getpid(),)
+            )
         loop = asyncio.get_running_loop()
         result = await loop.run_in_executor(
             self._json_pool, oip.parse_infer_portable, body, self.settings.max_request_frames

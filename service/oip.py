@@ -11,6 +11,9 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import threading
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -221,6 +224,22 @@ def _requested_outputs(header: dict) -> list[tuple[str, bool]]:
         p = o.get("parameters") or {}
         result.append((name, bool(p.get("binary_data", all_binary)) if isinstance(p, dict) else all_binary))
     return result
+
+
+def exit_with_parent(parent_pid: int, poll_s: float = 0.5) -> None:
+    """Worker-process initializer: the worker ends itself when the server that started it is gone.
+
+    A spawned worker holds both ends of its call queue, so it never sees EOF when the server dies
+    (SIGKILL, a crash): without this it would outlive the server, an orphan of init, for ever.
+    """
+
+    def watch() -> None:
+        while True:
+            time.sleep(poll_s)
+            if os.getppid() != parent_pid:
+                os._exit(0)
+
+    threading.Thread(target=watch, name="sncm-parent-watch", daemon=True).start()
 
 
 def parse_infer_portable(body: bytes, max_frames: int) -> tuple:

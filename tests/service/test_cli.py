@@ -51,37 +51,81 @@ def test_main_fails_fast_on_a_directory_that_is_not_a_bundle(tmp_path, capsys):
     assert "--port" in capsys.readouterr().err
 
 
-def test_sncm_serve_runs_for_real(tiny_bundle):
+def _start_serve(bundle, *args) -> tuple[subprocess.Popen, str]:
+    """``sncm-serve`` as a user runs it, on a free loopback port, once ready."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     env = {k: v for k, v in os.environ.items() if not k.startswith("SNCM_")}
-    env.update(SNCM_BUNDLE=str(tiny_bundle), SNCM_LOG_LEVEL="warning", OMP_NUM_THREADS="1")
+    env.update(SNCM_BUNDLE=str(bundle), SNCM_LOG_LEVEL="warning", OMP_NUM_THREADS="1")
     serve = os.path.join(os.path.dirname(sys.executable), "sncm-serve")
     proc = subprocess.Popen(
-        [serve, "--port", str(port), "--max-batch-size", "4"],
+        [serve, "--port", str(port), *args],
         env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
     )
+    url = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 30
+    while True:
+        try:
+            if httpx.get(url + "/v2/health/ready").status_code == 200:
+                return proc, url
+        except httpx.TransportError:
+            pass
+        if proc.poll() is not None or time.monotonic() > deadline:
+            proc.kill()
+            raise AssertionError(proc.stdout.read() if proc.poll() is not None else "timeout")
+        time.sleep(0.1)
+
+
+def test_sncm_serve_runs_for_real(tiny_bundle):
+    proc, url = _start_serve(tiny_bundle, "--max-batch-size", "4")
     try:
-        deadline = time.monotonic() + 30
-        while True:
-            try:
-                if httpx.get(f"http://127.0.0.1:{port}/v2/health/ready").status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            assert proc.poll() is None and time.monotonic() < deadline, (
-                proc.stdout.read() if proc.poll() else "timeout"
-            )
-            time.sleep(0.1)
-        meta = httpx.get(f"http://127.0.0.1:{port}/v2/models/sncm").json()
+        meta = httpx.get(url + "/v2/models/sncm").json()
         assert meta["versions"] == ["tiny"]
     finally:
         proc.terminate()
         proc.wait(10)
+
+
+def _children(pid: int) -> set[int]:
+    out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(pid)], capture_output=True, text=True).stdout
+    return {int(x) for x in out.split()}
+
+
+def _alive(pids: set[int]) -> set[int]:
+    out = subprocess.run(
+        ["ps", "-o", "pid=,stat=", "-p", ",".join(map(str, pids))], capture_output=True, text=True
+    )
+    return {int(line.split()[0]) for line in out.stdout.splitlines() if line.split()[1:2] != ["Z"]}
+
+
+@pytest.mark.parametrize("stop", ["terminate", "kill"])
+def test_no_child_process_outlives_the_server(tiny_bundle, stop):
+    """The OIP JSON parser's spawned worker (and multiprocessing's resource tracker) end with the
+    server: joined on a clean stop, and gone by themselves when the server is killed."""
+    proc, url = _start_serve(tiny_bundle)
+    try:
+        image = {"name": "image", "datatype": "UINT8", "shape": [1, 88, 200, 3], "data": [0] * 52800}
+        body = {
+            "inputs": [
+                image,
+                {"name": "speed", "datatype": "FP32", "shape": [1, 1], "data": [1.0]},
+                {"name": "command", "datatype": "INT32", "shape": [1], "data": [3]},
+            ]
+        }
+        assert httpx.post(url + "/v2/models/sncm/infer", json=body, timeout=30).status_code == 200
+        children = _children(proc.pid)
+        assert children, "a JSON body over 16 KiB is parsed in a worker process"
+    finally:
+        getattr(proc, stop)()
+        proc.wait(20)
+    deadline = time.monotonic() + 10
+    while _alive(children) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not _alive(children), f"outlived the server ({stop}): {_alive(children)}"
 
 
 def test_the_serving_path_never_imports_torch_training_or_export():
