@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from sncm import machine
 from sncm.export import ExportConfig, export_bundle
 from sncm.frame import FRAME_SHAPE
 from sncm.manifest import load_bundle_manifest
@@ -128,6 +129,7 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=1.0, help="per backend per round")
     ap.add_argument("--no-int8", action="store_true")
     args = ap.parse_args()
+    print(f"machine: {machine.one_line()}", flush=True)
     torch.set_num_threads(args.threads)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import uvloop
 
+from sncm import machine
 from sncm.runtime import BundleRunner, RuntimeOptions, parity_frames
 from sncm.service.batcher import BatcherConfig, MicroBatcher
 
@@ -47,6 +48,7 @@ def main(argv=None) -> int:
     p.add_argument("--bundle", type=Path, default=Path("runs/recipe/sncm_bundle"))
     p.add_argument("--n", type=int, default=1000)
     args = p.parse_args(argv)
+    print(f"machine: {machine.one_line()}", flush=True)
     runner = BundleRunner.load(args.bundle, RuntimeOptions())
     im, sp = parity_frames(1)
     cmd = np.zeros(1, int)

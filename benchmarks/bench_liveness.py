@@ -28,6 +28,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 from bench_service import free_port, start_server  # noqa: E402
 
+from sncm import machine
+
 FRAMES = 64
 
 
@@ -124,6 +126,7 @@ def main(argv=None) -> int:
     p.add_argument("--clients", type=int, default=4)
     p.add_argument("--out", type=Path)
     args = p.parse_args(argv)
+    print(f"machine: {machine.one_line()}", flush=True)
     port = free_port()
     proc = start_server(args.bundle, port, 1, 0.0)
     url = f"http://127.0.0.1:{port}"
@@ -139,7 +142,7 @@ def main(argv=None) -> int:
         proc.terminate()
         proc.wait(10)
     if args.out:
-        args.out.write_text(json.dumps(results, indent=1))
+        args.out.write_text(json.dumps({"machine": machine.describe(), **results}, indent=1))
     return 0
 
 

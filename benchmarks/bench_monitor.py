@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sncm import machine
 from sncm.commands import COMMAND_NAMES
 from sncm.manifest import load_bundle_manifest
 from sncm.service.monitor import SteeringMonitor
@@ -133,6 +134,7 @@ def main(argv=None) -> int:
         "--stride", type=int, default=50, help="evaluate a command's window every N of its samples"
     )
     args = p.parse_args(argv)
+    print(f"machine: {machine.one_line()}", flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
     log = args.log or drive(args.bundle, args.out, args.episodes, args.workers)
     manifest = load_bundle_manifest(args.bundle)
@@ -177,7 +179,7 @@ def main(argv=None) -> int:
                 f"({secs:.0f} s of traffic after its first frame); "
                 f"{d['alarms'][bad_name]}/{d['evaluations'][bad_name]} of its evaluations flag"
             )
-    (args.out / "monitor.json").write_text(json.dumps(results, indent=1))
+    (args.out / "monitor.json").write_text(json.dumps({"machine": machine.describe(), **results}, indent=1))
     return 0
 
 

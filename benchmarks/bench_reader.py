@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sncm import machine
 from sncm.training.augment import AugmentConfig
 from sncm.training.data import CILDataset, make_loader
 from sncm.training.reader import read_steer_by_command
@@ -39,6 +40,7 @@ def main() -> None:
     p.add_argument("--batches", type=int, default=30)
     p.add_argument("--workers", type=int, nargs="+", default=[0, 2])
     args = p.parse_args()
+    print(f"machine: {machine.one_line()}", flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         write_synthetic_dataset(Path(tmp), SyntheticSpec(n_files=args.files, seed=0, quirks=True))
         plain, aug = CILDataset(tmp), CILDataset(tmp, augment=AugmentConfig())

@@ -19,6 +19,8 @@ import json
 import multiprocessing as mp
 from pathlib import Path
 
+from sncm import machine
+
 VARIANTS = {
     "base": {},
     "speed_head": {"model": {"speed_head": True}},
@@ -75,6 +77,7 @@ def main() -> None:
     p.add_argument("--variants", default="base,speed_head,dropout_pass,bw01")
     p.add_argument("--junction-conditions", default="training,new_town")
     args = p.parse_args()
+    print(f"machine: {machine.one_line()}", flush=True)
     names = [v.strip() for v in args.variants.split(",")]
     unknown = [v for v in names if v not in VARIANTS]
     if unknown:
@@ -127,7 +130,9 @@ def main() -> None:
                 "lane_kept": res["summary"]["all"]["overall"]["lane_kept_rate"],
             }
         )
-    (args.out / "variants.json").write_text(json.dumps(rows, indent=1))
+    (args.out / "variants.json").write_text(
+        json.dumps({"machine": machine.describe(), "variants": rows}, indent=1)
+    )
     print(
         "| variant | best step | val action MSE | val D_B (fl / l / r / s) | eval std (fl / l / r / s) | "
         "junction turns followed [95 %] | lane kept |"

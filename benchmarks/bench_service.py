@@ -31,6 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sncm import machine
+
 REPO = Path(__file__).resolve().parents[1]
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 WARMUP_S = 1.0  # [s] per level, not measured
@@ -268,21 +270,6 @@ VARIANTS = {  # name -> (backend, int8)
 }
 
 
-def machine_line() -> str:
-    """CPU model, cores and the flags that decide the backends (BF16, AMX, VNNI)."""
-    model, flags = "unknown CPU", set()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name") and model == "unknown CPU":
-                model = line.split(":", 1)[1].strip()
-            if line.startswith("flags") and not flags:
-                flags = set(line.split(":", 1)[1].split())
-    except OSError:
-        pass
-    have = [f for f in ("avx512f", "avx512_bf16", "avx512_vnni", "amx_bf16", "amx_int8") if f in flags]
-    return f"{model}; {os.cpu_count()} CPUs; {' '.join(have) or 'no AVX-512'}"
-
-
 def run_variant(name: str, bundle: Path, args) -> dict:
     from sncm.runtime import BundleRunner, RuntimeOptions
 
@@ -354,14 +341,15 @@ def main(argv=None) -> int:
     p.add_argument("--port", type=int, help=argparse.SUPPRESS)
     p.add_argument("--form", default="binary", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    print(f"machine: {machine.one_line()}", flush=True)
     if args.loadgen:
         loadgen_main(args)
         return 0
     tmp = tempfile.TemporaryDirectory(prefix="sncm-bench-")
     bundle = args.bundle or make_bundle(Path(tmp.name))
-    machine = machine_line()
+    machine_info = machine.describe()
     print(
-        f"bundle {bundle}; {machine}; {args.seconds:g} s per level; intra-op threads {args.threads}; "
+        f"bundle {bundle}; {machine.one_line()}; {args.seconds:g} s per level; intra-op threads {args.threads}; "
         f"max wait {args.max_wait_ms:g} ms"
     )
     results = [run_variant(name, bundle, args) for name in args.variants]
@@ -375,7 +363,7 @@ def main(argv=None) -> int:
         args.out.write_text(
             json.dumps(
                 {
-                    "machine": machine,
+                    "machine": machine_info,
                     "bundle": str(bundle),
                     "seconds": args.seconds,
                     "threads": args.threads,

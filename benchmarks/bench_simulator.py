@@ -20,6 +20,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
+from sncm import machine
 from sncm.simulator.collect import DEFAULT_TRAFFIC  # noqa: E402
 from sncm.simulator.expert import Expert  # noqa: E402
 from sncm.simulator.renderer import Renderer  # noqa: E402
@@ -108,6 +109,7 @@ def main() -> None:
     p.add_argument("--routes", type=int, default=25, help="navigation routes per town and traffic setting")
     p.add_argument("--quick", action="store_true", help="600 steps, 5 routes")
     args = p.parse_args()
+    print(f"machine: {machine.one_line()}", flush=True)
     steps, routes = (600, 5) if args.quick else (args.steps, args.routes)
     print(f"load average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores (numpy on one thread)")
     print(

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from sncm import steering
+from sncm import machine, steering
 from sncm.training.config import DataConfig, preset
 from sncm.training.data import ACTION, COMMAND, IMAGE, SPEED, CILDataset, make_loader
 from sncm.training.loss import MATCHING_WEIGHT, LossConfig, SNCMLoss, action_loss
@@ -259,6 +259,7 @@ def main() -> None:
     p.add_argument("--data", type=Path, default=None, help="CIL training folder (default: synthetic files)")
     p.add_argument("--val", type=Path, default=None, help="CIL validation folder (with --data)")
     args = p.parse_args()
+    print(f"machine: {machine.one_line()}", flush=True)
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.scan_kernel:

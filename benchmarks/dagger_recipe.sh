@@ -18,6 +18,8 @@ PY=${PY:-$(command -v python)}
 B=${B:-$(dirname "$PY")}
 stage() { echo "=== $(date -u +%FT%TZ) $*"; }
 mkdir -p $R/data/expert $R/train/checkpoints
+# the machine the figures come from (sncm.machine: CPU, class, the flags that matter)
+$PY -c "import json; from sncm import machine; print(json.dumps(machine.describe()))" | tee $R/machine.json
 if ! ls $R/train/checkpoints/step_*.pt >/dev/null 2>&1; then
   cp "$START" $R/train/checkpoints/
 fi

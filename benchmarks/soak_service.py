@@ -29,6 +29,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 from bench_service import free_port  # noqa: E402
 
+from sncm import machine
+
 TOKEN = "soak-token-0123456789abcdef"
 WINDOW_S = 30.0
 
@@ -77,6 +79,7 @@ def main(argv=None) -> int:
     p.add_argument("--reloads", type=int, default=3)
     p.add_argument("--out", type=Path)
     args = p.parse_args(argv)
+    print(f"machine: {machine.one_line()}", flush=True)
     port = free_port()
     env = {k: v for k, v in os.environ.items() if not k.startswith("SNCM_")}
     env.update(SNCM_LOG_LEVEL="warning", SNCM_ADMIN_TOKEN=TOKEN, OMP_NUM_THREADS="1")
@@ -188,6 +191,7 @@ def main(argv=None) -> int:
         args.out.write_text(
             json.dumps(
                 {
+                    "machine": machine.describe(),
                     "windows": windows,
                     "rss": rss,
                     "reload_rss": reload_rss,

@@ -21,6 +21,7 @@ import sys
 import time
 from pathlib import Path
 
+from sncm import machine
 from sncm.clients.agent import CIL_BRAKE_THRESHOLD, CIL_SPEED_CAP, PostProcessConfig
 from sncm.clients.client import ActClient
 from sncm.clients.errors import ActClientError
@@ -170,6 +171,7 @@ def build_result(
     return {
         "format": RESULT_FORMAT,
         "created_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "machine": machine.describe(),  # the CPU the figures come from (with the policy's backend, int8)
         "policy": policy,
         "protocol": protocol.to_dict(),
         "post_process": post.to_dict() if post else None,

@@ -37,6 +37,7 @@ import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
+from sncm import machine
 from sncm.clients.bench import BENCH_SERVE_ARGS, benchmark, served_policy_info
 from sncm.clients.client import ActClient
 from sncm.clients.protocol import Protocol
@@ -372,7 +373,8 @@ def run_demo(
     policy, expert, monitor, junctions = drive(run, cfg, bundle, progress)
     stages.end("serve and drive", f"{policy['finished']} + {expert['finished']} episodes")
     stages.begin("report")
-    comparison = compare(expert, policy)
+    trained = trained_as(bundle, monitor)
+    comparison = provenance_line(trained) + "\n\n" + compare(expert, policy)
     (run / "compare.md").write_text(comparison)
     (run / "monitor.json").write_text(json.dumps(monitor, indent=1))
     print(comparison)
@@ -383,6 +385,8 @@ def run_demo(
     print("\n".join(drift_verdicts(monitor)))
     stages.end("report")
     summary = {
+        "machine": machine.describe(),
+        "trained": trained,
         "config": cfg.to_dict(),
         "stages_s": stages.times,
         "dagger": rounds,
@@ -412,6 +416,31 @@ def run_demo(
     (run / "demo.json").write_text(json.dumps(summary, indent=1))
     print(f"\nsncm demo: done in {stages.total_s:.0f} s; everything is in {run}")
     return summary
+
+
+def trained_as(bundle: Path, monitor: dict) -> dict:
+    """Steps, precision and seconds of training (from the bundle's manifest), and how it was served."""
+    from sncm.manifest import load_bundle_manifest
+
+    training = load_bundle_manifest(bundle).training
+    model = monitor.get("model", {})
+    return {
+        "steps": training.get("step"),
+        "precision": training.get("precision"),
+        "train_seconds": training.get("train_seconds"),
+        "served_backend": model.get("backend"),
+        "served_int8": model.get("int8"),
+    }
+
+
+def provenance_line(trained: dict) -> str:
+    """The report's first line: the CPU, and the steps and precision the figures below come from."""
+    secs = trained.get("train_seconds")
+    took = f" in {secs / 60:.1f} min" if isinstance(secs, int | float) else ""
+    return (
+        f"Machine: {machine.one_line()}. Trained {trained.get('steps')} steps, {trained.get('precision')}"
+        f"{took}; served on {trained.get('served_backend')}, {'int8' if trained.get('served_int8') else 'fp32'}."
+    )
 
 
 def config_for(quick: bool, **overrides) -> DemoConfig:

@@ -17,6 +17,7 @@ import sys
 import time
 from pathlib import Path
 
+from sncm import machine
 from sncm.clients.bench import BENCH_SERVE_ARGS, _csv, add_agent_args, run_key, served_spec
 from sncm.clients.errors import ActClientError
 from sncm.clients.junctions import (
@@ -81,6 +82,7 @@ def junction_test(
     result = {
         "format": JUNCTION_FORMAT,
         "created_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "machine": machine.describe(),
         "policy": {**(info or {"kind": spec.kind}), "name": spec.name},
         "conditions": list(conditions),
         "weathers": None if weathers is None else list(weathers),

@@ -34,6 +34,7 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from sncm import machine
 from sncm.clients.junctions import DEFAULT_CONDITIONS, KINDS
 from sncm.clients.protocol import CONDITION_NAMES, TASKS
 
@@ -285,7 +286,9 @@ def run_job(out: Path, arm: Arm, seed: int, *, threads: int, workers: int) -> di
         "seed": seed,
         "best_step": ck.step,
         "train_seconds": ck.extra.get("train_seconds"),
+        "precision": ck.extra.get("precision"),
         "val_action": ck.val_metrics.get("action"),
+        "machine": machine.describe(),
         **summary,
     }
     (folder / DONE_FILE).write_text(json.dumps(done, indent=1))

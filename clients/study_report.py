@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sncm import machine
 from sncm.clients.junctions import KIND_LABELS, KINDS, PROBE_COMMANDS
 from sncm.clients.report import SHORT, TABLE3_ORDER, TASK_SHORT
 from sncm.clients.runner import read_results
@@ -508,6 +509,7 @@ def write_report(dirs: list[Path], out: Path, *, figures: bool = True) -> dict[s
             {
                 "format": REPORT_FORMAT,
                 "created_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                "machine": machine.describe(),  # where the report was built; each run's done.json has its own
                 "settings": settings,
                 **res,
             },

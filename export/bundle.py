@@ -201,6 +201,9 @@ def _training_summary(ckpt: Checkpoint, val: ValidationFrames | None) -> dict[st
         "model_config": ckpt.model_config.to_dict(),
         "config": ckpt.config.to_dict() if ckpt.config is not None else None,
         "metrics": ckpt.metrics,  # plain floats (the trainer logs them)
+        # how it was trained: the resolved precision (fp32 / bf16 / fp16) and seconds of training
+        "precision": ckpt.extra.get("precision"),
+        "train_seconds": ckpt.extra.get("train_seconds"),
     }
     if val is not None:
         summary["validation_frames"] = {"n": len(val), "files": val.files, "per_command": val.per_command()}
