@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from sncm import machine
+
 
 @pytest.mark.slow
 def test_quick_demo_from_a_clean_folder(tmp_path):
@@ -61,6 +63,12 @@ def test_quick_demo_from_a_clean_folder(tmp_path):
     assert manifest["training"]["step"] == 12 and "step_0000006" in round1["checkpoint"]
     assert set(summary["stages_s"]) == {"collect", "train", "export", "serve and drive", "report"}
     assert summary["success_pct"]["expert"] == 100.0 and (out / "compare.md").exists()
+    # the figures name their machine, training precision and steps (summary and report)
+    assert summary["machine"]["cpu_class"] in machine.CLASSES and summary["machine"]["cores"] >= 1
+    assert summary["trained"]["steps"] == 12 and summary["trained"]["precision"] in ("fp32", "bf16")
+    assert summary["trained"]["served_backend"] and summary["trained"]["served_int8"] is False
+    report = (out / "compare.md").read_text()
+    assert report.startswith("Machine: ") and "Trained 12 steps" in report
 
     again = subprocess.run(
         [str(exe), "demo", "--quick", "--out", str(out)], env=env, capture_output=True, text=True

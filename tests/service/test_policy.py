@@ -104,13 +104,20 @@ def test_int8_graphs_are_served_when_asked_and_present(tiny_int8_bundle, direct)
     assert np.abs(a8 - a32).max() <= max(0.1, 2 * manifest.int8.action_max_abs_diff)
 
 
-def test_the_int8_setting_reaches_the_served_policy(tiny_int8_bundle):
+@pytest.mark.parametrize("setting", ["true", "auto"])
+def test_the_int8_setting_reaches_the_served_policy(tiny_int8_bundle, setting):
     import httpx
 
     from .conftest import serve, settings_for
 
-    with serve(settings_for(tiny_int8_bundle, int8=True)) as s, httpx.Client(base_url=s.url) as c:
-        assert c.get("/monitor").json()["model"]["int8"] is True
+    with serve(settings_for(tiny_int8_bundle, int8=setting)) as s, httpx.Client(base_url=s.url) as c:
+        model = c.get("/monitor").json()["model"]
+        assert model["int8"] is True and model["int8_check"]["passed"] is True
+        # which precision was chosen, and what this CPU measured, where an OIP client looks
+        params = c.get("/v2/models/sncm").json()["parameters"]
+        assert params["precision"] == "int8" and params["int8_setting"] == setting
+        assert params["int8_check_passed"] is True
+        assert params["int8_check_steer_max_abs_diff"] <= params["int8_check_steer_bound"]
         assert 'int8="true"' in c.get("/metrics").text
         assert (
             c.post(
