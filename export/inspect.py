@@ -62,12 +62,27 @@ def describe_manifest(m: Manifest) -> str:
             f"int8       steer max |int8 - fp32| {m.int8.steer_max_abs_diff:.4f}, action "
             f"{m.int8.action_max_abs_diff:.4f} on {m.int8.calibration_frames} calibration frames"
         )
+        c = m.int8.check
+        if c is None:
+            lines.append(
+                "  check      none (format 1): its int8 graphs cannot be checked where they are served"
+            )
+        else:
+            cpu = c.exported_on.get("cpu_class", "?")
+            lines.append(
+                f"  check      {c.frames} frames in {c.file}: int8 arithmetic vs fp32 steer {c.steer_max_abs_diff:.4f}, "
+                f"exporting CPU's kernels ({cpu}) {c.kernel_steer_max_abs_diff:.4f}; "
+                f"{'7' if c.reduce_range else '8'}-bit weights"
+            )
         for key, g in m.int8.graphs.items():
             lines.append(f"  {key:<12} {g.file:<31} {g.sha256[:16]}…")
     else:
         lines.append("int8       none")
     if m.training:
-        lines.append(f"training   step {m.training.get('step')}, metrics {m.training.get('metrics')}")
+        lines.append(
+            f"training   step {m.training.get('step')}, precision {m.training.get('precision')}, "
+            f"metrics {m.training.get('metrics')}"
+        )
     return "\n".join(lines)
 
 

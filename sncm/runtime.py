@@ -6,8 +6,10 @@ bundles through ``BundleRunner``, so the thresholds are calibrated by the code t
 
 - ``BundleRunner.load(bundle_dir, opts)``: the manifest schema, every graph's sha256, each graph's
   tensors against the contract (``sncm.frame`` names, the manifest's dtypes and shapes, a dynamic
-  batch) and one blank frame through every graph, before anything may run; int8 graphs on request,
-  with an honest fp32 fallback (and a note) when the bundle has none.
+  batch) and one blank frame through every graph, before anything may run; int8 graphs on request
+  (``int8`` True or ``"auto"``), checked on this CPU against fp32 over the check frames the bundle
+  carries (``_load_int8``): ``True`` refuses graphs that fail, ``"auto"`` serves fp32; either way,
+  and when the bundle has no int8 graphs, ``notes`` says so.
 - ``BundleRunner.from_graphs(folder, opts)``: the graphs of a folder that has no manifest yet (the
   exporter's temp folder), contract checked by tensor names and shapes only.
 
