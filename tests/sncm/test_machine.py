@@ -7,7 +7,8 @@ import pytest
 from sncm import machine, runtime
 
 
-def test_describe_names_the_cpu_its_class_and_the_flags_that_matter():
+def test_describe_names_the_cpu_its_class_and_the_flags_that_matter(monkeypatch):
+    monkeypatch.delenv(machine.CAP_ENV, raising=False)  # the CPU as it is (the suite may run capped)
     d = machine.describe()
     assert d["cpu"] and d["cores"] >= 1
     assert set(d["flags"]) == {"avx2", "avx512f", "vnni", "bf16", "amx"}
@@ -21,6 +22,7 @@ def test_describe_names_the_cpu_its_class_and_the_flags_that_matter():
 
 
 def test_a_cap_takes_flags_away_and_every_auto_choice_follows(monkeypatch):
+    monkeypatch.delenv(machine.CAP_ENV, raising=False)
     native = machine.describe()
     monkeypatch.setenv(machine.CAP_ENV, "avx2")
     capped = machine.describe()
