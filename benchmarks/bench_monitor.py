@@ -44,10 +44,10 @@ RULES = {
 
 
 def drive(bundle: Path, out: Path, episodes: int, workers: int) -> Path:
-    from sncm.clients.bench import BENCH_SERVE_ARGS, benchmark, served_policy_info
-    from sncm.clients.protocol import Protocol
-    from sncm.clients.runner import DriverSpec
     from sncm.clients.serve import ServeProcess
+    from sncm.evaluation.bench import BENCH_SERVE_ARGS, benchmark, served_policy_info
+    from sncm.evaluation.protocol import Protocol
+    from sncm.evaluation.runner import DriverSpec
 
     log = out / "traffic.jsonl"
     log.unlink(missing_ok=True)

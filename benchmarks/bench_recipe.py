@@ -92,9 +92,9 @@ def main() -> None:
         with ctx.Pool(min(2, len(jobs) - i)) as pool:
             for job, ckpt in zip(jobs[i : i + 2], pool.map(_train, jobs[i : i + 2]), strict=True):
                 best[job[0]] = ckpt
-    from sncm.clients.junction_bench import junction_test
-    from sncm.clients.runner import DriverSpec
     from sncm.clients.serve import ServeProcess
+    from sncm.evaluation.junction_bench import junction_test
+    from sncm.evaluation.runner import DriverSpec
     from sncm.export import ExportConfig, export_bundle
     from sncm.training.checkpoint import load_checkpoint
 

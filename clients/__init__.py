@@ -1,7 +1,7 @@
 """sncm.clients: the HTTP client, the driving agent, the closed-loop benchmark, the CARLA agent, the demo.
 
 The public surface of the client is pinned here (``__all__``); the benchmark is ``sncm-bench``
-(``sncm.clients.bench``), the CARLA agent ``sncm-carla`` and the demo ``sncm demo``.
+(``sncm.evaluation.bench``), the CARLA agent ``sncm-carla`` and the demo ``sncm demo``.
 """
 
 from sncm.clients.agent import Action, DrivingAgent, HttpPolicy, PostProcessConfig, post_process

@@ -22,6 +22,8 @@ COPY export /src/export
 COPY service /src/service
 COPY simulator /src/simulator
 COPY clients /src/clients
+COPY evaluation /src/evaluation
+COPY workflows /src/workflows
 COPY docker/install-serve.sh /usr/local/bin/install-serve.sh
 # The same script tests/docker runs in a fresh venv: wheel, install .[serve,openvino], fail if torch imports.
 RUN --mount=type=cache,target=/root/.cache/pip sh /usr/local/bin/install-serve.sh /opt/venv /src

@@ -126,6 +126,10 @@ class RuntimeOptions:
     # False: onnxruntime runs each graph node by node as written (no fusion). For int8 QDQ graphs that is
     # the quantisation arithmetic in fp32, the same on every CPU: the reference the int8 check records.
     graph_optimization: bool = True
+    # Intermediate tensors of perception.onnx to expose as extra outputs by name (e.g. the first conv
+    # layer's activations for sncm-visualize); read with ``BundleRunner.perception_outputs``. Needs the
+    # ``onnx`` package (imported here only when asked).
+    extra_outputs: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.intra_op_threads < 0 or self.inter_op_threads < 0:
@@ -455,6 +459,8 @@ class BundleRunner:
     @classmethod
     def _from_bytes(cls, bundle_dir, graphs, manifest, use_int8, notes, opts) -> BundleRunner:
         speed_output = _has_speed_output(t.name for t in manifest.graphs[PERCEPTION].outputs)
+        if opts.extra_outputs:
+            graphs = {**graphs, PERCEPTION: expose_outputs(graphs[PERCEPTION], opts.extra_outputs)}
         sessions = {
             key: cls._session(data, key, manifest.feature_dim, opts, graph_file(key, use_int8), speed_output)
             for key, data in graphs.items()
@@ -486,11 +492,15 @@ class BundleRunner:
         where: str,
         speed_output: bool,
     ):
-        return cls._checked(make_session(data, opts, where=where), key, feature_dim, where, speed_output)
+        extra = opts.extra_outputs if key == PERCEPTION else ()
+        return cls._checked(
+            make_session(data, opts, where=where), key, feature_dim, where, speed_output, extra
+        )
 
     @staticmethod
-    def _checked(sess, key: str, feature_dim: int | None, where: str, speed_output: bool):
+    def _checked(sess, key: str, feature_dim: int | None, where: str, speed_output: bool, extra=()):
         inputs, outputs = contract(key, feature_dim, speed_output)
+        outputs = outputs + [(name, "float32", None) for name in extra]
         _check_session(where, "inputs", sess.get_inputs(), inputs)
         _check_session(where, "outputs", sess.get_outputs(), outputs)
         return sess
@@ -527,6 +537,11 @@ class BundleRunner:
             return self.features(images, speeds), None
         feats, predicted = self._perception.run([FEATURES, PREDICTED_SPEED], self._feed(images, speeds))
         return feats, predicted.reshape(-1)
+
+    def perception_outputs(self, images: np.ndarray, speeds: np.ndarray, names) -> list[np.ndarray]:
+        """Perception's outputs by name: ``features``, ``predicted_speed`` or any tensor named in
+        ``RuntimeOptions.extra_outputs``."""
+        return self._perception.run(list(names), self._feed(images, speeds))
 
     def branch(self, index: int, features: np.ndarray) -> np.ndarray:
         """Branch ``index`` (CIL code - 2): (B, F) -> (B, 3) [steer, throttle, brake]."""
@@ -595,6 +610,22 @@ class BundleRunner:
             "memory_capacity": m.memory_capacity if m else None,
             "notes": list(self.notes),
         }
+
+
+def expose_outputs(model_bytes: bytes, names) -> bytes:
+    """The graph with the named intermediate tensors added to its outputs (``onnx``, imported here);
+    ``BundleError`` names a tensor the graph does not have."""
+    import onnx
+
+    model = onnx.load_from_string(model_bytes)
+    produced = {out for node in model.graph.node for out in node.output}
+    present = {o.name for o in model.graph.output}
+    for name in names:
+        if name not in produced:
+            raise BundleError(f"no tensor named {name!r} in the graph", where=graph_file(PERCEPTION))
+        if name not in present:
+            model.graph.output.append(onnx.helper.make_empty_tensor_value_info(name))
+    return model.SerializeToString()
 
 
 def _read_check_frames(bundle_dir: Path, spec) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -1,20 +1,26 @@
 """DESIGN.md's import table, checked statically: every module's imports (AST, no subprocess).
 
-The table (DESIGN.md "Layout"; shared/ is not part of a clone, so it is restated here):
+The table (DESIGN.md "Layout"; shared/ is not part of a clone, so it is restated here). Imports go
+one way: workflows -> evaluation -> clients -> sncm.
 
 | folder | never imports |
 | sncm/ | torch, fastapi; onnxruntime / openvino only in the runner, and only inside functions (lazily) |
-| training/ | sncm.service, sncm.clients |
-| export/ | sncm.service |
-| service/ | torch, sncm.training, sncm.export |
-| simulator/ | torch, sncm.service |
-| clients/ | torch at module level; inside functions only in the modules that drive training or read
-  checkpoints (the demo, the study, sncm-visualize), which import sncm.training / torch lazily |
+| training/ | sncm.service, the clients, evaluation, workflows |
+| export/ | sncm.service, the clients, evaluation, workflows |
+| service/ | torch, sncm.training, sncm.export, the clients, evaluation, workflows |
+| simulator/ | torch, sncm.service, sncm.training, the clients, evaluation, workflows |
+| clients/ | torch, sncm.training, sncm.export, sncm.service, sncm.simulator (except the CARLA agent's
+  frame conversion, lazily), evaluation, workflows |
+| evaluation/ | torch, sncm.training, sncm.export, sncm.service, workflows |
+| workflows/ | torch, sncm.training, sncm.export at module level (the demo, the study and
+  sncm-visualize import them inside functions) |
 """
 
 from __future__ import annotations
 
 import ast
+import re
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -27,21 +33,36 @@ PARTS = {
     "service": "sncm.service",
     "simulator": "sncm.simulator",
     "clients": "sncm.clients",
+    "evaluation": "sncm.evaluation",
+    "workflows": "sncm.workflows",
 }
+ABOVE_CLIENTS = ("sncm.evaluation", "sncm.workflows")
 NEVER = {
-    "sncm": ("torch", "fastapi", "onnxruntime", "openvino", "sncm.training", "sncm.service", "sncm.clients"),
-    "training": ("sncm.service", "sncm.clients"),
-    "export": ("sncm.service", "sncm.clients"),
-    "service": ("torch", "sncm.training", "sncm.export", "sncm.clients"),
-    "simulator": ("torch", "sncm.service", "sncm.training", "sncm.clients"),
-    "clients": ("torch", "sncm.training", "sncm.export", "sncm.service"),
+    "sncm": (
+        "torch",
+        "fastapi",
+        "onnxruntime",
+        "openvino",
+        "sncm.training",
+        "sncm.service",
+        "sncm.clients",
+        *ABOVE_CLIENTS,
+    ),
+    "training": ("sncm.service", "sncm.clients", *ABOVE_CLIENTS),
+    "export": ("sncm.service", "sncm.clients", *ABOVE_CLIENTS),
+    "service": ("torch", "sncm.training", "sncm.export", "sncm.clients", *ABOVE_CLIENTS),
+    "simulator": ("torch", "sncm.service", "sncm.training", "sncm.clients", *ABOVE_CLIENTS),
+    "clients": ("torch", "sncm.training", "sncm.export", "sncm.service", "sncm.simulator", *ABOVE_CLIENTS),
+    "evaluation": ("torch", "sncm.training", "sncm.export", "sncm.service", "sncm.workflows"),
+    "workflows": ("torch", "sncm.training", "sncm.export"),
 }
 # (folder, module file) -> names it may import, but only inside a function (lazily)
 LAZY_OK = {
     ("sncm", "runtime.py"): ("onnxruntime", "openvino"),
-    ("clients", "demo.py"): ("sncm.training", "sncm.export"),
-    ("clients", "study.py"): ("sncm.training", "sncm.export"),
-    ("clients", "visualize.py"): ("torch", "sncm.training"),
+    ("clients", "carla_agent.py"): ("sncm.simulator",),
+    ("workflows", "demo.py"): ("sncm.training", "sncm.export"),
+    ("workflows", "study.py"): ("sncm.training", "sncm.export"),
+    ("workflows", "visualize.py"): ("torch", "sncm.training"),
 }
 
 
@@ -102,3 +123,60 @@ def test_the_checker_sees_a_forbidden_import(tmp_path):
         for n in [node.names[0].name]
     ]
     assert ("torch", True) in found and ("onnxruntime", False) in found
+
+
+def _extra_closure(extras: dict, name: str) -> set[str]:
+    """The distribution names an extra installs (following ``sncm[...]`` references)."""
+    out: set[str] = set()
+    for req in extras[name]:
+        dist = re.split(r"[<>=\[;! ]", req, maxsplit=1)[0].lower()
+        if dist == "sncm":
+            for sub in re.search(r"\[(.*)\]", req).group(1).split(","):
+                out |= _extra_closure(extras, sub.strip())
+        else:
+            out.add(dist)
+    return out
+
+
+# import name -> distribution
+_DIST = {"PIL": "pillow", "yaml": "pyyaml"}
+_STDLIB_OR_OURS = {"sncm", "__future__"}
+
+
+def _third_party_imports(folder: str, eager_only: bool) -> set[str]:
+    import sys
+
+    names = set()
+    for path in sorted((ROOT / folder).rglob("*.py")):
+        tree = ast.parse(path.read_text(), filename=str(path))
+        eager = _module_level(tree)
+        for node in ast.walk(tree):
+            if eager_only and id(node) not in eager:
+                continue
+            if isinstance(node, ast.Import):
+                top = [a.name.split(".")[0] for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                top = [node.module.split(".")[0]]
+            else:
+                continue
+            names |= {t for t in top if t not in sys.stdlib_module_names and t not in _STDLIB_OR_OURS}
+    return {_DIST.get(n, n).lower() for n in names}
+
+
+@pytest.mark.parametrize(
+    ("extra", "folder", "never"),
+    [
+        ("clients", "clients", {"gymnasium", "h5py", "torch", "matplotlib"}),
+        ("evaluation", "evaluation", {"torch"}),
+    ],
+)
+def test_extras_follow_the_imports(extra, folder, never):
+    """A user who installs only the client gets neither the simulator's packages nor torch, and what
+    each room imports at module level is in its extra (or the base dependencies)."""
+    doc = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    extras = doc["project"]["optional-dependencies"]
+    base = {re.split(r"[<>=\[; ]", d, maxsplit=1)[0].lower() for d in doc["project"]["dependencies"]}
+    installs = _extra_closure(extras, extra) | base
+    assert not (installs & never), f"{extra} installs {sorted(installs & never)}"
+    missing = _third_party_imports(folder, eager_only=True) - installs
+    assert not missing, f"{folder}/ imports {sorted(missing)} at module level, not in .[{extra}]"

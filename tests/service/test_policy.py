@@ -128,3 +128,18 @@ def test_the_int8_setting_reaches_the_served_policy(tiny_int8_bundle, setting):
             ).status_code
             == 200
         )
+
+
+def test_the_runner_exposes_intermediate_tensors_by_name(tiny_bundle):
+    """sncm-visualize reads the first conv layer through the runner: extra perception outputs by name."""
+    import onnx
+
+    graph = onnx.load(str(tiny_bundle / "perception.onnx"))
+    relu = next(n for n in graph.graph.node if n.op_type == "Relu").output[0]
+    r = Policy.load(tiny_bundle, RuntimeOptions(extra_outputs=(relu,)))
+    frames = road_frames([0.0, 0.3])
+    acts, feats = r.perception_outputs(frames, np.zeros(2, np.float32), [relu, "features"])
+    assert acts.ndim == 4 and acts.shape[0] == 2 and (acts >= 0).all()
+    assert np.allclose(feats, Policy.load(tiny_bundle).features(frames, np.zeros(2, np.float32)), atol=1e-6)
+    with pytest.raises(BundleError, match="no tensor named 'nope'"):
+        Policy.load(tiny_bundle, RuntimeOptions(extra_outputs=("nope",)))

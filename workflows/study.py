@@ -35,8 +35,9 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from sncm import machine
-from sncm.clients.junctions import DEFAULT_CONDITIONS, KINDS
-from sncm.clients.protocol import CONDITION_NAMES, TASKS
+from sncm.evaluation.junction_bench import int_list
+from sncm.evaluation.junctions import DEFAULT_CONDITIONS, KINDS
+from sncm.evaluation.protocol import CONDITION_NAMES, TASKS
 
 STUDY_FORMAT = "sncm-study/1"
 SETTINGS_FILE, DONE_FILE = "study.json", "done.json"
@@ -170,8 +171,8 @@ def data_dirs(out: Path, st: StudySettings, workers: int = 2) -> tuple[Path, Pat
     if not marker.exists():
         import shutil
 
-        from sncm.clients.demo import DemoConfig
-        from sncm.clients.demo import collect as record
+        from sncm.workflows.demo import DemoConfig
+        from sncm.workflows.demo import collect as record
 
         shutil.rmtree(out / "data", ignore_errors=True)  # an interrupted recording starts over
         record(
@@ -226,12 +227,12 @@ def train_job(
 
 
 def evaluate_job(st: StudySettings, arm: Arm, seed: int, bundle: Path, folder: Path, workers: int) -> dict:
-    from sncm.clients.bench import BENCH_SERVE_ARGS, benchmark, served_policy_info
     from sncm.clients.client import ActClient
-    from sncm.clients.junction_bench import junction_test
-    from sncm.clients.protocol import Protocol
-    from sncm.clients.runner import DriverSpec
     from sncm.clients.serve import ServeProcess
+    from sncm.evaluation.bench import BENCH_SERVE_ARGS, benchmark, served_policy_info
+    from sncm.evaluation.junction_bench import junction_test
+    from sncm.evaluation.protocol import Protocol
+    from sncm.evaluation.runner import DriverSpec
 
     protocol = Protocol(tasks=st.bench_tasks, conditions=st.bench_conditions, episodes=st.bench_episodes)
     with ServeProcess(bundle, log_path=folder / "serve.log", extra_args=BENCH_SERVE_ARGS) as server:
@@ -331,7 +332,7 @@ def run_study(out: Path, st: StudySettings, *, jobs: int = 1, progress: bool = T
             cmd = [
                 sys.executable,
                 "-m",
-                "sncm.clients.cli",
+                "sncm.workflows.cli",
                 "study",
                 "--out",
                 str(out),
@@ -361,14 +362,6 @@ def run_study(out: Path, st: StudySettings, *, jobs: int = 1, progress: bool = T
 
 
 # -- CLI -------------------------------------------------------------------------------------------
-def int_list(text: str) -> tuple[int, ...]:
-    """A comma list of whole numbers (weather ids), for argparse: a clear error otherwise."""
-    try:
-        return tuple(int(t) for t in text.split(",") if t.strip())
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated whole numbers, got {text!r}") from None
-
-
 def _strs(text: str) -> tuple[str, ...]:
     return tuple(t.strip() for t in text.split(",") if t.strip())
 
@@ -454,7 +447,7 @@ def main(a: argparse.Namespace) -> int:
         raise ValueError(f"--jobs must be >= 1, got {a.jobs}")
     run_study(a.out, settings_from_args(a), jobs=a.jobs, progress=not a.no_progress)
     if not a.no_report:
-        from sncm.clients.study_report import write_report
+        from sncm.workflows.study_report import write_report
 
         paths = write_report([a.out], a.out)
         print(Path(paths["markdown"]).read_text())

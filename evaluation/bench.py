@@ -25,12 +25,12 @@ from sncm import machine
 from sncm.clients.agent import CIL_BRAKE_THRESHOLD, CIL_SPEED_CAP, PostProcessConfig
 from sncm.clients.client import ActClient
 from sncm.clients.errors import ActClientError
-from sncm.clients.metrics import summarise
-from sncm.clients.protocol import CONDITION_NAMES, DEFAULT_EPISODES, TASKS, Protocol, build_episodes
-from sncm.clients.report import compare, markdown_report, plot_confusion, plot_success
-from sncm.clients.runner import DriverSpec, RunStats, run_episodes
 from sncm.clients.serve import ServeProcess
 from sncm.errors import SNCMError
+from sncm.evaluation.metrics import summarise
+from sncm.evaluation.protocol import CONDITION_NAMES, DEFAULT_EPISODES, TASKS, Protocol, build_episodes
+from sncm.evaluation.report import compare, markdown_report, plot_confusion, plot_success
+from sncm.evaluation.runner import DriverSpec, RunStats, run_episodes
 
 RESULT_FORMAT = "sncm-bench/1"
 EPISODES_FILE = "episodes.jsonl"
@@ -366,7 +366,7 @@ def main(argv: list[str] | None = None) -> int:
     if argv and argv[0] in SUBCOMMANDS:
         cmd, rest = argv[0], argv[1:]
         if cmd == "junctions":
-            from sncm.clients.junction_bench import main as junctions
+            from sncm.evaluation.junction_bench import main as junctions
 
             return junctions(rest)
         return {"run": _run, "compare": _compare, "report": _report}[cmd](rest)

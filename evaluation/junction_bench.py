@@ -1,4 +1,4 @@
-"""``sncm-bench junctions``: the junction test (``sncm.clients.junctions``) as a command.
+"""``sncm-bench junctions``: the junction test (``sncm.evaluation.junctions``) as a command.
 
     sncm-bench junctions --policy expert --out runs/junctions/expert
     sncm-bench junctions --bundle runs/demo/bundle --out runs/junctions/demo --conditions training
@@ -18,9 +18,11 @@ import time
 from pathlib import Path
 
 from sncm import machine
-from sncm.clients.bench import BENCH_SERVE_ARGS, _csv, add_agent_args, run_key, served_spec
 from sncm.clients.errors import ActClientError
-from sncm.clients.junctions import (
+from sncm.clients.serve import ServeProcess
+from sncm.errors import SNCMError
+from sncm.evaluation.bench import BENCH_SERVE_ARGS, _csv, add_agent_args, run_key, served_spec
+from sncm.evaluation.junctions import (
     DEFAULT_CONDITIONS,
     EXIT_COLUMNS,
     KIND_LABELS,
@@ -30,12 +32,9 @@ from sncm.clients.junctions import (
     run_probe,
     summarise_probes,
 )
-from sncm.clients.protocol import condition
-from sncm.clients.runner import DriverSpec, run_episodes
-from sncm.clients.scripted import SCRIPTED
-from sncm.clients.serve import ServeProcess
-from sncm.clients.study import int_list
-from sncm.errors import SNCMError
+from sncm.evaluation.protocol import condition
+from sncm.evaluation.runner import DriverSpec, run_episodes
+from sncm.evaluation.scripted import SCRIPTED
 
 JUNCTION_FORMAT = "sncm-junctions/1"
 PROBES_FILE, RESULT_FILE, REPORT_FILE, PNG_FILE = (
@@ -44,6 +43,14 @@ PROBES_FILE, RESULT_FILE, REPORT_FILE, PNG_FILE = (
     "junctions.md",
     "junctions.png",
 )
+
+
+def int_list(text: str) -> tuple[int, ...]:
+    """A comma list of whole numbers (weather ids), for argparse: a clear error otherwise."""
+    try:
+        return tuple(int(t) for t in text.split(",") if t.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated whole numbers, got {text!r}") from None
 
 
 def junction_test(

@@ -18,10 +18,10 @@ from pathlib import Path
 import numpy as np
 
 from sncm import machine
-from sncm.clients.junctions import KIND_LABELS, KINDS, PROBE_COMMANDS
-from sncm.clients.report import SHORT, TABLE3_ORDER, TASK_SHORT
-from sncm.clients.runner import read_results
-from sncm.clients.study import DONE_FILE, SETTINGS_FILE, Arm, load_settings
+from sncm.evaluation.junctions import KIND_LABELS, KINDS, PROBE_COMMANDS
+from sncm.evaluation.report import SHORT, TABLE3_ORDER, TASK_SHORT
+from sncm.evaluation.runner import read_results
+from sncm.workflows.study import DONE_FILE, SETTINGS_FILE, Arm, load_settings
 
 N_BOOT = 2000
 REPORT_FORMAT = "sncm-study-report/1"
@@ -193,7 +193,7 @@ def _mean(xs) -> float | None:
 
 
 def _confusion(arm_runs: dict[int, dict]) -> dict[str, dict[str, int]]:
-    from sncm.clients.junctions import EXIT_COLUMNS
+    from sncm.evaluation.junctions import EXIT_COLUMNS
 
     table = {c: dict.fromkeys(EXIT_COLUMNS, 0) for c in PROBE_COMMANDS}
     for run in arm_runs.values():
@@ -203,7 +203,7 @@ def _confusion(arm_runs: dict[int, dict]) -> dict[str, dict[str, int]]:
 
 
 def _corl_mismatch(arm_runs: dict[int, dict]) -> dict:
-    from sncm.clients.metrics import cell_metrics
+    from sncm.evaluation.metrics import cell_metrics
 
     m = cell_metrics([r for run in arm_runs.values() for r in run["episodes"].values()])
     return {
@@ -320,11 +320,11 @@ def record_probe_frames(
 ) -> list[tuple[np.ndarray, str]]:
     """Re-drive one probe with a served bundle, keeping every ``every``-th frame and its command."""
     from sncm.clients.agent import DrivingAgent, HttpPolicy
-    from sncm.clients.bench import BENCH_SERVE_ARGS
     from sncm.clients.client import ActClient
-    from sncm.clients.harness import AgentDriver, Scene
-    from sncm.clients.junctions import build_probes, run_probe
     from sncm.clients.serve import ServeProcess
+    from sncm.evaluation.bench import BENCH_SERVE_ARGS
+    from sncm.evaluation.harness import AgentDriver, Scene
+    from sncm.evaluation.junctions import build_probes, run_probe
 
     cond = probe_id.split("/")[0]
     probe = next(p for p in build_probes((cond,)) if p.id == probe_id)
@@ -523,7 +523,7 @@ def write_report(dirs: list[Path], out: Path, *, figures: bool = True) -> dict[s
 
 def _case_figures(runs: dict, a: str, b: str, out: Path) -> dict[str, str]:
     """Fig. 6 style strips (a wrong, b right; and the reverse) and Fig. 7 style heatmaps on their frames."""
-    from sncm.clients.visualize import bundle_activations, heatmaps, plot_grid
+    from sncm.workflows.visualize import bundle_activations, heatmaps, plot_grid
 
     figs: dict[str, str] = {}
     frames_for_fig7 = []

@@ -38,13 +38,13 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 from sncm import machine
-from sncm.clients.bench import BENCH_SERVE_ARGS, benchmark, served_policy_info
 from sncm.clients.client import ActClient
-from sncm.clients.protocol import Protocol
-from sncm.clients.report import compare
-from sncm.clients.runner import DriverSpec
 from sncm.clients.serve import ServeProcess
 from sncm.commands import COMMAND_NAMES
+from sncm.evaluation.bench import BENCH_SERVE_ARGS, benchmark, served_policy_info
+from sncm.evaluation.protocol import Protocol
+from sncm.evaluation.report import compare
+from sncm.evaluation.runner import DriverSpec
 
 MIN_VAL_FRAMES = 60  # per command: the export's drift calibration needs a few windows of them
 MAX_VAL_PARTS = 6
@@ -310,7 +310,7 @@ def _num(v) -> str:
 def drive(run: Path, cfg: DemoConfig, bundle: Path, progress: bool) -> tuple[dict, dict, dict, dict]:
     """Serve the bundle, drive the reduced benchmark and the junction test through /act, read
     /monitor; the expert through the same benchmark."""
-    from sncm.clients.junction_bench import junction_test
+    from sncm.evaluation.junction_bench import junction_test
 
     bench = run / "bench"
     with ServeProcess(bundle, log_path=bench / "serve.log", extra_args=BENCH_SERVE_ARGS) as server:
@@ -378,7 +378,7 @@ def run_demo(
     (run / "compare.md").write_text(comparison)
     (run / "monitor.json").write_text(json.dumps(monitor, indent=1))
     print(comparison)
-    from sncm.clients.junction_bench import markdown as junction_markdown
+    from sncm.evaluation.junction_bench import markdown as junction_markdown
 
     print(junction_markdown(junctions))
     print("Drift verdicts of the service (/monitor) after the drive:")

@@ -9,13 +9,13 @@ from collections import Counter
 
 import pytest
 
-from sncm.clients.bench import main
-from sncm.clients.harness import ExpertDriver, Scene, run_episode
-from sncm.clients.junctions import approaches, build_probes, run_probe, summarise_probes, wilson
-from sncm.clients.metrics import confusion_of
-from sncm.clients.protocol import EpisodeSpec, pose_pairs, time_budget_s
-from sncm.clients.runner import DriverSpec, ResultsFileError, run_episodes
-from sncm.clients.scripted import StopInJunctionDriver, StraightDriver, scripted_driver
+from sncm.evaluation.bench import main
+from sncm.evaluation.harness import ExpertDriver, Scene, run_episode
+from sncm.evaluation.junctions import approaches, build_probes, run_probe, summarise_probes, wilson
+from sncm.evaluation.metrics import confusion_of
+from sncm.evaluation.protocol import EpisodeSpec, pose_pairs, time_budget_s
+from sncm.evaluation.runner import DriverSpec, ResultsFileError, run_episodes
+from sncm.evaluation.scripted import StopInJunctionDriver, StraightDriver, scripted_driver
 from sncm.simulator.lanes import Turn
 from sncm.simulator.town import load_town
 
@@ -195,8 +195,8 @@ def test_corl_passage_that_never_exits_is_counted(scene):
 def test_bench_resume_key_refuses_other_settings(tmp_path):
     """Episodes run with one outcome-changing setting are never reused under another."""
     from sncm.clients.agent import PostProcessConfig
-    from sncm.clients.bench import benchmark, run_key
-    from sncm.clients.protocol import Protocol
+    from sncm.evaluation.bench import benchmark, run_key
+    from sncm.evaluation.protocol import Protocol
 
     proto = Protocol(tasks=("straight",), conditions=("new_town_weather",), episodes=1)
     benchmark(proto, DriverSpec("expert", "expert"), tmp_path, workers=1, progress=False)

@@ -8,9 +8,9 @@ import json
 import pytest
 
 from sncm.clients.agent import DrivingAgent, PostProcessConfig
-from sncm.clients.bench import main
-from sncm.clients.harness import AgentDriver, Scene, run_episode
-from sncm.clients.protocol import Protocol, build_episodes
+from sncm.evaluation.bench import main
+from sncm.evaluation.harness import AgentDriver, Scene, run_episode
+from sncm.evaluation.protocol import Protocol, build_episodes
 
 pytestmark = pytest.mark.slow  # end-to-end: `make test-fast` leaves this module out
 

@@ -51,23 +51,20 @@ def load_frames(path: Path, count: int = 4, indices: list[int] | None = None) ->
 
 
 def bundle_activations(bundle: Path, frames: np.ndarray) -> np.ndarray:
-    """(N, C, h, w) output of the first Relu of the bundle's perception graph (onnxruntime)."""
+    """(N, C, h, w) output of the first Relu of the bundle's perception graph, run by the bundle runner
+    (the verified bundle, onnxruntime, the Relu's output exposed by name)."""
     import onnx
-    import onnxruntime as ort
 
-    from sncm.frame import INPUT_IMAGE, INPUT_SPEED
     from sncm.manifest import PERCEPTION, graph_file
+    from sncm.runtime import BundleRunner, RuntimeOptions
 
-    model = onnx.load(str(Path(bundle) / graph_file(PERCEPTION)))
-    relu = next((n for n in model.graph.node if n.op_type == "Relu"), None)
+    graph = onnx.load(str(Path(bundle) / graph_file(PERCEPTION)), load_external_data=False)
+    relu = next((n for n in graph.graph.node if n.op_type == "Relu"), None)
     if relu is None:
         raise ValueError(f"{bundle}: the perception graph has no Relu node to read activations from")
-    model.graph.output.append(onnx.helper.make_empty_tensor_value_info(relu.output[0]))
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = 1
-    sess = ort.InferenceSession(model.SerializeToString(), opts, providers=["CPUExecutionProvider"])
-    speed = np.zeros((len(frames), 1), np.float32)
-    return sess.run([relu.output[0]], {INPUT_IMAGE: frames, INPUT_SPEED: speed})[0]
+    runner = BundleRunner.load(bundle, RuntimeOptions(extra_outputs=(relu.output[0],)))
+    speed = np.zeros(len(frames), np.float32)
+    return runner.perception_outputs(frames, speed, [relu.output[0]])[0]
 
 
 def checkpoint_activations(checkpoint: Path, frames: np.ndarray) -> np.ndarray:

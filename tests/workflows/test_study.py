@@ -13,11 +13,11 @@ import time
 import numpy as np
 import pytest
 
-from sncm.clients.cli import main as sncm_main
-from sncm.clients.study import Arm, StudySettings, init_study, parse_only
-from sncm.clients.study_report import _boot, _boot_paired, _verdict
-from sncm.clients.visualize import heatmaps, load_frames
-from sncm.clients.visualize import main as visualize
+from sncm.workflows.cli import main as sncm_main
+from sncm.workflows.study import Arm, StudySettings, init_study, parse_only
+from sncm.workflows.study_report import _boot, _boot_paired, _verdict
+from sncm.workflows.visualize import heatmaps, load_frames
+from sncm.workflows.visualize import main as visualize
 
 
 def _study_args(out, data, val):
@@ -95,7 +95,7 @@ def test_bootstrap_intervals():
 @pytest.mark.slow
 def test_study_end_to_end_killed_and_resumed(tmp_path, tiny_data_dir, tiny_val_dir):
     out = tmp_path / "study"
-    cmd = [sys.executable, "-m", "sncm.clients.cli", *_study_args(out, tiny_data_dir, tiny_val_dir)]
+    cmd = [sys.executable, "-m", "sncm.workflows.cli", *_study_args(out, tiny_data_dir, tiny_val_dir)]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     proc = subprocess.Popen(
         cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
@@ -151,7 +151,7 @@ def test_visualize_checkpoint_and_bundle(tmp_path, tiny_checkpoint, tiny_bundle,
         == 0
     )
     assert out.stat().st_size > 10_000
-    from sncm.clients.visualize import bundle_activations, checkpoint_activations
+    from sncm.workflows.visualize import bundle_activations, checkpoint_activations
 
     a_b, a_c = bundle_activations(tiny_bundle, frames), checkpoint_activations(tiny_checkpoint, frames)
     assert a_b.shape == a_c.shape and a_b.shape[:2] == (3, 32)  # the first conv block's 32 channels

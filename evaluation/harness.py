@@ -15,8 +15,8 @@ from typing import Protocol
 import numpy as np
 
 from sncm.clients.agent import DrivingAgent
-from sncm.clients.protocol import EpisodeSpec
 from sncm.corl import goal_reached
+from sncm.evaluation.protocol import EpisodeSpec
 from sncm.simulator.kinematics import Control
 from sncm.simulator.simulator import Observation, Simulator
 from sncm.simulator.town import Town

@@ -2,7 +2,7 @@
 
 sncm demo --out runs/demo            # about 15 minutes on 2 cores
 sncm demo --quick --out runs/quick   # a smoke run of about 2 minutes
-sncm study --out runs/study          # SNCM against CIL (see sncm.clients.study)
+sncm study --out runs/study          # SNCM against CIL (see sncm.workflows.study)
 sncm study report runs/study         # merge finished study runs into the report
 """
 
@@ -44,7 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     d.add_argument("--dagger-episodes", type=int, default=None, help="episodes the policy drives per round")
     d.add_argument("--no-progress", action="store_true", help="no progress bars while driving")
-    from sncm.clients.study import add_parser
+    from sncm.workflows.study import add_parser
 
     add_parser(sub)
     return p
@@ -53,7 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:2] == ["study", "report"]:
-        from sncm.clients.study_report import main as report
+        from sncm.workflows.study_report import main as report
 
         return report(argv[2:])
     args = build_parser().parse_args(argv)
@@ -61,8 +61,8 @@ def main(argv: list[str] | None = None) -> int:
         return _study(args)
     from dataclasses import replace
 
-    from sncm.clients.demo import config_for, run_demo
     from sncm.errors import SNCMError
+    from sncm.workflows.demo import config_for, run_demo
 
     try:
         cfg = config_for(
@@ -88,8 +88,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _study(args) -> int:
-    from sncm.clients.study import main as study
     from sncm.errors import SNCMError
+    from sncm.workflows.study import main as study
 
     try:
         return study(args)

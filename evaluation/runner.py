@@ -17,8 +17,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from sncm.clients.agent import DrivingAgent, HttpPolicy, PostProcessConfig
-from sncm.clients.harness import AgentDriver, Driver, ExpertDriver, Scene, run_episode
 from sncm.errors import InvalidInputError
+from sncm.evaluation.harness import AgentDriver, Driver, ExpertDriver, Scene, run_episode
 from sncm.progress import bar as progress_bar
 
 
@@ -33,7 +33,7 @@ class DriverSpec:
     kind: str  # "expert", "http" or "scripted"
     name: str
     url: str | None = None
-    script: str | None = None  # scripted drivers: straight, left, right, stop (sncm.clients.scripted)
+    script: str | None = None  # scripted drivers: straight, left, right, stop (sncm.evaluation.scripted)
     binary: bool = True
     image_format: str = "raw"
     post: PostProcessConfig = field(default_factory=PostProcessConfig)
@@ -50,7 +50,7 @@ class DriverSpec:
         if self.kind == "expert":
             return ExpertDriver()
         if self.kind == "scripted":
-            from sncm.clients.scripted import scripted_driver
+            from sncm.evaluation.scripted import scripted_driver
 
             return scripted_driver(self.script)
         from sncm.clients.client import ActClient

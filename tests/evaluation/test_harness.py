@@ -9,10 +9,17 @@ import math
 import numpy as np
 import pytest
 
-from sncm.clients.harness import ExpertDriver, Scene, run_episode
-from sncm.clients.metrics import cell_metrics, summarise
-from sncm.clients.protocol import EpisodeSpec, Protocol, build_episodes, condition, pose_pairs, time_budget_s
-from sncm.clients.runner import ResultsFileError, run_episodes
+from sncm.evaluation.harness import ExpertDriver, Scene, run_episode
+from sncm.evaluation.metrics import cell_metrics, summarise
+from sncm.evaluation.protocol import (
+    EpisodeSpec,
+    Protocol,
+    build_episodes,
+    condition,
+    pose_pairs,
+    time_budget_s,
+)
+from sncm.evaluation.runner import ResultsFileError, run_episodes
 from sncm.simulator.expert import Expert, ExpertConfig
 from sncm.simulator.kinematics import Control
 from sncm.simulator.lanes import Turn

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from sncm.clients.metrics import CONFUSION_ROWS, EXITS, INFRACTION_KINDS, INFRACTION_LABELS, TURN_COMMANDS
-from sncm.clients.protocol import TASK_LABELS, condition
+from sncm.evaluation.metrics import CONFUSION_ROWS, EXITS, INFRACTION_KINDS, INFRACTION_LABELS, TURN_COMMANDS
+from sncm.evaluation.protocol import TASK_LABELS, condition
 
 TABLE3_ORDER = ("training", "new_town", "new_weather", "new_town_weather")  # the seed's column order
 SHORT = {

@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from sncm.clients.protocol import (
+from sncm.evaluation.protocol import (
     CONDITIONS,
     TRAFFIC,
     Protocol,
@@ -32,7 +32,7 @@ def test_episode_sets_are_fixed_and_identical_across_runs_and_processes():
     first = _ids_and_prints(SMALL)
     assert first == _ids_and_prints(SMALL)
     code = (
-        "import json; from sncm.clients.protocol import Protocol, build_episodes; "
+        "import json; from sncm.evaluation.protocol import Protocol, build_episodes; "
         "print(json.dumps([(s.id, s.fingerprint()) for s in build_episodes(Protocol(episodes=3))]))"
     )
     out = subprocess.run(

@@ -34,10 +34,10 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from sncm.clients.harness import Scene
-from sncm.clients.protocol import CONDITIONS, condition
 from sncm.commands import Command
 from sncm.corl import time_budget_s
+from sncm.evaluation.harness import Scene
+from sncm.evaluation.protocol import CONDITIONS, condition
 from sncm.simulator.expert import ExpertConfig, speed_profile
 from sncm.simulator.lanes import SPAWN_MARGIN_START, Turn
 from sncm.simulator.planner import plan_route
