@@ -92,47 +92,52 @@ def main() -> None:
         with ctx.Pool(min(2, len(jobs) - i)) as pool:
             for job, ckpt in zip(jobs[i : i + 2], pool.map(_train, jobs[i : i + 2]), strict=True):
                 best[job[0]] = ckpt
+    rows = [evaluate(n, best[n], args) for n in names]
+    (args.out / "variants.json").write_text(
+        json.dumps({"machine": machine.describe(), "variants": rows}, indent=1)
+    )
+    print_table(rows)
+
+
+def evaluate(n: str, checkpoint: str, args) -> dict:
+    """Export variant ``n``'s best checkpoint, serve it, run the junction test; its table row."""
     from sncm.clients.serve import ServeProcess
     from sncm.evaluation.junction_bench import junction_test
     from sncm.evaluation.runner import DriverSpec
     from sncm.export import ExportConfig, export_bundle
     from sncm.training.checkpoint import load_checkpoint
 
-    rows = []
-    for n in names:
-        bundle = args.out / n / "bundle"
-        if not (bundle / "manifest.json").exists():
-            export_bundle(best[n], bundle, ExportConfig(val_dir=args.val, name=f"variant-{n}", force=True))
-        with ServeProcess(
-            bundle, log_path=args.out / n / "serve.log", extra_args=("--max-wait-ms", "0")
-        ) as server:
-            res = junction_test(
-                DriverSpec("http", n, url=server.url),
-                args.out / n / "junctions",
-                conditions=tuple(args.junction_conditions.split(",")),
-                weathers=(1,),
-                workers=2,
-                progress=False,
-            )
-        ck = load_checkpoint(best[n])
-        val = ck.val_metrics
-        turns = res["summary"]["all"]["turns"]
-        rows.append(
-            {
-                "variant": n,
-                "best_step": ck.step,
-                "train_min": round(ck.extra["train_seconds"] / 60, 1),
-                "val_action": val["action"],
-                "val_db": {c: val[f"db_{c}"] for c in NAMES},
-                "val_std": {c: val[f"std_{c}"] for c in NAMES},
-                "junction_turns": turns["follow_rate"],
-                "junction_ci": turns["follow_ci95"],
-                "lane_kept": res["summary"]["all"]["overall"]["lane_kept_rate"],
-            }
+    bundle = args.out / n / "bundle"
+    if not (bundle / "manifest.json").exists():
+        export_bundle(checkpoint, bundle, ExportConfig(val_dir=args.val, name=f"variant-{n}", force=True))
+    with ServeProcess(
+        bundle, log_path=args.out / n / "serve.log", extra_args=("--max-wait-ms", "0")
+    ) as server:
+        res = junction_test(
+            DriverSpec("http", n, url=server.url),
+            args.out / n / "junctions",
+            conditions=tuple(args.junction_conditions.split(",")),
+            weathers=(1,),
+            workers=2,
+            progress=False,
         )
-    (args.out / "variants.json").write_text(
-        json.dumps({"machine": machine.describe(), "variants": rows}, indent=1)
-    )
+    ck = load_checkpoint(checkpoint)
+    val = ck.val_metrics
+    turns = res["summary"]["all"]["turns"]
+    return {
+        "variant": n,
+        "best_step": ck.step,
+        "train_min": round(ck.extra["train_seconds"] / 60, 1),
+        "val_action": val["action"],
+        "val_db": {c: val[f"db_{c}"] for c in NAMES},
+        "val_std": {c: val[f"std_{c}"] for c in NAMES},
+        "junction_turns": turns["follow_rate"],
+        "junction_ci": turns["follow_ci95"],
+        "lane_kept": res["summary"]["all"]["overall"]["lane_kept_rate"],
+    }
+
+
+def print_table(rows: list[dict]) -> None:
     print(
         "| variant | best step | val action MSE | val D_B (fl / l / r / s) | eval std (fl / l / r / s) | "
         "junction turns followed [95 %] | lane kept |"

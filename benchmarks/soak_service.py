@@ -80,11 +80,34 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path)
     args = p.parse_args(argv)
     print(f"machine: {machine.one_line()}", flush=True)
+    proc, url = start_server(args.bundle)
+    records, rss, reload_rss = drive(proc, url, args)
+    proc.terminate()
+    proc.wait(15)
+    windows, growth = report(records, rss, reload_rss, args)
+    if args.out:
+        args.out.write_text(
+            json.dumps(
+                {
+                    "machine": machine.describe(),
+                    "windows": windows,
+                    "rss": rss,
+                    "reload_rss": reload_rss,
+                    "growth_pct_without_reloads": growth,
+                },
+                indent=1,
+            )
+        )
+    return 0
+
+
+def start_server(bundle: Path) -> tuple[subprocess.Popen, str]:
+    """``sncm-serve`` on a free loopback port with the admin token, once ready."""
     port = free_port()
     env = {k: v for k, v in os.environ.items() if not k.startswith("SNCM_")}
     env.update(SNCM_LOG_LEVEL="warning", SNCM_ADMIN_TOKEN=TOKEN, OMP_NUM_THREADS="1")
     serve = Path(sys.executable).parent / "sncm-serve"
-    proc = subprocess.Popen([str(serve), "--bundle", str(args.bundle), "--port", str(port)], env=env)
+    proc = subprocess.Popen([str(serve), "--bundle", str(bundle), "--port", str(port)], env=env)
     url = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + 60
     while True:
@@ -97,6 +120,12 @@ def main(argv=None) -> int:
             proc.kill()
             raise SystemExit("sncm-serve did not become ready")
         time.sleep(0.2)
+    return proc, url
+
+
+def drive(proc: subprocess.Popen, url: str, args) -> tuple[list, list, list]:
+    """The paced request mix from ``args.workers`` threads for ``args.seconds``, with the reloads half-way;
+    (t, good, status, latency) records, RSS samples and RSS around the reloads."""
     mix = requests_mix()
     records: list[tuple[float, bool, int, float]] = []  # (t, good, status, latency)
     lock = threading.Lock()
@@ -142,9 +171,12 @@ def main(argv=None) -> int:
                     reload_rss.append(rss_mb(proc.pid))
     for t in threads:
         t.join(60)
-    proc.terminate()
-    proc.wait(15)
 
+    return records, rss, reload_rss
+
+
+def report(records: list, rss: list, reload_rss: list, args) -> tuple[list[dict], float]:
+    """Per-window rates, latencies, errors and RSS, printed; (windows, RSS growth % without reloads)."""
     rec = np.array([(t, g, s, lat) for t, g, s, lat in records], dtype=float)
     print(
         f"soak: {args.seconds:g} s at {args.rate:g} req/s target, {args.workers} workers; bundle {args.bundle}"
@@ -187,20 +219,7 @@ def main(argv=None) -> int:
         f"good requests {total_good}, errors among them {sum(w['good_errors'] for w in windows)}; "
         f"bad requests {int((rec[:, 1] == 0).sum())}, not answered 4xx {sum(w['bad_not_4xx'] for w in windows)}"
     )
-    if args.out:
-        args.out.write_text(
-            json.dumps(
-                {
-                    "machine": machine.describe(),
-                    "windows": windows,
-                    "rss": rss,
-                    "reload_rss": reload_rss,
-                    "growth_pct_without_reloads": growth,
-                },
-                indent=1,
-            )
-        )
-    return 0
+    return windows, growth
 
 
 if __name__ == "__main__":

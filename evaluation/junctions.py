@@ -200,6 +200,26 @@ def _last_event(info: dict, node: int):
     return None
 
 
+def _exit_and_outcome(sim, info: dict, event, entered: bool, expected: str) -> tuple[str, str]:
+    """The exit the car took (a ``Turn`` value) and the probe's outcome: followed, wrong_exit,
+    off_road or no_exit."""
+    x, y = info["position"]
+    on_road_at_end = int(sim.town.roadmap.label_at(np.array([x]), np.array([y]))[0]) > SIDEWALK
+    off_road_before = int(info["infractions"].get("off_road", 0)) > 0
+    if event is None:
+        # never entered and off the road on the way: a corner cut over the kerb, not a stall
+        exit_taken = Turn.OFF_ROAD.value if (not entered and off_road_before) else Turn.NO_EXIT.value
+    elif event.exit is Turn.OFF_ROAD or not on_road_at_end:
+        exit_taken = Turn.OFF_ROAD.value
+    else:
+        exit_taken = event.exit.value
+    if exit_taken == Turn.NO_EXIT.value:
+        return exit_taken, "no_exit"
+    if exit_taken == Turn.OFF_ROAD.value:
+        return exit_taken, "off_road"
+    return exit_taken, "followed" if exit_taken == expected else "wrong_exit"
+
+
 def run_probe(probe: JunctionProbe, driver, scene: Scene, *, nocrash: bool = False) -> dict:
     """Drive one probe with ``driver`` (a harness ``Driver``); returns its record.
 
@@ -245,23 +265,8 @@ def run_probe(probe: JunctionProbe, driver, scene: Scene, *, nocrash: bool = Fal
             ended = "past_exit"
             break
     info = obs.info
-    x, y = info["position"]
-    on_road_at_end = int(sim.town.roadmap.label_at(np.array([x]), np.array([y]))[0]) > SIDEWALK
-    off_road_before = int(info["infractions"].get("off_road", 0)) > 0
-    if event is None:
-        # never entered and off the road on the way: a corner cut over the kerb, not a stall
-        exit_taken = Turn.OFF_ROAD.value if (not entered and off_road_before) else Turn.NO_EXIT.value
-    elif event.exit is Turn.OFF_ROAD or not on_road_at_end:
-        exit_taken = Turn.OFF_ROAD.value
-    else:
-        exit_taken = event.exit.value
     expected = probe.expected_exit
-    if exit_taken == Turn.NO_EXIT.value:
-        outcome = "no_exit"
-    elif exit_taken == Turn.OFF_ROAD.value:
-        outcome = "off_road"
-    else:
-        outcome = "followed" if exit_taken == expected else "wrong_exit"
+    exit_taken, outcome = _exit_and_outcome(sim, info, event, entered, expected)
     inf = info["infractions"]
     return {
         "id": probe.id,

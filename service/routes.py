@@ -187,7 +187,15 @@ def act_router(plane: DataPlane) -> APIRouter:
 
 
 def oip_router(plane: DataPlane) -> APIRouter:
-    """The Open Inference Protocol (KServe v2): metadata, health, infer (JSON or binary tensors)."""
+    """The Open Inference Protocol (KServe v2): metadata and health, then infer (JSON or binary tensors)."""
+    r = APIRouter()
+    r.include_router(oip_metadata_router(plane))
+    r.include_router(oip_infer_router(plane))
+    return r
+
+
+def oip_metadata_router(plane: DataPlane) -> APIRouter:
+    """OIP server and model metadata, liveness, server and model readiness."""
     r = APIRouter()
     served_version = plane.served_version
 
@@ -246,6 +254,14 @@ def oip_router(plane: DataPlane) -> APIRouter:
     )
     async def v2_model_version_ready(model_name: str, version: str) -> JSONResponse:
         return _model_ready(model_name, version)
+
+    return r
+
+
+def oip_infer_router(plane: DataPlane) -> APIRouter:
+    """``POST /v2/models/{name}[/versions/{v}]/infer``."""
+    r = APIRouter()
+    served_version = plane.served_version
 
     async def _infer(
         request: Request, model_name: str, version: str | None, header_length: str | None

@@ -25,6 +25,7 @@ from sncm.training.loss import MATCHING_PASSES
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The flags, one argument group a function (data, run, optimisation, SNCM loss, model)."""
     p = argparse.ArgumentParser(
         prog="sncm-train",
         description="Train a multi-branch CIL policy with the SNCM matching loss on CIL HDF5 files.",
@@ -32,6 +33,16 @@ def build_parser() -> argparse.ArgumentParser:
         "val_steering.png, config.json. SIGINT/SIGTERM stop after the current step with a checkpoint; "
         "--resume continues exactly.",
     )
+    _data_options(p)
+    _run_options(p)
+    _optimisation_options(p)
+    _loss_options(p)
+    _model_options(p)
+    return p
+
+
+def _data_options(p: argparse.ArgumentParser) -> None:
+    """The CIL folders and how batches are drawn from them."""
     g = p.add_argument_group("data")
     g.add_argument(
         "--data", required=True, type=Path, help="folder of CIL data_*.h5 files (searched recursively)"
@@ -64,6 +75,10 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="validation frames at most (evenly spaced; default 2000)",
     )
+
+
+def _run_options(p: argparse.ArgumentParser) -> None:
+    """The run folder, its length, logging, checkpoints, device and precision."""
     g = p.add_argument_group("run")
     g.add_argument("--out", required=True, type=Path, help="run folder (checkpoints, logs, PNGs)")
     g.add_argument(
@@ -119,6 +134,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="under torchrun: SyncBatchNorm over the global batch (CUDA)",
     )
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _optimisation_options(p: argparse.ArgumentParser) -> None:
+    """Adam and the learning-rate schedule."""
     g = p.add_argument_group("optimisation")
     g.add_argument("--batch-size", type=int, default=None, help="per process (default 64, seed)")
     g.add_argument("--lr", type=float, default=None, help="Adam learning rate (default 1e-4, seed)")
@@ -128,6 +147,10 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help=f"halve the lr every N steps (default preset: CIL's {CIL_LR_DECAY_EVERY}; 0 = off)",
     )
+
+
+def _loss_options(p: argparse.ArgumentParser) -> None:
+    """The matching term: weight, priors, memory units, soft histogram."""
     g = p.add_argument_group("SNCM loss")
     g.add_argument(
         "--matching-weight",
@@ -154,6 +177,10 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="outputs the matching term sees: clean (dropout-free pass, default) or dropout (train mode)",
     )
+
+
+def _model_options(p: argparse.ArgumentParser) -> None:
+    """The seed's network: speed head and dropout."""
     g = p.add_argument_group("model")
     g.add_argument(
         "--speed-head",
@@ -171,7 +198,6 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="IMG,SPEED,JOIN,BR1,BR2",
         help="drop probabilities: image FCs, speed FCs, join, branch FC 1, branch FC 2 (default CIL's 0.3,0.5,0.5,0.5,0)",
     )
-    return p
 
 
 def _floats(text: str) -> tuple[float, ...]:

@@ -10,6 +10,8 @@ import csv
 import math
 from pathlib import Path
 
+from sncm.tables import read_csv  # noqa: F401 (the one reader of these files lives in sncm/)
+
 TRAIN_CSV, VAL_CSV, TB_DIR = "train.csv", "val.csv", "tb"
 
 
@@ -74,9 +76,3 @@ class MetricsLogger:
 
 def _fmt(v: float) -> str:
     return "" if not math.isfinite(v) else f"{v:.6g}"
-
-
-def read_csv(path: str | Path) -> list[dict[str, float]]:
-    """Rows of a metrics CSV as dicts of floats (empty cells -> NaN)."""
-    with open(path, newline="") as f:
-        return [{k: float(v) if v != "" else math.nan for k, v in row.items()} for row in csv.DictReader(f)]

@@ -21,6 +21,7 @@ from sncm import machine
 from sncm.evaluation.junctions import KIND_LABELS, KINDS, PROBE_COMMANDS
 from sncm.evaluation.report import SHORT, TABLE3_ORDER, TASK_SHORT
 from sncm.evaluation.runner import read_results
+from sncm.tables import read_csv
 from sncm.workflows.study import DONE_FILE, SETTINGS_FILE, Arm, load_settings
 
 N_BOOT = 2000
@@ -224,17 +225,6 @@ def _plt():
     return plt
 
 
-def read_csv(path: Path) -> list[dict[str, float]]:
-    """A trainer metrics CSV (train.csv / val.csv) as rows of floats (empty cells NaN); no torch needed."""
-    import csv
-    import math
-
-    if not Path(path).exists():
-        return []
-    with open(path, newline="") as f:
-        return [{k: float(v) if v != "" else math.nan for k, v in row.items()} for row in csv.DictReader(f)]
-
-
 def plot_curves(runs: dict[str, dict[int, dict]], path: Path) -> Path:
     """Training curves of every run: action loss, matching term (train), validation D_B and action MSE."""
     plt = _plt()
@@ -243,8 +233,8 @@ def plot_curves(runs: dict[str, dict[int, dict]], path: Path) -> Path:
     styles = ["-", "--", ":", "-."]
     for ai, (arm, seeds) in enumerate(runs.items()):
         for s, run in seeds.items():
-            tr = read_csv(run["folder"] / "train" / "train.csv")
-            va = read_csv(run["folder"] / "train" / "val.csv")
+            tr = read_csv(run["folder"] / "train" / "train.csv", missing_ok=True)
+            va = read_csv(run["folder"] / "train" / "val.csv", missing_ok=True)
             kw = {
                 "color": colours[ai % len(colours)],
                 "ls": styles[s % len(styles)],
@@ -368,8 +358,18 @@ def plot_fig6(cases: list[dict], path: Path) -> Path:
 
 # -- the report ------------------------------------------------------------------------------------
 def markdown(res: dict, settings: dict, figures: dict[str, str]) -> str:
+    """The report: one function a section (settings and Tables 2/3, paired differences, the junction
+    test, CoRL mismatch, the monitor's D_B), then the figures."""
+    L = _md_tables(res, settings) + _md_paired(res) + _md_junction(res) + _md_corl_mismatch(res)
+    L += _md_monitor(res)
+    L += ["", "## Figures", ""] + [f"- {k}: ![{k}]({v})" for k, v in figures.items()]
+    return "\n".join(L) + "\n"
+
+
+def _md_tables(res: dict, settings: dict) -> list[str]:
+    """Title, settings, the Table 2 and Table 3 layouts."""
     arms, conds, tasks = res["arms"], res["conditions"], res["tasks"]
-    L = [
+    return [
         "# sncm study: SNCM against CIL",
         "",
         f"Arms {', '.join(arms)}; seeds {res['seeds']}; the same data, budget, batch and seeds in every arm. Training: "
@@ -399,6 +399,12 @@ def markdown(res: dict, settings: dict, figures: dict[str, str]) -> str:
         ],
         "",
     ]
+
+
+def _md_paired(res: dict) -> list[str]:
+    """Each arm pair's paired difference: average success, junction mismatch, per cell."""
+    conds, tasks = res["conditions"], res["tasks"]
+    L: list[str] = []
     for name, p in res["paired"].items():
         L += [
             f"## Paired difference {name} (B - A)",
@@ -418,6 +424,13 @@ def markdown(res: dict, settings: dict, figures: dict[str, str]) -> str:
             for t in tasks
         ]
         L.append("")
+    return L
+
+
+def _md_junction(res: dict) -> list[str]:
+    """Command following per command and junction kind, and the command x exit confusion."""
+    arms = res["arms"]
+    L: list[str] = []
     L += [
         "## Command following in the junction test [%]",
         "",
@@ -449,6 +462,13 @@ def markdown(res: dict, settings: dict, figures: dict[str, str]) -> str:
             *[f"| {c} | " + " | ".join(str(row[e]) for e in cols) + " |" for c, row in conf.items()],
             "",
         ]
+    return L
+
+
+def _md_corl_mismatch(res: dict) -> list[str]:
+    """CoRL2017 command mismatch per arm and command."""
+    arms = res["arms"]
+    L: list[str] = []
     L += [
         "## CoRL2017 command mismatch (T/X junctions, all seeds pooled)",
         "",
@@ -462,6 +482,13 @@ def markdown(res: dict, settings: dict, figures: dict[str, str]) -> str:
             f"| {a} | {pct(m['rate'])} | {pct(m['by_command']['left'])} | {pct(m['by_command']['right'])} | "
             f"{pct(m['by_command']['straight'])} | {m['passages']} | {pct(m['coverage'])} |"
         )
+    return L
+
+
+def _md_monitor(res: dict) -> list[str]:
+    """The service's D_B per arm and command after each run's drive."""
+    arms = res["arms"]
+    L: list[str] = []
     L += [
         "",
         "## D_B of the served steering against the priors (the service's /monitor after each run's drive; mean "
@@ -479,8 +506,7 @@ def markdown(res: dict, settings: dict, figures: dict[str, str]) -> str:
             )
             + " |"
         )
-    L += ["", "## Figures", ""] + [f"- {k}: ![{k}]({v})" for k, v in figures.items()]
-    return "\n".join(L) + "\n"
+    return L
 
 
 def write_report(dirs: list[Path], out: Path, *, figures: bool = True) -> dict[str, Path]:
