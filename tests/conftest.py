@@ -8,6 +8,19 @@ import pytest
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
+def pytest_collection_modifyitems(session, config, items):
+    """The end-to-end modules (marked slow: the quick demo, the study, ~2.5 min each on a 2 GHz Xeon)
+    first, so that under ``make test``'s two xdist workers (``--dist loadfile``) they run beside the
+    rest instead of after it. A stable sort: the order within each group is the collection's."""
+
+    def rank(item) -> int:
+        if "workflows" in item.path.parts:  # the two longest modules
+            return 0
+        return 1 if item.get_closest_marker("slow") else 2
+
+    items.sort(key=rank)
+
+
 # --- Shared fixtures: a tiny dataset, checkpoint and bundle (owned by the export part) -----------------
 #
 # Session-scoped, built once per pytest run (about 20 s on 2 cores), for every part's tests:
