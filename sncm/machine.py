@@ -45,19 +45,19 @@ _ALIASES = {  # /proc/cpuinfo names -> ours
 
 @functools.cache
 def _cpuinfo() -> tuple[str, frozenset[str]]:
-    model, flags = platform.processor() or platform.machine(), frozenset()
+    """(CPU model, /proc/cpuinfo flags) of the first processor listed."""
+    model, flags = "", frozenset()
     try:
         text = Path("/proc/cpuinfo").read_text()
     except OSError:
-        return model, flags
+        text = ""
     for line in text.splitlines():
         key, _, value = line.partition(":")
-        key = key.strip()
-        if key == "model name" and model in ("", platform.machine(), platform.processor()):
+        if key.strip() == "model name" and not model:
             model = value.strip()
-        elif key == "flags" and not flags:
+        elif key.strip() == "flags" and not flags:
             flags = frozenset(value.split())
-    return model, flags
+    return model or platform.processor() or platform.machine(), flags
 
 
 def _native_flags() -> dict[str, bool]:

@@ -57,7 +57,6 @@ ORT_TYPES = {"uint8": "tensor(uint8)", "float32": "tensor(float)", "int32": "ten
 
 
 BACKENDS = ("auto", "onnxruntime", "openvino")
-INT8_MODES = (False, True, "auto")
 OPENVINO_PRECISIONS = ("bf16", "f32")
 # Largest |difference| from onnxruntime a backend may serve with: steer (what the monitor and the car
 # read most finely) and throttle / brake.
@@ -138,7 +137,7 @@ class RuntimeOptions:
             )
         if self.backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
-        if not any(self.int8 is m for m in INT8_MODES[:2]) and self.int8 != "auto":
+        if not (isinstance(self.int8, bool) or self.int8 == "auto"):
             raise ValueError(f"int8 must be False, True or 'auto', got {self.int8!r}")
         if self.openvino_precision not in OPENVINO_PRECISIONS:
             raise ValueError(

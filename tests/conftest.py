@@ -179,3 +179,12 @@ def _reference_backend():
         os.environ.pop("SNCM_BACKEND", None)
     else:
         os.environ["SNCM_BACKEND"] = old
+
+
+@pytest.fixture(scope="session")
+def in_process(tiny_bundle):
+    """``tiny_bundle`` run directly in this process (the one bundle runner, onnxruntime): the reference
+    the client and evaluation tests compare served answers with."""
+    from sncm.runtime import BundleRunner
+
+    return BundleRunner.load(tiny_bundle)

@@ -32,6 +32,7 @@ This is the one module of ``sncm.clients`` that imports torch (through ``sncm.tr
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -254,7 +255,7 @@ def dagger_round(
     )
     info = {
         "round": k,
-        "checkpoint": str(checkpoint),
+        "checkpoint": in_run(run, checkpoint),
         "frames": summary.frames,
         "policy_frames": summary.policy_frames,
         "takeovers": summary.takeovers,
@@ -392,15 +393,15 @@ def run_demo(
         "dagger": rounds,
         "total_s": stages.total_s,
         "paths": {
-            "train_data": str(train_dir),
-            "val_data": str(val_dir),
-            "checkpoint": str(ckpt),
-            "bundle": str(bundle),
-            "policy_results": str(run / "bench" / "policy" / "results.json"),
-            "expert_results": str(run / "bench" / "expert" / "results.json"),
-            "compare": str(run / "compare.md"),
-            "monitor": str(run / "monitor.json"),
-            "junctions": str(run / "bench" / "junctions" / "junctions.md"),
+            "train_data": in_run(run, train_dir),
+            "val_data": in_run(run, val_dir),
+            "checkpoint": in_run(run, ckpt),
+            "bundle": in_run(run, bundle),
+            "policy_results": in_run(run, run / "bench" / "policy" / "results.json"),
+            "expert_results": in_run(run, run / "bench" / "expert" / "results.json"),
+            "compare": in_run(run, run / "compare.md"),
+            "monitor": in_run(run, run / "monitor.json"),
+            "junctions": in_run(run, run / "bench" / "junctions" / "junctions.md"),
         },
         "success_pct": {
             "policy": policy["summary"]["overall"]["success_pct"],
@@ -416,6 +417,11 @@ def run_demo(
     (run / "demo.json").write_text(json.dumps(summary, indent=1))
     print(f"\nsncm demo: done in {stages.total_s:.0f} s; everything is in {run}")
     return summary
+
+
+def in_run(run: Path, path: Path) -> str:
+    """A path of the summary, relative to the run folder (no host path in a record that travels)."""
+    return os.path.relpath(Path(path).resolve(), Path(run).resolve())
 
 
 def trained_as(bundle: Path, monitor: dict) -> dict:

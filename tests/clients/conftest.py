@@ -19,14 +19,6 @@ def served(tiny_bundle, tmp_path_factory):
         yield server
 
 
-@pytest.fixture(scope="session")
-def in_process(tiny_bundle):
-    """The same bundle run directly in this process (the one bundle runner, onnxruntime)."""
-    from sncm.runtime import BundleRunner
-
-    return BundleRunner.load(tiny_bundle)
-
-
 @pytest.fixture
 def frames():
     """Four random (88, 200, 3) RGB frames, fixed seed."""

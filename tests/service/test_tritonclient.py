@@ -12,13 +12,12 @@ import json
 import httpx
 import numpy as np
 import pytest
+import tritonclient.http as httpclient  # the dev extra: make test always has it
 
 from sncm.commands import CIL_CODES, COMMAND_NAMES
 from sncm.runtime import parity_frames
 
 from .conftest import road_frames
-
-httpclient = pytest.importorskip("tritonclient.http", reason="tritonclient[http] is in the dev extra")
 
 
 @pytest.fixture(scope="module")

@@ -67,6 +67,9 @@ def test_quick_demo_from_a_clean_folder(tmp_path):
     assert summary["machine"]["cpu_class"] in machine.CLASSES and summary["machine"]["cores"] >= 1
     assert summary["trained"]["steps"] == 12 and summary["trained"]["precision"] in ("fp32", "bf16")
     assert summary["trained"]["served_backend"] and summary["trained"]["served_int8"] is False
+    # no host path in the summary: every path is relative to the run folder
+    assert all(not os.path.isabs(v) and (out / v).exists() for v in summary["paths"].values())
+    assert not os.path.isabs(round1["checkpoint"])
     report = (out / "compare.md").read_text()
     assert report.startswith("Machine: ") and "Trained 12 steps" in report
 
