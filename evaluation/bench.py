@@ -39,7 +39,7 @@ REPORT_FILE = "report.md"
 SUCCESS_PNG = "success.png"
 CONFUSION_PNG = "confusion.png"
 BENCH_SERVE_ARGS = ("--max-wait-ms", "0")  # agents step one at a time: waiting for a batch only adds latency
-SUBCOMMANDS = ("run", "compare", "report", "junctions")
+SUBCOMMANDS = ("run", "compare", "report", "junctions", "monitor")
 
 
 def _csv(choices: tuple[str, ...]):
@@ -369,6 +369,10 @@ def main(argv: list[str] | None = None) -> int:
             from sncm.evaluation.junction_bench import main as junctions
 
             return junctions(rest)
+        if cmd == "monitor":
+            from sncm.evaluation.monitor_cli import main as monitor
+
+            return monitor(rest)
         return {"run": _run, "compare": _compare, "report": _report}[cmd](rest)
     return _run(argv)
 

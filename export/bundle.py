@@ -22,6 +22,7 @@ from sncm.export.graphs import DEFAULT_OPSET, EXPORTER, MIN_OPSET, export_graphs
 from sncm.export.parity import check_parity
 from sncm.export.plot import plot_calibration
 from sncm.export.quantize import quantize_bundle
+from sncm.export.reference import monitor_reference
 from sncm.frame import STEER
 from sncm.manifest import Manifest, load_bundle_manifest, sha256_file, verify_bundle_files, write_manifest
 from sncm.runtime import BundleRunner, RuntimeOptions
@@ -47,10 +48,17 @@ class ExportConfig:
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     threads: int = 1  # onnxruntime intra-op threads for parity and calibration
     progress: bool = False
+    # demonstrations the monitor's passage reference is built from (None: val_dir; neither: no
+    # reference, the served monitor gives no passage verdicts)
+    reference_dir: Path | None = None
+    command_blind: bool = False  # every branch gets follow_lane's weights (the monitor's negative control)
 
     def __post_init__(self) -> None:
         if self.val_dir is not None:
             object.__setattr__(self, "val_dir", Path(self.val_dir))
+        if self.reference_dir is not None:
+            object.__setattr__(self, "reference_dir", Path(self.reference_dir))
+
         if self.int8 and self.val_dir is None:
             raise ExportError(
                 "--int8 needs --val: static quantization is calibrated on validation frames", where="--int8"
@@ -71,6 +79,14 @@ class ExportConfig:
             raise ExportError(
                 f"memory capacity must be >= 1, got {self.memory_capacity}", where="memory_capacity"
             )
+
+
+def make_command_blind(model) -> None:
+    """Every branch of ``model`` (in place) gets the follow_lane branch's weights: a policy that
+    ignores its command, the negative control of the monitor's evaluation."""
+    state = model.branches[0].state_dict()
+    for branch in model.branches[1:]:
+        branch.load_state_dict(state)
 
 
 def _priors_of(ckpt: Checkpoint, where: str) -> np.ndarray:
@@ -135,7 +151,15 @@ def export_bundle(
 class _Stages:
     """One tqdm bar over the export's stages: ``with stages("parity"): ...``."""
 
-    NAMES = ("read checkpoint", "onnx export", "parity", "drift calibration", "int8", "manifest + PNG")
+    NAMES = (
+        "read checkpoint",
+        "onnx export",
+        "parity",
+        "drift calibration",
+        "monitor reference",
+        "int8",
+        "manifest + PNG",
+    )
 
     def __init__(self, enabled: bool) -> None:
         self.bar = tqdm(total=len(self.NAMES), desc="export", disable=not enabled, unit="stage")
@@ -156,6 +180,8 @@ def _build(checkpoint_path: Path, tmp: Path, cfg: ExportConfig, val_dir: str | P
         with stage("read checkpoint"):
             ckpt = load_checkpoint(checkpoint_path)
             model = model_from_checkpoint(ckpt)
+            if cfg.command_blind:
+                make_command_blind(model)
             priors = _priors_of(ckpt, str(checkpoint_path))
             window = cfg.memory_capacity or ckpt.memory_capacity
             val = read_validation_frames(val_dir, cfg.max_val_frames) if val_dir is not None else None
@@ -167,6 +193,9 @@ def _build(checkpoint_path: Path, tmp: Path, cfg: ExportConfig, val_dir: str | P
         with stage("drift calibration"):
             outputs = steering_by_command(runner, val) if val is not None else None
             drift, details = calibrate(priors, window, cfg.calibration, outputs)
+        with stage("monitor reference"):
+            demos = cfg.reference_dir or cfg.val_dir
+            reference = monitor_reference(demos) if demos is not None else None  # None: uncalibrated
         with stage("int8"):
             int8_report = quantize_bundle(tmp, val, runner, threads=cfg.threads) if cfg.int8 else None
         with stage("manifest + PNG"):
@@ -183,8 +212,9 @@ def _build(checkpoint_path: Path, tmp: Path, cfg: ExportConfig, val_dir: str | P
                 priors={n: priors[i].tolist() for i, n in enumerate(COMMAND_NAMES)},
                 memory_capacity=window,
                 drift=drift,
+                monitor=reference,
                 parity=parity,
-                training=_training_summary(ckpt, val),
+                training={**_training_summary(ckpt, val), "command_blind": cfg.command_blind},
             )
             write_manifest(tmp, manifest)
             plot_calibration(tmp / PLOT_FILE, manifest, details)

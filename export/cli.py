@@ -24,6 +24,19 @@ def _export_parser() -> argparse.ArgumentParser:
         help="CIL folder of validation frames (parity on real "
         "frames, drift calibration on the model's own outputs, int8 calibration)",
     )
+    p.add_argument(
+        "--reference",
+        type=Path,
+        default=None,
+        help="CIL folder of expert demonstrations the monitor's passage reference is built from "
+        "(default: --val; the training data holds more passages per command)",
+    )
+    p.add_argument(
+        "--command-blind",
+        action="store_true",
+        help="give every branch the follow_lane branch's weights: a policy that ignores its command "
+        "(the monitor evaluation's negative control)",
+    )
     p.add_argument("--opset", type=int, default=None, help="ONNX opset (default 18)")
     p.add_argument("--name", default="sncm", help="model name in the manifest (default sncm)")
     p.add_argument(
@@ -55,6 +68,8 @@ def _export(argv: list[str]) -> int:
         tolerance=args.tolerance,
         threads=args.threads,
         progress=True,
+        reference_dir=args.reference,
+        command_blind=args.command_blind,
     )
     out = export_bundle(args.checkpoint, args.out, cfg)
     print(f"wrote {out}")

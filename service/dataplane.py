@@ -184,6 +184,7 @@ class DataPlane:
             min_speed=st.monitor_min_speed_ms,
             agent_share=st.monitor_agent_share,
             skip_repeats=st.monitor_skip_repeats,
+            passage_gap_s=st.monitor_passage_gap_s,
         )
         return Deployment(policy, monitor, time.time())
 

@@ -17,6 +17,8 @@ from prometheus_client import CollectorRegistry, Counter, Histogram
 from prometheus_client.core import GaugeMetricFamily
 from prometheus_client.registry import Collector
 
+from sncm.passages import VERDICTS
+
 # Request latencies of a CPU service are milliseconds: 0.25 ms .. 2.5 s.
 LATENCY_BUCKETS = (
     0.00025,
@@ -84,9 +86,39 @@ METRICS: tuple[tuple[str, str, tuple[str, ...], str], ...] = (
         "sncm_drift_threshold",
         "gauge",
         ("command",),
-        "Calibrated D_B threshold above which the command drifts.",
+        "The exporter's D_B threshold for the frame window (shown; the verdict comes from passages).",
     ),
-    ("sncm_drift", "gauge", ("command",), "1 while the command is flagged as drifting, else 0."),
+    ("sncm_drift", "gauge", ("command",), "1 while the command's verdict is 'not followed', else 0."),
+    (
+        "sncm_monitor_verdict",
+        "gauge",
+        ("command", "state"),
+        "1 for the command's current verdict state (no_verdict, following, not_followed, uncalibrated).",
+    ),
+    (
+        "sncm_monitor_passages",
+        "gauge",
+        ("command",),
+        "Judged passages in the command's steering window (the verdict needs min_passages of them).",
+    ),
+    (
+        "sncm_monitor_passages_unlike",
+        "gauge",
+        ("command",),
+        "Passages in the command's steering window unlike every demonstration of the command.",
+    ),
+    (
+        "sncm_monitor_passages_alarm",
+        "gauge",
+        ("command",),
+        "Unlike (or frozen / stalled) passages in a window that make the command 'not followed'.",
+    ),
+    (
+        "sncm_monitor_input_faults",
+        "gauge",
+        ("command",),
+        "Passages in the command's input window that were frozen (repeated frames) or stalled.",
+    ),
     ("sncm_monitor_samples", "gauge", ("command",), "Served steers held in the command's window."),
     (
         "sncm_monitor_window_samples",
@@ -120,6 +152,9 @@ class _StateCollector(Collector):
         yield info
         commands = s.get("commands") or []
         fams = {name: GaugeMetricFamily(name, _help(name), labels=["command"]) for name in _PER_COMMAND}
+        verdict = GaugeMetricFamily(
+            "sncm_monitor_verdict", _help("sncm_monitor_verdict"), labels=["command", "state"]
+        )
         for c in commands:
             lab = [c["command"]]
             d = c["distance"]
@@ -127,7 +162,15 @@ class _StateCollector(Collector):
             fams["sncm_drift_threshold"].add_metric(lab, c["threshold"])
             fams["sncm_drift"].add_metric(lab, float(c["drifting"]))
             fams["sncm_monitor_samples"].add_metric(lab, float(c["samples"]))
+            fams["sncm_monitor_passages"].add_metric(lab, float(c["steering"]["passages"]))
+            fams["sncm_monitor_passages_unlike"].add_metric(lab, float(c["steering"]["flagged"]))
+            alarm = c["steering"]["alarm"]
+            fams["sncm_monitor_passages_alarm"].add_metric(lab, float("nan") if alarm is None else alarm)
+            fams["sncm_monitor_input_faults"].add_metric(lab, float(c["input"]["flagged"]))
+            for state in VERDICTS:
+                verdict.add_metric([c["command"], state], float(c["verdict"] == state))
         yield from fams.values()
+        yield verdict
         if s.get("window") is not None:
             yield _gauge("sncm_monitor_window_samples", float(s["window"]))
 

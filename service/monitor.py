@@ -1,4 +1,18 @@
-"""Per-command steering monitor: FIFO windows, incremental histograms, D_B against the priors, drift.
+"""Per-command steering monitor: passage verdicts (is the command followed?) and the frame window.
+
+The **verdict** comes from passages (``sncm.passages.PassageMonitor``): each agent's contiguous run of
+one command is one observation, measured by its steering peaks and compared with the
+demonstrations' passages of the same command (the bundle manifest's ``monitor`` reference). A
+command is *not followed* when enough of its recent passages are unlike every demonstration, or
+when its passages' frames are frozen or stalled (what the filters below leave out has a verdict of
+its own); *following* when enough passages were judged and no alarm is up; else no verdict yet.
+A bundle without a reference (manifest format 1 or 2) gets *uncalibrated* verdicts only.
+
+The **frame window** below (the seed's statistic) stays as what an operator looks at: the live
+histogram of served steers against the prior and its D_B. Its threshold (the exporter's
+calibration on the model's own validation outputs) is shown, and ``distance_above_threshold`` says
+whether D_B exceeds it, but it no longer decides anything: on the project's own traffic it did
+not rank policies by command following (see the service README).
 
 For each command the window holds the bins of the last N served steers (N = the manifest's memory
 capacity) and their counts, plus the running sum S = sum_i sqrt(c_i q_i) over bins, where q is the
@@ -39,6 +53,7 @@ import numpy as np
 from sncm.commands import COMMAND_NAMES, N_COMMANDS
 from sncm.errors import BundleError
 from sncm.manifest import Manifest
+from sncm.passages import PassageMonitor
 from sncm.steering import BC_FLOOR, BIN_CENTERS, N_BINS, STEER_HIGH, STEER_LOW, steer_to_bin
 
 ANONYMOUS = "anonymous"
@@ -183,6 +198,8 @@ class SteeringMonitor:
         min_speed: float = 0.0,
         agent_share: float = 1.0,
         skip_repeats: bool = False,
+        reference: dict | None = None,
+        passage_gap_s: float = 2.0,
     ) -> None:
         priors = np.asarray(priors, dtype=np.float64)
         if priors.shape != (N_COMMANDS, N_BINS):
@@ -203,6 +220,9 @@ class SteeringMonitor:
         self.agent_share = agent_share
         self.skip_repeats = skip_repeats
         self.table = consistency_table(priors)
+        self.passages = PassageMonitor(
+            reference, gap_s=passage_gap_s, agent_share=max(agent_share, 0.5), max_agents=MAX_AGENTS
+        )
         self._history_points = history_points
         self._history_interval_s = history_interval_s
         self._clock = clock
@@ -236,7 +256,10 @@ class SteeringMonitor:
                 where="manifest.json: drift.thresholds",
             )
         priors = np.array([manifest.priors[name] for name in COMMAND_NAMES])
-        return cls(priors, thresholds, manifest.memory_capacity, drift.min_samples, **kwargs)
+        reference = manifest.monitor.model_dump() if manifest.monitor is not None else None
+        return cls(
+            priors, thresholds, manifest.memory_capacity, drift.min_samples, reference=reference, **kwargs
+        )
 
     def _new_windows(self) -> None:
         self.windows = [
@@ -251,9 +274,11 @@ class SteeringMonitor:
         self.history: list[deque] = [deque(maxlen=self._history_points) for _ in range(N_COMMANDS)]
         self._last_point = -math.inf
         self.started_at = self._clock()
+        if hasattr(self, "passages"):
+            self.passages.reset()
 
     def reset(self) -> None:
-        """Start a new window for every command (history too)."""
+        """Start a new window for every command (history and passages too)."""
         with self._lock:
             self._new_windows()
 
@@ -278,15 +303,19 @@ class SteeringMonitor:
         speeds_ = np.asarray(speeds, dtype=np.float64).tolist() if speeds is not None else [math.inf] * n
         agents_ = [a or ANONYMOUS for a in agents] if agents else [ANONYMOUS] * n
         digests_ = digests if digests is not None and self.skip_repeats else [None] * n
+        steers_ = np.asarray(steers, dtype=np.float64).tolist()
         with self._lock:
-            for c, b, v, a, d in zip(
-                np.asarray(commands).tolist(), bins, speeds_, agents_, digests_, strict=True
+            now = self._clock()
+            for c, b, st, v, a, d in zip(
+                np.asarray(commands).tolist(), bins, steers_, speeds_, agents_, digests_, strict=True
             ):
                 reason = None
                 if v < self.min_speed:
                     reason = "stationary"
+                repeated = False
                 if d is not None:
-                    if self._last_frame.get(a) == d and reason is None:
+                    repeated = self._last_frame.get(a) == d
+                    if repeated and reason is None:
                         reason = "repeated"
                     self._last_frame[a] = d
                     self._last_frame.move_to_end(a)
@@ -308,15 +337,20 @@ class SteeringMonitor:
                 else:
                     self.skipped[reason] += 1
                     stats[1] += 1
-            now = self._clock()
+                self.passages.feed(c, st, v, a, repeated, now)
             if now - self._last_point >= self._history_interval_s:
                 self._last_point = now
                 for i, w in enumerate(self.windows):
                     self.history[i].append((now, w.distance()))
 
+    def _verdicts(self) -> list[dict]:
+        self.passages.close_idle(self._clock())
+        return self.passages.verdicts()
+
     def state(self) -> list[dict]:
-        """Scalar state per command (for metrics): samples, distance, threshold, drifting."""
+        """Scalar state per command (for metrics): the verdict, its passages, the frame window."""
         with self._lock:
+            verdicts = self._verdicts()
             return [
                 {
                     "command": COMMAND_NAMES[i],
@@ -324,24 +358,62 @@ class SteeringMonitor:
                     "served": w.served,
                     "distance": w.distance(),
                     "threshold": w.threshold,
-                    "drifting": w.drifting(),
+                    "distance_above_threshold": w.drifting(),
+                    "verdict": verdicts[i]["state"],
+                    "drifting": verdicts[i]["state"] == "not_followed",
+                    "steering": verdicts[i]["steering"],
+                    "input": verdicts[i]["input"],
                 }
                 for i, w in enumerate(self.windows)
             ]
 
+    def passage_view(self) -> dict:
+        """The passage side of /monitor (call under the lock)."""
+        pm = self.passages
+        ref = pm.reference
+        return {
+            "calibrated": ref is not None,
+            "reference": None
+            if ref is None
+            else {
+                "method": ref["method"],
+                "source": ref.get("source", {}),
+                "commands": {
+                    k: {
+                        x: v.get(x)
+                        for x in ("passages", "bounds", "alarm", "input_alarm", "unlike_rate_upper")
+                    }
+                    for k, v in ref["commands"].items()
+                },
+            },
+            "rules": pm.rules.to_dict(),
+            "window": pm.window,
+            "min_passages": pm.min_passages,
+            "gap_s": pm.gap_s,
+            "open": pm.open_passages(),
+            "counts": {k: dict(zip(COMMAND_NAMES, v, strict=True)) for k, v in pm.counts.items()},
+            "recent": [j.to_dict() for j in list(pm.recent)[-20:]],
+        }
+
     def snapshot(self) -> dict:
         """Everything /monitor and the dashboard show, as plain JSON types."""
         with self._lock:
+            verdicts = self._verdicts()
             commands = {}
             for i, w in enumerate(self.windows):
+                v = verdicts[i]
                 commands[COMMAND_NAMES[i]] = {
+                    "verdict": v["state"],
+                    "drifting": v["state"] == "not_followed",
+                    "steering": v["steering"],
+                    "input": v["input"],
                     "samples": w.size,
                     "served": w.served,
                     "capacity": w.capacity,
                     "min_samples": w.min_samples,
                     "distance": w.distance(),
                     "threshold": w.threshold,
-                    "drifting": w.drifting(),
+                    "distance_above_threshold": w.drifting(),
                     "mean_steer": w.mean_steer(),
                     "histogram": w.histogram().round(6).tolist(),
                     "prior": self.priors[i].round(6).tolist(),
@@ -368,5 +440,6 @@ class SteeringMonitor:
                     for a, (obs, out) in top
                 ],
                 "bins": {"n": N_BINS, "low": STEER_LOW, "high": STEER_HIGH},
+                "passages": self.passage_view(),
                 "commands": commands,
             }

@@ -159,7 +159,14 @@ class Settings(BaseSettings):
     )
     monitor_skip_repeats: bool = Field(
         default=True,
-        description="Leave out of the monitor a frame identical to the same agent's previous one.",
+        description="Leave out of the monitor a frame identical to the same agent's previous one (counted: "
+        "a passage made mostly of repeated frames is 'frozen' and feeds the input verdict).",
+    )
+    monitor_passage_gap_s: float = Field(
+        default=2.0,
+        gt=0,
+        description="An agent silent this long [s] has its open passage closed and judged (a passage also "
+        "ends when the agent's command changes). Give each vehicle, or each episode, its own agent_id.",
     )
     traffic_log: Path | None = Field(
         default=None,

@@ -21,10 +21,12 @@ from sncm.errors import BundleError
 from sncm.frame import FRAME_CHANNELS, FRAME_HEIGHT, FRAME_WIDTH
 from sncm.steering import N_BINS, STEER_HIGH, STEER_LOW
 
-# Format 2 (this sncm writes it): an int8 bundle carries the frames its int8 graphs are checked on at
-# load (``Int8Report.check``). Format 1 manifests still load; their int8 graphs cannot be checked.
-FORMAT_VERSION = 2
-READABLE_VERSIONS = (1, 2)
+# Format 2: an int8 bundle carries the frames its int8 graphs are checked on at load
+# (``Int8Report.check``). Format 3 (this sncm writes it): the monitor's reference, the demonstrations'
+# passages (``monitor``, see ``sncm.passages``). Formats 1 and 2 still load: their int8 graphs cannot
+# be checked (format 1) and their monitor is uncalibrated (no passage verdicts; formats 1 and 2).
+FORMAT_VERSION = 3
+READABLE_VERSIONS = (1, 2, 3)
 MANIFEST_FILE = "manifest.json"
 INT8_CHECK_FILE = "int8_check.npz"
 PERCEPTION = "perception"
@@ -160,8 +162,77 @@ class Int8Report(_Strict):
     check: Int8Check | None = None  # format 2 and later: what every serving CPU checks at load
 
 
+class PassageRulesSpec(_Strict):
+    """``sncm.passages.PassageRules``: how passages are cut and measured."""
+
+    smooth_frames: int = Field(ge=1)
+    min_frames: int = Field(ge=1)
+    max_frames: int = Field(ge=1)
+    min_speed: float = Field(ge=0)
+    stall_frames: int = Field(ge=1)
+    frozen_share: float = Field(gt=0, le=1)
+
+
+class CommandReference(_Strict):
+    """One command's demonstration passages: the features' intervals and the alarm counts."""
+
+    passages: int = Field(ge=0)  # judged demonstration passages
+    episodes: int = Field(ge=0)
+    bounds: dict[str, list[float]] | None  # feature -> [lo, hi]; None: too few passages (uncalibrated)
+    unlike_out_of_sample: int = Field(default=0, ge=0)
+    unlike_rate_upper: float = Field(default=1.0, ge=0, le=1)
+    alarm: int | None = Field(default=None, ge=2)  # None: no steering verdict for the command
+    input_faults: int = Field(default=0, ge=0)
+    input_passages: int = Field(default=0, ge=0)
+    input_rate_upper: float = Field(default=1.0, ge=0, le=1)
+    input_alarm: int | None = Field(default=None, ge=2)
+    quantiles: dict[str, list[float]] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _bounds(self) -> CommandReference:
+        if self.bounds is not None:
+            if set(self.bounds) != {"peak_left", "peak_right"}:
+                raise ValueError(f"bounds must name peak_left and peak_right, got {sorted(self.bounds)}")
+            for k, b in self.bounds.items():
+                if len(b) != 2 or not all(math.isfinite(x) for x in b) or b[0] > b[1]:
+                    raise ValueError(f"bounds[{k!r}] must be a finite [lo, hi] with lo <= hi, got {b}")
+            if self.alarm is None or self.input_alarm is None:
+                raise ValueError("a command with bounds needs its alarm and input_alarm counts")
+        return self
+
+
+class MonitorReference(_Strict):
+    """The monitor's reference (``sncm.passages.build_reference``): what following looks like."""
+
+    method: Literal["expert_passages"]
+    rules: PassageRulesSpec
+    config: dict[str, Any]
+    window: int = Field(ge=1)  # judged passages per command a verdict looks at
+    min_passages: int = Field(ge=1)
+    commands: dict[str, CommandReference]
+    source: dict[str, Any] = Field(default_factory=dict)  # the demonstrations: folder name, files, frames
+
+    @field_validator("commands")
+    @classmethod
+    def _every_command(cls, v: dict[str, CommandReference]) -> dict[str, CommandReference]:
+        if set(v) != set(COMMAND_NAMES):
+            raise ValueError(f"commands must name exactly {list(COMMAND_NAMES)}, got {sorted(v)}")
+        return v
+
+    @model_validator(mode="after")
+    def _window(self) -> MonitorReference:
+        if self.min_passages > self.window:
+            raise ValueError(f"min_passages {self.min_passages} exceeds the window of {self.window}")
+        for name, c in self.commands.items():
+            if c.bounds is not None and max(c.alarm or 0, c.input_alarm or 0) > self.window:
+                raise ValueError(
+                    f"commands[{name!r}]: an alarm count above the window ({self.window}) never fires"
+                )
+        return self
+
+
 class Manifest(_Strict):
-    format_version: Literal[1, 2] = FORMAT_VERSION
+    format_version: Literal[1, 2, 3] = FORMAT_VERSION
     model_name: str
     model_version: str
     created_at: str
@@ -178,6 +249,8 @@ class Manifest(_Strict):
     priors: dict[str, list[float]]
     memory_capacity: int = Field(gt=0)
     drift: DriftCalibration
+    monitor: MonitorReference | None = None  # format 3: the passage reference (None: exported without
+    # demonstrations, or format 1/2: the monitor gives no passage verdicts)
     parity: ParityReport
     training: dict[str, Any] = Field(default_factory=dict)  # summary: steps, losses, resolved config
 

@@ -120,3 +120,62 @@ def write_synthetic_dataset(out_dir: str | Path, spec: SyntheticSpec | None = No
             cil.write_cil_file(out / cil.file_name(i), rgb, targets, allow_short=n < cil.FRAMES_PER_FILE)
         )
     return paths
+
+
+def passage_steers(command: Command, frames: int, rng: np.random.Generator) -> np.ndarray:
+    """The expert's steer through one passage of ``command``: near 0 for follow_lane and straight; for
+    a turn an approach near 0, a turn of about 0.45 toward the command's side, and straightening."""
+    if command in (Command.FOLLOW_LANE, Command.STRAIGHT):
+        return np.clip(rng.normal(0.0, 0.03, frames), -1, 1)
+    t = np.linspace(0.0, 1.0, frames)
+    peak = rng.uniform(0.38, 0.5) * (-1.0 if command is Command.LEFT else 1.0)
+    return np.clip(peak * np.exp(-(((t - 0.6) / 0.15) ** 2)) + rng.normal(0.0, 0.02, frames), -1, 1)
+
+
+def write_passage_episodes(
+    out_dir: str | Path,
+    episodes: int = 24,
+    seed: int = 0,
+    turn_frames: int = 50,
+    lane_frames: int = 40,
+    render: bool = True,
+) -> list[Path]:
+    """Episodes shaped like driving (follow_lane, a junction command, follow_lane, ...), one per CIL
+    file (at most 200 frames), game time restarting at 0 in each: demonstrations the monitor's
+    passage reference can be built from. Every frame's road bends with its steer, as in
+    ``write_synthetic_dataset``; ``render=False`` writes black frames (the reference reads only the
+    targets)."""
+    rng = np.random.default_rng(seed)
+    out = Path(out_dir)
+    paths = []
+    turns = (Command.LEFT, Command.RIGHT, Command.STRAIGHT)
+    for e in range(episodes):
+        cmds = [
+            Command.FOLLOW_LANE,
+            turns[e % 3],
+            Command.FOLLOW_LANE,
+            turns[(e + 1) % 3],
+            Command.FOLLOW_LANE,
+        ]
+        steer, code = [], []
+        for c in cmds:
+            n = lane_frames if c is Command.FOLLOW_LANE else turn_frames
+            steer.append(passage_steers(c, n, rng))
+            code += [c.cil_code] * n
+        s = np.concatenate(steer)[: cil.FRAMES_PER_FILE]
+        n = len(s)
+        t = np.zeros((n, cil.N_TARGETS), dtype=np.float32)
+        t[:, cil.STEER] = s
+        t[:, cil.COMMAND] = code[:n]
+        t[:, cil.SPEED_KMH] = rng.uniform(4.0, 7.0, n) * KMH_PER_MS
+        t[:, cil.GAS] = 0.4
+        t[:, cil.STEER_NOISE : cil.BRAKE_NOISE + 1] = t[:, cil.STEER : cil.BRAKE + 1]
+        t[:, cil.GAME_TIME] = np.arange(n) * 100.0
+        t[:, cil.PLATFORM_TIME] = t[:, cil.GAME_TIME]
+        t[:, cil.CAMERA] = 1.0
+        if render:
+            rgb = np.stack([render_road(float(x), rng) for x in s])
+        else:
+            rgb = np.zeros((n, FRAME_HEIGHT, FRAME_WIDTH, 3), dtype=np.uint8)
+        paths.append(cil.write_cil_file(out / cil.file_name(e), rgb, t, allow_short=n < cil.FRAMES_PER_FILE))
+    return paths

@@ -109,27 +109,31 @@ function render(data) {
     { points: th.map((p) => [p[0], p[2]]), color: COLORS.p50 },
     { points: th.map((p) => [p[0], p[3]]), color: COLORS.p99 },
   ], { label: "latency p50 (green), p99 (amber) [ms]", minMax: 1, digits: 1 });
-  let drifting = [], above = [];
+  let drifting = [], waiting = [];
+  const LABEL = { not_followed: "NOT FOLLOWED", following: "following", no_verdict: "no verdict yet", uncalibrated: "uncalibrated" };
   Object.entries(data.commands).forEach(([name, c]) => {
     const p = panel(name);
-    if (c.drifting) drifting.push(name);
-    else if (c.distance !== null && c.distance > c.threshold) above.push(name);
-    p.badge.textContent = c.drifting ? "DRIFT" : c.samples < c.min_samples ? "warming up" : "ok";
-    p.badge.className = "badge " + (c.drifting ? "bad" : c.samples < c.min_samples ? "" : "ok");
-    p.meta.textContent = `samples ${c.samples}/${c.capacity} · D_B ${fmt(c.distance)} · threshold ${fmt(c.threshold)} · mean steer ${fmt(c.mean_steer)}`;
+    const s = c.steering, i = c.input;
+    if (c.verdict === "not_followed") drifting.push(name);
+    else if (c.verdict === "no_verdict") waiting.push(`${name} ${s.passages} of ${s.needed}`);
+    p.badge.textContent = LABEL[c.verdict] || c.verdict;
+    p.badge.className = "badge " + (c.verdict === "not_followed" ? "bad" : c.verdict === "following" ? "ok" : "");
+    p.meta.textContent = `passages ${s.passages}/${s.window}: unlike the demonstrations ${s.flagged} (alarm at ${s.alarm ?? "–"}) · ` +
+      `frozen or stalled ${i.flagged} (alarm at ${i.alarm ?? "–"}) · frames ${c.samples}/${c.capacity} · D_B ${fmt(c.distance)} · mean steer ${fmt(c.mean_steer)}`;
     drawHistogram(p.hist, c.histogram, c.prior);
     const hist = c.history.map(([t, d]) => [t, d]);
     const span = hist.length ? [hist[0][0], hist[hist.length - 1][0]] : [now - 10, now];
     drawSeries(p.db, [
       { points: hist, color: COLORS.db },
       { points: [[span[0], c.threshold], [span[1], c.threshold]], color: COLORS.thr, dash: true },
-    ], { label: "D_B over time (threshold dashed)", minMax: c.threshold });
+    ], { label: "frame window D_B over time (shown only; exporter's threshold dashed)", minMax: c.threshold });
   });
   const status = document.getElementById("status");
-  if (drifting.length) status.textContent = "drift: " + drifting.join(", ");
-  else if (above.length) status.textContent = "above threshold, warming up: " + above.join(", ");
-  else status.textContent = "no drift";
-  status.className = "badge " + (drifting.length ? "bad" : above.length ? "" : "ok");
+  if (!data.passages || !data.passages.calibrated) status.textContent = "monitor uncalibrated: re-export the bundle with sncm-export";
+  else if (drifting.length) status.textContent = "not followed: " + drifting.join(", ");
+  else if (waiting.length) status.textContent = "no verdict yet: " + waiting.join(", ");
+  else status.textContent = "every command followed";
+  status.className = "badge " + (drifting.length ? "bad" : waiting.length || !(data.passages && data.passages.calibrated) ? "" : "ok");
 }
 
 async function poll() {

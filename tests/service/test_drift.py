@@ -1,4 +1,7 @@
-"""The drift monitor on served traffic: healthy validation frames do not flag; a mismatched `left` does.
+"""The frame window on served traffic: healthy validation frames stay under the exporter's D_B
+threshold; a mismatched `left` goes over it. (The tiny bundle's reference comes from unstructured
+synthetic frames, so it has no passage verdicts: these tests are about the frame window, which is
+shown but decides nothing; the passage verdicts are tested in test_passage_verdicts.py.)
 
 The tiny bundle's branches follow the road they see (the synthetic data's turn commands include the
 approach to the junction), so `left` requests on frames whose road bends right make the healthy
@@ -50,14 +53,17 @@ def test_healthy_validation_traffic_does_not_drift(tiny_bundle, tiny_val_dir):
         for name in COMMAND_NAMES:
             m = mon["commands"][name]
             assert m["samples"] == window >= m["min_samples"], name  # a verdict is due...
-            assert not m["drifting"] and m["distance"] <= m["threshold"], (
+            assert not m["distance_above_threshold"] and m["distance"] <= m["threshold"], (
                 name,
                 m["distance"],
                 m["threshold"],
             )
         actions = [a for r in replies for a in r.json()["actions"]]
         assert np.median([a["consistency"] for a in actions]) > 0.5
-        assert 'sncm_drift{command="left"} 0.0' in c.get("/metrics").text
+        metrics = c.get("/metrics").text
+        assert 'sncm_drift{command="left"} 0.0' in metrics
+        assert 'sncm_monitor_verdict{command="left",state="uncalibrated"} 1.0' in metrics
+        assert all(m["verdict"] == "uncalibrated" for m in mon["commands"].values())
 
 
 @pytest.mark.slow
@@ -82,27 +88,27 @@ def test_left_requests_on_right_bending_roads_flag_left(tiny_bundle, tiny_val_di
             }
             reply = c.post("/act", json=body).json()
             assert reply["steer"] > 0 and reply["consistency"] < 0.5  # the road, not the command, steers
-            if flagged_at is None and c.get("/monitor").json()["commands"]["left"]["drifting"]:
+            if flagged_at is None and c.get("/monitor").json()["commands"]["left"]["distance_above_threshold"]:
                 flagged_at = i + 1
         assert flagged_at is not None and flagged_at <= window
         mon = c.get("/monitor").json()["commands"]
         assert mon["left"]["distance"] > mon["left"]["threshold"]
-        assert not any(mon[n]["drifting"] for n in ("follow_lane", "right", "straight"))
+        assert not any(mon[n]["distance_above_threshold"] for n in ("follow_lane", "right", "straight"))
         metrics = c.get("/metrics").text
-        assert 'sncm_drift{command="left"} 1.0' in metrics
-        assert 'sncm_drift{command="right"} 0.0' in metrics
+        assert 'sncm_steering_distance{command="left"}' in metrics
+        assert 'sncm_drift{command="left"} 0.0' in metrics  # the verdict is not the frame window's
         # a new window forgets it; so does a reload (the new bundle's priors and thresholds)
         assert c.post("/monitor/reset", headers=AUTH).status_code == 200
-        assert not c.get("/monitor").json()["commands"]["left"]["drifting"]
+        assert not c.get("/monitor").json()["commands"]["left"]["distance_above_threshold"]
         for _ in range(window):  # one frame sent over and over is one observation
             c.post("/act", json={"image": b64(right_roads[0].tobytes()), "speed": 4.0, "command": "left"})
         mon = c.get("/monitor").json()
         assert mon["commands"]["left"]["samples"] == 1 and mon["left_out"]["repeated"] == window - 1
-        assert not mon["commands"]["left"]["drifting"]
+        assert not mon["commands"]["left"]["distance_above_threshold"]
         for i in range(window):
             img = right_roads[(i + 1) % len(right_roads)]
             c.post("/act", json={"image": b64(img.tobytes()), "speed": 4.0, "command": "left"})
-        assert c.get("/monitor").json()["commands"]["left"]["drifting"]
+        assert c.get("/monitor").json()["commands"]["left"]["distance_above_threshold"]
         relabelled = copy_bundle(tiny_bundle, tmp_path / "v2", version="v2")
         r = c.post("/admin/reload", headers=AUTH, json={"bundle": str(relabelled)})
         assert r.status_code == 200 and r.json()["serving"]["model_version"] == "v2"

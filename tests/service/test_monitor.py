@@ -45,17 +45,19 @@ def test_no_verdict_before_min_samples_then_drift_when_far_from_prior():
     assert w.drifting()
 
 
-def test_healthy_window_does_not_drift_and_mismatch_does():
+def test_frame_window_distance_rises_on_mismatch_but_decides_nothing_without_a_reference():
     priors = _priors()
     mon = SteeringMonitor(priors, thresholds=np.full(4, 0.3), capacity=400, min_samples=200)
     rng = np.random.default_rng(1)
     for c, (m, s) in enumerate(zip(MEANS, SDS, strict=True)):
         mon.observe(np.full(400, c), np.clip(rng.normal(m, s, 400), -1, 1))
-    assert [s["drifting"] for s in mon.state()] == [False] * 4
+    assert [s["distance_above_threshold"] for s in mon.state()] == [False] * 4
     mon.observe(np.full(400, 1), np.clip(rng.normal(0.45, 0.15, 400), -1, 1))  # told left, steered right
     state = {s["command"]: s for s in mon.state()}
-    assert state["left"]["drifting"] and state["left"]["distance"] > 1.0
-    assert not any(state[c]["drifting"] for c in ("follow_lane", "right", "straight"))
+    assert state["left"]["distance_above_threshold"] and state["left"]["distance"] > 1.0
+    assert not any(state[c]["distance_above_threshold"] for c in ("follow_lane", "right", "straight"))
+    # the verdict comes from passages, and there is no passage reference here: uncalibrated, not drifting
+    assert {s["verdict"] for s in mon.state()} == {"uncalibrated"} and not state["left"]["drifting"]
     mon.reset()
     assert all(s["samples"] == 0 and s["distance"] is None for s in mon.state())
 

@@ -1,0 +1,73 @@
+#!/bin/bash
+# The monitor evaluation's panel of policies (benchmarks/results/monitor_eval/): the bundles are not
+# in git; this script makes them. Two stages, each resumable (rerun it: finished steps are kept):
+#
+#   STAGE=train  bash benchmarks/monitor_panel.sh   # data + training runs (about 60 min on 2 cores)
+#   STAGE=export bash benchmarks/monitor_panel.sh   # the bundles (a few minutes)
+#
+# Data: the study's recording (town01, training weathers 1, 3, 6, 8; 100 expert episodes, seed 0;
+# 12 validation episodes, seed 10 000). Runs, the study's settings (default preset, batch 64, fp32
+# so both CPU classes train the same numbers), checkpoints every 300 steps, all kept:
+#   sncm-s0  1800 steps, w_a = 0.1     cil-s0  900 steps, w_a = 0     sncm-s1  900 steps, w_a = 0.1
+# (fp32 on a 2-core AVX-512 Xeon without bf16 trains about 1 step/s: 1800 steps take 30 minutes,
+# which is why the panel is no bigger.) Bundles (R/bundles/NAME): each run's end, earlier checkpoints
+# (300, 600), sncm-s1's int8 twin, and the command-blind twins (every branch = follow_lane's
+# weights) of sncm-s0 and sncm-s1. Which of them are the development part and which are held out is written in
+# evaluation/monitor_panel.py (PANEL), before any held-out figure.
+set -euo pipefail
+R=$(realpath -m "${R:-runs/panel}")
+PY=${PY:-$(command -v python)}
+B=${B:-$(dirname "$PY")}
+STAGE=${STAGE:-train}
+stage() { echo "=== $(date -u +%FT%TZ) $*"; }
+resume() { ls "$1"/checkpoints/step_*.pt >/dev/null 2>&1 && echo --resume || true; }  # $1 = run folder
+mkdir -p "$R"
+$PY -c "import json; from sncm import machine; print(json.dumps(machine.describe()))" > "$R/machine_$STAGE.json"
+git rev-parse HEAD > "$R/commit_$STAGE.txt" 2>/dev/null || true
+
+train() {  # $1 = name, $2 = seed, $3 = matching weight, $4 = steps
+  if [ ! -e "$R/runs/$1/done" ]; then
+    stage "train $1 (seed $2, w_a $3, $4 steps)"
+    $PY $B/sncm-train --data "$R/data/train" --val "$R/data/val" --out "$R/runs/$1" $(resume "$R/runs/$1") --seed $2 \
+      --matching-weight $3 --steps $4 --precision fp32 --threads 2 --workers 1 --val-every 600 \
+      --ckpt-every 300 --keep-checkpoints 0 --no-progress
+    touch "$R/runs/$1/done"
+  fi
+}
+
+if [ "$STAGE" = train ]; then
+  if [ ! -e "$R/data/done" ]; then
+    stage "collect"
+    rm -rf "$R/data"
+    $PY $B/sncm-sim collect --town town01 --weathers 1,3,6,8 --episodes 100 --seed 0 --workers 2 --out "$R/data/train" --quiet
+    $PY $B/sncm-sim collect --town town01 --weathers 1,3,6,8 --episodes 12 --seed 10000 --workers 2 --out "$R/data/val" --quiet
+    touch "$R/data/done"
+  fi
+  train sncm-s0 0 0.1 1800
+  train cil-s0 0 0 900
+  train sncm-s1 1 0.1 900
+  stage "train done"
+fi
+
+bundle() {  # $1 = name, $2 = checkpoint, extra sncm-export flags after
+  local name=$1 ck=$2; shift 2
+  if [ ! -e "$R/bundles/$name/manifest.json" ]; then
+    stage "export $name"
+    $PY $B/sncm-export "$ck" --out "$R/bundles/$name" --val "$R/data/val" --reference "$R/data/train" --force "$@"
+  fi
+}
+
+if [ "$STAGE" = export ]; then
+  ck() { echo "$R/runs/$1/checkpoints/step_$(printf %07d $2).pt"; }
+  bundle sncm-s0 "$(ck sncm-s0 1800)"
+  bundle sncm-s0-300 "$(ck sncm-s0 300)"
+  bundle sncm-s0-600 "$(ck sncm-s0 600)"
+  bundle cil-s0 "$(ck cil-s0 900)"
+  bundle cil-s0-600 "$(ck cil-s0 600)"
+  bundle blind-sncm-s0 "$(ck sncm-s0 1800)" --command-blind
+  bundle sncm-s1 "$(ck sncm-s1 900)"
+  bundle sncm-s1-600 "$(ck sncm-s1 600)"
+  bundle sncm-s1-int8 "$(ck sncm-s1 900)" --int8
+  bundle blind-sncm-s1 "$(ck sncm-s1 900)" --command-blind
+  stage "export done"
+fi

@@ -1,0 +1,67 @@
+"""Camera faults put between the simulator and the service, for the monitor's evaluation.
+
+Each fault maps the frame the simulator rendered (88, 200, 3) uint8 RGB to the frame the policy is
+sent; what it does to command following is measured by driving the junction test through it, so
+the evaluation knows whether the monitor should flag it.
+
+- ``blur``: a 9 x 9 box blur (a defocused or wet lens);
+- ``blackout``: every pixel 0 (a dead camera that still sends frames);
+- ``frozen``: the first frame of each episode after the onset, repeated (a stuck capture pipeline);
+- ``exposure``: pixel values x 2, clipped (over-exposure);
+- ``shift``: the image moved 20 px (10 % of the width) to the right, the left edge repeated (a camera
+  yawed by about 10 degrees);
+- ``occlusion``: the left 35 % of the image dark grey (dirt or a sticker on the lens).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+FAULTS = ("blur", "blackout", "frozen", "exposure", "shift", "occlusion")
+
+
+def _box_blur(frame: np.ndarray, k: int = 9) -> np.ndarray:
+    f = frame.astype(np.float32)
+    pad = k // 2
+    for axis in (0, 1):
+        widths = [(0, 0)] * 3
+        widths[axis] = (pad + 1, pad)
+        c = np.cumsum(np.pad(f, widths, mode="edge"), axis=axis)
+        hi = np.take(c, np.arange(k, c.shape[axis]), axis=axis)
+        lo = np.take(c, np.arange(0, c.shape[axis] - k), axis=axis)
+        f = (hi - lo) / k
+    return np.clip(np.rint(f), 0, 255).astype(np.uint8)
+
+
+class CameraFault:
+    """``fault(frame)`` -> the frame the policy gets; ``begin()`` at each episode start."""
+
+    def __init__(self, kind: str) -> None:
+        if kind not in FAULTS:
+            raise ValueError(f"unknown camera fault {kind!r}; one of {', '.join(FAULTS)}")
+        self.kind = kind
+        self._held: np.ndarray | None = None
+
+    def begin(self) -> None:
+        self._held = None
+
+    def __call__(self, frame: np.ndarray) -> np.ndarray:
+        k = self.kind
+        if k == "blur":
+            return _box_blur(frame)
+        if k == "blackout":
+            return np.zeros_like(frame)
+        if k == "frozen":
+            if self._held is None:
+                self._held = frame.copy()
+            return self._held
+        if k == "exposure":
+            return np.clip(frame.astype(np.uint16) * 2, 0, 255).astype(np.uint8)
+        if k == "shift":
+            out = np.empty_like(frame)
+            out[:, 20:] = frame[:, :-20]
+            out[:, :20] = frame[:, :1]
+            return out
+        out = frame.copy()  # occlusion
+        out[:, : int(0.35 * frame.shape[1])] = 40
+        return out

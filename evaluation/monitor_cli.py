@@ -1,0 +1,79 @@
+"""``sncm-bench monitor``: the monitor's evaluation on real traffic.
+
+    sncm-bench monitor run --panel-dir runs/panel --out benchmarks/results/monitor_eval [--only a,b]
+    sncm-bench monitor report --out benchmarks/results/monitor_eval
+
+``run`` drives every panel entry whose bundle exists (``sncm.evaluation.monitor_drive``; resumable:
+finished entries are kept); ``report`` replays the recorded traffic through the service's own
+monitor code and writes the records, the tables and the PNGs (``sncm.evaluation.monitor_report``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from sncm.errors import SNCMError
+from sncm.evaluation.monitor_panel import PANEL, entry
+
+
+def _run_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="sncm-bench monitor run", description="Drive the monitor evaluation's panel."
+    )
+    p.add_argument(
+        "--panel-dir", type=Path, required=True, help="what benchmarks/monitor_panel.sh made (bundles/)"
+    )
+    p.add_argument("--out", type=Path, required=True, help="results folder (cells/<entry>/...)")
+    p.add_argument(
+        "--only", default=None, help="comma list of entry names (default: every entry with a bundle)"
+    )
+    p.add_argument("--workers", type=int, default=2, help="simulator worker processes (default 2)")
+    p.add_argument(
+        "--hours-s",
+        type=float,
+        default=3600.0,
+        help="simulated seconds of CoRL2017 budget per condition for the hours entries (default 3600)",
+    )
+    p.add_argument(
+        "--corl-episodes", type=int, default=1, help="navigation_dynamic episodes per weather (default 1)"
+    )
+    p.add_argument("--no-progress", action="store_true")
+    return p
+
+
+def _run(argv: list[str]) -> int:
+    from sncm.evaluation.monitor_drive import StreamPlan, drive_entry
+
+    args = _run_parser().parse_args(argv)
+    names = [n.strip() for n in args.only.split(",")] if args.only else [e.name for e in PANEL]
+    plan = StreamPlan(corl_episodes=args.corl_episodes, hours_s=args.hours_s)
+    for name in names:
+        e = entry(name)
+        bundle = args.panel_dir / "bundles" / e.bundle
+        if not (bundle / "manifest.json").exists():
+            print(f"sncm-bench monitor: {name}: no bundle at {bundle} yet, skipped", file=sys.stderr)
+            continue
+        print(f"=== {name} ({e.part}{', fault ' + e.fault if e.fault else ''})", flush=True)
+        drive_entry(
+            e, bundle, args.out / "cells" / name, plan, workers=args.workers, progress=not args.no_progress
+        )
+    return 0
+
+
+def _report(argv: list[str]) -> int:
+    from sncm.evaluation.monitor_report import main as report
+
+    return report(argv)
+
+
+def main(argv: list[str]) -> int:
+    if not argv or argv[0] not in ("run", "report"):
+        print("usage: sncm-bench monitor {run,report} ... (--help after either)", file=sys.stderr)
+        return 2
+    try:
+        return {"run": _run, "report": _report}[argv[0]](argv[1:])
+    except (SNCMError, ValueError, RuntimeError) as exc:
+        print(f"sncm-bench monitor: error: {exc}", file=sys.stderr)
+        return 2

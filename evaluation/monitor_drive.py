@@ -1,0 +1,228 @@
+"""Driving the monitor evaluation's panel: real traffic through ``/act`` of a real ``sncm-serve``.
+
+For each panel entry (``sncm.evaluation.monitor_panel``) one service is started with the entry's
+bundle, **default service settings** plus the traffic log (one JSON line per served frame: time,
+agent, command, steer, speed, frame digest) and an admin token (to start a fresh monitor between
+streams). Streams, each from a fresh monitor:
+
+- ``junctions``: the junction test's probes (``JUNCTIONS``: conditions and weathers); their
+  records are the truth per (condition, command) cell;
+- ``corl``: CoRL2017 ``navigation_dynamic`` episodes (with traffic) of the same policy, the
+  deployment-like stream;
+- ``hours``: long healthy traffic for the time between false alarms (CoRL2017 with traffic, every
+  task, until a number of simulated seconds).
+
+A fault entry first drives a healthy warm-up (the junction probes of ``WARMUP``, no fault) that
+fills the monitor, then the same streams with the fault between the simulator and the service.
+Each episode or probe is driven as a new agent id, as a CARLA client spawns a new vehicle per
+episode. What the live ``/monitor`` says at the end of each stream is kept (``monitor_<stream>.json``)
+so the offline replay (``monitor_report``) can be checked against the service itself.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+from sncm import machine
+from sncm.clients.client import ActClient
+from sncm.clients.serve import ServeProcess
+from sncm.commands import Command
+from sncm.driving import DrivingAgent, PostProcessConfig
+from sncm.evaluation.bench import BENCH_SERVE_ARGS
+from sncm.evaluation.faults import CameraFault
+from sncm.evaluation.harness import run_episode
+from sncm.evaluation.junctions import build_probes, run_probe
+from sncm.evaluation.protocol import Protocol, build_episodes
+from sncm.evaluation.runner import run_episodes
+from sncm.simulator.kinematics import Control
+
+TRAFFIC_FILE = "traffic.jsonl"
+META_FILE = "meta.json"
+DONE_FILE = "done.json"
+# The junction probes every entry drives: the training town and the new town (held out from the
+# design for every policy), weather 1 (68 and 44 probes); entries with hours streams also drive the
+# new weather (4), the truth for their new-weather hours. (Sized for 2 cores: a probe takes ~1 s.)
+JUNCTIONS: tuple[tuple[str, tuple[int, ...]], ...] = (("training", (1,)), ("new_town", (1,)))
+HOURS_JUNCTIONS: tuple[tuple[str, tuple[int, ...]], ...] = (("new_weather", (4,)),)
+WARMUP: tuple[tuple[str, tuple[int, ...]], ...] = (("training", (6,)),)  # a fault's healthy warm-up
+
+
+@dataclass(frozen=True)
+class StreamPlan:
+    """What one entry drives; the defaults are the panel's."""
+
+    junctions: tuple[tuple[str, tuple[int, ...]], ...] = JUNCTIONS
+    corl_episodes: int = 1  # navigation_dynamic episodes per weather of each corl condition
+    corl_conditions: tuple[str, ...] = ("training",)
+    hours_s: float = 0.0  # simulated seconds of healthy traffic per hours condition (0 = none)
+    hours_conditions: tuple[str, ...] = ("training", "new_weather")
+    warmup: tuple[tuple[str, tuple[int, ...]], ...] = WARMUP
+
+
+class _AgentPolicy:
+    """``Policy`` over ``/act`` that sends the current episode's agent id, through a camera fault."""
+
+    def __init__(self, client: ActClient, fault: CameraFault | None) -> None:
+        self.client = client
+        self.fault = fault
+        self.agent_id = "unset"
+        self.predicted_speed = None
+
+    def act(self, frame: np.ndarray, speed: float, command: Command) -> tuple[float, float, float]:
+        if self.fault is not None:
+            frame = self.fault(frame)
+        r = self.client.act(frame, speed, command, agent_id=self.agent_id)
+        self.predicted_speed = r.predicted_speed
+        return (r.steer, r.throttle, r.brake)
+
+
+class MonitoredDriver:
+    """A served policy driven as a new agent id per episode, optionally through a camera fault."""
+
+    needs_frames = True
+
+    def __init__(self, spec: MonitoredSpec) -> None:
+        self.name = spec.name
+        self.prefix = spec.prefix
+        client = ActClient(spec.url, binary=True, image_format="raw", timeout=60.0)
+        self.policy = _AgentPolicy(client, CameraFault(spec.fault) if spec.fault else None)
+        self.agent = DrivingAgent(self.policy, spec.post)
+        self._n = 0
+
+    @property
+    def agent_id(self) -> str:
+        return self.policy.agent_id
+
+    def begin(self, sim) -> None:
+        self._n += 1
+        self.policy.agent_id = f"{self.prefix}-{os.getpid()}-{self._n}"
+        if self.policy.fault is not None:
+            self.policy.fault.begin()
+
+    def control(self, obs) -> Control:
+        a = self.agent.act(obs.frame, obs.speed, obs.command)
+        return Control(a.steer, a.throttle, a.brake)
+
+
+@dataclass(frozen=True)
+class MonitoredSpec:
+    """A picklable recipe for a ``MonitoredDriver`` (built once per worker process)."""
+
+    url: str
+    name: str
+    prefix: str
+    fault: str | None = None
+    post: PostProcessConfig = field(default_factory=PostProcessConfig)
+
+    def __call__(self) -> MonitoredDriver:
+        return MonitoredDriver(self)
+
+
+def probe_with_agent(spec, driver, scene, *, nocrash: bool = False) -> dict:
+    rec = run_probe(spec, driver, scene)
+    rec["agent"] = driver.agent_id
+    return rec
+
+
+def episode_with_agent(spec, driver, scene, *, nocrash: bool = False) -> dict:
+    rec = run_episode(spec, driver, scene, nocrash=nocrash)
+    rec["agent"] = driver.agent_id
+    return rec
+
+
+def _probes(plan: tuple[tuple[str, tuple[int, ...]], ...]) -> list:
+    return [p for cond, ws in plan for p in build_probes((cond,), ws)]
+
+
+def _hours_episodes(condition: str, seconds: float) -> list:
+    """CoRL2017 episodes of ``condition`` (every task, traffic where the task has it), round-robin
+    over tasks and weathers, until their time budgets sum to ``seconds`` (what is driven is less:
+    episodes end at their goal)."""
+    per = Protocol(conditions=(condition,), episodes=25, seed=7)
+    eps = sorted(build_episodes(per), key=lambda e: (e.index, e.weather, e.task))
+    out, total = [], 0.0
+    for e in eps:
+        if total >= seconds:
+            break
+        out.append(e)
+        total += e.time_budget_s
+    return out
+
+
+def drive_entry(
+    entry, bundle: Path, out: Path, plan: StreamPlan, *, workers: int = 2, progress: bool = True
+) -> dict:
+    """Drive one panel entry's streams into ``out`` (resumable per stream); returns its meta."""
+    out.mkdir(parents=True, exist_ok=True)
+    if (out / DONE_FILE).exists():
+        return json.loads((out / META_FILE).read_text())
+    token = secrets.token_hex(16)
+    meta: dict = {
+        "entry": entry.to_dict(),
+        "bundle": bundle.name,
+        "machine": machine.describe(),
+        "plan": {k: v for k, v in plan.__dict__.items()},
+        "streams": {},
+        "service_settings": "defaults, plus SNCM_TRAFFIC_LOG and SNCM_ADMIN_TOKEN; --max-wait-ms 0",
+    }
+    env = {"SNCM_TRAFFIC_LOG": str(out / TRAFFIC_FILE), "SNCM_ADMIN_TOKEN": token}
+    with ServeProcess(bundle, log_path=out / "serve.log", extra_args=BENCH_SERVE_ARGS, env=env) as srv:
+        http = httpx.Client(base_url=srv.url, timeout=30.0)
+
+        def stream(name: str, specs: list, fn, fault: str | None, reset: bool = True) -> None:
+            if reset:
+                http.post("/monitor/reset", headers={"Authorization": f"Bearer {token}"}).raise_for_status()
+            t0 = time.time()
+            spec = MonitoredSpec(srv.url, entry.name, name, fault)
+            recs, stats = run_episodes(
+                specs,
+                spec,
+                policy=entry.name,
+                results_path=out / f"{name}.jsonl",
+                workers=workers,
+                progress=progress,
+                episode_fn=fn,
+                desc=f"monitor {name}",
+            )
+            time.sleep(0.2)
+            view = http.get("/monitor").json()
+            view["_fetched_at"] = time.time()
+            (out / f"monitor_{name}.json").write_text(json.dumps(view))
+            meta["streams"][name] = {
+                "start": t0,
+                "end": time.time(),
+                "records": len(recs),
+                "fault": fault,
+                "reset_before": reset,
+                "steps": stats.steps,
+                "wall_s": round(stats.wall_s, 1),
+            }
+            (out / META_FILE).write_text(json.dumps(meta, indent=1))
+
+        fault = entry.fault
+        if fault:
+            stream("warmup", _probes(plan.warmup), probe_with_agent, None)
+        probes = plan.junctions + (HOURS_JUNCTIONS if plan.hours_s and entry.hours else ())
+        stream("junctions", _probes(probes), probe_with_agent, fault, reset=not fault)
+        if plan.corl_episodes and entry.corl:
+            proto = Protocol(
+                tasks=("navigation_dynamic",),
+                conditions=plan.corl_conditions,
+                episodes=plan.corl_episodes,
+                seed=3,
+            )
+            stream("corl", build_episodes(proto), episode_with_agent, fault, reset=not fault)
+        if plan.hours_s and entry.hours:
+            for cond in plan.hours_conditions:
+                stream(f"hours_{cond}", _hours_episodes(cond, plan.hours_s), episode_with_agent, None)
+        http.close()
+    (out / DONE_FILE).write_text(json.dumps({"done": time.time()}))
+    return meta

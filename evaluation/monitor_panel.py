@@ -1,0 +1,65 @@
+"""The monitor evaluation's panel and its split into a development part and a held-out part.
+
+Written down before the first held-out figure (commit "monitor evaluation: the panel, its split"):
+the monitor's design (statistic, intervals' coverage and margin, window, alarm rule) is chosen on
+the **development** cells only; the **held-out** cells are scored once, with the design frozen.
+
+- development: the seed-0 runs (SNCM at steps 300, 600 and 1800, CIL at 600 and 900, the
+  command-blind twin of SNCM 1800) in the training-town conditions (``training``, ``new_weather``),
+  and two camera faults (``blur``, ``blackout``) on SNCM seed 0;
+- held out: the seed-1 runs (SNCM at 600 and 900, its int8 twin, its command-blind twin) in every
+  condition; the four other faults (``frozen``, ``exposure``, ``shift``, ``occlusion``); and the
+  **new town** (``new_town`` condition) of every policy, the development ones included.
+
+Bundles are made by ``benchmarks/monitor_panel.sh`` under ``runs/panel/bundles/<bundle>``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+DEV, HELD_OUT = "dev", "held_out"
+HELD_OUT_CONDITIONS = ("new_town",)  # held out for every entry
+
+
+@dataclass(frozen=True)
+class PanelEntry:
+    name: str
+    bundle: str  # folder under the panel's bundles/
+    part: str  # DEV or HELD_OUT (the new town is held out whatever this says)
+    fault: str | None = None
+    corl: bool = True  # drive the CoRL2017 stream too
+    hours: bool = False  # drive the long healthy streams (time between false alarms)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def part_of(self, condition: str) -> str:
+        return HELD_OUT if condition in HELD_OUT_CONDITIONS else self.part
+
+
+PANEL: tuple[PanelEntry, ...] = (
+    PanelEntry("sncm-s0", "sncm-s0", DEV, hours=True),
+    PanelEntry("sncm-s0-300", "sncm-s0-300", DEV),
+    PanelEntry("sncm-s0-600", "sncm-s0-600", DEV),
+    PanelEntry("cil-s0", "cil-s0", DEV),
+    PanelEntry("cil-s0-600", "cil-s0-600", DEV),
+    PanelEntry("blind-sncm-s0", "blind-sncm-s0", DEV),
+    PanelEntry("blur", "sncm-s0", DEV, fault="blur", corl=False),
+    PanelEntry("blackout", "sncm-s0", DEV, fault="blackout", corl=False),
+    PanelEntry("sncm-s1", "sncm-s1", HELD_OUT),
+    PanelEntry("sncm-s1-600", "sncm-s1-600", HELD_OUT),
+    PanelEntry("sncm-s1-int8", "sncm-s1-int8", HELD_OUT),
+    PanelEntry("blind-sncm-s1", "blind-sncm-s1", HELD_OUT),
+    PanelEntry("frozen", "sncm-s0", HELD_OUT, fault="frozen", corl=False),
+    PanelEntry("exposure", "sncm-s0", HELD_OUT, fault="exposure", corl=False),
+    PanelEntry("shift", "sncm-s0", HELD_OUT, fault="shift", corl=False),
+    PanelEntry("occlusion", "sncm-s0", HELD_OUT, fault="occlusion", corl=False),
+)
+
+
+def entry(name: str) -> PanelEntry:
+    for e in PANEL:
+        if e.name == name:
+            return e
+    raise ValueError(f"no panel entry {name!r}; entries: {', '.join(e.name for e in PANEL)}")

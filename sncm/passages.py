@@ -1,0 +1,497 @@
+"""Passages: the unit the monitor judges command following on (numpy only; shared by export, service
+and evaluation, so the reference and the live monitor cut and measure passages the same way).
+
+A *passage* is one agent's contiguous run of one command: it ends when the agent's command changes,
+when the agent has sent nothing for a while (the service's ``gap``), or after ``max_frames`` frames
+(a long lane-following stretch is cut into pieces the reference is cut into too). A junction
+driven straight under ``left`` is then one passage with no left turn in it, where in a frame
+histogram it is 40 frames diluted among a thousand.
+
+What is measured on a passage (``PassageRules``):
+
+- frames slower than ``min_speed`` are *stationary* and frames identical to the agent's previous
+  one are *repeated*; both are left out of the steering figures and counted;
+- on the remaining (moving, fresh) frames in order, the steer is smoothed by a running mean of
+  ``smooth_frames`` and the passage's two **features** are its peaks: ``peak_left`` = the largest
+  smoothed left steer (-steer, at least 0) and ``peak_right`` = the largest smoothed right steer.
+  A left turn has a large ``peak_left`` and a small ``peak_right``; a straight crossing both small;
+- a passage with fewer than ``min_frames`` moving fresh frames is *short*: no steering judgement;
+- a passage with at least ``min_frames`` frames is *frozen* when at least ``frozen_share`` of them
+  are repeated, and *stalled* when at least ``stall_frames`` of them are stationary: these feed the
+  input verdict, so a filter never hides a fault (a frozen camera repeats frames; a car stalled at
+  a junction sends stationary ones).
+
+The reference (``build_reference``) is the demonstrations' passages, cut by the same rules from
+recorded CIL episodes (the expert's steer labels, frames under injected noise left out). Per command
+and feature it keeps the central interval of the expert's passages widened by ``margin``; a live
+passage outside an interval is *unlike the demonstrations*. How often an expert passage falls
+outside is measured out of sample (intervals from the other folds of episodes), and from that rate
+the alarm count follows: the smallest number of unlike passages among the last ``window`` judged
+ones that following traffic at that rate reaches with probability below ``window_false_alarm``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict, deque
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from sncm.commands import COMMAND_NAMES, N_COMMANDS
+
+FEATURES = ("peak_left", "peak_right")
+KINDS = ("judged", "short")
+
+
+@dataclass(frozen=True)
+class PassageRules:
+    """How passages are cut and measured (stored in the manifest; the service uses the bundle's)."""
+
+    smooth_frames: int = 5  # running mean over this many frames before the peaks (0.5 s at 10 Hz)
+    min_frames: int = 10  # moving fresh frames a passage needs for a steering judgement
+    max_frames: int = 600  # a run of one command longer than this is cut (60 s at 10 Hz)
+    min_speed: float = 0.5  # [m/s] slower frames are stationary
+    stall_frames: int = 100  # stationary frames that make a passage stalled (10 s at 10 Hz)
+    frozen_share: float = 0.5  # share of repeated frames that makes a passage frozen
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.smooth_frames <= self.min_frames <= self.max_frames:
+            raise ValueError(
+                "PassageRules needs 1 <= smooth_frames <= min_frames <= max_frames, got "
+                f"{self.smooth_frames}, {self.min_frames}, {self.max_frames}"
+            )
+        if self.min_speed < 0 or self.stall_frames < 1 or not 0 < self.frozen_share <= 1:
+            raise ValueError(f"PassageRules: bad min_speed, stall_frames or frozen_share in {self}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def peaks(steers: np.ndarray | list[float], smooth: int) -> tuple[float, float]:
+    """(peak_left, peak_right) of a steer series: the extremes of its running mean over ``smooth``."""
+    s = np.asarray(steers, dtype=np.float64)
+    k = min(smooth, len(s))
+    if k == 0:
+        return 0.0, 0.0
+    c = np.concatenate([[0.0], np.cumsum(s)])
+    m = (c[k:] - c[:-k]) / k
+    return max(0.0, float(-m.min())), max(0.0, float(m.max()))
+
+
+@dataclass
+class Passage:
+    """One agent's open run of one command, as it is fed frame by frame."""
+
+    command: int
+    agent: str = ""
+    started: float = 0.0
+    last: float = 0.0
+    steers: list[float] = field(default_factory=list)  # moving, fresh frames only
+    frames: int = 0
+    stationary: int = 0
+    repeated: int = 0
+
+    def add(
+        self, steer: float, *, stationary: bool = False, repeated: bool = False, now: float = 0.0
+    ) -> None:
+        self.frames += 1
+        self.last = now
+        if repeated:
+            self.repeated += 1
+        elif stationary:
+            self.stationary += 1
+        else:
+            self.steers.append(float(steer))
+
+
+@dataclass(frozen=True)
+class Judgement:
+    """What one closed passage says."""
+
+    command: int
+    agent: str
+    kind: str  # "judged" (enough moving fresh frames) or "short"
+    features: tuple[float, float] | None
+    unlike: bool  # judged, and a feature outside the reference's interval
+    frozen: bool
+    stalled: bool
+    frames: int
+    moving: int
+    stationary: int
+    repeated: int
+    started: float
+    ended: float
+
+    @property
+    def input_fault(self) -> bool:
+        return self.frozen or self.stalled
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["command"] = COMMAND_NAMES[self.command]
+        d["features"] = None if self.features is None else [round(x, 5) for x in self.features]
+        return d
+
+
+def judge(p: Passage, rules: PassageRules, bounds: np.ndarray | None) -> Judgement:
+    """A closed passage measured; ``unlike`` when judged and a feature is outside ``bounds`` (2, 2)."""
+    judged = len(p.steers) >= rules.min_frames
+    feats = peaks(p.steers, rules.smooth_frames) if judged else None
+    unlike = bool(judged and bounds is not None and outside(np.array(feats), bounds)[0])
+    return Judgement(
+        command=p.command,
+        agent=p.agent,
+        kind="judged" if judged else "short",
+        features=feats,
+        unlike=unlike,
+        frozen=p.frames >= rules.min_frames and p.repeated >= rules.frozen_share * p.frames,
+        stalled=p.stationary >= rules.stall_frames,
+        frames=p.frames,
+        moving=len(p.steers),
+        stationary=p.stationary,
+        repeated=p.repeated,
+        started=p.started,
+        ended=p.last,
+    )
+
+
+# -- the reference ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ReferenceConfig:
+    """How the reference is built from demonstrations."""
+
+    coverage: float = 0.99  # central share of the expert's passages each feature's interval holds
+    margin: float = 0.05  # [steer] each interval is widened by this (the policy is not the expert)
+    folds: int = 5  # out-of-sample unlike rate: intervals from the other folds of episodes
+    window: int = 20  # judged passages per command the verdict looks at
+    min_passages: int = 8  # judged passages before "following" can be said
+    window_false_alarm: float = 1e-3  # chance a following window reaches the alarm count
+    min_rate: float = 0.01  # floor of the following unlike rate the alarm count is set for
+
+    def __post_init__(self) -> None:
+        if not 0.5 < self.coverage < 1 or self.margin < 0 or self.folds < 2:
+            raise ValueError(f"ReferenceConfig: bad coverage, margin or folds in {self}")
+        if not 1 <= self.min_passages <= self.window or not 0 < self.window_false_alarm < 1:
+            raise ValueError(f"ReferenceConfig: bad window, min_passages or window_false_alarm in {self}")
+
+
+def binom_tail(k: int, n: int, p: float) -> float:
+    """P(X >= k) for X ~ Binomial(n, p)."""
+    return float(sum(math.comb(n, i) * p**i * (1 - p) ** (n - i) for i in range(max(k, 0), n + 1)))
+
+
+def alarm_count(window: int, rate: float, false_alarm: float) -> int:
+    """Smallest c with P(Binomial(window, rate) >= c) <= false_alarm (at least 2, at most window)."""
+    for c in range(2, window + 1):
+        if binom_tail(c, window, rate) <= false_alarm:
+            return c
+    return window
+
+
+def wilson_upper(hits: int, n: int, z: float = 1.6449) -> float:
+    """One-sided 95 % upper bound of a binomial rate (Wilson score); 1 for n = 0."""
+    if n == 0:
+        return 1.0
+    p = hits / n
+    centre = p + z * z / (2 * n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return min(1.0, (centre + half) / (1 + z * z / n))
+
+
+def intervals(feats: np.ndarray, cfg: ReferenceConfig) -> np.ndarray:
+    """(2, 2) [feature, lo/hi] central intervals of ``feats`` (n, 2), widened by the margin."""
+    tail = (1 - cfg.coverage) / 2
+    lo = np.quantile(feats, tail, axis=0) - cfg.margin
+    hi = np.quantile(feats, 1 - tail, axis=0) + cfg.margin
+    return np.stack([np.maximum(lo, 0.0), hi], axis=1)
+
+
+def outside(feats: np.ndarray, bounds: np.ndarray) -> np.ndarray:
+    """Per row of ``feats`` (n, 2): True where a feature is outside its [lo, hi]."""
+    f = np.atleast_2d(feats)
+    return ((f < bounds[:, 0]) | (f > bounds[:, 1])).any(axis=1)
+
+
+def demonstration_passages(
+    episodes: list[dict[str, np.ndarray]], rules: PassageRules
+) -> list[tuple[int, Judgement]]:
+    """(episode index, judgement without verdict) of every passage in recorded episodes.
+
+    Each episode is a dict of equal-length arrays: ``command`` (branch index), ``steer`` (the
+    expert's label), ``speed`` [m/s] and optionally ``noise`` (True where noise was injected; those
+    frames are left out of the steering series, as they are not how the expert drives)."""
+    out = []
+    for e, ep in enumerate(episodes):
+        noise = ep.get("noise")
+        open_: Passage | None = None
+        for i, (c, s, v) in enumerate(zip(ep["command"], ep["steer"], ep["speed"], strict=True)):
+            c = int(c)
+            if open_ is not None and (open_.command != c or open_.frames >= rules.max_frames):
+                out.append((e, judge(open_, rules, None)))
+                open_ = None
+            if open_ is None:
+                open_ = Passage(c, f"episode-{e}", started=float(i))
+            if noise is not None and noise[i]:
+                open_.frames += 1
+                open_.last = float(i)
+                continue
+            open_.add(float(s), stationary=float(v) < rules.min_speed, now=float(i))
+        if open_ is not None:
+            out.append((e, judge(open_, rules, None)))
+    return out
+
+
+def build_reference(episodes: list[dict[str, np.ndarray]], rules: PassageRules, cfg: ReferenceConfig) -> dict:
+    """The monitor's reference from recorded demonstrations (plain types, the manifest's ``monitor``)."""
+    passages = demonstration_passages(episodes, rules)
+    commands = {}
+    for ci, name in enumerate(COMMAND_NAMES):
+        rows = [(e, j) for e, j in passages if j.command == ci]
+        judged = [(e, j) for e, j in rows if j.kind == "judged"]
+        if len(judged) < 2 * cfg.folds:
+            commands[name] = {"passages": len(judged), "episodes": len({e for e, _ in rows}), "bounds": None}
+            continue
+        eps = np.array([e for e, _ in judged])
+        feats = np.array([j.features for _, j in judged])
+        fold = np.unique(eps, return_inverse=True)[1] % cfg.folds
+        hits = 0
+        for f in range(cfg.folds):
+            test = fold == f
+            if test.any() and (~test).sum() >= 2:
+                hits += int(outside(feats[test], intervals(feats[~test], cfg)).sum())
+        rate_upper = wilson_upper(hits, len(judged))
+        stalls = sum(j.stalled for _, j in rows if j.frames >= rules.min_frames)
+        framed = sum(1 for _, j in rows if j.frames >= rules.min_frames)
+        input_upper = wilson_upper(stalls, framed)
+        rate = max(rate_upper, cfg.min_rate)
+        commands[name] = {
+            "passages": len(judged),
+            "episodes": len(set(eps.tolist())),
+            "bounds": {
+                k: [round(float(lo), 5), round(float(hi), 5)]
+                for k, (lo, hi) in zip(FEATURES, intervals(feats, cfg), strict=True)
+            },
+            "unlike_out_of_sample": hits,
+            "unlike_rate_upper": round(rate_upper, 5),
+            "alarm": alarm_count(cfg.window, rate, cfg.window_false_alarm),
+            "input_faults": stalls,
+            "input_passages": framed,
+            "input_rate_upper": round(input_upper, 5),
+            "input_alarm": alarm_count(cfg.window, max(input_upper, cfg.min_rate), cfg.window_false_alarm),
+            "quantiles": {
+                k: [round(float(x), 4) for x in np.quantile(feats[:, i], [0.01, 0.1, 0.5, 0.9, 0.99])]
+                for i, k in enumerate(FEATURES)
+            },
+        }
+    return {
+        "method": "expert_passages",
+        "rules": rules.to_dict(),
+        "config": asdict(cfg),
+        "window": cfg.window,
+        "min_passages": cfg.min_passages,
+        "commands": commands,
+    }
+
+
+def episodes_from_targets(targets: np.ndarray, dt_ms: float = 100.0) -> list[dict[str, np.ndarray]]:
+    """Split CIL targets (N, 28), in file order, into episodes where the game time does not advance
+    by one step; returns the arrays ``build_reference`` reads (commands as branch indices)."""
+    from sncm import cil
+    from sncm.commands import from_cil_code
+    from sncm.frame import KMH_PER_MS
+
+    t = targets[:, cil.GAME_TIME].astype(np.float64)
+    cut = np.flatnonzero(np.abs(np.diff(t) - dt_ms) > dt_ms / 2) + 1
+    out = []
+    codes = {int(c): int(from_cil_code(int(c))) for c in np.unique(targets[:, cil.COMMAND])}
+    for part in np.split(np.arange(len(targets)), cut):
+        if len(part) == 0:
+            continue
+        rows = targets[part]
+        out.append(
+            {
+                "command": np.array([codes[int(c)] for c in rows[:, cil.COMMAND]], dtype=np.int64),
+                "steer": rows[:, cil.STEER].astype(np.float64),
+                "speed": rows[:, cil.SPEED_KMH].astype(np.float64) / KMH_PER_MS,
+                "noise": rows[:, cil.NOISE_FLAG] > 0.5,
+            }
+        )
+    return out
+
+
+# -- the live monitor ------------------------------------------------------------------------------
+VERDICTS = ("no_verdict", "following", "not_followed", "uncalibrated")
+
+
+@dataclass
+class _Window:
+    """The last ``size`` entries of one command for one signal: (agent, flagged)."""
+
+    size: int
+    share: float
+    entries: deque = field(default_factory=deque)
+    held: dict = field(default_factory=dict)  # agent -> entries it holds
+    capped: int = 0  # entries refused under the agent-share rule
+
+    def add(self, agent: str, flagged: bool) -> bool:
+        """Enter one passage's outcome; False when ``agent`` is over its share (see ``PassageMonitor``)."""
+        mine = self.held.get(agent, 0)
+        if len(self.entries) >= self.size and len(self.held) > 1 and mine > self.share * self.size:
+            self.capped += 1
+            return False
+        if len(self.entries) >= self.size:
+            old, _ = self.entries.popleft()
+            left = self.held[old] - 1
+            if left:
+                self.held[old] = left
+            else:
+                del self.held[old]
+        self.entries.append((agent, flagged))
+        self.held[agent] = self.held.get(agent, 0) + 1
+        return True
+
+    @property
+    def flagged(self) -> int:
+        return sum(f for _, f in self.entries)
+
+
+def _verdict(window: _Window, alarm: int | None, needed: int) -> dict:
+    n, k = len(window.entries), window.flagged
+    if alarm is None:
+        state = "uncalibrated"
+    elif k >= alarm:
+        state = "not_followed"
+    elif n >= needed:
+        state = "following"
+    else:
+        state = "no_verdict"
+    return {
+        "state": state,
+        "passages": n,
+        "flagged": k,
+        "alarm": alarm,
+        "needed": needed,
+        "window": window.size,
+        "capped": window.capped,
+    }
+
+
+class PassageMonitor:
+    """Per agent, the open passage; per command, the windows of judged passages and their verdicts.
+
+    ``feed`` takes one served frame; a passage closes when its agent's command changes, when it
+    reaches ``max_frames``, or when the agent has been silent for ``gap_s`` (checked on every feed
+    and every read, oldest agent first: O(1) amortised). A closed passage is measured and entered
+    into two windows of its command: *steering* (judged passages; flagged = unlike the
+    demonstrations) and *input* (passages of at least ``min_frames`` frames; flagged = frozen or
+    stalled). A window holds the last ``window`` entries; once it is full and other agents are in it,
+    an agent holding more than ``agent_share`` of it is refused (counted), so one client can neither
+    trip nor mask a verdict while others drive. A command is *not followed* as soon as a window holds
+    its alarm count of flagged passages, *following* when the steering window has ``min_passages``
+    and no alarm, else there is *no verdict yet* (k of n needed). Without a reference (a bundle
+    exported before passages existed) every verdict is *uncalibrated*.
+
+    Not thread-safe; the service's ``SteeringMonitor`` calls it under its lock.
+    """
+
+    def __init__(
+        self,
+        reference: dict | None,
+        *,
+        gap_s: float = 2.0,
+        agent_share: float = 0.5,
+        max_agents: int = 1024,
+        recent: int = 50,
+    ) -> None:
+        self.reference = reference
+        self.rules = PassageRules(**reference["rules"]) if reference else PassageRules()
+        self.window = int(reference["window"]) if reference else ReferenceConfig().window
+        self.min_passages = int(reference["min_passages"]) if reference else ReferenceConfig().min_passages
+        self.gap_s = gap_s
+        self.agent_share = agent_share
+        self.max_agents = max_agents
+        self.bounds: list[np.ndarray | None] = []
+        self.alarms: list[tuple[int | None, int | None]] = []
+        for name in COMMAND_NAMES:
+            ref = (reference or {}).get("commands", {}).get(name) or {}
+            b = ref.get("bounds")
+            self.bounds.append(None if b is None else np.array([b[k] for k in FEATURES], dtype=np.float64))
+            self.alarms.append((ref.get("alarm") if b is not None else None, ref.get("input_alarm") or None))
+        self._recent_n = recent
+        self.listener = None  # called with each closed passage's Judgement (the evaluation's replay)
+        self.reset()
+
+    def reset(self) -> None:
+        self._open: OrderedDict[str, Passage] = OrderedDict()  # agent -> open passage, least recent first
+        self.steering = [_Window(self.window, self.agent_share) for _ in COMMAND_NAMES]
+        self.input = [_Window(self.window, self.agent_share) for _ in COMMAND_NAMES]
+        self.counts = {
+            k: [0] * N_COMMANDS for k in ("passages", "judged", "short", "unlike", "frozen", "stalled")
+        }
+        self.recent: deque = deque(maxlen=self._recent_n)
+
+    def feed(self, command: int, steer: float, speed: float, agent: str, repeated: bool, now: float) -> None:
+        self.close_idle(now)
+        p = self._open.get(agent)
+        if p is not None and (p.command != command or p.frames >= self.rules.max_frames):
+            self._close(self._open.pop(agent))
+            p = None
+        if p is None:
+            p = self._open[agent] = Passage(command, agent, started=now)
+            if len(self._open) > self.max_agents:
+                self._close(self._open.popitem(last=False)[1])
+        else:
+            self._open.move_to_end(agent)
+        p.add(steer, stationary=speed < self.rules.min_speed, repeated=repeated, now=now)
+
+    def close_idle(self, now: float) -> None:
+        while self._open:
+            agent, p = next(iter(self._open.items()))
+            if now - p.last < self.gap_s:
+                break
+            self._close(self._open.pop(agent))
+
+    def _close(self, p: Passage) -> Judgement:
+        j = judge(p, self.rules, self.bounds[p.command])
+        c = p.command
+        self.counts["passages"][c] += 1
+        self.counts[j.kind][c] += 1
+        self.counts["unlike"][c] += j.unlike
+        self.counts["frozen"][c] += j.frozen
+        self.counts["stalled"][c] += j.stalled
+        if j.kind == "judged":
+            self.steering[c].add(p.agent, j.unlike)
+        if p.frames >= self.rules.min_frames:
+            self.input[c].add(p.agent, j.input_fault)
+        self.recent.append(j)
+        if self.listener is not None:
+            self.listener(j)
+        return j
+
+    def verdicts(self) -> list[dict]:
+        """Per command: the steering and input verdicts and the command's overall state."""
+        out = []
+        for c in range(N_COMMANDS):
+            steer_alarm, input_alarm = self.alarms[c]
+            s = _verdict(self.steering[c], steer_alarm, self.min_passages)
+            i = _verdict(self.input[c], input_alarm, self.min_passages)
+            states = (s["state"], i["state"])
+            if "not_followed" in states:
+                state = "not_followed"
+            elif s["state"] == "uncalibrated":
+                state = "uncalibrated"
+            elif s["state"] == "following":
+                state = "following"
+            else:
+                state = "no_verdict"
+            out.append({"command": COMMAND_NAMES[c], "state": state, "steering": s, "input": i})
+        return out
+
+    def open_passages(self) -> int:
+        return len(self._open)
+
+    def restart(self, command: int) -> None:
+        """Empty one command's windows (after an acknowledged alarm); open passages are kept."""
+        self.steering[command] = _Window(self.window, self.agent_share)
+        self.input[command] = _Window(self.window, self.agent_share)

@@ -1,0 +1,82 @@
+"""The served monitor's verdict on a small command-blind bundle against a small healthy one.
+
+Both bundles come from the tiny checkpoint, the blind one with every branch set to follow_lane's
+weights (``sncm-export --command-blind``); both get the same monitor reference, built from
+passage-shaped demonstrations (``write_passage_episodes``: left turns peak near -0.45). The traffic is
+left passages whose frames show the turn being driven (roads bending with the expert's steer), one
+agent per passage, as a simulator client sends them. The healthy left branch reads the bend and steers
+like a demonstration; the follow_lane branch was only trained on near-straight roads and does not,
+so the blind bundle's left passages are unlike every demonstration and ``left`` is not followed.
+"""
+
+from __future__ import annotations
+
+import httpx
+import numpy as np
+import pytest
+
+from sncm.commands import Command
+
+from .conftest import b64, serve, settings_for
+
+
+@pytest.fixture(scope="module")
+def bundles(tmp_path_factory, tiny_checkpoint, tiny_val_dir):
+    from sncm.export import ExportConfig, export_bundle
+    from sncm.training.synthetic import write_passage_episodes
+
+    root = tmp_path_factory.mktemp("passages")
+    demos = root / "demos"
+    write_passage_episodes(demos, episodes=150, render=False)
+    out = {}
+    for name, blind in (("healthy", False), ("blind", True)):
+        cfg = ExportConfig(val_dir=tiny_val_dir, reference_dir=demos, version=name, command_blind=blind)
+        out[name] = export_bundle(tiny_checkpoint, root / name, cfg)
+    return out
+
+
+def left_passages(n: int, seed: int) -> list[list[np.ndarray]]:
+    from sncm.training.synthetic import passage_steers, render_road
+
+    rng = np.random.default_rng(seed)
+    return [[render_road(float(s), rng) for s in passage_steers(Command.LEFT, 50, rng)] for _ in range(n)]
+
+
+def drive(url: str, passages: list[list[np.ndarray]]) -> dict:
+    with httpx.Client(base_url=url, timeout=30) as c:
+        for k, frames in enumerate(passages):
+            agent = f"car-{k}"
+            for f in frames:
+                body = {"image": b64(f.tobytes()), "speed": 5.0, "command": "left", "agent_id": agent}
+                assert c.post("/act", json=body).status_code == 200
+            end = {"image": b64(frames[-1].tobytes()), "speed": 5.0, "command": "follow_lane", "agent_id": agent}
+            assert c.post("/act", json=end).status_code == 200  # the command changes: the passage closes
+        return c.get("/monitor").json()
+
+
+def test_manifest_carries_the_reference_and_marks_the_blind_bundle(bundles):
+    import json
+
+    for name, path in bundles.items():
+        m = json.loads((path / "manifest.json").read_text())
+        assert m["format_version"] == 3 and m["monitor"]["method"] == "expert_passages"
+        assert m["monitor"]["commands"]["left"]["bounds"]["peak_left"][0] > 0.2
+        assert m["training"]["command_blind"] is (name == "blind")
+
+
+@pytest.mark.slow
+def test_command_blind_bundle_is_flagged_on_left_and_the_healthy_one_is_not(bundles):
+    passages = left_passages(12, seed=11)
+    views = {}
+    for name, path in bundles.items():
+        with serve(settings_for(path)) as s:
+            views[name] = drive(s.url, passages)
+    healthy, blind = views["healthy"]["commands"]["left"], views["blind"]["commands"]["left"]
+    assert healthy["steering"]["passages"] == blind["steering"]["passages"] == 12
+    assert healthy["verdict"] == "following" and healthy["steering"]["flagged"] < healthy["steering"]["alarm"]
+    assert blind["verdict"] == "not_followed" and blind["drifting"]
+    assert blind["steering"]["flagged"] >= blind["steering"]["alarm"]
+    # the other commands saw one short follow_lane frame per passage: no verdict, not "following"
+    assert views["blind"]["commands"]["right"]["verdict"] == "no_verdict"
+    recent = views["blind"]["passages"]["recent"]
+    assert recent and all(p["command"] in ("left", "follow_lane") for p in recent)
