@@ -2,16 +2,16 @@
 # The monitor evaluation's panel of policies (benchmarks/results/monitor_eval/): the bundles are not
 # in git; this script makes them. Two stages, each resumable (rerun it: finished steps are kept):
 #
-#   STAGE=train  bash benchmarks/monitor_panel.sh   # data + training runs (about 60 min on 2 cores)
+#   STAGE=train  bash benchmarks/monitor_panel.sh   # data + training runs (about 55 min on 2 cores, alone)
 #   STAGE=export bash benchmarks/monitor_panel.sh   # the bundles (a few minutes)
 #
 # Data: the study's recording (town01, training weathers 1, 3, 6, 8; 100 expert episodes, seed 0;
 # 12 validation episodes, seed 10 000). Runs, the study's settings (default preset, batch 64, fp32
 # so both CPU classes train the same numbers), checkpoints every 300 steps, all kept:
-#   sncm-s0  1800 steps, w_a = 0.1     cil-s0  900 steps, w_a = 0     sncm-s1  900 steps, w_a = 0.1
+#   sncm-s0  1800 steps, w_a = 0.1     cil-s0  900 steps, w_a = 0     sncm-s1  600 steps, w_a = 0.1
 # (fp32 on a 2-core AVX-512 Xeon without bf16 trains about 1 step/s: 1800 steps take 30 minutes,
-# which is why the panel is no bigger.) Bundles (R/bundles/NAME): each run's end, earlier checkpoints
-# (300, 600), sncm-s1's int8 twin, and the command-blind twins (every branch = follow_lane's
+# which is why the panel is no bigger.) Bundles (R/bundles/NAME): each run's end, sncm-s0's earlier
+# checkpoints (300, 600), sncm-s1's int8 twin, and the command-blind twins (every branch = follow_lane's
 # weights) of sncm-s0 and sncm-s1. Which of them are the development part and which are held out is written in
 # evaluation/monitor_panel.py (PANEL), before any held-out figure.
 set -euo pipefail
@@ -45,7 +45,7 @@ if [ "$STAGE" = train ]; then
   fi
   train sncm-s0 0 0.1 1800
   train cil-s0 0 0 900
-  train sncm-s1 1 0.1 900
+  train sncm-s1 1 0.1 600
   stage "train done"
 fi
 
@@ -63,11 +63,9 @@ if [ "$STAGE" = export ]; then
   bundle sncm-s0-300 "$(ck sncm-s0 300)"
   bundle sncm-s0-600 "$(ck sncm-s0 600)"
   bundle cil-s0 "$(ck cil-s0 900)"
-  bundle cil-s0-600 "$(ck cil-s0 600)"
   bundle blind-sncm-s0 "$(ck sncm-s0 1800)" --command-blind
-  bundle sncm-s1 "$(ck sncm-s1 900)"
-  bundle sncm-s1-600 "$(ck sncm-s1 600)"
-  bundle sncm-s1-int8 "$(ck sncm-s1 900)" --int8
-  bundle blind-sncm-s1 "$(ck sncm-s1 900)" --command-blind
+  bundle sncm-s1 "$(ck sncm-s1 600)"
+  bundle sncm-s1-int8 "$(ck sncm-s1 600)" --int8
+  bundle blind-sncm-s1 "$(ck sncm-s1 600)" --command-blind
   stage "export done"
 fi

@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 from sncm.errors import SNCMError
-from sncm.evaluation.monitor_panel import PANEL, entry
+from sncm.evaluation.monitor_panel import PANEL, entry, load_panel
 
 
 def _run_parser() -> argparse.ArgumentParser:
@@ -33,11 +33,21 @@ def _run_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--hours-s",
         type=float,
-        default=3600.0,
-        help="simulated seconds of CoRL2017 budget per condition for the hours entries (default 3600)",
+        default=1800.0,
+        help="CoRL2017 episodes for the hours entries, per condition, until their time budgets sum to this "
+        "many seconds (default 1800; episodes end at the goal, so less is driven)",
     )
     p.add_argument(
         "--corl-episodes", type=int, default=1, help="navigation_dynamic episodes per weather (default 1)"
+    )
+    p.add_argument(
+        "--max-probes", type=int, default=None, help="at most N probes per condition (a reduced panel)"
+    )
+    p.add_argument(
+        "--panel-file",
+        type=Path,
+        default=None,
+        help="JSON list of panel entries (name, bundle, part, fault, corl, hours) instead of the committed panel",
     )
     p.add_argument("--no-progress", action="store_true")
     return p
@@ -47,10 +57,11 @@ def _run(argv: list[str]) -> int:
     from sncm.evaluation.monitor_drive import StreamPlan, drive_entry
 
     args = _run_parser().parse_args(argv)
-    names = [n.strip() for n in args.only.split(",")] if args.only else [e.name for e in PANEL]
-    plan = StreamPlan(corl_episodes=args.corl_episodes, hours_s=args.hours_s)
+    panel = load_panel(args.panel_file) if args.panel_file else PANEL
+    names = [n.strip() for n in args.only.split(",")] if args.only else [e.name for e in panel]
+    plan = StreamPlan(corl_episodes=args.corl_episodes, hours_s=args.hours_s, max_probes=args.max_probes)
     for name in names:
-        e = entry(name)
+        e = entry(name, panel)
         bundle = args.panel_dir / "bundles" / e.bundle
         if not (bundle / "manifest.json").exists():
             print(f"sncm-bench monitor: {name}: no bundle at {bundle} yet, skipped", file=sys.stderr)

@@ -12,8 +12,9 @@ streams). Streams, each from a fresh monitor:
 - ``hours``: long healthy traffic for the time between false alarms (CoRL2017 with traffic, every
   task, until a number of simulated seconds).
 
-A fault entry first drives a healthy warm-up (the junction probes of ``WARMUP``, no fault) that
-fills the monitor, then the same streams with the fault between the simulator and the service.
+A fault entry first drives a healthy warm-up (the first ``WARMUP_PROBES`` junction probes of
+``WARMUP``, no fault) that fills the monitor, then the junction probes of ``FAULT_JUNCTIONS`` with the
+fault between the simulator and the service, without a reset: delays count from the onset.
 Each episode or probe is driven as a new agent id, as a CARLA client spawns a new vehicle per
 episode. What the live ``/monitor`` says at the end of each stream is kept (``monitor_<stream>.json``)
 so the offline replay (``monitor_report``) can be checked against the service itself.
@@ -53,6 +54,8 @@ DONE_FILE = "done.json"
 JUNCTIONS: tuple[tuple[str, tuple[int, ...]], ...] = (("training", (1,)), ("new_town", (1,)))
 HOURS_JUNCTIONS: tuple[tuple[str, tuple[int, ...]], ...] = (("new_weather", (4,)),)
 WARMUP: tuple[tuple[str, tuple[int, ...]], ...] = (("training", (6,)),)  # a fault's healthy warm-up
+FAULT_JUNCTIONS: tuple[tuple[str, tuple[int, ...]], ...] = (("training", (1,)),)  # a fault's probes
+WARMUP_PROBES = 48  # the first probes of WARMUP: enough passages of each turn command for a verdict
 
 
 @dataclass(frozen=True)
@@ -65,6 +68,7 @@ class StreamPlan:
     hours_s: float = 0.0  # simulated seconds of healthy traffic per hours condition (0 = none)
     hours_conditions: tuple[str, ...] = ("training", "new_weather")
     warmup: tuple[tuple[str, tuple[int, ...]], ...] = WARMUP
+    max_probes: int | None = None  # at most this many probes per (condition, weathers) set (reduced panels)
 
 
 class _AgentPolicy:
@@ -138,8 +142,8 @@ def episode_with_agent(spec, driver, scene, *, nocrash: bool = False) -> dict:
     return rec
 
 
-def _probes(plan: tuple[tuple[str, tuple[int, ...]], ...]) -> list:
-    return [p for cond, ws in plan for p in build_probes((cond,), ws)]
+def _probes(plan: tuple[tuple[str, tuple[int, ...]], ...], limit: int | None = None) -> list:
+    return [p for cond, ws in plan for p in build_probes((cond,), ws)[:limit]]
 
 
 def _hours_episodes(condition: str, seconds: float) -> list:
@@ -209,9 +213,12 @@ def drive_entry(
 
         fault = entry.fault
         if fault:
-            stream("warmup", _probes(plan.warmup), probe_with_agent, None)
+            limit = min(WARMUP_PROBES, plan.max_probes or WARMUP_PROBES)
+            stream("warmup", _probes(plan.warmup, limit), probe_with_agent, None)
         probes = plan.junctions + (HOURS_JUNCTIONS if plan.hours_s and entry.hours else ())
-        stream("junctions", _probes(probes), probe_with_agent, fault, reset=not fault)
+        if fault:
+            probes = FAULT_JUNCTIONS
+        stream("junctions", _probes(probes, plan.max_probes), probe_with_agent, fault, reset=not fault)
         if plan.corl_episodes and entry.corl:
             proto = Protocol(
                 tasks=("navigation_dynamic",),

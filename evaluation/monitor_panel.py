@@ -4,12 +4,15 @@ Written down before the first held-out figure (commit "monitor evaluation: the p
 the monitor's design (statistic, intervals' coverage and margin, window, alarm rule) is chosen on
 the **development** cells only; the **held-out** cells are scored once, with the design frozen.
 
-- development: the seed-0 runs (SNCM at steps 300, 600 and 1800, CIL at 600 and 900, the
-  command-blind twin of SNCM 1800) in the training-town conditions (``training``, ``new_weather``),
-  and two camera faults (``blur``, ``blackout``) on SNCM seed 0;
-- held out: the seed-1 runs (SNCM at 600 and 900, its int8 twin, its command-blind twin) in every
+- development: the seed-0 runs (SNCM at steps 300, 600 and 1800, CIL at 900, the command-blind twin
+  of SNCM 1800) in the training town (``training``, and ``new_weather`` for the hours), and two
+  camera faults (``blur``, ``blackout``) on SNCM seed 0 at step 1800;
+- held out: the seed-1 run (SNCM at step 600, its int8 twin, its command-blind twin) in every
   condition; the four other faults (``frozen``, ``exposure``, ``shift``, ``occlusion``); and the
   **new town** (``new_town`` condition) of every policy, the development ones included.
+
+(Sized to 2 cores: fp32 training here runs ~1 step/s, so the panel has one seed-1 run and no CIL
+checkpoint at 600; entries were dropped for time before any of their figures existed.)
 
 Bundles are made by ``benchmarks/monitor_panel.sh`` under ``runs/panel/bundles/<bundle>``.
 """
@@ -43,12 +46,10 @@ PANEL: tuple[PanelEntry, ...] = (
     PanelEntry("sncm-s0-300", "sncm-s0-300", DEV),
     PanelEntry("sncm-s0-600", "sncm-s0-600", DEV),
     PanelEntry("cil-s0", "cil-s0", DEV),
-    PanelEntry("cil-s0-600", "cil-s0-600", DEV),
     PanelEntry("blind-sncm-s0", "blind-sncm-s0", DEV),
     PanelEntry("blur", "sncm-s0", DEV, fault="blur", corl=False),
     PanelEntry("blackout", "sncm-s0", DEV, fault="blackout", corl=False),
     PanelEntry("sncm-s1", "sncm-s1", HELD_OUT),
-    PanelEntry("sncm-s1-600", "sncm-s1-600", HELD_OUT),
     PanelEntry("sncm-s1-int8", "sncm-s1-int8", HELD_OUT),
     PanelEntry("blind-sncm-s1", "blind-sncm-s1", HELD_OUT),
     PanelEntry("frozen", "sncm-s0", HELD_OUT, fault="frozen", corl=False),
@@ -58,8 +59,20 @@ PANEL: tuple[PanelEntry, ...] = (
 )
 
 
-def entry(name: str) -> PanelEntry:
-    for e in PANEL:
+def entry(name: str, panel: tuple[PanelEntry, ...] = PANEL) -> PanelEntry:
+    for e in panel:
         if e.name == name:
             return e
-    raise ValueError(f"no panel entry {name!r}; entries: {', '.join(e.name for e in PANEL)}")
+    raise ValueError(f"no panel entry {name!r}; entries: {', '.join(e.name for e in panel)}")
+
+
+def load_panel(path) -> tuple[PanelEntry, ...]:
+    """Panel entries from a JSON list of objects with PanelEntry's fields (a reduced panel)."""
+    import json
+    from pathlib import Path
+
+    try:
+        rows = json.loads(Path(path).read_text())
+        return tuple(PanelEntry(**r) for r in rows)
+    except (OSError, ValueError, TypeError) as exc:
+        raise ValueError(f"cannot read the panel file {path}: {exc}") from None

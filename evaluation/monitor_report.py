@@ -35,7 +35,7 @@ import numpy as np
 
 from sncm import machine
 from sncm.commands import COMMAND_NAMES
-from sncm.evaluation.monitor_panel import DEV, HELD_OUT, PANEL
+from sncm.evaluation.monitor_panel import DEV, HELD_OUT, PanelEntry
 from sncm.passages import PassageMonitor
 
 DT_S = 0.1  # the simulator's step [s]
@@ -94,7 +94,7 @@ def replay(
                 **j.to_dict(),
                 "state": v["state"],
                 "unlike_in_window": v["steering"]["flagged"],
-                "faults_in_window": v["input"]["flagged"],
+                "interrupted_in_window": v["interrupted"]["flagged"],
             }
         )
         if alarm_reset and v["state"] == "not_followed":
@@ -134,7 +134,9 @@ def _score(passages: list[dict]) -> float | None:
     if not judged and not framed:
         return None
     unlike = sum(p["unlike"] for p in judged) / len(judged) if judged else 0.0
-    faults = sum(p["frozen"] or p["stalled"] for p in framed) / len(framed) if framed else 0.0
+    faults = (
+        sum(p["frozen"] or p["stalled"] or p["unfinished"] for p in framed) / len(framed) if framed else 0.0
+    )
     return max(unlike, faults)
 
 
@@ -188,7 +190,7 @@ def cell_rows(
                 "passages": len(ps),
                 "judged": sum(p["kind"] == "judged" for p in ps),
                 "unlike": sum(p["unlike"] for p in ps),
-                "input_faults": sum(p["frozen"] or p["stalled"] for p in ps),
+                "interrupted": sum(p["frozen"] or p["stalled"] or p["unfinished"] for p in ps),
                 "score": _score(ps),
                 "final_state": ps[-1]["state"],
                 "flagged": hit is not None,
@@ -353,10 +355,9 @@ def evaluate(out: Path, panel_dir: Path, reference_fn=None) -> dict:
     """Every driven entry under ``out/cells``; ``reference_fn(entry)`` overrides the bundles' reference
     (design exploration on the development part)."""
     cells, records, hours, checks = [], [], [], []
-    for e in PANEL:
-        d = out / "cells" / e.name
-        if not (d / "done.json").exists():
-            continue
+    for d in sorted((out / "cells").glob("*/done.json")):
+        d = d.parent
+        e = PanelEntry(**json.loads((d / "meta.json").read_text())["entry"])
         ref = reference_fn(e) if reference_fn else bundle_reference(panel_dir, e.bundle)
         c, r, h, k = entry_cells(d, e, ref)
         cells += c
@@ -419,13 +420,13 @@ def markdown(res: dict, meta: dict) -> str:
         "",
         "## Cells",
         "",
-        "| cell | part | follow | truth | passages | unlike | input faults | score | verdict at end | delay [passages] | delay [s] |",
+        "| cell | part | follow | truth | passages | unlike | interrupted | score | verdict at end | delay [passages] | delay [s] |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for c in res["cells"]:
         lines.append(
             f"| {c['cell']} | {c['part']} | {_fmt(c['follow'], True)} ({c['followed']}/{c['probes']}) | {c['truth']} | {c['passages']} | "
-            f"{c['unlike']} | {c['input_faults']} | {_fmt(c['score'])} | {c['final_state']} | {_fmt(c['delay_passages'])} | {_fmt(c['delay_s'])} |"
+            f"{c['unlike']} | {c['interrupted']} | {_fmt(c['score'])} | {c['final_state']} | {_fmt(c['delay_passages'])} | {_fmt(c['delay_s'])} |"
         )
     if res["hours"]:
         lines += [
@@ -504,8 +505,36 @@ def main(argv: list[str]) -> int:
         "--panel-dir", type=Path, default=Path("runs/panel"), help="where the bundles are (their references)"
     )
     p.add_argument("--results", type=Path, default=None, help="where to write the report (default: --out)")
+    p.add_argument(
+        "--demonstrations",
+        type=Path,
+        default=None,
+        help="rebuild the reference from these recorded demonstrations with this code (design work on the "
+        "development part) instead of reading each bundle's",
+    )
+    p.add_argument("--part", choices=(DEV, HELD_OUT, "all"), default="all", help="which cells to report")
+    p.add_argument(
+        "--from-records",
+        action="store_true",
+        help="only rebuild report.md and the PNG from the records in --results (cells.jsonl, results.json)",
+    )
     args = p.parse_args(argv)
-    res = evaluate(args.out, args.panel_dir)
+    if args.from_records:
+        text = rebuild(args.results or args.out)
+        print(text)
+        return 0
+    fn = None
+    if args.demonstrations is not None:
+        from sncm.passages import reference_from
+
+        ref = reference_from(args.demonstrations)
+        fn = lambda e: ref  # noqa: E731  (one reference: it depends on the demonstrations only)
+    res = evaluate(args.out, args.panel_dir, fn)
+    if args.part != "all":
+        res["cells"] = [c for c in res["cells"] if c["part"] == args.part]
+        res["records"] = [r for r in res["records"] if any(r["cell"] == c["cell"] for c in res["cells"])]
+        res["parts"] = {args.part: res["parts"][args.part]}
+        res["by_stream"] = {k: v for k, v in res["by_stream"].items() if k.startswith(args.part)}
     dest = args.results or args.out
     dest.mkdir(parents=True, exist_ok=True)
     import subprocess
@@ -533,3 +562,13 @@ def main(argv: list[str]) -> int:
     plot(res, dest / "monitor_eval.png")
     print(markdown(res, meta))
     return 0
+
+
+def rebuild(dest: Path) -> str:
+    """report.md and the PNG from the records alone (cells.jsonl and results.json in ``dest``)."""
+    saved = json.loads((dest / RESULT_FILE).read_text())
+    res = {**saved, "cells": read_jsonl(dest / CELLS_FILE), "records": []}
+    text = markdown(res, saved)
+    (dest / REPORT_FILE).write_text(text)
+    plot(res, dest / "monitor_eval.png")
+    return text

@@ -114,10 +114,10 @@ METRICS: tuple[tuple[str, str, tuple[str, ...], str], ...] = (
         "Unlike (or frozen / stalled) passages in a window that make the command 'not followed'.",
     ),
     (
-        "sncm_monitor_input_faults",
+        "sncm_monitor_interrupted",
         "gauge",
         ("command",),
-        "Passages in the command's input window that were frozen (repeated frames) or stalled.",
+        "Passages in the command's interrupted window that were frozen (repeated frames), stalled or unfinished.",
     ),
     ("sncm_monitor_samples", "gauge", ("command",), "Served steers held in the command's window."),
     (
@@ -166,7 +166,7 @@ class _StateCollector(Collector):
             fams["sncm_monitor_passages_unlike"].add_metric(lab, float(c["steering"]["flagged"]))
             alarm = c["steering"]["alarm"]
             fams["sncm_monitor_passages_alarm"].add_metric(lab, float("nan") if alarm is None else alarm)
-            fams["sncm_monitor_input_faults"].add_metric(lab, float(c["input"]["flagged"]))
+            fams["sncm_monitor_interrupted"].add_metric(lab, float(c["interrupted"]["flagged"]))
             for state in VERDICTS:
                 verdict.add_metric([c["command"], state], float(c["verdict"] == state))
         yield from fams.values()

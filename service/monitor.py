@@ -362,7 +362,7 @@ class SteeringMonitor:
                     "verdict": verdicts[i]["state"],
                     "drifting": verdicts[i]["state"] == "not_followed",
                     "steering": verdicts[i]["steering"],
-                    "input": verdicts[i]["input"],
+                    "interrupted": verdicts[i]["interrupted"],
                 }
                 for i, w in enumerate(self.windows)
             ]
@@ -381,7 +381,7 @@ class SteeringMonitor:
                 "commands": {
                     k: {
                         x: v.get(x)
-                        for x in ("passages", "bounds", "alarm", "input_alarm", "unlike_rate_upper")
+                        for x in ("passages", "bounds", "alarm", "interrupted_alarm", "unlike_rate_upper")
                     }
                     for k, v in ref["commands"].items()
                 },
@@ -406,7 +406,7 @@ class SteeringMonitor:
                     "verdict": v["state"],
                     "drifting": v["state"] == "not_followed",
                     "steering": v["steering"],
-                    "input": v["input"],
+                    "interrupted": v["interrupted"],
                     "samples": w.size,
                     "served": w.served,
                     "capacity": w.capacity,

@@ -182,10 +182,10 @@ class CommandReference(_Strict):
     unlike_out_of_sample: int = Field(default=0, ge=0)
     unlike_rate_upper: float = Field(default=1.0, ge=0, le=1)
     alarm: int | None = Field(default=None, ge=2)  # None: no steering verdict for the command
-    input_faults: int = Field(default=0, ge=0)
-    input_passages: int = Field(default=0, ge=0)
-    input_rate_upper: float = Field(default=1.0, ge=0, le=1)
-    input_alarm: int | None = Field(default=None, ge=2)
+    interrupted: int = Field(default=0, ge=0)  # demonstration passages frozen, stalled or unfinished
+    interrupted_of: int = Field(default=0, ge=0)
+    interrupted_rate_upper: float = Field(default=1.0, ge=0, le=1)
+    interrupted_alarm: int | None = Field(default=None, ge=2)  # None: interruptions are normal here
     quantiles: dict[str, list[float]] = Field(default_factory=dict)
 
     @model_validator(mode="after")
@@ -196,8 +196,8 @@ class CommandReference(_Strict):
             for k, b in self.bounds.items():
                 if len(b) != 2 or not all(math.isfinite(x) for x in b) or b[0] > b[1]:
                     raise ValueError(f"bounds[{k!r}] must be a finite [lo, hi] with lo <= hi, got {b}")
-            if self.alarm is None or self.input_alarm is None:
-                raise ValueError("a command with bounds needs its alarm and input_alarm counts")
+            if self.alarm is None:
+                raise ValueError("a command with bounds needs its alarm count")
         return self
 
 
@@ -224,7 +224,7 @@ class MonitorReference(_Strict):
         if self.min_passages > self.window:
             raise ValueError(f"min_passages {self.min_passages} exceeds the window of {self.window}")
         for name, c in self.commands.items():
-            if c.bounds is not None and max(c.alarm or 0, c.input_alarm or 0) > self.window:
+            if c.bounds is not None and max(c.alarm or 0, c.interrupted_alarm or 0) > self.window:
                 raise ValueError(
                     f"commands[{name!r}]: an alarm count above the window ({self.window}) never fires"
                 )

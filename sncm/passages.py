@@ -16,10 +16,12 @@ What is measured on a passage (``PassageRules``):
   smoothed left steer (-steer, at least 0) and ``peak_right`` = the largest smoothed right steer.
   A left turn has a large ``peak_left`` and a small ``peak_right``; a straight crossing both small;
 - a passage with fewer than ``min_frames`` moving fresh frames is *short*: no steering judgement;
-- a passage with at least ``min_frames`` frames is *frozen* when at least ``frozen_share`` of them
-  are repeated, and *stalled* when at least ``stall_frames`` of them are stationary: these feed the
-  input verdict, so a filter never hides a fault (a frozen camera repeats frames; a car stalled at
-  a junction sends stationary ones).
+- a passage with at least ``min_frames`` frames is *interrupted* when it is *frozen* (at least
+  ``frozen_share`` of its frames repeated: a stuck camera), *stalled* (at least ``stall_frames``
+  stationary frames: a car stuck at a junction) or *unfinished* (its agent fell silent before the
+  junction command changed back: the vehicle was removed or reset mid-junction, e.g. after a crash;
+  not for follow_lane, the command an episode normally ends in). Interrupted
+  passages feed a verdict of their own, so a filter never hides a fault.
 
 The reference (``build_reference``) is the demonstrations' passages, cut by the same rules from
 recorded CIL episodes (the expert's steer labels, frames under injected noise left out). Per command
@@ -41,6 +43,7 @@ import numpy as np
 from sncm.commands import COMMAND_NAMES, N_COMMANDS
 
 FEATURES = ("peak_left", "peak_right")
+FOLLOW_LANE = 0  # branch index: an episode normally ends under follow_lane, so it is never "unfinished"
 KINDS = ("judged", "short")
 
 
@@ -87,6 +90,7 @@ class Passage:
     agent: str = ""
     started: float = 0.0
     last: float = 0.0
+    closed_by: str = ""  # "command" (the agent's command changed), "max_frames", "silence"
     steers: list[float] = field(default_factory=list)  # moving, fresh frames only
     frames: int = 0
     stationary: int = 0
@@ -116,6 +120,7 @@ class Judgement:
     unlike: bool  # judged, and a feature outside the reference's interval
     frozen: bool
     stalled: bool
+    unfinished: bool  # closed by its agent's silence (or the episode's end), not by a command change
     frames: int
     moving: int
     stationary: int
@@ -124,8 +129,8 @@ class Judgement:
     ended: float
 
     @property
-    def input_fault(self) -> bool:
-        return self.frozen or self.stalled
+    def interrupted(self) -> bool:
+        return self.frozen or self.stalled or self.unfinished
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -147,6 +152,7 @@ def judge(p: Passage, rules: PassageRules, bounds: np.ndarray | None) -> Judgeme
         unlike=unlike,
         frozen=p.frames >= rules.min_frames and p.repeated >= rules.frozen_share * p.frames,
         stalled=p.stationary >= rules.stall_frames,
+        unfinished=p.closed_by == "silence" and p.command != FOLLOW_LANE,
         frames=p.frames,
         moving=len(p.steers),
         stationary=p.stationary,
@@ -181,12 +187,13 @@ def binom_tail(k: int, n: int, p: float) -> float:
     return float(sum(math.comb(n, i) * p**i * (1 - p) ** (n - i) for i in range(max(k, 0), n + 1)))
 
 
-def alarm_count(window: int, rate: float, false_alarm: float) -> int:
-    """Smallest c with P(Binomial(window, rate) >= c) <= false_alarm (at least 2, at most window)."""
+def alarm_count(window: int, rate: float, false_alarm: float) -> int | None:
+    """Smallest c >= 2 with P(Binomial(window, rate) >= c) <= false_alarm; None when even a full
+    window of flagged passages is that likely (the signal is normal for the command: no alarm)."""
     for c in range(2, window + 1):
         if binom_tail(c, window, rate) <= false_alarm:
             return c
-    return window
+    return None
 
 
 def wilson_upper(hits: int, n: int, z: float = 1.6449) -> float:
@@ -228,6 +235,7 @@ def demonstration_passages(
         for i, (c, s, v) in enumerate(zip(ep["command"], ep["steer"], ep["speed"], strict=True)):
             c = int(c)
             if open_ is not None and (open_.command != c or open_.frames >= rules.max_frames):
+                open_.closed_by = "command" if open_.command != c else "max_frames"
                 out.append((e, judge(open_, rules, None)))
                 open_ = None
             if open_ is None:
@@ -237,7 +245,8 @@ def demonstration_passages(
                 open_.last = float(i)
                 continue
             open_.add(float(s), stationary=float(v) < rules.min_speed, now=float(i))
-        if open_ is not None:
+        if open_ is not None:  # the episode ended under this command: as an agent falling silent
+            open_.closed_by = "silence"
             out.append((e, judge(open_, rules, None)))
     return out
 
@@ -261,9 +270,9 @@ def build_reference(episodes: list[dict[str, np.ndarray]], rules: PassageRules, 
             if test.any() and (~test).sum() >= 2:
                 hits += int(outside(feats[test], intervals(feats[~test], cfg)).sum())
         rate_upper = wilson_upper(hits, len(judged))
-        stalls = sum(j.stalled for _, j in rows if j.frames >= rules.min_frames)
+        stops = sum(j.interrupted for _, j in rows if j.frames >= rules.min_frames)
         framed = sum(1 for _, j in rows if j.frames >= rules.min_frames)
-        input_upper = wilson_upper(stalls, framed)
+        stop_upper = wilson_upper(stops, framed)
         rate = max(rate_upper, cfg.min_rate)
         commands[name] = {
             "passages": len(judged),
@@ -275,10 +284,12 @@ def build_reference(episodes: list[dict[str, np.ndarray]], rules: PassageRules, 
             "unlike_out_of_sample": hits,
             "unlike_rate_upper": round(rate_upper, 5),
             "alarm": alarm_count(cfg.window, rate, cfg.window_false_alarm),
-            "input_faults": stalls,
-            "input_passages": framed,
-            "input_rate_upper": round(input_upper, 5),
-            "input_alarm": alarm_count(cfg.window, max(input_upper, cfg.min_rate), cfg.window_false_alarm),
+            "interrupted": stops,
+            "interrupted_of": framed,
+            "interrupted_rate_upper": round(stop_upper, 5),
+            "interrupted_alarm": alarm_count(
+                cfg.window, max(stop_upper, cfg.min_rate), cfg.window_false_alarm
+            ),
             "quantiles": {
                 k: [round(float(x), 4) for x in np.quantile(feats[:, i], [0.01, 0.1, 0.5, 0.9, 0.99])]
                 for i, k in enumerate(FEATURES)
@@ -384,8 +395,8 @@ class PassageMonitor:
     reaches ``max_frames``, or when the agent has been silent for ``gap_s`` (checked on every feed
     and every read, oldest agent first: O(1) amortised). A closed passage is measured and entered
     into two windows of its command: *steering* (judged passages; flagged = unlike the
-    demonstrations) and *input* (passages of at least ``min_frames`` frames; flagged = frozen or
-    stalled). A window holds the last ``window`` entries; once it is full and other agents are in it,
+    demonstrations) and *interrupted* (passages of at least ``min_frames`` frames; flagged = frozen,
+    stalled or unfinished). A window holds the last ``window`` entries; once it is full and other agents are in it,
     an agent holding more than ``agent_share`` of it is refused (counted), so one client can neither
     trip nor mask a verdict while others drive. A command is *not followed* as soon as a window holds
     its alarm count of flagged passages, *following* when the steering window has ``min_passages``
@@ -417,7 +428,9 @@ class PassageMonitor:
             ref = (reference or {}).get("commands", {}).get(name) or {}
             b = ref.get("bounds")
             self.bounds.append(None if b is None else np.array([b[k] for k in FEATURES], dtype=np.float64))
-            self.alarms.append((ref.get("alarm") if b is not None else None, ref.get("input_alarm") or None))
+            self.alarms.append(
+                (ref.get("alarm") if b is not None else None, ref.get("interrupted_alarm") or None)
+            )
         self._recent_n = recent
         self.listener = None  # called with each closed passage's Judgement (the evaluation's replay)
         self.reset()
@@ -425,22 +438,24 @@ class PassageMonitor:
     def reset(self) -> None:
         self._open: OrderedDict[str, Passage] = OrderedDict()  # agent -> open passage, least recent first
         self.steering = [_Window(self.window, self.agent_share) for _ in COMMAND_NAMES]
-        self.input = [_Window(self.window, self.agent_share) for _ in COMMAND_NAMES]
-        self.counts = {
-            k: [0] * N_COMMANDS for k in ("passages", "judged", "short", "unlike", "frozen", "stalled")
-        }
+        self.interrupted = [_Window(self.window, self.agent_share) for _ in COMMAND_NAMES]
+        kinds = ("passages", "judged", "short", "unlike", "frozen", "stalled", "unfinished")
+        self.counts = {k: [0] * N_COMMANDS for k in kinds}
         self.recent: deque = deque(maxlen=self._recent_n)
 
     def feed(self, command: int, steer: float, speed: float, agent: str, repeated: bool, now: float) -> None:
         self.close_idle(now)
         p = self._open.get(agent)
         if p is not None and (p.command != command or p.frames >= self.rules.max_frames):
+            p.closed_by = "command" if p.command != command else "max_frames"
             self._close(self._open.pop(agent))
             p = None
         if p is None:
             p = self._open[agent] = Passage(command, agent, started=now)
             if len(self._open) > self.max_agents:
-                self._close(self._open.popitem(last=False)[1])
+                evicted = self._open.popitem(last=False)[1]
+                evicted.closed_by = "silence"
+                self._close(evicted)
         else:
             self._open.move_to_end(agent)
         p.add(steer, stationary=speed < self.rules.min_speed, repeated=repeated, now=now)
@@ -450,6 +465,7 @@ class PassageMonitor:
             agent, p = next(iter(self._open.items()))
             if now - p.last < self.gap_s:
                 break
+            p.closed_by = "silence"
             self._close(self._open.pop(agent))
 
     def _close(self, p: Passage) -> Judgement:
@@ -460,22 +476,23 @@ class PassageMonitor:
         self.counts["unlike"][c] += j.unlike
         self.counts["frozen"][c] += j.frozen
         self.counts["stalled"][c] += j.stalled
+        self.counts["unfinished"][c] += j.unfinished
         if j.kind == "judged":
             self.steering[c].add(p.agent, j.unlike)
         if p.frames >= self.rules.min_frames:
-            self.input[c].add(p.agent, j.input_fault)
+            self.interrupted[c].add(p.agent, j.interrupted)
         self.recent.append(j)
         if self.listener is not None:
             self.listener(j)
         return j
 
     def verdicts(self) -> list[dict]:
-        """Per command: the steering and input verdicts and the command's overall state."""
+        """Per command: the steering and interrupted verdicts and the command's overall state."""
         out = []
         for c in range(N_COMMANDS):
-            steer_alarm, input_alarm = self.alarms[c]
+            steer_alarm, stop_alarm = self.alarms[c]
             s = _verdict(self.steering[c], steer_alarm, self.min_passages)
-            i = _verdict(self.input[c], input_alarm, self.min_passages)
+            i = _verdict(self.interrupted[c], stop_alarm, self.min_passages)
             states = (s["state"], i["state"])
             if "not_followed" in states:
                 state = "not_followed"
@@ -485,7 +502,7 @@ class PassageMonitor:
                 state = "following"
             else:
                 state = "no_verdict"
-            out.append({"command": COMMAND_NAMES[c], "state": state, "steering": s, "input": i})
+            out.append({"command": COMMAND_NAMES[c], "state": state, "steering": s, "interrupted": i})
         return out
 
     def open_passages(self) -> int:
@@ -494,4 +511,45 @@ class PassageMonitor:
     def restart(self, command: int) -> None:
         """Empty one command's windows (after an acknowledged alarm); open passages are kept."""
         self.steering[command] = _Window(self.window, self.agent_share)
-        self.input[command] = _Window(self.window, self.agent_share)
+        self.interrupted[command] = _Window(self.window, self.agent_share)
+
+
+def read_demonstrations(folder) -> tuple[np.ndarray, list[str]]:
+    """Every ``data_*.h5`` file's targets under ``folder`` (recursively, in name order) and the files'
+    paths relative to it; ``DatasetError`` naming the file that cannot be read. Images are not read."""
+    from pathlib import Path
+
+    import h5py
+
+    from sncm import cil
+    from sncm.errors import DatasetError
+
+    folder = Path(folder)
+    files = sorted(folder.rglob(cil.FILE_GLOB))
+    if not files:
+        raise DatasetError(f"no {cil.FILE_GLOB} files under {folder}")
+    parts = []
+    for f in files:
+        try:
+            with h5py.File(f, "r") as h:
+                parts.append(np.asarray(h[cil.TARGETS_KEY][:], dtype=np.float32))
+        except (OSError, KeyError) as exc:
+            raise DatasetError(f"cannot read {cil.TARGETS_KEY!r} of {f.name}: {exc}") from None
+    return np.concatenate(parts), [str(f.relative_to(folder)) for f in files]
+
+
+def reference_from(folder, rules: PassageRules | None = None, cfg: ReferenceConfig | None = None) -> dict:
+    """The monitor's reference built from the recorded demonstrations in ``folder`` (what
+    ``sncm-export --reference`` stores as the manifest's ``monitor``)."""
+    from pathlib import Path
+
+    targets, files = read_demonstrations(folder)
+    episodes = episodes_from_targets(targets)
+    ref = build_reference(episodes, rules or PassageRules(), cfg or ReferenceConfig())
+    ref["source"] = {
+        "folder": Path(folder).name,
+        "files": len(files),
+        "frames": int(len(targets)),
+        "episodes": len(episodes),
+    }
+    return ref

@@ -13,27 +13,27 @@ spec:
     rules:
     - record: sncm:drift_sample_share:by_command
       expr: |
-        sum by (command) (sncm_drift * sncm_monitor_samples)
-          / sum by (command) (sncm_monitor_samples)
+        sum by (command) (sncm_drift * sncm_monitor_passages)
+          / sum by (command) (sncm_monitor_passages)
     - alert: SNCMCommandDrift
       expr: sncm:drift_sample_share:by_command >= 0.5
       for: 5m
       labels:
         severity: warning
       annotations:
-        summary: Served steering for '{{ $labels.command }}' no longer matches its prior
-        description: '{{ $value | humanizePercentage }} of the steering samples held for command ''{{ $labels.command
-          }}'' are in windows whose Bhattacharyya distance to the prior is above the bundle''s calibrated threshold,
-          for 5 minutes. The policy is likely doing something other than the command (command mismatch) or the input
-          traffic has shifted. Look at /dashboard or GET /monitor on a replica.'
+        summary: Command '{{ $labels.command }}' is not being followed
+        description: '{{ $value | humanizePercentage }} of the judged passages held for command ''{{ $labels.command
+          }}'' are in windows whose verdict is "not followed" (passages that steer unlike every demonstration of the
+          command, or frozen or stalled input), for 5 minutes. Look at /dashboard or GET /monitor on a replica: its
+          steering and input blocks say which.'
     - alert: SNCMReplicaDrift
       expr: sncm_drift == 1 and on (command) (sncm:drift_sample_share:by_command < 0.5)
       for: 15m
       labels:
         severity: info
       annotations:
-        summary: Replica {{ $labels.instance }} alone flags drift on '{{ $labels.command }}'
-        description: Only this replica's window for '{{ $labels.command }}' is over its threshold. Check that the
+        summary: Replica {{ $labels.instance }} alone flags '{{ $labels.command }}' as not followed
+        description: Only this replica's verdict for '{{ $labels.command }}' is "not followed". Check that the
           load balancer spreads agents evenly and that every replica serves the same model (sncm_model_info).
   - name: sncm-serving
     rules:

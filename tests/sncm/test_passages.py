@@ -116,7 +116,7 @@ def test_frozen_and_stalled_passages_feed_the_input_verdict(reference):
         pm.feed(F, 0.0, 5.0, f"f{k}", False, t)
     v = pm.verdicts()[L]
     assert v["steering"]["passages"] == 0  # no frame was left to judge the steering on
-    assert v["input"]["flagged"] >= reference["commands"]["left"]["input_alarm"]
+    assert v["interrupted"]["flagged"] >= reference["commands"]["left"]["interrupted_alarm"]
     assert v["state"] == "not_followed"
     pm.reset()
     for k in range(12):  # stalled: 15 s standing still in each passage, then a normal turn
@@ -125,7 +125,7 @@ def test_frozen_and_stalled_passages_feed_the_input_verdict(reference):
             t += 0.1
         t = drive(pm, R, turn(1.0, rng), f"s{k}", t)
     v = pm.verdicts()[R]
-    assert v["steering"]["flagged"] == 0 and v["input"]["flagged"] >= 2 and v["state"] == "not_followed"
+    assert v["steering"]["flagged"] == 0 and v["interrupted"]["flagged"] >= 2 and v["state"] == "not_followed"
 
 
 def test_a_silent_agent_closes_its_passage_after_the_gap(reference):

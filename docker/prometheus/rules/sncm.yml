@@ -1,28 +1,28 @@
 # Alerts on sncm-serve metrics (service/metrics.py). The same groups are in k8s/prometheusrule.yaml
 # (tests/docker checks that the two match). Each replica runs its own drift monitor over the traffic
-# it is sent, so drift is judged across replicas, weighted by the samples each holds.
+# it is sent, so "not followed" is judged across replicas, weighted by the judged passages each holds.
 groups:
   - name: sncm-drift
     rules:
       - record: sncm:drift_sample_share:by_command
-        # Share of the held steering samples that sit in a window flagged as drifting: a replica that
-        # just started (few samples, no verdict yet) barely counts; 1 = every replica drifts.
+        # Share of the judged passages held that sit in a window whose verdict is "not followed": a
+        # replica that just started (few passages, no verdict yet) barely counts; 1 = every replica.
         expr: |
-          sum by (command) (sncm_drift * sncm_monitor_samples)
-            / sum by (command) (sncm_monitor_samples)
+          sum by (command) (sncm_drift * sncm_monitor_passages)
+            / sum by (command) (sncm_monitor_passages)
       - alert: SNCMCommandDrift
         expr: sncm:drift_sample_share:by_command >= 0.5
         for: 5m
         labels:
           severity: warning
         annotations:
-          summary: "Served steering for '{{ $labels.command }}' no longer matches its prior"
+          summary: "Command '{{ $labels.command }}' is not being followed"
           description: >-
-            {{ $value | humanizePercentage }} of the steering samples held for command
-            '{{ $labels.command }}' are in windows whose Bhattacharyya distance to the prior is above
-            the bundle's calibrated threshold, for 5 minutes. The policy is likely doing something
-            other than the command (command mismatch) or the input traffic has shifted. Look at
-            /dashboard or GET /monitor on a replica.
+            {{ $value | humanizePercentage }} of the judged passages held for command
+            '{{ $labels.command }}' are in windows whose verdict is "not followed" (passages that
+            steer unlike every demonstration of the command, or frozen or stalled input), for 5
+            minutes. Look at /dashboard or GET /monitor on a replica: its steering and input blocks
+            say which.
       - alert: SNCMReplicaDrift
         # One replica drifting alone for long: its traffic share is skewed (sticky sessions, a single
         # agent pinned to it) or it serves another bundle; not a verdict on the model.
@@ -31,9 +31,9 @@ groups:
         labels:
           severity: info
         annotations:
-          summary: "Replica {{ $labels.instance }} alone flags drift on '{{ $labels.command }}'"
+          summary: "Replica {{ $labels.instance }} alone flags '{{ $labels.command }}' as not followed"
           description: >-
-            Only this replica's window for '{{ $labels.command }}' is over its threshold. Check that the
+            Only this replica's verdict for '{{ $labels.command }}' is "not followed". Check that the
             load balancer spreads agents evenly and that every replica serves the same model
             (sncm_model_info).
 

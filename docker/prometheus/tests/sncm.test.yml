@@ -13,28 +13,28 @@ tests:
         values: '0 1x20'
       - series: 'sncm_drift{instance="c:8000",command="left"}'
         values: '0x20'
-      - series: 'sncm_monitor_samples{instance="a:8000",command="left"}'
-        values: '1000x20'
-      - series: 'sncm_monitor_samples{instance="b:8000",command="left"}'
-        values: '1000x20'
-      - series: 'sncm_monitor_samples{instance="c:8000",command="left"}'
-        values: '1000x20'
+      - series: 'sncm_monitor_passages{instance="a:8000",command="left"}'
+        values: '20x20'
+      - series: 'sncm_monitor_passages{instance="b:8000",command="left"}'
+        values: '20x20'
+      - series: 'sncm_monitor_passages{instance="c:8000",command="left"}'
+        values: '20x20'
       - series: 'sncm_drift{instance="a:8000",command="right"}'
         values: '0 1x20'
       - series: 'sncm_drift{instance="b:8000",command="right"}'
         values: '0x20'
       - series: 'sncm_drift{instance="c:8000",command="right"}'
         values: '0x20'
-      - series: 'sncm_monitor_samples{instance="a:8000",command="right"}'
-        values: '1000x20'
-      - series: 'sncm_monitor_samples{instance="b:8000",command="right"}'
-        values: '1000x20'
-      - series: 'sncm_monitor_samples{instance="c:8000",command="right"}'
-        values: '1000x20'
+      - series: 'sncm_monitor_passages{instance="a:8000",command="right"}'
+        values: '20x20'
+      - series: 'sncm_monitor_passages{instance="b:8000",command="right"}'
+        values: '20x20'
+      - series: 'sncm_monitor_passages{instance="c:8000",command="right"}'
+        values: '20x20'
       - series: 'sncm_drift{instance="a:8000",command="straight"}'
         values: '0x20'
-      - series: 'sncm_monitor_samples{instance="a:8000",command="straight"}'
-        values: '1000x20'
+      - series: 'sncm_monitor_passages{instance="a:8000",command="straight"}'
+        values: '20x20'
     promql_expr_test:
       - expr: sncm:drift_sample_share:by_command
         eval_time: 10m
@@ -56,13 +56,13 @@ tests:
               severity: warning
               command: left
             exp_annotations:
-              summary: "Served steering for 'left' no longer matches its prior"
+              summary: "Command 'left' is not being followed"
               description: >-
-                66.67% of the steering samples held for command
-                'left' are in windows whose Bhattacharyya distance to the prior is above
-                the bundle's calibrated threshold, for 5 minutes. The policy is likely doing something
-                other than the command (command mismatch) or the input traffic has shifted. Look at
-                /dashboard or GET /monitor on a replica.
+                66.67% of the judged passages held for command
+                'left' are in windows whose verdict is "not followed" (passages that
+                steer unlike every demonstration of the command, or frozen or stalled input), for 5
+                minutes. Look at /dashboard or GET /monitor on a replica: its steering and input blocks
+                say which.
       - eval_time: 20m
         alertname: SNCMReplicaDrift
         exp_alerts:
@@ -71,23 +71,23 @@ tests:
               command: right
               instance: a:8000
             exp_annotations:
-              summary: "Replica a:8000 alone flags drift on 'right'"
+              summary: "Replica a:8000 alone flags 'right' as not followed"
               description: >-
-                Only this replica's window for 'right' is over its threshold. Check that the
+                Only this replica's verdict for 'right' is "not followed". Check that the
                 load balancer spreads agents evenly and that every replica serves the same model
                 (sncm_model_info).
 
-  # A replica that just restarted holds few samples and no verdict: it must not outvote the others.
+  # A replica that just restarted holds few passages and no verdict: it must not outvote the others.
   - interval: 1m
     input_series:
       - series: 'sncm_drift{instance="a:8000",command="left"}'
         values: '1x20'
       - series: 'sncm_drift{instance="b:8000",command="left"}'
         values: '0x20'
-      - series: 'sncm_monitor_samples{instance="a:8000",command="left"}'
-        values: '1000x20'
-      - series: 'sncm_monitor_samples{instance="b:8000",command="left"}'
+      - series: 'sncm_monitor_passages{instance="a:8000",command="left"}'
         values: '20x20'
+      - series: 'sncm_monitor_passages{instance="b:8000",command="left"}'
+        values: '1x20'
     alert_rule_test:
       - eval_time: 10m
         alertname: SNCMCommandDrift
@@ -96,13 +96,13 @@ tests:
               severity: warning
               command: left
             exp_annotations:
-              summary: "Served steering for 'left' no longer matches its prior"
+              summary: "Command 'left' is not being followed"
               description: >-
-                98.04% of the steering samples held for command
-                'left' are in windows whose Bhattacharyya distance to the prior is above
-                the bundle's calibrated threshold, for 5 minutes. The policy is likely doing something
-                other than the command (command mismatch) or the input traffic has shifted. Look at
-                /dashboard or GET /monitor on a replica.
+                95.24% of the judged passages held for command
+                'left' are in windows whose verdict is "not followed" (passages that
+                steer unlike every demonstration of the command, or frozen or stalled input), for 5
+                minutes. Look at /dashboard or GET /monitor on a replica: its steering and input blocks
+                say which.
 
   # Serving: a replica without a bundle, and a queue that rejects 5 % of frames.
   - interval: 1m
