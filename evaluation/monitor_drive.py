@@ -48,14 +48,15 @@ from sncm.simulator.kinematics import Control
 TRAFFIC_FILE = "traffic.jsonl"
 META_FILE = "meta.json"
 DONE_FILE = "done.json"
-# The junction probes every entry drives: the training town and the new town (held out from the
-# design for every policy), weather 1 (68 and 44 probes); entries with hours streams also drive the
-# new weather (4), the truth for their new-weather hours. (Sized for 2 cores: a probe takes ~1 s.)
+# The junction probes every policy entry drives: the training town and the new town (held out from
+# the design for every policy), weather 1 (92 and 44 probes); an hours entry drives the new weather
+# (4) instead, the truth for its new-weather hours. (Sized for 2 cores: a probe takes 2-4 s.)
 JUNCTIONS: tuple[tuple[str, tuple[int, ...]], ...] = (("training", (1,)), ("new_town", (1,)))
 HOURS_JUNCTIONS: tuple[tuple[str, tuple[int, ...]], ...] = (("new_weather", (4,)),)
 WARMUP: tuple[tuple[str, tuple[int, ...]], ...] = (("training", (6,)),)  # a fault's healthy warm-up
 FAULT_JUNCTIONS: tuple[tuple[str, tuple[int, ...]], ...] = (("training", (1,)),)  # a fault's probes
-WARMUP_PROBES = 48  # the first probes of WARMUP: enough passages of each turn command for a verdict
+WARMUP_PROBES = 40  # the first probes of WARMUP: enough passages of each turn command for a verdict
+FAULT_PROBES = 60  # the first probes of FAULT_JUNCTIONS a fault is driven on
 
 
 @dataclass(frozen=True)
@@ -178,8 +179,11 @@ def drive_entry(
         "service_settings": "defaults, plus SNCM_TRAFFIC_LOG and SNCM_ADMIN_TOKEN; --max-wait-ms 0",
     }
     env = {"SNCM_TRAFFIC_LOG": str(out / TRAFFIC_FILE), "SNCM_ADMIN_TOKEN": token}
+    if entry.int8:
+        env["SNCM_INT8"] = "true"
     with ServeProcess(bundle, log_path=out / "serve.log", extra_args=BENCH_SERVE_ARGS, env=env) as srv:
         http = httpx.Client(base_url=srv.url, timeout=30.0)
+        meta["served"] = http.get("/monitor").json()["model"]  # backend, int8 and its check, as served
 
         def stream(name: str, specs: list, fn, fault: str | None, reset: bool = True) -> None:
             if reset:
@@ -215,10 +219,14 @@ def drive_entry(
         if fault:
             limit = min(WARMUP_PROBES, plan.max_probes or WARMUP_PROBES)
             stream("warmup", _probes(plan.warmup, limit), probe_with_agent, None)
-        probes = plan.junctions + (HOURS_JUNCTIONS if plan.hours_s and entry.hours else ())
+        probes = plan.junctions
+        limit = plan.max_probes
         if fault:
             probes = FAULT_JUNCTIONS
-        stream("junctions", _probes(probes, plan.max_probes), probe_with_agent, fault, reset=not fault)
+            limit = min(FAULT_PROBES, plan.max_probes or FAULT_PROBES)
+        elif entry.hours:  # its truth: the new weather (the training town's is the same bundle's entry)
+            probes = HOURS_JUNCTIONS
+        stream("junctions", _probes(probes, limit), probe_with_agent, fault, reset=not fault)
         if plan.corl_episodes and entry.corl:
             proto = Protocol(
                 tasks=("navigation_dynamic",),

@@ -11,8 +11,9 @@ the **development** cells only; the **held-out** cells are scored once, with the
   condition; the four other faults (``frozen``, ``exposure``, ``shift``, ``occlusion``); and the
   **new town** (``new_town`` condition) of every policy, the development ones included.
 
-(Sized to 2 cores: fp32 training here runs ~1 step/s, so the panel has one seed-1 run and no CIL
-checkpoint at 600; entries were dropped for time before any of their figures existed.)
+(Sized to 2 cores: fp32 training here runs ~1 step/s and a junction probe takes 2-4 s, so the panel
+has one seed-1 run, no CIL checkpoint at 600, CoRL streams for the SNCM runs and blind twins only, and
+60 probes per fault; entries were cut for time before any of their figures existed.)
 
 Bundles are made by ``benchmarks/monitor_panel.sh`` under ``runs/panel/bundles/<bundle>``.
 """
@@ -33,6 +34,7 @@ class PanelEntry:
     fault: str | None = None
     corl: bool = True  # drive the CoRL2017 stream too
     hours: bool = False  # drive the long healthy streams (time between false alarms)
+    int8: bool = False  # serve the bundle's int8 graphs (SNCM_INT8=true: refused unless they check out)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -42,15 +44,17 @@ class PanelEntry:
 
 
 PANEL: tuple[PanelEntry, ...] = (
-    PanelEntry("sncm-s0", "sncm-s0", DEV, hours=True),
+    PanelEntry("sncm-s0", "sncm-s0", DEV),
     PanelEntry("sncm-s0-300", "sncm-s0-300", DEV),
     PanelEntry("sncm-s0-600", "sncm-s0-600", DEV),
-    PanelEntry("cil-s0", "cil-s0", DEV),
+    PanelEntry("cil-s0", "cil-s0", DEV, corl=False),
     PanelEntry("blind-sncm-s0", "blind-sncm-s0", DEV),
+    # the long healthy streams (time between false alarms) and the new-weather probes that are their truth
+    PanelEntry("sncm-s0-hours", "sncm-s0", DEV, corl=False, hours=True),
     PanelEntry("blur", "sncm-s0", DEV, fault="blur", corl=False),
     PanelEntry("blackout", "sncm-s0", DEV, fault="blackout", corl=False),
     PanelEntry("sncm-s1", "sncm-s1", HELD_OUT),
-    PanelEntry("sncm-s1-int8", "sncm-s1-int8", HELD_OUT),
+    PanelEntry("sncm-s1-int8", "sncm-s1-int8", HELD_OUT, corl=False, int8=True),
     PanelEntry("blind-sncm-s1", "blind-sncm-s1", HELD_OUT),
     PanelEntry("frozen", "sncm-s0", HELD_OUT, fault="frozen", corl=False),
     PanelEntry("exposure", "sncm-s0", HELD_OUT, fault="exposure", corl=False),

@@ -128,16 +128,34 @@ def truth_class(rate: float | None) -> str:
     return "failing" if rate < FAILING else "healthy" if rate >= HEALTHY else "grey"
 
 
-def _score(passages: list[dict]) -> float | None:
+def _score(passages: list[dict], turn_percentiles: list[float] | None = None) -> float | None:
+    """A cell's score: the largest of its unlike share, its interrupted share and, for a turn command,
+    1 - 2 x the mean percentile of its commanded-direction peaks among the demonstrations
+    (systematic under-turning); None when nothing was judged."""
     judged = [p for p in passages if p["kind"] == "judged"]
     framed = [p for p in passages if p["frames"] >= 10]
     if not judged and not framed:
         return None
     unlike = sum(p["unlike"] for p in judged) / len(judged) if judged else 0.0
-    faults = (
+    stops = (
         sum(p["frozen"] or p["stalled"] or p["unfinished"] for p in framed) / len(framed) if framed else 0.0
     )
-    return max(unlike, faults)
+    shift = max(0.0, 1 - 2 * float(np.mean(turn_percentiles))) if turn_percentiles else 0.0
+    return round(max(unlike, stops, shift), 4)
+
+
+def _turn_pcts(passages: list[dict], reference: dict | None) -> list[float] | None:
+    from sncm.passages import turn_percentile
+
+    if not passages or reference is None:
+        return None
+    cmd = passages[0]["command"]
+    q = (reference["commands"].get(cmd) or {}).get("turn_quantiles")
+    if q is None:
+        return None
+    ci = COMMAND_NAMES.index(cmd)
+    qs = np.asarray(q)
+    return [turn_percentile(ci, tuple(p["features"]), qs) for p in passages if p["kind"] == "judged"] or None
 
 
 def cell_rows(
@@ -191,7 +209,7 @@ def cell_rows(
                 "judged": sum(p["kind"] == "judged" for p in ps),
                 "unlike": sum(p["unlike"] for p in ps),
                 "interrupted": sum(p["frozen"] or p["stalled"] or p["unfinished"] for p in ps),
-                "score": _score(ps),
+                "score": _score(ps, _turn_pcts(ps, reference)),
                 "final_state": ps[-1]["state"],
                 "flagged": hit is not None,
                 "delay_passages": None if hit is None else hit + 1,
@@ -312,13 +330,15 @@ def part_summary(cells: list[dict]) -> dict:
 
 
 def entry_cells(
-    cell_dir: Path, entry, reference: dict | None
+    cell_dir: Path, entry, reference: dict | None, bundle_rates: dict | None = None
 ) -> tuple[list[dict], list[dict], list[dict], list[dict]]:
-    """(cells, passage records, hours summaries, live checks) of one driven entry."""
+    """(cells, passage records, hours summaries, live checks) of one driven entry. ``bundle_rates``:
+    the follow rates of every fault-free entry of the same bundle (an hours entry's truth)."""
     meta = json.loads((cell_dir / "meta.json").read_text())
     rows = traffic_rows(cell_dir)
     probes = read_jsonl(cell_dir / "junctions.jsonl")
     rates = follow_rates(probes)
+    all_rates = {**(bundle_rates or {}), **rates}
     streams = meta["streams"]
 
     def within(name: str) -> list[tuple]:
@@ -337,7 +357,7 @@ def entry_cells(
         records += r
     for name in streams:
         if name.startswith("hours_"):
-            hours.append(hours_summary(entry.name, name, within(name), reference, rates))
+            hours.append(hours_summary(entry.name, name, within(name), reference, all_rates))
     for name, s in streams.items():
         # the live monitor saw everything since its last reset: a fault's junctions follow the warm-up
         start = streams["warmup"]["start"] if not s["reset_before"] and "warmup" in streams else s["start"]
@@ -355,11 +375,15 @@ def evaluate(out: Path, panel_dir: Path, reference_fn=None) -> dict:
     """Every driven entry under ``out/cells``; ``reference_fn(entry)`` overrides the bundles' reference
     (design exploration on the development part)."""
     cells, records, hours, checks = [], [], [], []
-    for d in sorted((out / "cells").glob("*/done.json")):
-        d = d.parent
-        e = PanelEntry(**json.loads((d / "meta.json").read_text())["entry"])
+    dirs = [d.parent for d in sorted((out / "cells").glob("*/done.json"))]
+    entries = {d: PanelEntry(**json.loads((d / "meta.json").read_text())["entry"]) for d in dirs}
+    by_bundle: dict[str, list[dict]] = defaultdict(list)
+    for d, e in entries.items():
+        if not e.fault:
+            by_bundle[e.bundle] += read_jsonl(d / "junctions.jsonl")
+    for d, e in entries.items():
         ref = reference_fn(e) if reference_fn else bundle_reference(panel_dir, e.bundle)
-        c, r, h, k = entry_cells(d, e, ref)
+        c, r, h, k = entry_cells(d, e, ref, follow_rates(by_bundle[e.bundle]))
         cells += c
         records += r
         hours += h
@@ -512,6 +536,12 @@ def main(argv: list[str]) -> int:
         help="rebuild the reference from these recorded demonstrations with this code (design work on the "
         "development part) instead of reading each bundle's",
     )
+    p.add_argument(
+        "--reference-config",
+        default=None,
+        help="with --demonstrations: JSON of ReferenceConfig fields to change (design work), e.g. "
+        "'{\"shift_bound\": 0.25}'",
+    )
     p.add_argument("--part", choices=(DEV, HELD_OUT, "all"), default="all", help="which cells to report")
     p.add_argument(
         "--from-records",
@@ -525,9 +555,10 @@ def main(argv: list[str]) -> int:
         return 0
     fn = None
     if args.demonstrations is not None:
-        from sncm.passages import reference_from
+        from sncm.passages import ReferenceConfig, reference_from
 
-        ref = reference_from(args.demonstrations)
+        changes = json.loads(args.reference_config) if args.reference_config else {}
+        ref = reference_from(args.demonstrations, cfg=ReferenceConfig(**changes))
         fn = lambda e: ref  # noqa: E731  (one reference: it depends on the demonstrations only)
     res = evaluate(args.out, args.panel_dir, fn)
     if args.part != "all":

@@ -55,6 +55,7 @@ def describe_manifest(m: Manifest) -> str:
         lines.append(
             f"  {name:<12} D_B threshold {t.threshold:.4f}   false alarms <= {t.false_alarm_rate:.3%}"
         )
+    lines += _monitor_lines(m)
     lines.append("priors")
     lines += [_prior_line(name, prior) for name, prior in m.priors.items()]
     if m.int8 is not None:
@@ -94,3 +95,25 @@ def describe(bundle_dir: str | Path) -> str:
     return (
         f"bundle     {Path(bundle_dir)}\n{describe_manifest(m)}\nverified   {n} graphs: every sha256 matches"
     )
+
+
+def _monitor_lines(m) -> list[str]:
+    """The passage reference (manifest format 3), or why the monitor is uncalibrated."""
+    ref = m.monitor
+    if ref is None:
+        return [
+            f"monitor    uncalibrated: no passage reference (format {m.format_version}); re-export with --reference"
+        ]
+    src = ref.source
+    lines = [
+        f"monitor    {ref.method} from {src.get('folder', '?')} ({src.get('episodes', '?')} episodes, "
+        f"{src.get('frames', '?')} frames); window {ref.window} passages, verdict after {ref.min_passages}"
+    ]
+    for name, c in ref.commands.items():
+        if c.bounds is None:
+            lines.append(f"  {name:<12} uncalibrated ({c.passages} demonstration passages)")
+            continue
+        b = ", ".join(f"{k} [{lo:.2f}, {hi:.2f}]" for k, (lo, hi) in c.bounds.items())
+        stop = c.interrupted_alarm if c.interrupted_alarm is not None else "none"
+        lines.append(f"  {name:<12} {c.passages} passages: {b}; alarm {c.alarm} unlike, {stop} interrupted")
+    return lines

@@ -187,6 +187,7 @@ class CommandReference(_Strict):
     interrupted_rate_upper: float = Field(default=1.0, ge=0, le=1)
     interrupted_alarm: int | None = Field(default=None, ge=2)  # None: interruptions are normal here
     quantiles: dict[str, list[float]] = Field(default_factory=dict)
+    turn_quantiles: list[float] | None = None  # left / right: 101 quantiles of the commanded-direction peak
 
     @model_validator(mode="after")
     def _bounds(self) -> CommandReference:

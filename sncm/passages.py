@@ -30,6 +30,10 @@ passage outside an interval is *unlike the demonstrations*. How often an expert 
 outside is measured out of sample (intervals from the other folds of episodes), and from that rate
 the alarm count follows: the smallest number of unlike passages among the last ``window`` judged
 ones that following traffic at that rate reaches with probability below ``window_false_alarm``.
+For the turn commands a second steering signal looks at the window as a whole: where each judged
+passage's commanded-direction peak falls among the demonstrations' (its percentile); a window whose
+mean percentile is below ``shift_bound`` turns systematically less than the expert ever does
+(a policy that starts every turn and leaves the road on the outside).
 """
 
 from __future__ import annotations
@@ -174,6 +178,11 @@ class ReferenceConfig:
     min_passages: int = 8  # judged passages before "following" can be said
     window_false_alarm: float = 1e-3  # chance a following window reaches the alarm count
     min_rate: float = 0.01  # floor of the following unlike rate the alarm count is set for
+    # turn commands: also "not followed" when the window's mean percentile (among the demonstrations)
+    # of the commanded-direction peak is below this (systematic under-turning); 0 = off. 0.2 is three
+    # standard deviations below the mean of min_passages (8) uniform percentiles, i.e. a policy that
+    # turns like the expert reaches it with probability ~1e-3 at 8 passages, less with more.
+    shift_bound: float = 0.2
 
     def __post_init__(self) -> None:
         if not 0.5 < self.coverage < 1 or self.margin < 0 or self.folds < 2:
@@ -290,6 +299,7 @@ def build_reference(episodes: list[dict[str, np.ndarray]], rules: PassageRules, 
             "interrupted_alarm": alarm_count(
                 cfg.window, max(stop_upper, cfg.min_rate), cfg.window_false_alarm
             ),
+            "turn_quantiles": _turn_quantiles(name, feats),
             "quantiles": {
                 k: [round(float(x), 4) for x in np.quantile(feats[:, i], [0.01, 0.1, 0.5, 0.9, 0.99])]
                 for i, k in enumerate(FEATURES)
@@ -303,6 +313,20 @@ def build_reference(episodes: list[dict[str, np.ndarray]], rules: PassageRules, 
         "min_passages": cfg.min_passages,
         "commands": commands,
     }
+
+
+def _turn_quantiles(command: str, feats: np.ndarray) -> list[float] | None:
+    """101 quantiles of a turn command's commanded-direction peak among the demonstrations."""
+    if command not in ("left", "right"):
+        return None
+    col = feats[:, 0 if command == "left" else 1]
+    return [round(float(x), 5) for x in np.quantile(col, np.linspace(0, 1, 101))]
+
+
+def turn_percentile(command: int, feats: tuple[float, float], quantiles: np.ndarray) -> float:
+    """Where a passage's commanded-direction peak falls among the demonstrations' (0..1)."""
+    x = feats[0] if command == 1 else feats[1]
+    return float(np.searchsorted(quantiles, x, side="right") - 1) / (len(quantiles) - 1)
 
 
 def episodes_from_targets(targets: np.ndarray, dt_ms: float = 100.0) -> list[dict[str, np.ndarray]]:
@@ -337,7 +361,7 @@ VERDICTS = ("no_verdict", "following", "not_followed", "uncalibrated")
 
 @dataclass
 class _Window:
-    """The last ``size`` entries of one command for one signal: (agent, flagged)."""
+    """The last ``size`` entries of one command for one signal: (agent, flagged, percentile or None)."""
 
     size: int
     share: float
@@ -345,33 +369,39 @@ class _Window:
     held: dict = field(default_factory=dict)  # agent -> entries it holds
     capped: int = 0  # entries refused under the agent-share rule
 
-    def add(self, agent: str, flagged: bool) -> bool:
+    def add(self, agent: str, flagged: bool, pct: float | None = None) -> bool:
         """Enter one passage's outcome; False when ``agent`` is over its share (see ``PassageMonitor``)."""
         mine = self.held.get(agent, 0)
         if len(self.entries) >= self.size and len(self.held) > 1 and mine > self.share * self.size:
             self.capped += 1
             return False
         if len(self.entries) >= self.size:
-            old, _ = self.entries.popleft()
+            old = self.entries.popleft()[0]
             left = self.held[old] - 1
             if left:
                 self.held[old] = left
             else:
                 del self.held[old]
-        self.entries.append((agent, flagged))
+        self.entries.append((agent, flagged, pct))
         self.held[agent] = self.held.get(agent, 0) + 1
         return True
 
     @property
     def flagged(self) -> int:
-        return sum(f for _, f in self.entries)
+        return sum(e[1] for e in self.entries)
+
+    def mean_percentile(self) -> float | None:
+        ps = [e[2] for e in self.entries if e[2] is not None]
+        return sum(ps) / len(ps) if ps else None
 
 
-def _verdict(window: _Window, alarm: int | None, needed: int) -> dict:
+def _verdict(window: _Window, alarm: int | None, needed: int, shift_bound: float = 0.0) -> dict:
     n, k = len(window.entries), window.flagged
+    pct = window.mean_percentile()
+    shifted = shift_bound > 0 and pct is not None and n >= needed and pct < shift_bound
     if alarm is None:
         state = "uncalibrated"
-    elif k >= alarm:
+    elif k >= alarm or shifted:
         state = "not_followed"
     elif n >= needed:
         state = "following"
@@ -385,6 +415,8 @@ def _verdict(window: _Window, alarm: int | None, needed: int) -> dict:
         "needed": needed,
         "window": window.size,
         "capped": window.capped,
+        "mean_percentile": None if pct is None else round(pct, 4),
+        "shifted": shifted,
     }
 
 
@@ -422,12 +454,16 @@ class PassageMonitor:
         self.gap_s = gap_s
         self.agent_share = agent_share
         self.max_agents = max_agents
+        self.shift_bound = float(((reference or {}).get("config") or {}).get("shift_bound", 0.0))
         self.bounds: list[np.ndarray | None] = []
+        self.turn_q: list[np.ndarray | None] = []
         self.alarms: list[tuple[int | None, int | None]] = []
         for name in COMMAND_NAMES:
             ref = (reference or {}).get("commands", {}).get(name) or {}
             b = ref.get("bounds")
             self.bounds.append(None if b is None else np.array([b[k] for k in FEATURES], dtype=np.float64))
+            q = ref.get("turn_quantiles")
+            self.turn_q.append(None if q is None or b is None else np.asarray(q, dtype=np.float64))
             self.alarms.append(
                 (ref.get("alarm") if b is not None else None, ref.get("interrupted_alarm") or None)
             )
@@ -478,7 +514,8 @@ class PassageMonitor:
         self.counts["stalled"][c] += j.stalled
         self.counts["unfinished"][c] += j.unfinished
         if j.kind == "judged":
-            self.steering[c].add(p.agent, j.unlike)
+            q = self.turn_q[c]
+            self.steering[c].add(p.agent, j.unlike, None if q is None else turn_percentile(c, j.features, q))
         if p.frames >= self.rules.min_frames:
             self.interrupted[c].add(p.agent, j.interrupted)
         self.recent.append(j)
@@ -491,7 +528,7 @@ class PassageMonitor:
         out = []
         for c in range(N_COMMANDS):
             steer_alarm, stop_alarm = self.alarms[c]
-            s = _verdict(self.steering[c], steer_alarm, self.min_passages)
+            s = _verdict(self.steering[c], steer_alarm, self.min_passages, self.shift_bound)
             i = _verdict(self.interrupted[c], stop_alarm, self.min_passages)
             states = (s["state"], i["state"])
             if "not_followed" in states:

@@ -188,3 +188,22 @@ def in_process(tiny_bundle):
     from sncm.runtime import BundleRunner
 
     return BundleRunner.load(tiny_bundle)
+
+
+@pytest.fixture(scope="session")
+def tiny_monitor_bundles(tmp_path_factory, tiny_checkpoint, tiny_val_dir):
+    """{"healthy", "blind"}: ``tiny_checkpoint`` exported with a passage reference built from
+    passage-shaped demonstrations (``write_passage_episodes``, 150 episodes, black frames), the blind
+    one with every branch set to follow_lane's weights (``command_blind``)."""
+    from sncm.export import ExportConfig, export_bundle
+    from sncm.training.synthetic import write_passage_episodes
+
+    root = tmp_path_factory.mktemp("monitor_bundles")
+    write_passage_episodes(root / "demos", episodes=150, render=False)
+    out = {}
+    for name, blind in (("healthy", False), ("blind", True)):
+        cfg = ExportConfig(
+            val_dir=tiny_val_dir, reference_dir=root / "demos", version=name, command_blind=blind
+        )
+        out[name] = export_bundle(tiny_checkpoint, root / "bundles" / name, cfg)
+    return out

@@ -88,7 +88,10 @@ def test_left_requests_on_right_bending_roads_flag_left(tiny_bundle, tiny_val_di
             }
             reply = c.post("/act", json=body).json()
             assert reply["steer"] > 0 and reply["consistency"] < 0.5  # the road, not the command, steers
-            if flagged_at is None and c.get("/monitor").json()["commands"]["left"]["distance_above_threshold"]:
+            if (
+                flagged_at is None
+                and c.get("/monitor").json()["commands"]["left"]["distance_above_threshold"]
+            ):
                 flagged_at = i + 1
         assert flagged_at is not None and flagged_at <= window
         mon = c.get("/monitor").json()["commands"]

@@ -21,18 +21,8 @@ from .conftest import b64, serve, settings_for
 
 
 @pytest.fixture(scope="module")
-def bundles(tmp_path_factory, tiny_checkpoint, tiny_val_dir):
-    from sncm.export import ExportConfig, export_bundle
-    from sncm.training.synthetic import write_passage_episodes
-
-    root = tmp_path_factory.mktemp("passages")
-    demos = root / "demos"
-    write_passage_episodes(demos, episodes=150, render=False)
-    out = {}
-    for name, blind in (("healthy", False), ("blind", True)):
-        cfg = ExportConfig(val_dir=tiny_val_dir, reference_dir=demos, version=name, command_blind=blind)
-        out[name] = export_bundle(tiny_checkpoint, root / name, cfg)
-    return out
+def bundles(tiny_monitor_bundles):
+    return tiny_monitor_bundles
 
 
 def left_passages(n: int, seed: int) -> list[list[np.ndarray]]:
@@ -49,7 +39,12 @@ def drive(url: str, passages: list[list[np.ndarray]]) -> dict:
             for f in frames:
                 body = {"image": b64(f.tobytes()), "speed": 5.0, "command": "left", "agent_id": agent}
                 assert c.post("/act", json=body).status_code == 200
-            end = {"image": b64(frames[-1].tobytes()), "speed": 5.0, "command": "follow_lane", "agent_id": agent}
+            end = {
+                "image": b64(frames[-1].tobytes()),
+                "speed": 5.0,
+                "command": "follow_lane",
+                "agent_id": agent,
+            }
             assert c.post("/act", json=end).status_code == 200  # the command changes: the passage closes
         return c.get("/monitor").json()
 
@@ -80,3 +75,33 @@ def test_command_blind_bundle_is_flagged_on_left_and_the_healthy_one_is_not(bund
     assert views["blind"]["commands"]["right"]["verdict"] == "no_verdict"
     recent = views["blind"]["passages"]["recent"]
     assert recent and all(p["command"] in ("left", "follow_lane") for p in recent)
+
+
+def test_a_bundle_exported_before_passages_loads_with_an_uncalibrated_monitor(bundles, tmp_path):
+    import json
+    import shutil
+
+    from sncm.manifest import load_bundle_manifest, verify_bundle_files
+    from sncm.service.monitor import SteeringMonitor
+
+    old = tmp_path / "format2"
+    shutil.copytree(bundles["healthy"], old)
+    m = json.loads((old / "manifest.json").read_text())
+    m["format_version"] = 2
+    del m["monitor"]
+    (old / "manifest.json").write_text(json.dumps(m))
+    manifest = load_bundle_manifest(old)
+    verify_bundle_files(old, manifest)
+    mon = SteeringMonitor.from_manifest(manifest)
+    for k, frames in enumerate(left_passages(9, seed=3)):
+        mon.observe(
+            [int(Command.LEFT)] * len(frames),
+            [0.0] * len(frames),
+            [5.0] * len(frames),
+            [f"c{k}"] * len(frames),
+        )
+        mon.observe([int(Command.FOLLOW_LANE)], [0.0], [5.0], [f"c{k}"])
+    snap = mon.snapshot()
+    assert snap["passages"]["calibrated"] is False
+    assert snap["commands"]["left"]["verdict"] == "uncalibrated" and not snap["commands"]["left"]["drifting"]
+    assert snap["passages"]["counts"]["judged"]["left"] == 9  # passages are still cut and counted

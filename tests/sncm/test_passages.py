@@ -68,7 +68,9 @@ def test_alarm_count_is_the_smallest_with_a_small_enough_tail():
     assert binom_tail(0, 5, 0.3) == pytest.approx(1.0)
 
 
-def drive(pm: PassageMonitor, cmd: int, steers: np.ndarray, agent: str, t0: float, speed: float = 5.0) -> float:
+def drive(
+    pm: PassageMonitor, cmd: int, steers: np.ndarray, agent: str, t0: float, speed: float = 5.0
+) -> float:
     t = t0
     for s in steers:
         pm.feed(cmd, float(s), speed, agent, False, t)

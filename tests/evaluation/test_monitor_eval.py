@@ -1,0 +1,97 @@
+"""`sncm-bench monitor`: the camera faults, and a reduced panel end to end.
+
+The reduced panel is the real pipeline at toy size: a tiny command-blind bundle and the healthy
+one behind a frozen camera (both with a passage reference built from passage-shaped
+demonstrations), each driven
+through a real ``sncm-serve`` (default settings plus the traffic log) on a few junction probes of
+the embedded simulator; then the report replays the traffic through the monitor's own code. What it
+checks is the plumbing a reader relies on: cells with their truth, the replay agreeing with the
+live ``/monitor``, and the report rebuilding from its records alone.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from sncm.evaluation.faults import FAULTS, CameraFault
+from sncm.training.synthetic import render_road
+
+
+def test_each_fault_changes_the_frame_as_documented():
+    rng = np.random.default_rng(0)
+    a, b = render_road(-0.3, rng), render_road(0.3, rng)
+    out = {k: CameraFault(k) for k in FAULTS}
+    assert not out["blackout"](a).any()
+    blurred = out["blur"](a).astype(float)
+    assert (
+        blurred.shape == a.shape
+        and np.abs(np.diff(blurred, axis=1)).mean() < np.abs(np.diff(a.astype(float), axis=1)).mean()
+    )
+    frozen = out["frozen"]
+    frozen.begin()
+    assert (frozen(a) == a).all() and (frozen(b) == a).all()  # the first frame, held
+    frozen.begin()
+    assert (frozen(b) == b).all()  # a new episode holds its own first frame
+    assert (out["exposure"](a) >= a).all() and out["exposure"](a).mean() > 1.5 * a.mean() - 10
+    shifted = out["shift"](a)
+    assert (shifted[:, 20:] == a[:, :-20]).all()
+    occ = out["occlusion"](a)
+    assert (occ[:, :70] == 40).all() and (occ[:, 70:] == a[:, 70:]).all()
+    with pytest.raises(ValueError, match="unknown camera fault"):
+        CameraFault("fog")
+
+
+@pytest.fixture(scope="module")
+def panel_dir(tiny_monitor_bundles):
+    """A panel folder (bundles/<name>) over the session's tiny monitor bundles."""
+    root = tiny_monitor_bundles["healthy"].parent.parent / "panel"
+    (root / "bundles").mkdir(parents=True, exist_ok=True)
+    for name, key in (("tiny", "healthy"), ("tiny-blind", "blind")):
+        link = root / "bundles" / name
+        if not link.exists():
+            link.symlink_to(tiny_monitor_bundles[key], target_is_directory=True)
+    return root
+
+
+@pytest.mark.slow
+def test_a_reduced_panel_runs_and_its_records_rebuild_its_report(panel_dir, tmp_path):
+    from sncm.evaluation.bench import main as bench
+
+    panel = [
+        {"name": "tiny-blind", "bundle": "tiny-blind", "part": "held_out"},
+        {"name": "tiny-frozen", "bundle": "tiny", "part": "dev", "fault": "frozen", "corl": False},
+    ]
+    (tmp_path / "panel.json").write_text(json.dumps(panel))
+    out = tmp_path / "eval"
+    args = ["--panel-dir", str(panel_dir), "--out", str(out), "--panel-file", str(tmp_path / "panel.json")]
+    assert bench(["monitor", "run", *args, "--max-probes", "2", "--corl-episodes", "0", "--no-progress"]) == 0
+    for e in panel:
+        meta = json.loads((out / "cells" / e["name"] / "meta.json").read_text())
+        assert meta["machine"]["cores"] >= 1 and "junctions" in meta["streams"]
+        assert (out / "cells" / e["name"] / "traffic.jsonl").stat().st_size > 0
+    assert "warmup" in json.loads((out / "cells" / "tiny-frozen" / "meta.json").read_text())["streams"]
+    results = tmp_path / "results"
+    assert (
+        bench(
+            ["monitor", "report", "--out", str(out), "--panel-dir", str(panel_dir), "--results", str(results)]
+        )
+        == 0
+    )
+    cells = [json.loads(line) for line in (results / "cells.jsonl").read_text().splitlines()]
+    assert {c["entry"] for c in cells} == {"tiny-blind", "tiny-frozen"}
+    for c in cells:
+        assert c["probes"] >= 1 and 0 <= c["follow"] <= 1 and c["truth"] in ("failing", "grey", "healthy")
+        held_out = c["entry"] == "tiny-blind" or c["condition"] == "new_town"  # the new town: always held out
+        assert c["passages"] >= 1 and c["part"] == ("held_out" if held_out else "dev")
+    frozen = [c for c in cells if c["entry"] == "tiny-frozen"]
+    assert frozen and all(c["warmup_passages"] >= 0 for c in frozen)
+    assert sum(c["interrupted"] for c in frozen) >= 1  # the frozen camera's passages are interrupted
+    saved = json.loads((results / "results.json").read_text())
+    assert saved["live"] and all(x["agree"] for x in saved["live"] if x["available"]), saved["live"]
+    report = (results / "report.md").read_text()
+    assert bench(["monitor", "report", "--out", str(out), "--results", str(results), "--from-records"]) == 0
+    assert (results / "report.md").read_text() == report
+    assert (results / "monitor_eval.png").stat().st_size > 1000
