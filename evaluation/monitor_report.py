@@ -561,6 +561,9 @@ def main(argv: list[str]) -> int:
         ref = reference_from(args.demonstrations, cfg=ReferenceConfig(**changes))
         fn = lambda e: ref  # noqa: E731  (one reference: it depends on the demonstrations only)
     res = evaluate(args.out, args.panel_dir, fn)
+    if args.demonstrations is not None:
+        (args.results or args.out).mkdir(parents=True, exist_ok=True)
+        (args.results or args.out).joinpath("reference.json").write_text(json.dumps(ref, indent=1))
     if args.part != "all":
         res["cells"] = [c for c in res["cells"] if c["part"] == args.part]
         res["records"] = [r for r in res["records"] if any(r["cell"] == c["cell"] for c in res["cells"])]

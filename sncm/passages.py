@@ -326,7 +326,8 @@ def _turn_quantiles(command: str, feats: np.ndarray) -> list[float] | None:
 def turn_percentile(command: int, feats: tuple[float, float], quantiles: np.ndarray) -> float:
     """Where a passage's commanded-direction peak falls among the demonstrations' (0..1)."""
     x = feats[0] if command == 1 else feats[1]
-    return float(np.searchsorted(quantiles, x, side="right") - 1) / (len(quantiles) - 1)
+    k = int(np.searchsorted(quantiles, x, side="right")) - 1  # -1 below every demonstration
+    return min(max(k, 0), len(quantiles) - 1) / (len(quantiles) - 1)
 
 
 def episodes_from_targets(targets: np.ndarray, dt_ms: float = 100.0) -> list[dict[str, np.ndarray]]:
