@@ -181,6 +181,20 @@ def cell_rows(
             continue
         passages, _ = replay(warmup + mine, reference)
         after = [p for p in passages if p["agent"] in agents]
+        flagged_before = {c for c in COMMAND_NAMES if _state_before(passages, agents, c) == "not_followed"}
+        first = next(
+            (
+                i
+                for i, p in enumerate(after)
+                if p["state"] == "not_followed" and p["command"] not in flagged_before
+            ),
+            None,
+        )
+        any_delay = (
+            None
+            if first is None
+            else {"passages": first + 1, "s": round(sum(p["frames"] for p in after[: first + 1]) * DT_S, 1)}
+        )
         for cmd in COMMAND_NAMES:
             ps = [
                 p
@@ -217,6 +231,8 @@ def cell_rows(
                 "delay_s": None if hit is None else round(sum(p["frames"] for p in ps[: hit + 1]) * DT_S, 1),
                 "warmup_passages": sum(p["command"] == cmd for p in passages if p["agent"] not in agents),
                 "warmup_state": _state_before(passages, agents, cmd),
+                # the first "not followed" after the onset on a command that was not flagged at the onset
+                "any_command_delay": any_delay,
             }
             cells.append(cell)
             out += [{"cell": cell["cell"], **p} for p in ps]
@@ -330,7 +346,11 @@ def part_summary(cells: list[dict]) -> dict:
 
 
 def entry_cells(
-    cell_dir: Path, entry, reference: dict | None, bundle_rates: dict | None = None
+    cell_dir: Path,
+    entry,
+    reference: dict | None,
+    bundle_rates: dict | None = None,
+    served_reference: dict | None = None,
 ) -> tuple[list[dict], list[dict], list[dict], list[dict]]:
     """(cells, passage records, hours summaries, live checks) of one driven entry. ``bundle_rates``:
     the follow rates of every fault-free entry of the same bundle (an hours entry's truth)."""
@@ -362,7 +382,9 @@ def entry_cells(
         # the live monitor saw everything since its last reset: a fault's junctions follow the warm-up
         start = streams["warmup"]["start"] if not s["reset_before"] and "warmup" in streams else s["start"]
         mine = [x for x in rows if start <= x[0]]
-        checks.append(live_check(cell_dir, name, mine, reference, start, True))
+        # the live check replays with the reference the service itself used (the bundle's)
+        live_ref = served_reference if served_reference is not None else reference
+        checks.append(live_check(cell_dir, name, mine, live_ref, start, True))
     return cells, records, hours, checks
 
 
@@ -383,7 +405,10 @@ def evaluate(out: Path, panel_dir: Path, reference_fn=None) -> dict:
             by_bundle[e.bundle] += read_jsonl(d / "junctions.jsonl")
     for d, e in entries.items():
         ref = reference_fn(e) if reference_fn else bundle_reference(panel_dir, e.bundle)
-        c, r, h, k = entry_cells(d, e, ref, follow_rates(by_bundle[e.bundle]))
+        served = (
+            bundle_reference(panel_dir, e.bundle) if (panel_dir / "bundles" / e.bundle).exists() else None
+        )
+        c, r, h, k = entry_cells(d, e, ref, follow_rates(by_bundle[e.bundle]), served)
         cells += c
         records += r
         hours += h
@@ -420,8 +445,9 @@ def markdown(res: dict, meta: dict) -> str:
         f"`{PASSAGES_FILE}` by `{meta['command']}`.",
         "",
         f"Cells are (entry, stream, condition, command); truth = the junction test's follow rate: failing "
-        f"< {FAILING:.0%}, healthy >= {HEALTHY:.0%}. Score = share of the cell's passages unlike the "
-        f"demonstrations (or frozen / stalled). A miss = a failing cell not flagged within {MAX_DELAY} passages.",
+        f"< {FAILING:.0%}, healthy >= {HEALTHY:.0%}. Score = the largest of: the share of the cell's passages "
+        f"unlike the demonstrations, the share interrupted (frozen, stalled, unfinished), and for a turn 1 - 2 x the mean "
+        f"percentile of its turn peaks among the demonstrations. A miss = a failing cell not flagged within {MAX_DELAY} passages.",
         "",
         "| part | cells | failing | healthy | grey | AUROC | failing flagged | miss rate | median delay [passages] | max delay | median delay [s] | healthy flagged |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
@@ -452,6 +478,26 @@ def markdown(res: dict, meta: dict) -> str:
             f"| {c['cell']} | {c['part']} | {_fmt(c['follow'], True)} ({c['followed']}/{c['probes']}) | {c['truth']} | {c['passages']} | "
             f"{c['unlike']} | {c['interrupted']} | {_fmt(c['score'])} | {c['final_state']} | {_fmt(c['delay_passages'])} | {_fmt(c['delay_s'])} |"
         )
+    faults = [c for c in res["cells"] if c["fault"] and c["stream"] == "junctions"]
+    if faults:
+        lines += [
+            "",
+            "## Faults (after a healthy warm-up; delay from the onset)",
+            "",
+            "A command already 'not followed' at the onset (the base policy fails it) does not count as detecting the fault.",
+            "",
+            "| fault | part | follow (all probes) | first new 'not followed' on any command [passages / s] | verdicts at the end |",
+            "|---|---|---|---|---|",
+        ]
+        for f in sorted({c["entry"] for c in faults}):
+            cs = [c for c in faults if c["entry"] == f]
+            k, n = sum(c["followed"] for c in cs), sum(c["probes"] for c in cs)
+            d = cs[0]["any_command_delay"]
+            ends = ", ".join(f"{c['command']} {c['final_state']}" for c in cs)
+            when = "never" if d is None else f"{d['passages']} / {d['s']}"
+            lines.append(
+                f"| {f} | {cs[0]['part']} | {_fmt(k / n if n else None, True)} ({k}/{n}) | {when} | {ends} |"
+            )
     if res["hours"]:
         lines += [
             "",

@@ -25,6 +25,7 @@ from sncm.export.quantize import quantize_bundle
 from sncm.export.reference import monitor_reference
 from sncm.frame import STEER
 from sncm.manifest import Manifest, load_bundle_manifest, sha256_file, verify_bundle_files, write_manifest
+from sncm.passages import ReferenceConfig
 from sncm.runtime import BundleRunner, RuntimeOptions
 from sncm.training.checkpoint import Checkpoint, load_checkpoint, model_from_checkpoint
 from sncm.training.priors import validate_priors
@@ -52,6 +53,7 @@ class ExportConfig:
     # reference, the served monitor gives no passage verdicts)
     reference_dir: Path | None = None
     command_blind: bool = False  # every branch gets follow_lane's weights (the monitor's negative control)
+    reference: ReferenceConfig = field(default_factory=ReferenceConfig)  # how the reference is built
 
     def __post_init__(self) -> None:
         if self.val_dir is not None:
@@ -195,7 +197,7 @@ def _build(checkpoint_path: Path, tmp: Path, cfg: ExportConfig, val_dir: str | P
             drift, details = calibrate(priors, window, cfg.calibration, outputs)
         with stage("monitor reference"):
             demos = cfg.reference_dir or cfg.val_dir
-            reference = monitor_reference(demos) if demos is not None else None  # None: uncalibrated
+            reference = monitor_reference(demos, cfg=cfg.reference) if demos is not None else None
         with stage("int8"):
             int8_report = quantize_bundle(tmp, val, runner, threads=cfg.threads) if cfg.int8 else None
         with stage("manifest + PNG"):

@@ -194,8 +194,11 @@ def in_process(tiny_bundle):
 def tiny_monitor_bundles(tmp_path_factory, tiny_checkpoint, tiny_val_dir):
     """{"healthy", "blind"}: ``tiny_checkpoint`` exported with a passage reference built from
     passage-shaped demonstrations (``write_passage_episodes``, 150 episodes, black frames), the blind
-    one with every branch set to follow_lane's weights (``command_blind``)."""
+    one with every branch set to follow_lane's weights (``command_blind``). The window shift test is
+    off here (``shift_bound=0``): the 100-step tiny model turns less than its demonstrations, which
+    that test exists to flag; it has its own tests in tests/sncm/test_passages.py."""
     from sncm.export import ExportConfig, export_bundle
+    from sncm.passages import ReferenceConfig
     from sncm.training.synthetic import write_passage_episodes
 
     root = tmp_path_factory.mktemp("monitor_bundles")
@@ -203,7 +206,11 @@ def tiny_monitor_bundles(tmp_path_factory, tiny_checkpoint, tiny_val_dir):
     out = {}
     for name, blind in (("healthy", False), ("blind", True)):
         cfg = ExportConfig(
-            val_dir=tiny_val_dir, reference_dir=root / "demos", version=name, command_blind=blind
+            val_dir=tiny_val_dir,
+            reference_dir=root / "demos",
+            version=name,
+            command_blind=blind,
+            reference=ReferenceConfig(shift_bound=0.0),
         )
         out[name] = export_bundle(tiny_checkpoint, root / "bundles" / name, cfg)
     return out

@@ -46,7 +46,9 @@ def drive(url: str, passages: list[list[np.ndarray]]) -> dict:
                 "agent_id": agent,
             }
             assert c.post("/act", json=end).status_code == 200  # the command changes: the passage closes
-        return c.get("/monitor").json()
+        view = c.get("/monitor").json()
+        view["metrics"] = c.get("/metrics").text
+        return view
 
 
 def test_manifest_carries_the_reference_and_marks_the_blind_bundle(bundles):
@@ -70,7 +72,14 @@ def test_command_blind_bundle_is_flagged_on_left_and_the_healthy_one_is_not(bund
     assert healthy["steering"]["passages"] == blind["steering"]["passages"] == 12
     assert healthy["verdict"] == "following" and healthy["steering"]["flagged"] < healthy["steering"]["alarm"]
     assert blind["verdict"] == "not_followed" and blind["drifting"]
-    assert blind["steering"]["flagged"] >= blind["steering"]["alarm"]
+    assert blind["steering"]["flagged"] >= blind["steering"]["alarm"] and not blind["steering"]["shifted"]
+    m = views["blind"]["metrics"]
+    assert 'sncm_monitor_verdict{command="left",state="not_followed"} 1.0' in m
+    assert (
+        'sncm_monitor_verdict{command="right",state="no_verdict"} 1.0' in m
+    )  # "no verdict yet", not "following"
+    assert 'sncm_drift{command="left"} 1.0' in m
+    assert 'sncm_monitor_verdict{command="left",state="following"} 1.0' in views["healthy"]["metrics"]
     # the other commands saw one short follow_lane frame per passage: no verdict, not "following"
     assert views["blind"]["commands"]["right"]["verdict"] == "no_verdict"
     recent = views["blind"]["passages"]["recent"]

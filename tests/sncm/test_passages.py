@@ -164,3 +164,29 @@ def test_episodes_split_where_the_game_time_restarts():
     eps = episodes_from_targets(t)
     assert [len(e["steer"]) for e in eps] == [10, 20]
     assert eps[0]["speed"][0] == pytest.approx(5.0) and eps[0]["command"][0] == F
+
+
+def test_systematic_under_turning_is_flagged_by_the_window_shift_test(reference):
+    """Turns that all peak at 0.31 (the demonstrations: 0.35-0.45): each passage is inside the
+    intervals (the margin), but the window's mean percentile is 0, below the bound."""
+    rng = np.random.default_rng(6)
+    pm = PassageMonitor(reference)
+    t = 0.0
+    for k in range(reference["min_passages"]):
+        v = pm.verdicts()[L]
+        assert v["state"] in ("no_verdict", "following")
+        t = drive(pm, L, turn(-1.0, rng, peak=0.31), f"soft-{k}", t)
+    v = pm.verdicts()[L]
+    assert v["steering"]["flagged"] < reference["commands"]["left"]["alarm"]  # no single passage is unlike
+    assert (
+        v["steering"]["shifted"] and v["steering"]["mean_percentile"] < 0.2 and v["state"] == "not_followed"
+    )
+    pm.reset()
+    for k in range(12):  # the same turns as the demonstrations: the mean percentile stays near 0.5
+        t = drive(pm, L, turn(-1.0, rng, peak=rng.uniform(0.35, 0.45)), f"ok-{k}", t)
+    v = pm.verdicts()[L]
+    assert (
+        not v["steering"]["shifted"]
+        and v["state"] == "following"
+        and 0.25 < v["steering"]["mean_percentile"] < 0.75
+    )
