@@ -202,7 +202,7 @@ class ActClient:
         return _json(self._send(Prepared("GET", path)), path)
 
     def monitor(self) -> dict:
-        """``GET /monitor``: per command, samples held, D_B, threshold, drifting."""
+        """``GET /monitor``: per command the passage verdict and the frame window (samples, D_B)."""
         return self.get_json("/monitor")  # type: ignore[return-value]
 
     def model_metadata(self) -> dict:

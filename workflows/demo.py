@@ -285,21 +285,21 @@ def export(run: Path, checkpoint: Path, val_dir: Path, cfg: DemoConfig) -> Path:
 
 
 def drift_verdicts(monitor: dict) -> list[str]:
-    """One line per command from ``GET /monitor``."""
+    """One line per command from ``GET /monitor``: the passage verdict and what it rests on."""
     cmds = monitor.get("commands", {})
-    lines = [f"{'command':<12} {'samples':>8} {'needed':>7} {'D_B':>8} {'threshold':>10}  verdict"]
+    lines = [f"{'command':<12} {'passages':>8} {'needed':>7} {'unlike':>7} {'alarm':>6}  verdict"]
     for name in COMMAND_NAMES:
         c = cmds.get(name, {})
-        held, needed = int(c.get("samples", 0)), int(c.get("min_samples", 0))
-        if c.get("drifting"):
-            verdict = "DRIFTING (D_B above the threshold)"
-        elif held < needed:
-            verdict = "too few samples to judge"
-        else:
-            verdict = "ok"
+        st = c.get("steering", {})
+        verdict = {
+            "not_followed": "NOT FOLLOWED",
+            "following": "following",
+            "no_verdict": "no verdict yet",
+            "uncalibrated": "uncalibrated (no passage reference)",
+        }.get(c.get("verdict"), str(c.get("verdict")))
         lines.append(
-            f"{name:<12} {held:>8} {needed:>7} {_num(c.get('distance')):>8} {_num(c.get('threshold')):>10}  "
-            f"{verdict}"
+            f"{name:<12} {int(st.get('passages', 0)):>8} {int(st.get('needed', 0)):>7} "
+            f"{int(st.get('flagged', 0)):>7} {_num(st.get('alarm')):>6}  {verdict}"
         )
     return lines
 
