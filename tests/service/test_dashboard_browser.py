@@ -67,7 +67,8 @@ def test_every_panel_renders_live_data_without_console_errors(tiny_bundle, tiny_
     for name, n in samples.items():
         panel = re.search(rf'id="cmd-{name}".*?class="meta">([^<]*)<', html, re.S)
         assert panel, f"no panel for {name}"
-        assert f"samples {n}/" in panel.group(1), (name, panel.group(1))
+        assert f"frames {n}/" in panel.group(1), (name, panel.group(1))  # the frame window, from /monitor
+        assert re.match(r"passages \d+/\d+: unlike the demonstrations \d+", panel.group(1)), panel.group(1)
     assert html.count("<canvas") >= 2 + 2 * len(samples)  # traffic charts + histogram and D_B per command
     console = [line for line in dom.stderr.splitlines() + pic.stderr.splitlines() if "CONSOLE" in line]
     errors = [line for line in console if re.search(r"error|uncaught", line, re.I)]
