@@ -36,7 +36,7 @@ import numpy as np
 from sncm import machine
 from sncm.commands import COMMAND_NAMES
 from sncm.evaluation.monitor_panel import DEV, HELD_OUT, PanelEntry
-from sncm.passages import PassageMonitor
+from sncm.passages import PassageMonitor, PassageRules
 
 DT_S = 0.1  # the simulator's step [s]
 FAILING, HEALTHY = 0.80, 0.95  # follow-rate bounds of the two classes
@@ -128,12 +128,14 @@ def truth_class(rate: float | None) -> str:
     return "failing" if rate < FAILING else "healthy" if rate >= HEALTHY else "grey"
 
 
-def _score(passages: list[dict], turn_percentiles: list[float] | None = None) -> float | None:
+def _score(
+    passages: list[dict], turn_percentiles: list[float] | None = None, min_frames: int = 10
+) -> float | None:
     """A cell's score: the largest of its unlike share, its interrupted share and, for a turn command,
     1 - 2 x the mean percentile of its commanded-direction peaks among the demonstrations
     (systematic under-turning); None when nothing was judged."""
     judged = [p for p in passages if p["kind"] == "judged"]
-    framed = [p for p in passages if p["frames"] >= 10]
+    framed = [p for p in passages if p["frames"] >= min_frames]
     if not judged and not framed:
         return None
     unlike = sum(p["unlike"] for p in judged) / len(judged) if judged else 0.0
@@ -142,6 +144,11 @@ def _score(passages: list[dict], turn_percentiles: list[float] | None = None) ->
     )
     shift = max(0.0, 1 - 2 * float(np.mean(turn_percentiles))) if turn_percentiles else 0.0
     return round(max(unlike, stops, shift), 4)
+
+
+def _min_frames(reference: dict | None) -> int:
+    """The reference's passage rule: frames a passage needs to count (the interrupted signal's)."""
+    return int(((reference or {}).get("rules") or {}).get("min_frames", PassageRules().min_frames))
 
 
 def _turn_pcts(passages: list[dict], reference: dict | None) -> list[float] | None:
@@ -223,7 +230,7 @@ def cell_rows(
                 "judged": sum(p["kind"] == "judged" for p in ps),
                 "unlike": sum(p["unlike"] for p in ps),
                 "interrupted": sum(p["frozen"] or p["stalled"] or p["unfinished"] for p in ps),
-                "score": _score(ps, _turn_pcts(ps, reference)),
+                "score": _score(ps, _turn_pcts(ps, reference), _min_frames(reference)),
                 "final_state": ps[-1]["state"],
                 "flagged": hit is not None,
                 "delay_passages": None if hit is None else hit + 1,
@@ -603,8 +610,12 @@ def main(argv: list[str]) -> int:
     if args.demonstrations is not None:
         from sncm.passages import ReferenceConfig, reference_from
 
-        changes = json.loads(args.reference_config) if args.reference_config else {}
-        ref = reference_from(args.demonstrations, cfg=ReferenceConfig(**changes))
+        try:
+            changes = json.loads(args.reference_config) if args.reference_config else {}
+            cfg = ReferenceConfig(**changes)
+        except (ValueError, TypeError) as exc:
+            raise ValueError(f"--reference-config {args.reference_config!r}: {exc}") from None
+        ref = reference_from(args.demonstrations, cfg=cfg)
         fn = lambda e: ref  # noqa: E731  (one reference: it depends on the demonstrations only)
     res = evaluate(args.out, args.panel_dir, fn)
     if args.demonstrations is not None:

@@ -39,6 +39,13 @@ def graph_file(key: str, int8: bool = False) -> str:
     return f"{stem}.int8.onnx" if int8 else f"{stem}.onnx"
 
 
+def _names_every_command(v: dict, what: str) -> dict:
+    """A per-command mapping must name exactly the four commands."""
+    if set(v) != set(COMMAND_NAMES):
+        raise ValueError(f"{what} must name exactly {list(COMMAND_NAMES)}, got {sorted(v)}")
+    return v
+
+
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -121,9 +128,7 @@ class DriftCalibration(_Strict):
     @field_validator("thresholds")
     @classmethod
     def _every_command(cls, v: dict[str, CommandThreshold]) -> dict[str, CommandThreshold]:
-        if set(v) != set(COMMAND_NAMES):
-            raise ValueError(f"thresholds must name exactly {list(COMMAND_NAMES)}, got {sorted(v)}")
-        return v
+        return _names_every_command(v, "thresholds")
 
 
 class Int8Check(_Strict):
@@ -216,9 +221,7 @@ class MonitorReference(_Strict):
     @field_validator("commands")
     @classmethod
     def _every_command(cls, v: dict[str, CommandReference]) -> dict[str, CommandReference]:
-        if set(v) != set(COMMAND_NAMES):
-            raise ValueError(f"commands must name exactly {list(COMMAND_NAMES)}, got {sorted(v)}")
-        return v
+        return _names_every_command(v, "commands")
 
     @model_validator(mode="after")
     def _window(self) -> MonitorReference:
