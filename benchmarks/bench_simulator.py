@@ -54,7 +54,7 @@ def throughput(town: str, traffic: tuple[int, int], weather: int, steps: int, se
             wall += np.diff(m[:, 0])
             cpu += np.diff(m[:, 1])
             done += 1
-            if info["goal_reached"] or info["collided"]:
+            if info.goal_reached or info.collided:
                 break
     return {
         "wall": steps / wall.sum(),
@@ -78,18 +78,18 @@ def completion(town: str, traffic: tuple[int, int], n: int, seed: int) -> dict:
         info = world.info()
         for _ in range(int(time_budget(ep.length) / world.cfg.dt)):
             info = world.step(expert())
-            if info["goal_reached"]:
+            if info.goal_reached:
                 break
-        n_hits = sum(info["collisions"].values())
-        goals += info["goal_reached"]
-        clean += info["goal_reached"] and n_hits == 0
+        n_hits = sum(info.collisions.values())
+        goals += info.goal_reached
+        clean += info.goal_reached and n_hits == 0
         hits += n_hits
-        off += info["infractions"]["off_road"]
-        opp += info["infractions"]["opposite_lane"]
-        judged = [e for e in info["junctions"] if e.mismatch is not None]
+        off += info.infractions["off_road"]
+        opp += info.infractions["opposite_lane"]
+        judged = [e for e in info.junctions if e.mismatch is not None]
         junctions += len(judged)
         mismatches += sum(e.mismatch for e in judged)
-        km += info["distance_travelled"] / 1000
+        km += info.distance_travelled / 1000
     return {
         "routes": n,
         "goal": goals,

@@ -69,8 +69,8 @@ def _show(args: argparse.Namespace) -> int:
     if args.gif:
         made.append(save_gif(log, out / f"{tag}.gif"))
     info = log.infos[-1]
-    print(f"{len(log.frames)} steps, goal reached: {info['goal_reached']}, collisions {info['collisions']}")
-    for e in info["junctions"]:
+    print(f"{len(log.frames)} steps, goal reached: {info.goal_reached}, collisions {info.collisions}")
+    for e in info.junctions:
         print(f"  junction {e.node_name} ({e.kind}): command {e.command.label}, exit {e.exit.value}")
     for p in made:
         print(f"wrote {p}")

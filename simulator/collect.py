@@ -183,7 +183,7 @@ def run_episode(config: CollectConfig, index: int, policy=None) -> EpisodeResult
     obs = sim.reset(seed=config.seed + index, n_vehicles=cars, n_pedestrians=peds, weather=weather)
     expert = sim.expert()
     noise = SteerNoise(sim.world.rngs["noise"], config.noise, sim.world.cfg.dt)
-    limit = min(config.max_frames, int(time_budget(obs.info["route_length"]) / sim.world.cfg.dt))
+    limit = min(config.max_frames, int(time_budget(obs.info.route_length) / sim.world.cfg.dt))
     if policy is None and config.policy is not None:
         policy = PolicyDriver(config.policy, config.avoid_stopping)
     takeover = Takeover(config.takeover, sim.world.cfg.dt)
@@ -192,7 +192,7 @@ def run_episode(config: CollectConfig, index: int, policy=None) -> EpisodeResult
     for _ in range(limit):
         clean = expert(obs)
         if policy is not None and not takeover.expert_drives(
-            _deviation(sim.world), obs.info["off_road"], obs.speed, clean
+            _deviation(sim.world), obs.info.off_road, obs.speed, clean
         ):
             applied = policy(obs)
             policy_frames += 1
@@ -202,16 +202,16 @@ def run_episode(config: CollectConfig, index: int, policy=None) -> EpisodeResult
         rgb.append(obs.frame)
         targets.append(targets_row(obs.info, sim.world, clean, applied, noise.active))
         obs = sim.step(applied)
-        if obs.info["goal_reached"] or obs.info["collided"]:
+        if obs.info.goal_reached or obs.info.collided:
             break
     return EpisodeResult(
         index,
         weather,
         np.stack(rgb),
         np.stack(targets),
-        bool(obs.info["goal_reached"]),
-        dict(obs.info["collisions"]),
-        float(obs.info["route_length"]),
+        bool(obs.info.goal_reached),
+        dict(obs.info.collisions),
+        float(obs.info.route_length),
         policy_frames,
         takeover.count,
     )

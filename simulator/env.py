@@ -65,24 +65,22 @@ class DrivingEnv(gym.Env):
         kwargs = {**self.defaults, **options}
         episode_seed = int(self.np_random.integers(2**31 - 1)) if seed is None else int(seed)
         self._last = self.sim.reset(seed=episode_seed, **kwargs)
-        self._budget = time_budget(self._last.info["route_length"])
-        self._collisions = sum(self._last.info["collisions"].values())
-        return self._obs(self._last), self._last.info
+        self._budget = time_budget(self._last.info.route_length)
+        self._collisions = sum(self._last.info.collisions.values())
+        return self._obs(self._last), self._last.info.to_dict()
 
     def step(self, action):
-        before = self._last.info["route_remaining"]
+        before = self._last.info.route_remaining
         a = np.clip(np.asarray(action, dtype=np.float64).reshape(3), ACTION_LOW, ACTION_HIGH)
         o = self.sim.step(a)
         self._last = o
-        hits = sum(o.info["collisions"].values())
-        reward = (
-            before - o.info["route_remaining"]
-        )  # a wrong exit costs its detour when the route is re-planned
+        hits = sum(o.info.collisions.values())
+        reward = before - o.info.route_remaining  # a wrong exit costs its detour when the route is re-planned
         reward -= self.collision_penalty * (hits - self._collisions)
         self._collisions = hits
-        terminated = bool(o.info["goal_reached"] or (self.end_on_collision and o.info["collided"]))
-        truncated = bool(o.info["time"] >= self._budget and not terminated)
-        return self._obs(o), float(reward), terminated, truncated, o.info
+        terminated = bool(o.info.goal_reached or (self.end_on_collision and o.info.collided))
+        truncated = bool(o.info.time >= self._budget and not terminated)
+        return self._obs(o), float(reward), terminated, truncated, o.info.to_dict()
 
     def render(self):
         return None if self._last is None else self._last.frame

@@ -10,6 +10,7 @@ world frame (x east, y north), not CARLA's left-handed one.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -17,30 +18,33 @@ from sncm import cil
 from sncm.frame import KMH_PER_MS
 from sncm.simulator.kinematics import Control
 
+if TYPE_CHECKING:
+    from sncm.simulator.world import StepInfo
+
 CENTRE_CAMERA = 1.0  # CIL's camera id column: 1 for the centre camera, the only one here
 
 
 def targets_row(
-    info: dict, world, expert: Control, applied: Control, noise: bool, camera_yaw_deg: float = 0.0
+    info: StepInfo, world, expert: Control, applied: Control, noise: bool, camera_yaw_deg: float = 0.0
 ) -> np.ndarray:
     """The 28 CIL target values of one frame: the state in ``info`` and the controls chosen in it."""
     t = np.zeros(cil.N_TARGETS, dtype=np.float32)
     t[cil.STEER], t[cil.GAS], t[cil.BRAKE] = expert.steer, expert.throttle, expert.brake
     t[cil.STEER_NOISE], t[cil.GAS_NOISE], t[cil.BRAKE_NOISE] = applied.steer, applied.throttle, applied.brake
-    t[cil.POSITION_X], t[cil.POSITION_Y] = info["position"]
-    t[cil.SPEED_KMH] = info["speed"] * KMH_PER_MS
-    hits = info["collision_intensity"]
+    t[cil.POSITION_X], t[cil.POSITION_Y] = info.position
+    t[cil.SPEED_KMH] = info.speed * KMH_PER_MS
+    hits = info.collision_intensity
     t[cil.COLLISION_OTHER], t[cil.COLLISION_PEDESTRIAN], t[cil.COLLISION_CAR] = (
         hits["other"],
         hits["pedestrian"],
         hits["vehicle"],
     )
-    t[cil.OPPOSITE_LANE], t[cil.SIDEWALK] = info["opposite_lane"], info["off_road"]
+    t[cil.OPPOSITE_LANE], t[cil.SIDEWALK] = info.opposite_lane, info.off_road
     t[cil.ACCEL_X], t[cil.ACCEL_Y] = world.acceleration
-    t[cil.PLATFORM_TIME] = t[cil.GAME_TIME] = info["time"] * 1000.0  # simulated, so runs repeat exactly
-    heading = info["heading"]
+    t[cil.PLATFORM_TIME] = t[cil.GAME_TIME] = info.time * 1000.0  # simulated, so runs repeat exactly
+    heading = info.heading
     t[cil.ORIENT_X], t[cil.ORIENT_Y] = np.cos(heading), np.sin(heading)
-    t[cil.COMMAND] = info["command"].cil_code
+    t[cil.COMMAND] = info.command.cil_code
     t[cil.NOISE_FLAG] = float(noise)
     t[cil.CAMERA], t[cil.CAMERA_YAW] = CENTRE_CAMERA, camera_yaw_deg
     return t

@@ -33,7 +33,7 @@ class EpisodeLog:
     commands: list[str] = field(default_factory=list)
     speeds: list[float] = field(default_factory=list)
     path: list[tuple[float, float]] = field(default_factory=list)
-    infos: list[dict] = field(default_factory=list)
+    infos: list = field(default_factory=list)  # StepInfo per step
 
 
 def drive(sim, policy, steps: int, **reset_kwargs) -> EpisodeLog:
@@ -46,13 +46,13 @@ def drive(sim, policy, steps: int, **reset_kwargs) -> EpisodeLog:
         log.controls.append(control)
         log.commands.append(obs.command.label)
         log.speeds.append(obs.speed)
-        log.path.append(obs.info["position"])
+        log.path.append(obs.info.position)
         log.infos.append(obs.info)
         obs = sim.step(control)
-        if obs.info["goal_reached"] or obs.info["collided"]:
+        if obs.info.goal_reached or obs.info.collided:
             break
     log.infos.append(obs.info)
-    log.path.append(obs.info["position"])
+    log.path.append(obs.info.position)
     return log
 
 
@@ -138,7 +138,7 @@ def save_map(town, route, log: EpisodeLog | None, path: str | Path, title: str =
     if log is not None and log.path:
         p = np.array(log.path)
         ax.plot(p[:, 0], p[:, 1], "-", color="red", lw=1.2, label="driven")
-        for e in log.infos[-1]["junctions"]:
+        for e in log.infos[-1].junctions:
             c = town.layout.nodes[e.node]
             colour = "red" if e.mismatch else "white"
             ax.annotate(

@@ -3,7 +3,7 @@
     sim = Simulator("town01", weather=1)
     obs = sim.reset(seed=0, n_vehicles=20, n_pedestrians=50)
     expert = sim.expert()
-    while not obs.info["goal_reached"]:
+    while not obs.info.goal_reached:
         obs = sim.step(expert(obs))        # obs.frame (88, 200, 3) uint8, obs.speed [m/s], obs.command
 
 Same seed, same arguments: the same episode, frame for frame.
@@ -11,6 +11,7 @@ Same seed, same arguments: the same episode, frame for frame.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -22,7 +23,7 @@ from sncm.simulator.expert import Expert, ExpertConfig
 from sncm.simulator.renderer import Renderer
 from sncm.simulator.town import Town, load_town
 from sncm.simulator.weather import Weather, get_weather
-from sncm.simulator.world import PoseLike, World, WorldConfig
+from sncm.simulator.world import PoseLike, StepInfo, World, WorldConfig
 
 
 class Observation(NamedTuple):
@@ -31,7 +32,7 @@ class Observation(NamedTuple):
     frame: np.ndarray | None  # (88, 200, 3) uint8 RGB
     speed: float  # [m/s]
     command: Command
-    info: dict  # see ``World.info``
+    info: StepInfo  # see ``World.info``
 
 
 @dataclass(frozen=True)
@@ -93,8 +94,8 @@ class Simulator:
         """Apply a control (``Control``, dict or [steer, throttle, brake]) for 0.1 s."""
         return self._observe(self.world.step(control))
 
-    def _observe(self, info: dict) -> Observation:
-        info["weather"] = self.weather.id
+    def _observe(self, info: StepInfo) -> Observation:
+        info = dataclasses.replace(info, weather=self.weather.id)
         frame = self.renderer.render(self.world) if self.renderer is not None else None
         return Observation(frame, self.world.ego.speed, self.world.command, info)
 

@@ -10,7 +10,7 @@ junction passages and lane infractions are updated. All randomness comes from th
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -44,6 +44,43 @@ from sncm.simulator.traffic import EGO, EgoClaim, Traffic, TrafficConfig
 GOAL_RADIUS = GOAL_RADIUS_M  # [m] CoRL2017: an episode succeeds within 2 m of the goal (sncm.corl)
 STREAMS = ("episode", "traffic", "pedestrians", "noise", "render")
 PEDESTRIAN_LOOKAHEAD = 1.5  # [s] how far ahead drivers extrapolate a walking pedestrian
+
+
+@dataclass(frozen=True)
+class StepInfo:
+    """What the simulator reports after each step (typed, so a renamed field fails where it is read,
+    never silently). Lengths [m], times [s], speeds [m/s], angles [rad]; ``collisions`` counts and
+    ``collision_intensity`` [N s] per kind (``COLLISION_KINDS``); ``opposite_lane`` / ``off_road`` the
+    share of the car's footprint there this step; ``infractions`` counts entries into each;
+    ``junction_event`` the passage that closed this step (or None); ``junctions`` every passage so far;
+    ``weather`` the preset id (set by ``Simulator``; None from a bare ``World``)."""
+
+    time: float
+    step: int
+    position: tuple[float, float]
+    heading: float
+    speed: float
+    command: Command
+    distance_to_goal: float
+    route_length: float
+    route_remaining: float
+    goal_reached: bool
+    distance_travelled: float
+    collided: bool
+    collisions: dict[str, int]
+    collision_intensity: dict[str, float]
+    opposite_lane: float
+    off_road: float
+    infractions: dict[str, int]
+    junction_event: object | None
+    junctions: tuple
+    replans: int
+    traffic: dict[str, int]
+    weather: int | None = None
+
+    def to_dict(self) -> dict:
+        """A plain dict of the fields (Gymnasium's ``info``)."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
 @dataclass(frozen=True)
@@ -332,35 +369,35 @@ class World:
         """Straight-line distance [m] from the car's centre to the goal."""
         return math.hypot(self.ego.x - self.goal.x, self.ego.y - self.goal.y)
 
-    def info(self) -> dict:
-        """The step's measurements and events. Lengths [m], times [s], speeds [m/s], angles [rad]."""
+    def info(self) -> StepInfo:
+        """The step's measurements and events (``StepInfo``)."""
         e = self.junctions.events
-        return {
-            "time": self.time,
-            "step": self.steps,
-            "position": (self.ego.x, self.ego.y),
-            "heading": self.ego.heading,
-            "speed": self.ego.speed,
-            "command": self.command,
-            "distance_to_goal": self.distance_to_goal,
-            "route_length": self.route_length,
-            "route_remaining": self.route.length - float(self.route.s[self.route_index]),
-            "goal_reached": goal_reached(self.distance_to_goal, self.cfg.goal_radius),
-            "distance_travelled": self.distance,
-            "collided": self._collided,
-            "collisions": dict(self.collisions.count),
-            "collision_intensity": dict(self.collisions.intensity),
-            "opposite_lane": self._fractions[0],
-            "off_road": self._fractions[1],
-            "infractions": {
+        return StepInfo(
+            time=self.time,
+            step=self.steps,
+            position=(self.ego.x, self.ego.y),
+            heading=self.ego.heading,
+            speed=self.ego.speed,
+            command=self.command,
+            distance_to_goal=self.distance_to_goal,
+            route_length=self.route_length,
+            route_remaining=self.route.length - float(self.route.s[self.route_index]),
+            goal_reached=goal_reached(self.distance_to_goal, self.cfg.goal_radius),
+            distance_travelled=self.distance,
+            collided=self._collided,
+            collisions=dict(self.collisions.count),
+            collision_intensity=dict(self.collisions.intensity),
+            opposite_lane=self._fractions[0],
+            off_road=self._fractions[1],
+            infractions={
                 "opposite_lane": self.infractions.opposite_lane,
                 "off_road": self.infractions.off_road,
             },
-            "junction_event": self._event,
-            "junctions": tuple(e),
-            "replans": self.replans,
-            "traffic": {"vehicles": self.traffic.n, "pedestrians": self.pedestrians.n},
-        }
+            junction_event=self._event,
+            junctions=tuple(e),
+            replans=self.replans,
+            traffic={"vehicles": self.traffic.n, "pedestrians": self.pedestrians.n},
+        )
 
 
-__all__ = ["COLLISION_KINDS", "GOAL_RADIUS", "World", "WorldConfig", "Command"]
+__all__ = ["COLLISION_KINDS", "GOAL_RADIUS", "StepInfo", "World", "WorldConfig", "Command"]

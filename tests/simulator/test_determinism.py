@@ -18,7 +18,7 @@ def episode(sim: Simulator, seed: int, steps: int = 40):
         frames.append(obs.frame)
         states.append(
             (
-                obs.info["position"],
+                obs.info.position,
                 obs.speed,
                 obs.command,
                 sim.world.traffic.x.copy(),

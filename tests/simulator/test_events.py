@@ -37,13 +37,13 @@ def test_running_into_a_parked_car_is_a_vehicle_collision(bare_theta):
     t.next_piece = np.array([bare_theta.lanes.successors[world.start.piece][0]])
     t.x, t.y, t.h = bare_theta.lanes.poses(t.piece, t.s)
     world.traffic = t
-    info = drive(world, FULL, 10.0, until=lambda i: i["collided"])
-    assert info["collided"] and info["collisions"] == {"vehicle": 1, "pedestrian": 0, "other": 0}
-    assert info["collision_intensity"]["vehicle"] > 1500 * 3.0  # hit at more than 3 m/s
+    info = drive(world, FULL, 10.0, until=lambda i: i.collided)
+    assert info.collided and info.collisions == {"vehicle": 1, "pedestrian": 0, "other": 0}
+    assert info.collision_intensity["vehicle"] > 1500 * 3.0  # hit at more than 3 m/s
     assert world.ego.speed == 0.0
     assert world.ego.x < t.x[0] - 4.4  # stopped at the bumper, not inside the car
     info = drive(world, FULL, 0.3)
-    assert info["collisions"]["vehicle"] == 1  # pushing on is the same collision
+    assert info.collisions["vehicle"] == 1  # pushing on is the same collision
 
 
 def test_running_over_a_pedestrian_on_the_crosswalk(bare_theta):
@@ -63,8 +63,8 @@ def test_running_over_a_pedestrian_on_the_crosswalk(bare_theta):
     peds.s[:] = (-1.75 - walk.a[e, 1]) / (walk.b[e, 1] - walk.a[e, 1]) * walk.length[e]  # on the ego's lane
     peds.down[:] = True  # keeps it where it is
     peds.xy = peds._positions()
-    info = drive(world, FULL, 15.0, until=lambda i: i["collided"])
-    assert info["collisions"]["pedestrian"] == 1 and info["collisions"]["vehicle"] == 0
+    info = drive(world, FULL, 15.0, until=lambda i: i.collided)
+    assert info.collisions["pedestrian"] == 1 and info.collisions["vehicle"] == 0
     assert abs(world.ego.x + 2.25 - x_cross) < 1.5  # stopped with the bumper at the crosswalk
 
 
@@ -75,25 +75,25 @@ def test_driving_into_a_tree_is_a_collision_with_other(theta):
         np.argmin(np.abs(theta.decor.trees[:, 1] + 4.3) + np.abs(theta.decor.trees[:, 0] - 50))
     ]
     world.ego = VehicleState(tree[0] - 8.0, tree[1], 0.0)  # on the sidewalk, heading for the trunk
-    info = drive(world, Control(0.0, 0.6, 0.0), 10.0, until=lambda i: i["collided"])
-    assert info["collisions"] == {"vehicle": 0, "pedestrian": 0, "other": 1}
-    assert info["off_road"] > 0.5  # it was on the sidewalk
+    info = drive(world, Control(0.0, 0.6, 0.0), 10.0, until=lambda i: i.collided)
+    assert info.collisions == {"vehicle": 0, "pedestrian": 0, "other": 1}
+    assert info.off_road > 0.5  # it was on the sidewalk
 
 
 def test_crossing_into_the_opposite_lane_counts_once(bare_theta):
     world = World(bare_theta)
     info = world.reset(seed=0, start=pose(bare_theta, "A", "B", 5.0), goal=pose(bare_theta, "B", "C", 30.0))
-    assert info["opposite_lane"] == 0.0 and info["off_road"] == 0.0
+    assert info.opposite_lane == 0.0 and info.off_road == 0.0
     fractions = []
     for _ in range(80):  # change into the other lane (y = +1.75) and drive on there
         want = float(np.clip(0.4 * (1.75 - world.ego.y), -0.25, 0.25))  # heading [rad]
         steer = float(np.clip(-2.0 * (want - world.ego.heading), -0.5, 0.5))
         info = world.step(Control(steer, 0.3, 0.0))
-        fractions.append(info["opposite_lane"])
+        fractions.append(info.opposite_lane)
     assert world.ego.y > 0.0  # left of the road centre: the westbound lane
     assert max(fractions) > 0.9
-    assert info["infractions"]["opposite_lane"] == 1
-    assert info["off_road"] == 0.0
+    assert info.infractions["opposite_lane"] == 1
+    assert info.off_road == 0.0
 
 
 def test_leaving_a_junction_by_another_exit_is_a_mismatch(theta):
@@ -105,11 +105,11 @@ def test_leaving_a_junction_by_another_exit_is_a_mismatch(theta):
     commands = []
     for _ in range(250):
         info = world.step(expert())
-        commands.append(info["command"])
-    [event] = info["junctions"]
+        commands.append(info.command)
+    [event] = info.junctions
     assert (event.command, event.exit, event.mismatch, event.kind) == (Command.LEFT, Turn.STRAIGHT, True, "T")
     assert event.as_dict()["mismatch"] is True
-    assert info["replans"] >= 1  # the world plans again from the wrong road
+    assert info.replans >= 1  # the world plans again from the wrong road
     assert Command.LEFT in commands
 
 
@@ -118,7 +118,7 @@ def test_corners_are_recorded_without_a_command(theta):
     world.reset(seed=0, start=pose(theta, "B", "A", 20.0), goal=pose(theta, "A", "D", 40.0))
     expert = Expert(world)
     info = drive_policy(world, expert, 40.0)
-    [event] = info["junctions"]
+    [event] = info.junctions
     assert (event.kind, event.command, event.exit, event.mismatch) == (
         "corner",
         Command.FOLLOW_LANE,
@@ -131,7 +131,7 @@ def drive_policy(world, policy, seconds: float) -> dict:
     info = world.info()
     for _ in range(int(seconds / world.cfg.dt)):
         info = world.step(policy())
-        if info["goal_reached"]:
+        if info.goal_reached:
             break
     return info
 

@@ -26,8 +26,8 @@ def run(world: World, ep, seed: int, traffic=(0, 0)):
     for _ in range(int(time_budget(ep.length) / world.cfg.dt)):
         info = world.step(expert())
         for k in worst:
-            worst[k] = max(worst[k], info[k])
-        if info["goal_reached"]:
+            worst[k] = max(worst[k], getattr(info, k))
+        if info.goal_reached:
             break
     return info, worst
 
@@ -38,12 +38,12 @@ def test_expert_completes_routes_cleanly_without_traffic(town):
     episodes = episode_routes(town, "navigation", 5, seed=11) + episode_routes(town, "one_turn", 3, seed=12)
     for k, ep in enumerate(episodes):
         info, worst = run(world, ep, seed=k)
-        assert info["goal_reached"], (town, k, info["distance_to_goal"])
-        assert sum(info["collisions"].values()) == 0
+        assert info.goal_reached, (town, k, info.distance_to_goal)
+        assert sum(info.collisions.values()) == 0
         assert worst == {"off_road": 0.0, "opposite_lane": 0.0}, (town, k)
         # every junction was left by the exit the command named
-        assert all(e.mismatch in (False, None) for e in info["junctions"])
-        assert info["time"] < time_budget(ep.length) / 2  # about twice CoRL's 10 km/h
+        assert all(e.mismatch in (False, None) for e in info.junctions)
+        assert info.time < time_budget(ep.length) / 2  # about twice CoRL's 10 km/h
 
 
 @pytest.mark.parametrize("town", ["town01", "town02"])
@@ -53,7 +53,7 @@ def test_expert_completes_routes_with_traffic(town):
         run(world, ep, seed=100 + k, traffic=TRAFFIC[town])[0]
         for k, ep in enumerate(episode_routes(town, "navigation", 6, seed=21))
     ]
-    success = np.mean([i["goal_reached"] and not sum(i["collisions"].values()) for i in results])
+    success = np.mean([i.goal_reached and not sum(i.collisions.values()) for i in results])
     assert success >= MIN_TRAFFIC_SUCCESS
 
 

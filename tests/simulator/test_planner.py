@@ -120,10 +120,10 @@ def test_driving_a_left_turn_the_world_says_left_before_and_follow_lane_after(th
     node = theta.layout.nodes[theta.layout.node_names.index("B")]
     expert = Expert(world)
     seen = []  # (distance along x before the junction centre or after it, command)
-    while not world.info()["goal_reached"] and world.time < 60:
+    while not world.info().goal_reached and world.time < 60:
         world.step(expert())
         seen.append((world.ego.x - node[0], world.ego.y - node[1], world.command))
-    assert world.info()["goal_reached"]
+    assert world.info().goal_reached
     before = [c for x, y, c in seen if -25 < x < -12 and y < 0]
     after = [c for x, y, c in seen if y > 15]
     far = [c for x, y, c in seen if x < -35]
