@@ -17,10 +17,11 @@ import numpy as np
 from sncm.clients.agent import DrivingAgent
 from sncm.corl import goal_reached
 from sncm.evaluation.protocol import EpisodeSpec
+from sncm.evaluation.records import EpisodeRecord
 from sncm.simulator.kinematics import Control
 from sncm.simulator.simulator import Observation, Simulator
 from sncm.simulator.town import Town
-from sncm.simulator.world import WorldConfig
+from sncm.simulator.world import StepInfo, WorldConfig
 
 GOAL, TIMEOUT, COLLISION = "goal", "timeout", "collision"
 
@@ -96,7 +97,7 @@ def completion(route_remaining_m: float, route_length_m: float, success: bool) -
     return float(np.clip(1.0 - route_remaining_m / route_length_m, 0.0, 1.0))
 
 
-def run_episode(spec: EpisodeSpec, driver: Driver, scene: Scene, *, nocrash: bool = False) -> dict:
+def run_episode(spec: EpisodeSpec, driver: Driver, scene: Scene, *, nocrash: bool = False) -> EpisodeRecord:
     """Drive one episode and return its record (what the results file stores)."""
     t0 = time.perf_counter()
     sim = scene.simulator(spec.town)
@@ -113,17 +114,17 @@ def run_episode(spec: EpisodeSpec, driver: Driver, scene: Scene, *, nocrash: boo
     max_steps = int(np.ceil(spec.time_budget_s / sim.world.cfg.dt))
     ended = TIMEOUT
     for _ in range(max_steps):
-        if goal_reached(obs.info["distance_to_goal"]):
+        if goal_reached(obs.info.distance_to_goal):
             ended = GOAL
             break
         if driver.needs_frames:
             obs = obs._replace(frame=sim.render())
         obs = sim.step(driver.control(obs))
-        if nocrash and obs.info["collided"]:
+        if nocrash and obs.info.collided:
             ended = COLLISION
             break
     else:
-        if goal_reached(obs.info["distance_to_goal"]):  # reached on the very last step within the budget
+        if goal_reached(obs.info.distance_to_goal):  # reached on the very last step within the budget
             ended = GOAL
     pending = sim.world.junctions.pending(
         sim.world.time
@@ -142,45 +143,50 @@ def run_episode(spec: EpisodeSpec, driver: Driver, scene: Scene, *, nocrash: boo
 def episode_record(
     spec: EpisodeSpec,
     policy: str,
-    info: dict,
+    info: StepInfo,
     ended: str,
     wall_s: float,
     *,
     planned_junctions: int | None = None,
     pending=None,
-) -> dict:
+) -> EpisodeRecord:
     """The stored result of one finished episode.
 
     ``junctions`` lists every passage (an episode that ends inside a junction area adds one with exit
     ``no_exit``); ``planned_junctions`` counts the T/X junctions of the route planned at the start
     (the coverage denominator)."""
     success = ended == GOAL
-    passages = [*info["junctions"], *([pending] if pending is not None else [])]
-    return {
-        "id": spec.id,
-        "fingerprint": spec.fingerprint(),
-        "policy": policy,
-        "condition": spec.condition,
-        "task": spec.task,
-        "town": spec.town,
-        "weather": spec.weather,
-        "index": spec.index,
-        "success": success,
-        "ended": ended,
-        "completion": completion(float(info["route_remaining"]), spec.route_length_m, success),
-        "time_s": round(float(info["time"]), 3),
-        "steps": int(info["step"]),
-        "time_budget_s": spec.time_budget_s,
-        "route_length_m": spec.route_length_m,
-        "distance_m": round(float(info["distance_travelled"]), 3),
-        "distance_to_goal_m": round(float(info["distance_to_goal"]), 3),
-        "collisions": {k: int(v) for k, v in info["collisions"].items()},
-        "infractions": {k: int(v) for k, v in info["infractions"].items()},
-        "junctions": [
+    passages = [*info.junctions, *([pending] if pending is not None else [])]
+    return EpisodeRecord(
+        id=spec.id,
+        fingerprint=spec.fingerprint(),
+        policy=policy,
+        condition=spec.condition,
+        task=spec.task,
+        town=spec.town,
+        weather=spec.weather,
+        index=spec.index,
+        success=success,
+        ended=ended,
+        completion=completion(float(info.route_remaining), spec.route_length_m, success),
+        time_s=round(float(info.time), 3),
+        steps=int(info.step),
+        time_budget_s=spec.time_budget_s,
+        route_length_m=spec.route_length_m,
+        distance_m=round(float(info.distance_travelled), 3),
+        distance_to_goal_m=round(float(info.distance_to_goal), 3),
+        collisions={k: int(v) for k, v in info.collisions.items()},
+        infractions={k: int(v) for k, v in info.infractions.items()},
+        junctions=[
             {"node": j.node_name, "kind": j.kind, "command": j.command.label, "exit": j.exit.value}
             for j in passages
         ],
-        "planned_junctions": planned_junctions,
-        "replans": int(info["replans"]),
-        "wall_s": round(wall_s, 3),
-    }
+        planned_junctions=planned_junctions,
+        replans=int(info.replans),
+        wall_s=round(wall_s, 3),
+        seed=spec.seed,
+        start=spec.start,
+        goal=spec.goal,
+        n_vehicles=spec.n_vehicles,
+        n_pedestrians=spec.n_pedestrians,
+    )

@@ -38,11 +38,13 @@ from sncm.commands import Command
 from sncm.corl import time_budget_s
 from sncm.evaluation.harness import Scene
 from sncm.evaluation.protocol import CONDITIONS, condition
+from sncm.evaluation.records import ProbeRecord
 from sncm.simulator.expert import ExpertConfig, speed_profile
 from sncm.simulator.lanes import SPAWN_MARGIN_START, Turn
 from sncm.simulator.planner import plan_route
 from sncm.simulator.roadmap import SIDEWALK
 from sncm.simulator.town import Town, load_town
+from sncm.simulator.world import StepInfo
 
 APPROACH_M = 40.0  # [m] start this far before the junction area (along the lane)
 EXIT_M = 25.0  # [m] a probe ends this far past the junction area
@@ -193,19 +195,19 @@ def build_probes(
 
 
 # -- driving one probe -------------------------------------------------------------------------
-def _last_event(info: dict, node: int):
-    for e in reversed(info["junctions"]):
+def _last_event(info: StepInfo, node: int):
+    for e in reversed(info.junctions):
         if e.node == node:
             return e
     return None
 
 
-def _exit_and_outcome(sim, info: dict, event, entered: bool, expected: str) -> tuple[str, str]:
+def _exit_and_outcome(sim, info: StepInfo, event, entered: bool, expected: str) -> tuple[str, str]:
     """The exit the car took (a ``Turn`` value) and the probe's outcome: followed, wrong_exit,
     off_road or no_exit."""
-    x, y = info["position"]
+    x, y = info.position
     on_road_at_end = int(sim.town.roadmap.label_at(np.array([x]), np.array([y]))[0]) > SIDEWALK
-    off_road_before = int(info["infractions"].get("off_road", 0)) > 0
+    off_road_before = int(info.infractions.get("off_road", 0)) > 0
     if event is None:
         # never entered and off the road on the way: a corner cut over the kerb, not a stall
         exit_taken = Turn.OFF_ROAD.value if (not entered and off_road_before) else Turn.NO_EXIT.value
@@ -220,7 +222,7 @@ def _exit_and_outcome(sim, info: dict, event, entered: bool, expected: str) -> t
     return exit_taken, "followed" if exit_taken == expected else "wrong_exit"
 
 
-def run_probe(probe: JunctionProbe, driver, scene: Scene, *, nocrash: bool = False) -> dict:
+def run_probe(probe: JunctionProbe, driver, scene: Scene, *, nocrash: bool = False) -> ProbeRecord:
     """Drive one probe with ``driver`` (a harness ``Driver``); returns its record.
 
     ``nocrash`` is accepted for the runner's interface; a collision before the exit always ends a probe."""
@@ -254,45 +256,48 @@ def run_probe(probe: JunctionProbe, driver, scene: Scene, *, nocrash: bool = Fal
             entered = entered or roadmap.junction_at(world.ego.x, world.ego.y) == probe.node
             event = _last_event(info, probe.node)
             if event is not None:
-                exit_distance = float(info["distance_travelled"])
-            elif info["collided"]:
+                exit_distance = float(info.distance_travelled)
+            elif info.collided:
                 ended = "collision"
                 break
-            elif not entered and float(info["distance_travelled"]) > bypass_m:
+            elif not entered and float(info.distance_travelled) > bypass_m:
                 ended = "bypassed"
                 break
-        if event is not None and float(info["distance_travelled"]) - exit_distance >= EXIT_M:
+        if event is not None and float(info.distance_travelled) - exit_distance >= EXIT_M:
             ended = "past_exit"
             break
     info = obs.info
     expected = probe.expected_exit
     exit_taken, outcome = _exit_and_outcome(sim, info, event, entered, expected)
-    inf = info["infractions"]
-    return {
-        "id": probe.id,
-        "fingerprint": probe.fingerprint(),
-        "policy": driver.name,
-        "condition": probe.condition,
-        "town": probe.town,
-        "weather": probe.weather,
-        "node": probe.node_name,
-        "kind": probe.kind,
-        "approach": probe.approach,
-        "command": probe.command,
-        "expected_exit": expected,
-        "exit": exit_taken,
-        "outcome": outcome,
-        "followed": outcome == "followed",
-        "lane_kept": int(inf.get("off_road", 0)) == 0 and int(inf.get("opposite_lane", 0)) == 0,
-        "ended": ended,
-        "entered_junction": entered or event is not None,
-        "infractions": {k: int(v) for k, v in inf.items()},
-        "commands_given": sorted(commands_seen),
-        "collisions": {k: int(v) for k, v in info["collisions"].items()},
-        "time_s": round(float(info["time"]), 3),
-        "steps": int(info["step"]),
-        "wall_s": round(time.perf_counter() - t0, 3),
-    }
+    inf = info.infractions
+    return ProbeRecord(
+        id=probe.id,
+        fingerprint=probe.fingerprint(),
+        policy=driver.name,
+        condition=probe.condition,
+        town=probe.town,
+        weather=probe.weather,
+        node=probe.node_name,
+        kind=probe.kind,
+        approach=probe.approach,
+        command=probe.command,
+        expected_exit=expected,
+        exit=exit_taken,
+        outcome=outcome,
+        followed=outcome == "followed",
+        lane_kept=int(inf.get("off_road", 0)) == 0 and int(inf.get("opposite_lane", 0)) == 0,
+        ended=ended,
+        entered_junction=entered or event is not None,
+        infractions={k: int(v) for k, v in inf.items()},
+        commands_given=sorted(commands_seen),
+        collisions={k: int(v) for k, v in info.collisions.items()},
+        time_s=round(float(info.time), 3),
+        steps=int(info.step),
+        wall_s=round(time.perf_counter() - t0, 3),
+        seed=probe.seed,
+        start=[probe.start_piece, probe.start_s],
+        goal=[probe.goal_piece, probe.goal_s],
+    )
 
 
 # -- metrics -------------------------------------------------------------------------------------
@@ -329,7 +334,9 @@ def confusion(records: list[dict]) -> dict[str, dict[str, int]]:
 
 
 def summarise_probes(records: list[dict]) -> dict:
-    """Overall, per command, per kind, per command x kind, per condition (each with the same metrics)."""
+    """Overall, per command, per kind, per command x kind, per condition (each with the same metrics);
+    records in id order, so any order of the same records gives the same summary."""
+    records = sorted(records, key=lambda r: r["id"])
     conds = [c for c in DEFAULT_CONDITIONS if any(r["condition"] == c for r in records)]
 
     def block(rs: list[dict]) -> dict:

@@ -42,7 +42,7 @@ EXITS: tuple[str, ...] = ("left", "right", "straight", "u_turn", "off_road", "no
 
 def infraction_counts(record: dict) -> dict[str, int]:
     """One episode's infractions by ``INFRACTION_KINDS``."""
-    col, inf = record.get("collisions", {}), record.get("infractions", {})
+    col, inf = record["collisions"], record["infractions"]
     return {
         "collision_vehicle": int(col.get("vehicle", 0)),
         "collision_pedestrian": int(col.get("pedestrian", 0)),
@@ -60,8 +60,8 @@ def confusion_of(records: Iterable[dict]) -> dict[str, dict[str, int]]:
     """Command at junction entry x exit taken, counted over every junction passage."""
     table = empty_confusion()
     for r in records:
-        for j in r.get("junctions", []):
-            if j.get("kind") == "corner":
+        for j in r["junctions"]:
+            if j["kind"] == "corner":
                 continue
             if j["command"] in table and j["exit"] in table[j["command"]]:
                 table[j["command"]][j["exit"]] += 1
@@ -87,7 +87,7 @@ def per_command_mismatch(confusion: dict[str, dict[str, int]]) -> dict[str, floa
 def cell_metrics(records: list[dict]) -> dict:
     """Metrics of a group of episodes (see the module docstring)."""
     n = len(records)
-    km = sum(float(r.get("distance_m", 0.0)) for r in records) / 1000.0
+    km = sum(float(r["distance_m"]) for r in records) / 1000.0
     counts = dict.fromkeys(INFRACTION_KINDS, 0)
     for r in records:
         for k, v in infraction_counts(r).items():
@@ -95,7 +95,7 @@ def cell_metrics(records: list[dict]) -> dict:
     conf = confusion_of(records)
     total, wrong, rate = mismatch_of(conf)
     successes = sum(bool(r["success"]) for r in records)
-    planned = [r["planned_junctions"] for r in records if r.get("planned_junctions") is not None]
+    planned = [r["planned_junctions"] for r in records if r["planned_junctions"] is not None]
     return {
         "episodes": n,
         "successes": successes,
@@ -111,13 +111,15 @@ def cell_metrics(records: list[dict]) -> dict:
         "planned_junctions": sum(planned) if planned else None,
         "coverage": total / sum(planned) if planned and sum(planned) else None,
         "confusion": conf,
-        "episodes_per_s": n / s if (s := sum(float(r.get("wall_s", 0.0)) for r in records)) > 0 else None,
+        "episodes_per_s": n / s if (s := sum(float(r["wall_s"]) for r in records)) > 0 else None,
     }
 
 
 def summarise(records: list[dict], conditions: Iterable[str], tasks: Iterable[str]) -> dict:
-    """Cells (condition -> task -> metrics) plus pooled ``by_condition``, ``by_task`` and ``overall``."""
+    """Cells (condition -> task -> metrics) plus pooled ``by_condition``, ``by_task`` and ``overall``.
+    The records are taken in id order, so any order of the same records gives the same figures."""
     conditions, tasks = list(conditions), list(tasks)
+    records = sorted(records, key=lambda r: r["id"])
     cells: dict[str, dict[str, dict]] = {}
     for c in conditions:
         cells[c] = {}
@@ -132,4 +134,19 @@ def summarise(records: list[dict], conditions: Iterable[str], tasks: Iterable[st
         },
         "by_task": {t: cell_metrics(g) for t in tasks if (g := [r for r in records if r["task"] == t])},
         "overall": cell_metrics(records),
+        "cell_average": cell_average(cells),
+    }
+
+
+def cell_average(cells: dict[str, dict[str, dict]]) -> dict:
+    """Success and completion averaged over condition x task cells (each cell weighs the same, as in
+    the seed's Table 2), beside ``overall``'s pooled episodes (a condition with more weathers, or a
+    task with more episodes, weighs more there)."""
+    ms = [m for by_task in cells.values() for m in by_task.values() if m["episodes"]]
+    if not ms:
+        return {"cells": 0, "success_pct": None, "avg_completion": None}
+    return {
+        "cells": len(ms),
+        "success_pct": sum(m["success_pct"] for m in ms) / len(ms),
+        "avg_completion": sum(m["avg_completion"] for m in ms) / len(ms),
     }

@@ -32,7 +32,7 @@ from pathlib import Path
 import httpx
 import numpy as np
 
-from sncm import machine
+from sncm import machine, provenance
 from sncm.clients.client import ActClient
 from sncm.clients.serve import ServeProcess
 from sncm.commands import Command
@@ -42,6 +42,7 @@ from sncm.evaluation.faults import CameraFault
 from sncm.evaluation.harness import run_episode
 from sncm.evaluation.junctions import build_probes, run_probe
 from sncm.evaluation.protocol import Protocol, build_episodes
+from sncm.evaluation.records import EpisodeRecord, ProbeRecord
 from sncm.evaluation.runner import run_episodes
 from sncm.simulator.kinematics import Control
 
@@ -131,16 +132,12 @@ class MonitoredSpec:
         return MonitoredDriver(self)
 
 
-def probe_with_agent(spec, driver, scene, *, nocrash: bool = False) -> dict:
-    rec = run_probe(spec, driver, scene)
-    rec["agent"] = driver.agent_id
-    return rec
+def probe_with_agent(spec, driver, scene, *, nocrash: bool = False) -> ProbeRecord:
+    return run_probe(spec, driver, scene).with_agent(driver.agent_id)
 
 
-def episode_with_agent(spec, driver, scene, *, nocrash: bool = False) -> dict:
-    rec = run_episode(spec, driver, scene, nocrash=nocrash)
-    rec["agent"] = driver.agent_id
-    return rec
+def episode_with_agent(spec, driver, scene, *, nocrash: bool = False) -> EpisodeRecord:
+    return run_episode(spec, driver, scene, nocrash=nocrash).with_agent(driver.agent_id)
 
 
 def _probes(plan: tuple[tuple[str, tuple[int, ...]], ...], limit: int | None = None) -> list:
@@ -174,6 +171,7 @@ def drive_entry(
         "entry": entry.to_dict(),
         "bundle": bundle.name,
         "machine": machine.describe(),
+        "provenance": provenance.describe(base=out, inputs={"bundle": bundle}),
         "plan": {k: v for k, v in plan.__dict__.items()},
         "streams": {},
         "service_settings": "defaults, plus SNCM_TRAFFIC_LOG and SNCM_ADMIN_TOKEN; --max-wait-ms 0",
@@ -198,6 +196,7 @@ def drive_entry(
                 workers=workers,
                 progress=progress,
                 episode_fn=fn,
+                kind=ProbeRecord if fn is probe_with_agent else EpisodeRecord,
                 desc=f"monitor {name}",
             )
             time.sleep(0.2)

@@ -8,7 +8,6 @@ another protocol, seed or policy), naming the file and the episode.
 
 from __future__ import annotations
 
-import json
 import multiprocessing as mp
 import os
 import time
@@ -18,7 +17,9 @@ from pathlib import Path
 
 from sncm.clients.agent import DrivingAgent, HttpPolicy, PostProcessConfig
 from sncm.errors import InvalidInputError
+from sncm.evaluation import records
 from sncm.evaluation.harness import AgentDriver, Driver, ExpertDriver, Scene, run_episode
+from sncm.evaluation.records import EpisodeRecord
 from sncm.progress import bar as progress_bar
 
 
@@ -65,22 +66,13 @@ class DriverSpec:
         return AgentDriver(DrivingAgent(HttpPolicy(client), self.post), self.name)
 
 
-def read_results(path: Path) -> list[dict]:
-    """Records of a JSONL results file (a torn last line from an interrupted run is dropped)."""
-    if not path.exists():
-        return []
-    out = []
-    lines = path.read_text().splitlines()
-    for n, line in enumerate(lines, 1):
-        if not line.strip():
-            continue
-        try:
-            out.append(json.loads(line))
-        except json.JSONDecodeError:
-            if n == len(lines):  # the process died mid-write: that episode simply runs again
-                continue
-            raise ResultsFileError(f"line {n} is not JSON", where=str(path)) from None
-    return out
+def read_results(path: Path, kind: type = EpisodeRecord) -> list[dict]:
+    """Rows of a JSONL results file, each checked against its record kind (``sncm.evaluation.records``;
+    a torn last line from an interrupted run is dropped)."""
+    try:
+        return records.read_rows(path, kind)
+    except records.RecordError as exc:
+        raise ResultsFileError(exc.message, where=exc.where) from None
 
 
 def repair_tail(path: Path) -> None:
@@ -92,11 +84,13 @@ def repair_tail(path: Path) -> None:
         path.write_bytes(data[: data.rfind(b"\n") + 1])
 
 
-def resume_state(path: Path, specs: list, policy: str, run_key: str | None = None) -> dict[str, dict]:
+def resume_state(
+    path: Path, specs: list, policy: str, run_key: str | None = None, kind: type = EpisodeRecord
+) -> dict[str, dict]:
     """The finished records of ``path`` that belong to ``specs``, by id; refuses foreign ones."""
     by_id = {s.id: s for s in specs}
     done: dict[str, dict] = {}
-    for rec in read_results(path):
+    for rec in read_results(path, kind):
         spec = by_id.get(rec.get("id"))
         if spec is None:
             continue  # an episode outside this (smaller) selection: kept in the file, not used
@@ -125,8 +119,8 @@ def resume_state(path: Path, specs: list, policy: str, run_key: str | None = Non
 # -- worker processes ---------------------------------------------------------------------------
 _worker: dict = {}
 EpisodeFn = Callable[
-    ..., dict
-]  # (spec, driver, scene, *, nocrash) -> record: run_episode, junctions.run_probe
+    ..., "records._Record"
+]  # (spec, driver, scene, *, nocrash) -> record: run_episode, run_probe
 
 
 def _init_worker(factory: Callable[[], Driver], nocrash: bool, episode_fn: EpisodeFn) -> None:
@@ -134,7 +128,7 @@ def _init_worker(factory: Callable[[], Driver], nocrash: bool, episode_fn: Episo
     _worker.update(driver=factory(), scene=Scene(), nocrash=nocrash, episode_fn=episode_fn)
 
 
-def _run_one(spec) -> dict:
+def _run_one(spec):
     return _worker["episode_fn"](spec, _worker["driver"], _worker["scene"], nocrash=_worker["nocrash"])
 
 
@@ -144,7 +138,7 @@ def _episodes(
     workers: int,
     nocrash: bool,
     episode_fn: EpisodeFn = run_episode,
-) -> Iterable[dict]:
+) -> Iterable:
     if workers <= 1:
         driver, scene = factory(), Scene()
         for spec in todo:
@@ -184,16 +178,18 @@ def run_episodes(
     progress: bool = True,
     run_key: str | None = None,
     episode_fn: EpisodeFn = run_episode,
+    kind: type = EpisodeRecord,
     desc: str = "sncm-bench",
 ) -> tuple[list[dict], RunStats]:
     """Run every spec not yet in ``results_path``; returns all records in spec order and the stats.
 
     ``specs``: ``EpisodeSpec``s (``episode_fn`` = ``run_episode``) or junction probes (``run_probe``);
-    anything with ``id``, ``fingerprint()`` and ``time_budget_s``. ``run_key``: a digest of every
+    anything with ``id``, ``fingerprint()`` and ``time_budget_s``; ``kind`` the record class
+    ``episode_fn`` returns (``EpisodeRecord``, ``ProbeRecord``). Returns the records' rows. ``run_key``: a digest of every
     setting that changes outcomes besides the spec (post-processing, nocrash, the served bundle);
     a record with another key is refused, so a changed setting never reuses old results."""
     results_path.parent.mkdir(parents=True, exist_ok=True)
-    done = resume_state(results_path, specs, policy, run_key)
+    done = resume_state(results_path, specs, policy, run_key, kind)
     repair_tail(results_path)
     todo = [s for s in specs if s.id not in done]
     # Long episodes first, so no worker is left with one long one at the end.
@@ -210,11 +206,15 @@ def run_episodes(
     )
     successes = sum(bool(r.get("success", r.get("followed"))) for r in done.values())
     with results_path.open("a") as fh:
-        for rec in _episodes(todo, factory, workers, nocrash, episode_fn):
+        for record in _episodes(todo, factory, workers, nocrash, episode_fn):
+            if not isinstance(record, kind):
+                raise TypeError(
+                    f"{episode_fn.__name__} returned {type(record).__name__}, not {kind.__name__}"
+                )
             if run_key is not None:
-                rec["run_key"] = run_key
-            fh.write(json.dumps(rec) + "\n")
-            fh.flush()
+                record = record.with_run_key(run_key)
+            records.append(fh, record)
+            rec = record.to_row()
             done[rec["id"]] = rec
             stats.ran += 1
             stats.steps += int(rec["steps"])

@@ -17,8 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
-from sncm import machine
+from sncm import machine, provenance
 from sncm.evaluation.junctions import KIND_LABELS, KINDS, PROBE_COMMANDS
+from sncm.evaluation.records import ProbeRecord
 from sncm.evaluation.report import SHORT, TABLE3_ORDER, TASK_SHORT
 from sncm.evaluation.runner import read_results
 from sncm.tables import read_csv
@@ -39,7 +40,9 @@ def load_runs(dirs: list[Path]) -> dict[str, dict[int, dict]]:
                 "done": done,
                 "folder": folder,
                 "episodes": {r["id"]: r for r in read_results(folder / "bench" / "episodes.jsonl")},
-                "probes": {r["id"]: r for r in read_results(folder / "junctions" / "probes.jsonl")},
+                "probes": {
+                    r["id"]: r for r in read_results(folder / "junctions" / "probes.jsonl", ProbeRecord)
+                },
                 "monitor": json.loads((folder / "monitor.json").read_text())
                 if (folder / "monitor.json").exists()
                 else {},
@@ -137,7 +140,19 @@ def analyse(runs: dict[str, dict[int, dict]], arm_order: list[str], seed: int = 
     success = lambda r: float(r["success"])  # noqa: E731
     followed = lambda r: float(r["followed"])  # noqa: E731
     mismatch = lambda r: 1.0 - float(r["followed"])  # noqa: E731
-    out["success"] = {a: {"all": _boot(_aligned(runs[a], "episodes", ep_ids, success), rng)} for a in arms}
+    # the seed's Table 2 averages cells (condition x task): each episode weighs 1 / its cell's size,
+    # scaled so the mean of the weighted values is the mean over cells ("all" pools episodes)
+    cell_of = {i: (episodes[i]["condition"], episodes[i]["task"]) for i in ep_ids}
+    sizes = {c: sum(1 for x in cell_of.values() if x == c) for c in set(cell_of.values())}
+    weight = {i: len(ep_ids) / (len(sizes) * sizes[cell_of[i]]) for i in ep_ids}
+    by_cell = lambda r: float(r["success"]) * weight[r["id"]]  # noqa: E731
+    out["success"] = {
+        a: {
+            "all": _boot(_aligned(runs[a], "episodes", ep_ids, success), rng),
+            "cells": _boot(_aligned(runs[a], "episodes", ep_ids, by_cell), rng),
+        }
+        for a in arms
+    }
     for a in arms:
         for c in conds:
             for t in tasks:
@@ -171,6 +186,9 @@ def analyse(runs: dict[str, dict[int, dict]], arm_order: list[str], seed: int = 
             p = {
                 "success/all": _boot_paired(
                     _aligned(ra, "episodes", ep_ids, success), _aligned(rb, "episodes", ep_ids, success), rng
+                ),
+                "success/cells": _boot_paired(
+                    _aligned(ra, "episodes", ep_ids, by_cell), _aligned(rb, "episodes", ep_ids, by_cell), rng
                 ),
                 "junction_turn_mismatch": _boot_paired(
                     _aligned(ra, "probes", turn_ids, mismatch),
@@ -270,7 +288,7 @@ def plot_summary(res: dict, path: Path) -> Path:
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 3.8))
     arms = res["arms"]
     for ax, key, title in (
-        (a1, lambda a: res["success"][a]["all"], "CoRL2017 success [%] (all cells)"),
+        (a1, lambda a: res["success"][a]["all"], "CoRL2017 success [%] (pooled episodes)"),
         (a2, lambda a: res["junction"][a]["turn_mismatch"], "junction test: turn commands not followed [%]"),
     ):
         vals = [key(a) for a in arms]
@@ -383,9 +401,15 @@ def _md_tables(res: dict, settings: dict) -> list[str]:
         "",
         "## Table 2 layout: average success rate [%]",
         "",
-        "| Method | Success rate |",
-        "|---|---|",
-        *[f"| {a} | {_fmt(res['success'][a]['all'])} |" for a in arms],
+        "Over cells: each condition x task cell weighs the same (the seed's Table 2); pooled: every episode "
+        "weighs the same (a condition with more weathers weighs more).",
+        "",
+        "| Method | Success rate, over cells | pooled episodes |",
+        "|---|---|---|",
+        *[
+            f"| {a} | {_fmt(res['success'][a].get('cells'))} | {_fmt(res['success'][a]['all'])} |"
+            for a in arms
+        ],
         "",
         "## Table 3 layout: success rate [%] per condition and task",
         "",
@@ -409,7 +433,8 @@ def _md_paired(res: dict) -> list[str]:
         L += [
             f"## Paired difference {name} (B - A)",
             "",
-            _verdict(p["success/all"], "Average CoRL success"),
+            _verdict(p.get("success/cells"), "Average CoRL success over cells (Table 2)"),
+            _verdict(p["success/all"], "Average CoRL success over pooled episodes"),
             _verdict(
                 p["junction_turn_mismatch"],
                 "Junction-test mismatch rate (turn commands; negative = B mismatches less)",
@@ -536,6 +561,7 @@ def write_report(dirs: list[Path], out: Path, *, figures: bool = True) -> dict[s
                 "format": REPORT_FORMAT,
                 "created_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
                 "machine": machine.describe(),  # where the report was built; each run's done.json has its own
+                "provenance": provenance.describe(base=out),
                 "settings": settings,
                 **res,
             },

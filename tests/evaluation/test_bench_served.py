@@ -58,7 +58,7 @@ def test_served_over_http_equals_the_bundle_in_process(bench_runs, in_process):
     assert sorted(r["id"] for r in served) == sorted(s.id for s in specs)
     driver = AgentDriver(DrivingAgent(InProcess(in_process), PostProcessConfig()), "tiny")
     scene = Scene()
-    local = {s.id: run_episode(s, driver, scene) for s in specs}
+    local = {s.id: run_episode(s, driver, scene).to_row() for s in specs}
     for rec in served:
         assert _comparable(rec) == _comparable(local[rec["id"]])
         assert rec["steps"] > 10  # it really drove

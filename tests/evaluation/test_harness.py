@@ -19,6 +19,7 @@ from sncm.evaluation.protocol import (
     pose_pairs,
     time_budget_s,
 )
+from sncm.evaluation.records import EpisodeRecord
 from sncm.evaluation.runner import ResultsFileError, run_episodes
 from sncm.simulator.expert import Expert, ExpertConfig
 from sncm.simulator.kinematics import Control
@@ -83,16 +84,18 @@ def test_time_budget_and_success_rule_on_a_hand_made_route(loop):
     assert spec.time_budget_s == pytest.approx(46.0, abs=0.01)
     steps_in_budget = math.ceil(spec.time_budget_s / 0.1)
 
-    fast = run_episode(spec, Cruise(4.0), scene)  # 14.4 km/h: well within the budget
+    fast = run_episode(spec, Cruise(4.0), scene).to_row()  # 14.4 km/h: well within the budget
     assert fast["success"] and fast["ended"] == "goal" and fast["completion"] == 1.0
     assert fast["distance_to_goal_m"] <= 2.0 and fast["time_s"] < spec.time_budget_s
 
-    slow = run_episode(spec, Cruise(2.0), scene)  # 7.2 km/h: the 100 m take about 50 s > 46 s
+    slow = run_episode(spec, Cruise(2.0), scene).to_row()  # 7.2 km/h: the 100 m take about 50 s > 46 s
     assert not slow["success"] and slow["ended"] == "timeout"
     assert slow["steps"] == steps_in_budget and slow["time_s"] == pytest.approx(spec.time_budget_s, abs=0.1)
     assert slow["distance_to_goal_m"] > 2.0 and 0.8 < slow["completion"] < 1.0
 
-    short = run_episode(spec, Cruise(4.0, stop_short=3.5), scene)  # parks 2-3.5 m short: not a success
+    short = run_episode(
+        spec, Cruise(4.0, stop_short=3.5), scene
+    ).to_row()  # parks 2-3.5 m short: not a success
     assert not short["success"] and short["ended"] == "timeout"
     assert 2.0 < short["distance_to_goal_m"] < 3.5 and short["completion"] > 0.95
 
@@ -126,10 +129,10 @@ def test_nocrash_ends_an_episode_at_the_first_collision():
             return Control(-1.0, 1.0, 0.0)
 
     scene = Scene()
-    corl = run_episode(spec, Wall(), scene)
+    corl = run_episode(spec, Wall(), scene).to_row()
     assert corl["ended"] == "timeout" and corl["steps"] == math.ceil(spec.time_budget_s / 0.1)
     assert sum(corl["collisions"].values()) >= 1  # it did hit something, and drove on
-    nocrash = run_episode(spec, Wall(), scene, nocrash=True)
+    nocrash = run_episode(spec, Wall(), scene, nocrash=True).to_row()
     assert nocrash["ended"] == "collision" and not nocrash["success"]
     assert nocrash["steps"] < corl["steps"] and sum(nocrash["collisions"].values()) == 1
 
@@ -206,32 +209,49 @@ def _left_turn_episodes(town_name: str, n: int) -> list[EpisodeSpec]:
 def test_mismatch_metric_on_scripted_drives():
     specs = _left_turn_episodes("town01", 3)
     scene = Scene()
-    wrong = [run_episode(s, AlwaysRight(), scene) for s in specs]
+    wrong = [run_episode(s, AlwaysRight(), scene).to_row() for s in specs]
     m = cell_metrics(wrong)
     assert sum(m["confusion"]["left"].values()) >= 3  # every episode met its left junction
     assert m["confusion"]["left"]["left"] == 0 and m["mismatch_by_command"]["left"] == 1.0
     assert m["confusion"]["left"]["right"] >= 1
     assert m["mismatch_by_command"]["right"] in (None, 0.0)  # told right, it goes right
     assert not any(r["success"] for r in wrong)
-    right = [run_episode(s, ExpertDriver(), scene) for s in specs]
+    right = [run_episode(s, ExpertDriver(), scene).to_row() for s in specs]
     e = cell_metrics(right)
     assert e["mismatch_rate"] == 0.0 and e["confusion"]["left"]["left"] >= 3
     assert all(r["success"] for r in right)
 
 
 def test_metrics_on_hand_written_records():
+    counter = iter(range(100))
+
     def rec(cond, task, success, junctions, km=1.0, col=0):
-        return {
-            "condition": cond,
-            "task": task,
-            "success": success,
-            "completion": 1.0 if success else 0.5,
-            "distance_m": km * 1000,
-            "collisions": {"vehicle": col, "pedestrian": 0, "other": 0},
-            "infractions": {"opposite_lane": 1, "off_road": 0},
-            "wall_s": 2.0,
-            "junctions": [{"command": c, "exit": x} for c, x in junctions],
-        }
+        """A typed record (``EpisodeRecord``) with the fields the metrics read; the rest placeholders."""
+        return EpisodeRecord(
+            id=f"{cond}/{task}/w01/e{next(counter):03d}",
+            fingerprint="-",
+            policy="hand",
+            condition=cond,
+            task=task,
+            town="town01",
+            weather=1,
+            index=0,
+            success=success,
+            ended="goal" if success else "timeout",
+            completion=1.0 if success else 0.5,
+            time_s=10.0,
+            steps=100,
+            time_budget_s=60.0,
+            route_length_m=km * 1000,
+            distance_m=km * 1000,
+            distance_to_goal_m=0.0,
+            collisions={"vehicle": col, "pedestrian": 0, "other": 0},
+            infractions={"opposite_lane": 1, "off_road": 0},
+            junctions=[{"node": "n", "kind": "X", "command": c, "exit": x} for c, x in junctions],
+            planned_junctions=None,
+            replans=0,
+            wall_s=2.0,
+        ).to_row()
 
     records = [
         rec("training", "one_turn", True, [("left", "left"), ("follow_lane", "right")]),
@@ -261,7 +281,7 @@ def test_the_expert_scores_near_100_percent_without_traffic():
     first_weather = {c: condition(c).weathers[0] for c in proto.conditions}  # the expert ignores the weather
     specs = [s for s in build_episodes(proto) if s.weather == first_weather[s.condition]]
     scene, driver = Scene(), ExpertDriver()
-    records = [run_episode(s, driver, scene) for s in specs]
+    records = [run_episode(s, driver, scene).to_row() for s in specs]
     s = summarise(records, proto.conditions, proto.tasks)
     assert s["overall"]["success_pct"] >= 95.0, [r["id"] for r in records if not r["success"]]
     assert s["overall"]["mismatch_rate"] == 0.0
@@ -288,7 +308,7 @@ def test_results_are_resumable_and_workers_give_the_same_records(tmp_path):
     assert stats.ran == 6 and _strip(parallel) == _strip(resumed)
     with pytest.raises(ResultsFileError, match="driven by 'expert'"):
         run_episodes(specs, ExpertDriver, policy="other", results_path=path, progress=False)
-    lines = [json.loads(x) for x in path.read_text().splitlines() if x.startswith('{"id": "new')]
+    lines = [r for x in path.read_text().splitlines() if (r := json.loads(x))["id"].startswith("new")]
     lines[0]["fingerprint"] = "0" * 16
     bad = tmp_path / "bad.jsonl"
     bad.write_text("\n".join(json.dumps(x) for x in lines) + "\n")

@@ -14,6 +14,7 @@ from sncm.evaluation.harness import ExpertDriver, Scene, run_episode
 from sncm.evaluation.junctions import approaches, build_probes, run_probe, summarise_probes, wilson
 from sncm.evaluation.metrics import confusion_of
 from sncm.evaluation.protocol import EpisodeSpec, pose_pairs, time_budget_s
+from sncm.evaluation.records import ProbeRecord
 from sncm.evaluation.runner import DriverSpec, ResultsFileError, run_episodes
 from sncm.evaluation.scripted import StopInJunctionDriver, StraightDriver, scripted_driver
 from sncm.simulator.lanes import Turn
@@ -31,7 +32,7 @@ def scene():
 
 
 def _run(probes, driver, scene):
-    return {p.id: run_probe(p, driver, scene) for p in probes}
+    return {p.id: run_probe(p, driver, scene).to_row() for p in probes}
 
 
 @pytest.mark.parametrize("town", ["town01", "town02"])
@@ -155,6 +156,7 @@ def test_cli_outputs_resume_and_run_key(tmp_path, capsys):
             results_path=tmp_path / "j" / "probes.jsonl",
             run_key="another",
             episode_fn=run_probe,
+            kind=ProbeRecord,
             progress=False,
         )
     capsys.readouterr()
@@ -184,11 +186,11 @@ def _one_turn_episode(town: str) -> EpisodeSpec:
 
 def test_corl_passage_that_never_exits_is_counted(scene):
     spec = _one_turn_episode("town01")
-    rec = run_episode(spec, StopInJunctionDriver(), scene)
+    rec = run_episode(spec, StopInJunctionDriver(), scene).to_row()
     assert rec["junctions"][-1]["exit"] == "no_exit" and rec["planned_junctions"] >= 1
     conf = confusion_of([rec])
     assert conf[rec["junctions"][-1]["command"]]["no_exit"] == 1  # counted, as a mismatch
-    ok = run_episode(spec, ExpertDriver(), scene)
+    ok = run_episode(spec, ExpertDriver(), scene).to_row()
     assert all(j["exit"] not in ("no_exit", "off_road") for j in ok["junctions"])
 
 
@@ -239,5 +241,5 @@ class _EarlyLeft:
 
 def test_a_corner_cut_before_the_junction_is_off_road(probes, scene):
     p = next(p for p in probes if p.kind == "T_side" and p.command == "left")
-    r = run_probe(p, _EarlyLeft(), scene)
+    r = run_probe(p, _EarlyLeft(), scene).to_row()
     assert r["outcome"] == "off_road" and not r["entered_junction"] and r["infractions"]["off_road"] >= 1
