@@ -5,11 +5,12 @@ mismatch rate.
     sncm-bench --url http://127.0.0.1:8000 --out runs/bench/mine     # a running sncm-serve
     sncm-bench --bundle runs/demo/bundle --out runs/bench/mine       # starts sncm-serve itself
     sncm-bench compare runs/bench/expert/results.json runs/bench/mine/results.json
-    sncm-bench report runs/bench/mine/results.json                   # redraw the Markdown and PNGs
+    sncm-bench report runs/bench/mine                # rebuild the summary, Markdown and PNGs from the records
     sncm-bench junctions --bundle runs/demo/bundle --out runs/junctions/mine   # the junction test
 
-``--out DIR`` receives ``episodes.jsonl`` (one line per finished episode; running the same command
-again resumes), ``results.json``, ``report.md``, ``success.png`` and ``confusion.png`` (and
+``--out DIR`` receives ``episodes.jsonl`` (one record per finished episode, ``sncm.evaluation.records``;
+running the same command again resumes), ``results.json`` (with a ``provenance`` block: commit,
+command, packages, the bundle's sha256), ``report.md``, ``success.png`` and ``confusion.png`` (and
 ``serve.log`` with ``--bundle``). Exit status: 0 done, 2 bad arguments or input, 130 interrupted.
 """
 
@@ -21,16 +22,17 @@ import sys
 import time
 from pathlib import Path
 
-from sncm import machine
+from sncm import machine, provenance
 from sncm.clients.agent import CIL_BRAKE_THRESHOLD, CIL_SPEED_CAP, PostProcessConfig
 from sncm.clients.client import ActClient
 from sncm.clients.errors import ActClientError
 from sncm.clients.serve import ServeProcess
 from sncm.errors import SNCMError
+from sncm.evaluation import records as record_files
 from sncm.evaluation.metrics import summarise
 from sncm.evaluation.protocol import CONDITION_NAMES, DEFAULT_EPISODES, TASKS, Protocol, build_episodes
 from sncm.evaluation.report import compare, markdown_report, plot_confusion, plot_success
-from sncm.evaluation.runner import DriverSpec, RunStats, run_episodes
+from sncm.evaluation.runner import DriverSpec, RunStats, read_results, run_episodes
 
 RESULT_FORMAT = "sncm-bench/1"
 EPISODES_FILE = "episodes.jsonl"
@@ -59,8 +61,8 @@ def run_parser() -> argparse.ArgumentParser:
         description="CoRL2017 benchmark on the embedded simulator "
         "(success, completion, km per infraction, command mismatch rate).",
         epilog="Also: 'sncm-bench compare A.json B.json [--out FILE.md]' prints two results side "
-        "by side with the differences; 'sncm-bench report results.json' redraws report.md and the "
-        "PNGs; 'sncm-bench junctions ...' runs the junction test (--help there). Running the same command again resumes from --out/episodes.jsonl.",
+        "by side with the differences; 'sncm-bench report DIR' rebuilds the summary, report.md and "
+        "the PNGs from DIR's episode records; 'sncm-bench junctions ...' runs the junction test (--help there). Running the same command again resumes from --out/episodes.jsonl.",
     )
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--url", help="base URL of a running sncm-serve (drives through POST /act)")
@@ -166,12 +168,14 @@ def build_result(
     workers: int,
     post: PostProcessConfig | None,
     total: int,
+    provenance: dict | None = None,
 ) -> dict:
     """The ``results.json`` document."""
     return {
         "format": RESULT_FORMAT,
         "created_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "machine": machine.describe(),  # the CPU the figures come from (with the policy's backend, int8)
+        "provenance": provenance,  # commit, command, packages, inputs' sha256 (sncm.provenance)
         "policy": policy,
         "protocol": protocol.to_dict(),
         "post_process": post.to_dict() if post else None,
@@ -223,8 +227,12 @@ def benchmark(
     workers: int = 2,
     restart: bool = False,
     progress: bool = True,
+    inputs: dict | None = None,
+    command: list[str] | None = None,
 ) -> dict:
-    """Run (or resume) the benchmark with the driver ``spec`` and write its outputs to ``out``."""
+    """Run (or resume) the benchmark with the driver ``spec`` and write its outputs to ``out``.
+    ``inputs``: named files behind the run (the bundle), ``command`` the command line (default
+    ``sys.argv``), for the provenance block."""
     out.mkdir(parents=True, exist_ok=True)
     episodes_path = out / EPISODES_FILE
     if restart and episodes_path.exists():
@@ -242,8 +250,17 @@ def benchmark(
         run_key=key,
     )
     info = {**(info or {"kind": spec.kind}), "name": spec.name}
+    if info.get("bundle"):
+        info["bundle"] = provenance.local_path(info["bundle"], out)
     result = build_result(
-        records, protocol, info, stats, workers, spec.post if spec.kind == "http" else None, len(specs)
+        records,
+        protocol,
+        info,
+        stats,
+        workers,
+        spec.post if spec.kind == "http" else None,
+        len(specs),
+        provenance=provenance.describe(base=out, command=command, inputs=inputs, wall_s=stats.wall_s),
     )
     write_outputs(result, out)
     return result
@@ -272,7 +289,12 @@ def _run(argv: list[str]) -> int:
         )
         if args.workers < 1:
             raise ValueError(f"--workers must be >= 1, got {args.workers}")
-        common = {"workers": args.workers, "restart": args.restart, "progress": not args.no_progress}
+        common = {
+            "workers": args.workers,
+            "restart": args.restart,
+            "progress": not args.no_progress,
+            "command": ["sncm-bench", *argv],
+        }
         if args.policy == "expert":
             result = benchmark(protocol, DriverSpec("expert", args.name or "expert"), args.out, **common)
         elif args.url:
@@ -284,7 +306,9 @@ def _run(argv: list[str]) -> int:
                 args.bundle, log_path=args.out / "serve.log", extra_args=BENCH_SERVE_ARGS
             ) as server:
                 spec, info = served_spec(server.url, args)
-                result = benchmark(protocol, spec, args.out, info=info, **common)
+                result = benchmark(
+                    protocol, spec, args.out, info=info, inputs={"bundle": args.bundle}, **common
+                )
     except (SNCMError, ActClientError, ValueError, RuntimeError) as exc:
         print(f"sncm-bench: error: {exc}", file=sys.stderr)
         return 2
@@ -343,19 +367,78 @@ def _compare(argv: list[str]) -> int:
     return 0
 
 
+def rebuild_result(folder: Path) -> dict:
+    """``results.json``'s document with its summary recomputed from the episode records in ``folder``
+    (``episodes.jsonl`` or ``episodes.jsonl.gz``). With a ``results.json`` there, its protocol picks
+    the episodes (by id and fingerprint) and its run metadata is kept; without one, the protocol is
+    read off the records (conditions, tasks and episodes per weather; seed unknown)."""
+    rows = read_results(record_files.resolve(folder / EPISODES_FILE))
+    if not rows:
+        raise ValueError(f"{folder}: no episode records ({EPISODES_FILE}[.gz]) to rebuild from")
+    doc_path = folder / RESULT_FILE
+    if doc_path.exists():
+        doc = _load_result(str(doc_path))
+        proto = doc["protocol"]
+        specs = build_episodes(
+            Protocol(**{**proto, "tasks": tuple(proto["tasks"]), "conditions": tuple(proto["conditions"])})
+        )
+        by_id = {r["id"]: r for r in rows}
+        picked = [
+            by_id[sp.id] for sp in specs if sp.id in by_id and by_id[sp.id]["fingerprint"] == sp.fingerprint()
+        ]
+        if not picked:
+            raise ValueError(f"{folder}: none of the records belongs to the protocol of {doc_path.name}")
+        doc = {**doc, "finished": len(picked)}
+        rows = picked
+    else:
+        conditions = [c for c in CONDITION_NAMES if any(r["condition"] == c for r in rows)]
+        tasks = [t for t in TASKS if any(r["task"] == t for r in rows)]
+        proto = {
+            "tasks": tasks,
+            "conditions": conditions,
+            "episodes": 1 + max(int(r["index"]) for r in rows),
+            "seed": None,
+            "nocrash": True if any(r["ended"] == "collision" for r in rows) else None,
+        }
+        doc = {
+            "format": RESULT_FORMAT,
+            "policy": {"name": rows[0]["policy"]},
+            "protocol": proto,
+            "episodes_total": None,
+            "finished": len(rows),
+            "wall_s": None,
+        }
+    doc["summary"] = summarise(rows, proto["conditions"], proto["tasks"])
+    doc["rebuilt_from_records"] = record_files.resolve(folder / EPISODES_FILE).name
+    return doc
+
+
 def _report(argv: list[str]) -> int:
     p = argparse.ArgumentParser(
-        prog="sncm-bench report", description="Redraw report.md and the PNGs of a result."
+        prog="sncm-bench report",
+        description="Rebuild a result's summary, report.md and PNGs from its episode records.",
     )
-    p.add_argument("result", help="results.json")
+    p.add_argument(
+        "result",
+        help="a results folder (or its results.json): the summary is recomputed from its episodes.jsonl[.gz]",
+    )
     p.add_argument("--out", type=Path, default=None, help="folder (default: the result's folder)")
     args = p.parse_args(argv)
+    given = Path(args.result)
+    folder = given if given.is_dir() else given.parent
     try:
-        doc = _load_result(args.result)
-    except ValueError as exc:
+        if record_files.resolve(folder / EPISODES_FILE).exists():
+            doc = rebuild_result(folder)
+        else:  # a summary committed before per-episode records were kept: redraw it as it is
+            doc = _load_result(str(folder / RESULT_FILE))
+            print(
+                f"sncm-bench report: note: no {EPISODES_FILE} in {folder}: redrawing the stored summary",
+                file=sys.stderr,
+            )
+    except (ValueError, SNCMError) as exc:
         print(f"sncm-bench report: error: {exc}", file=sys.stderr)
         return 2
-    paths = write_outputs(doc, args.out or Path(args.result).parent)
+    paths = write_outputs(doc, args.out or folder)
     print(markdown_report(doc))
     print("written: " + ", ".join(str(v) for v in paths.values()))
     return 0

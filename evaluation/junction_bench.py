@@ -3,10 +3,12 @@
     sncm-bench junctions --policy expert --out runs/junctions/expert
     sncm-bench junctions --bundle runs/demo/bundle --out runs/junctions/demo --conditions training
     sncm-bench junctions --policy straight --out runs/junctions/straight       # scripted reference
+    sncm-bench junctions report runs/junctions/demo     # rebuild the summary and tables from probes.jsonl
 
 ``--out DIR`` receives ``probes.jsonl`` (one line per finished probe; the same command again
 resumes, refusing probes run with other settings), ``junctions.json`` (format
-``sncm-junctions/1``), ``junctions.md`` and ``junctions.png``.
+``sncm-junctions/1``, with a ``provenance`` block: commit, command, packages, the bundle's sha256),
+``junctions.md`` and ``junctions.png``. ``report`` recomputes all three from the probe records.
 """
 
 from __future__ import annotations
@@ -17,10 +19,11 @@ import sys
 import time
 from pathlib import Path
 
-from sncm import machine
+from sncm import machine, provenance
 from sncm.clients.errors import ActClientError
 from sncm.clients.serve import ServeProcess
 from sncm.errors import SNCMError
+from sncm.evaluation import records as record_files
 from sncm.evaluation.bench import BENCH_SERVE_ARGS, _csv, add_agent_args, run_key, served_spec
 from sncm.evaluation.junctions import (
     DEFAULT_CONDITIONS,
@@ -33,7 +36,8 @@ from sncm.evaluation.junctions import (
     summarise_probes,
 )
 from sncm.evaluation.protocol import condition
-from sncm.evaluation.runner import DriverSpec, run_episodes
+from sncm.evaluation.records import ProbeRecord
+from sncm.evaluation.runner import DriverSpec, read_results, run_episodes
 from sncm.evaluation.scripted import SCRIPTED
 
 JUNCTION_FORMAT = "sncm-junctions/1"
@@ -64,8 +68,11 @@ def junction_test(
     workers: int = 2,
     restart: bool = False,
     progress: bool = True,
+    inputs: dict | None = None,
+    command: list[str] | None = None,
 ) -> dict:
-    """Run (or resume) the junction test with ``spec``; writes and returns ``junctions.json``'s document."""
+    """Run (or resume) the junction test with ``spec``; writes and returns ``junctions.json``'s document.
+    ``inputs``: named files behind the run (the bundle) for the provenance block."""
     out.mkdir(parents=True, exist_ok=True)
     path = out / PROBES_FILE
     if restart and path.exists():
@@ -84,13 +91,21 @@ def junction_test(
         progress=progress,
         run_key=key,
         episode_fn=run_probe,
+        kind=ProbeRecord,
         desc="junctions",
     )
     result = {
         "format": JUNCTION_FORMAT,
         "created_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "machine": machine.describe(),
-        "policy": {**(info or {"kind": spec.kind}), "name": spec.name},
+        "provenance": provenance.describe(
+            base=out, command=command, inputs=inputs, wall_s=time.perf_counter() - t0
+        ),
+        "policy": {
+            **(info or {"kind": spec.kind}),
+            "name": spec.name,
+            **({"bundle": provenance.local_path(info["bundle"], out)} if info and info.get("bundle") else {}),
+        },
         "conditions": list(conditions),
         "weathers": None if weathers is None else list(weathers),
         "kinds": list(kinds),
@@ -145,10 +160,14 @@ def markdown(result: dict) -> str:
         f"25 m past it. Conditions: {conds}"
         + (f"; weathers limited to {result['weathers']}" if result.get("weathers") else "")
         + ".",
-        f"Probes: {result['finished']} of {result['probes_total']}; wall time {result['wall_s']:.0f} s over "
-        f"{result['workers']} worker process(es)"
-        + (f"; {result['resumed']} probes resumed from an earlier run" if result.get("resumed") else "")
-        + ".",
+        (
+            f"Probes: {result['finished']} of {result['probes_total']}; wall time {result['wall_s']:.0f} s over "
+            f"{result['workers']} worker process(es)"
+            + (f"; {result['resumed']} probes resumed from an earlier run" if result.get("resumed") else "")
+            + "."
+            if result.get("wall_s") is not None
+            else f"Probes: {result['finished']} (rebuilt from the records alone; wall time not recorded)."
+        ),
         "",
         "Command following [%] with the 95 % Wilson interval and (followed / probes).",
         "",
@@ -277,7 +296,72 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def rebuild_result(folder: Path) -> dict:
+    """``junctions.json``'s document with its summary recomputed from ``probes.jsonl[.gz]`` in
+    ``folder``. With a ``junctions.json`` there, its conditions, weathers and kinds pick the probes (by
+    id and fingerprint) and its run metadata is kept; without one, they are read off the records."""
+    rows = read_results(record_files.resolve(folder / PROBES_FILE), ProbeRecord)
+    if not rows:
+        raise ValueError(f"{folder}: no probe records ({PROBES_FILE}[.gz]) to rebuild from")
+    doc_path = folder / RESULT_FILE
+    if doc_path.exists():
+        try:
+            doc = json.loads(doc_path.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ValueError(f"{doc_path}: cannot read ({exc})") from None
+        if doc.get("format") != JUNCTION_FORMAT:
+            raise ValueError(f"{doc_path}: not a junction-test result (format {doc.get('format')!r})")
+        probes = build_probes(
+            tuple(doc["conditions"]),
+            None if doc.get("weathers") is None else tuple(doc["weathers"]),
+            tuple(doc["kinds"]),
+        )
+        by_id = {r["id"]: r for r in rows}
+        rows = [
+            by_id[q.id] for q in probes if q.id in by_id and by_id[q.id]["fingerprint"] == q.fingerprint()
+        ]
+        if not rows:
+            raise ValueError(f"{folder}: none of the records belongs to the probes of {doc_path.name}")
+    else:
+        conds = [c for c in DEFAULT_CONDITIONS if any(r["condition"] == c for r in rows)]
+        doc = {
+            "format": JUNCTION_FORMAT,
+            "policy": {"name": rows[0]["policy"]},
+            "conditions": conds,
+            "weathers": sorted({int(r["weather"]) for r in rows}),
+            "kinds": [k for k in KINDS if any(r["kind"] == k for r in rows)],
+            "probes_total": None,
+            "resumed": 0,
+            "workers": None,
+            "wall_s": None,
+        }
+    doc = {**doc, "finished": len(rows), "summary": summarise_probes(rows)}
+    doc["rebuilt_from_records"] = record_files.resolve(folder / PROBES_FILE).name
+    return doc
+
+
+def report_main(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(
+        prog="sncm-bench junctions report",
+        description="Rebuild a junction test's summary, junctions.md and PNG from its probe records.",
+    )
+    p.add_argument("folder", type=Path, help="the test's folder (probes.jsonl[.gz], junctions.json if kept)")
+    p.add_argument("--out", type=Path, default=None, help="folder to write to (default: the test's folder)")
+    args = p.parse_args(argv)
+    try:
+        doc = rebuild_result(args.folder)
+    except (ValueError, SNCMError) as exc:
+        print(f"sncm-bench junctions report: error: {exc}", file=sys.stderr)
+        return 2
+    paths = write_outputs(doc, args.out or args.folder)
+    print(markdown(doc))
+    print("written: " + ", ".join(str(v) for v in paths.values()))
+    return 0
+
+
 def main(argv: list[str]) -> int:
+    if argv and argv[0] == "report":
+        return report_main(argv[1:])
     args = parser().parse_args(argv)
     try:
         if args.workers < 1:
@@ -288,6 +372,7 @@ def main(argv: list[str]) -> int:
             "workers": args.workers,
             "restart": args.restart,
             "progress": not args.no_progress,
+            "command": ["sncm-bench", "junctions", *argv],
         }
         if args.policy == "expert":
             result = junction_test(DriverSpec("expert", args.name or "expert"), args.out, **common)
@@ -303,7 +388,7 @@ def main(argv: list[str]) -> int:
                 args.bundle, log_path=args.out / "serve.log", extra_args=BENCH_SERVE_ARGS
             ) as server:
                 spec, info = served_spec(server.url, args)
-                result = junction_test(spec, args.out, info=info, **common)
+                result = junction_test(spec, args.out, info=info, inputs={"bundle": args.bundle}, **common)
     except (SNCMError, ActClientError, ValueError, RuntimeError) as exc:
         print(f"sncm-bench junctions: error: {exc}", file=sys.stderr)
         return 2

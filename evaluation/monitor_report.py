@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sncm import machine
+from sncm import machine, provenance
 from sncm.commands import COMMAND_NAMES
 from sncm.evaluation.monitor_panel import DEV, HELD_OUT, PanelEntry
 from sncm.passages import PassageMonitor, PassageRules
@@ -628,18 +628,12 @@ def main(argv: list[str]) -> int:
         res["by_stream"] = {k: v for k, v in res["by_stream"].items() if k.startswith(args.part)}
     dest = args.results or args.out
     dest.mkdir(parents=True, exist_ok=True)
-    import subprocess
-
-    try:
-        commit = subprocess.run(
-            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True
-        ).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        commit = None
+    prov = provenance.describe(base=dest, command=["sncm-bench", "monitor", "report", *argv])
     meta = {
         "machine": machine.one_line(),
-        "commit": commit,
-        "command": "sncm-bench monitor report " + " ".join(argv),
+        "commit": prov["commit"],
+        "command": " ".join(prov["command"]),
+        "provenance": prov,
     }
     with (dest / CELLS_FILE).open("w") as f:
         for c in res["cells"]:

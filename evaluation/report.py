@@ -114,6 +114,26 @@ def _coverage_line(o: dict) -> str:
     )
 
 
+def _run_line(result: dict) -> str:
+    if result.get("wall_s") is None:  # rebuilt from records alone: how they were run is not known
+        return f"Episodes: {result['finished']} (rebuilt from the records alone; wall time not recorded)."
+    return (
+        f"Episodes: {result['finished']} of {result['episodes_total']}; wall time {result['wall_s']:.0f} s over "
+        f"{result['workers']} worker process(es); {_fmt(result.get('episodes_per_s'), 3)} episodes/s, "
+        f"{_fmt(result.get('steps_per_s'), 0)} simulation steps/s."
+    )
+
+
+def _average_line(s: dict) -> str:
+    """Both averages: over cells (the seed's Table 2) and over pooled episodes, which differ when cells
+    hold different numbers of episodes (the training condition has four weathers, the others two)."""
+    o, avg = s["overall"], s.get("cell_average")
+    pooled = f"{_fmt(o['success_pct'], 1)} % over the {o['episodes']} pooled episodes"
+    if not avg or not avg.get("cells"):
+        return f"Average success: {pooled}."
+    return f"Average success: {_fmt(avg['success_pct'], 1)} % over the {avg['cells']} condition x task cells (each cell weighs the same, as the seed's Table 2); {pooled}."
+
+
 def markdown_report(result: dict) -> str:
     """The whole report of one benchmark result."""
     s = result["summary"]
@@ -127,16 +147,16 @@ def markdown_report(result: dict) -> str:
         f"# sncm-bench: {policy_name(result)}",
         "",
         f"Protocol: CoRL2017 on the embedded simulator; tasks {', '.join(proto['tasks'])}; conditions {conds}; "
-        f"{proto['episodes']} episodes per task and weather, seed {proto['seed']}"
+        f"{_fmt(proto.get('episodes'))} episodes per task and weather, seed {_fmt(proto.get('seed'))}"
         + ("; NoCrash (a collision ends the episode)" if proto.get("nocrash") else "")
         + ".",
-        f"Episodes: {result['finished']} of {result['episodes_total']}; wall time {result['wall_s']:.0f} s over "
-        f"{result['workers']} worker process(es); {_fmt(result.get('episodes_per_s'), 3)} episodes/s, "
-        f"{_fmt(result.get('steps_per_s'), 0)} simulation steps/s.",
+        _run_line(result),
         "",
         "## Success rate [%] (laid out like the seed's Table 3)",
         "",
         table3([result]),
+        "",
+        _average_line(s),
         "",
         "## Success rate (successes / episodes)",
         "",

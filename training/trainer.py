@@ -33,7 +33,7 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
-from sncm import machine
+from sncm import machine, provenance
 from sncm.commands import COMMAND_NAMES, COMMANDS
 from sncm.errors import CheckpointError
 from sncm.frame import MAX_SPEED_MS
@@ -380,6 +380,11 @@ def _write_run_files(run: Run) -> None:
     (out / "data_summary.json").write_text(json.dumps(summary, indent=2))
     save_priors_json(run.priors, out / "priors.json")
     plot_priors(run.priors, out / "priors.png", title="steering priors per command (training set)")
+    # one line per start or resume: the code, command, packages and CPU this part of the run used
+    # (a run resumed on another machine, or after a commit, says so here)
+    start = {"started_at_step": run.step, "precision": run.precision, **provenance.describe(base=out)}
+    with (out / "provenance.jsonl").open("a") as fh:
+        fh.write(json.dumps(start) + "\n")
 
 
 def _validate_and_log(run: Run, logger: MetricsLogger) -> None:

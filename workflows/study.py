@@ -7,7 +7,9 @@
 
 Layout of ``--out``::
 
-    study.json                the settings, fixed when the study is created (a rerun must agree)
+    study.json                the settings, fixed when the study is created (a rerun must agree), and
+                              the git commit they were fixed at: jobs refuse to run from another commit
+                              unless --allow-other-commit (run a study from a git worktree of it)
     data/train, data/val      the shared demonstrations (unless --data/--val)
     runs/<arm>-s<seed>/       one job: train/ (trainer run), bundle/ (best.pt exported), junctions/,
                               bench/ (CoRL2017), monitor.json (the service's D_B after the drive),
@@ -34,13 +36,14 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from sncm import machine
+from sncm import machine, provenance
 from sncm.evaluation.junction_bench import int_list
 from sncm.evaluation.junctions import DEFAULT_CONDITIONS, KINDS
 from sncm.evaluation.protocol import CONDITION_NAMES, TASKS
 
 STUDY_FORMAT = "sncm-study/1"
 SETTINGS_FILE, DONE_FILE = "study.json", "done.json"
+PIN_KEYS = ("commit", "dirty")  # written beside the settings when the study is created; not settings
 ARM_KEYS = {"w": "matching_weight", "pass": "matching_pass", "bw": "bandwidth"}
 
 
@@ -125,7 +128,7 @@ class StudySettings:
 
     @classmethod
     def from_dict(cls, d: dict) -> StudySettings:
-        d = {k: v for k, v in d.items() if k not in ("format", "created_at")}
+        d = {k: v for k, v in d.items() if k not in ("format", "created_at", *PIN_KEYS)}
         return cls(**d)
 
     def jobs(self) -> list[tuple[Arm, int]]:
@@ -157,10 +160,37 @@ def init_study(out: Path, settings: StudySettings) -> StudySettings:
                 "are fixed when it starts; use another --out"
             )
         return old
+    commit, dirty = provenance.source_commit()
     path.write_text(
-        json.dumps({**settings.to_dict(), "created_at": time.strftime("%Y-%m-%dT%H:%M:%S%z")}, indent=1)
+        json.dumps(
+            {
+                **settings.to_dict(),
+                "created_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                "commit": commit,  # the code the study is fixed at: its jobs refuse another (check_commit)
+                "dirty": dirty,
+            },
+            indent=1,
+        )
     )
     return settings
+
+
+def check_commit(out: Path, allow_other: bool = False) -> str | None:
+    """Refuse to train or evaluate from another commit than the one ``study.json`` was fixed at
+    (unless ``allow_other``): run a study from a ``git worktree`` of its commit. Returns the commit."""
+    path = out / SETTINGS_FILE
+    try:
+        fixed = json.loads(path.read_text()).get("commit")
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path}: not a readable study settings file ({exc})") from None
+    now, _ = provenance.source_commit()
+    if fixed and now and fixed != now and not allow_other:
+        raise ValueError(
+            f"{path} was fixed at commit {fixed[:12]}; this code is at {now[:12]}. Run the study from a "
+            f"worktree of its commit (git worktree add ../study-{fixed[:8]} {fixed[:12]}), or pass "
+            "--allow-other-commit to run it from this one (recorded in each run's done.json)"
+        )
+    return fixed
 
 
 def data_dirs(out: Path, st: StudySettings, workers: int = 2) -> tuple[Path, Path]:
@@ -260,12 +290,15 @@ def evaluate_job(st: StudySettings, arm: Arm, seed: int, bundle: Path, folder: P
     }
 
 
-def run_job(out: Path, arm: Arm, seed: int, *, threads: int, workers: int) -> dict:
+def run_job(
+    out: Path, arm: Arm, seed: int, *, threads: int, workers: int, allow_other_commit: bool = False
+) -> dict:
     """Train, export and evaluate one (arm, seed); each stage is skipped when already finished."""
     from sncm.export import ExportConfig, export_bundle
     from sncm.training.checkpoint import load_checkpoint
 
     st = load_settings(out)
+    fixed = check_commit(out, allow_other_commit)
     train_dir, val_dir = data_dirs(out, st)
     folder = out / "runs" / job_name(arm, seed)
     folder.mkdir(parents=True, exist_ok=True)
@@ -290,6 +323,8 @@ def run_job(out: Path, arm: Arm, seed: int, *, threads: int, workers: int) -> di
         "precision": ck.extra.get("precision"),
         "val_action": ck.val_metrics.get("action"),
         "machine": machine.describe(),
+        "settings_commit": fixed,
+        "provenance": provenance.describe(base=folder, inputs={"bundle": bundle, "checkpoint": best}),
         **summary,
     }
     (folder / DONE_FILE).write_text(json.dumps(done, indent=1))
@@ -306,11 +341,14 @@ def parse_only(text: str, st: StudySettings) -> tuple[Arm, int]:
     return arms[name], int(seed)
 
 
-def run_study(out: Path, st: StudySettings, *, jobs: int = 1, progress: bool = True) -> list[dict]:
+def run_study(
+    out: Path, st: StudySettings, *, jobs: int = 1, progress: bool = True, allow_other_commit: bool = False
+) -> list[dict]:
     """Every job of the study, ``jobs`` at a time as ``--only`` subprocesses; returns their done.json."""
     from sncm.progress import bar
 
     st = init_study(out, st)
+    check_commit(out, allow_other_commit)
     data_dirs(out, st)  # recorded once, before the jobs share it
     todo = [(a, s) for a, s in st.jobs() if not (out / "runs" / job_name(a, s) / DONE_FILE).exists()]
     threads = max(1, (os.cpu_count() or 2) // jobs)
@@ -342,6 +380,7 @@ def run_study(out: Path, st: StudySettings, *, jobs: int = 1, progress: bool = T
                 str(threads),
                 "--eval-workers",
                 "1" if jobs > 1 else "2",
+                *(["--allow-other-commit"] if allow_other_commit else []),
             ]
             running.append((subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT), name))
         time.sleep(2.0)
@@ -410,6 +449,11 @@ def add_parser(sub) -> None:
     p.add_argument("--threads", type=int, default=None, help="torch threads of a job (default: cpus / jobs)")
     p.add_argument("--eval-workers", type=int, default=2, help="simulator workers of a job's evaluation")
     p.add_argument("--no-report", action="store_true", help="do not write the report at the end")
+    p.add_argument(
+        "--allow-other-commit",
+        action="store_true",
+        help="run jobs although this code is not the commit study.json was fixed at",
+    )
     p.add_argument("--no-progress", action="store_true")
 
 
@@ -441,11 +485,24 @@ def main(a: argparse.Namespace) -> int:
     if a.only:
         st = load_settings(a.out)
         arm, seed = parse_only(a.only, st)
-        run_job(a.out, arm, seed, threads=a.threads or os.cpu_count() or 1, workers=a.eval_workers)
+        run_job(
+            a.out,
+            arm,
+            seed,
+            threads=a.threads or os.cpu_count() or 1,
+            workers=a.eval_workers,
+            allow_other_commit=a.allow_other_commit,
+        )
         return 0
     if a.jobs < 1:
         raise ValueError(f"--jobs must be >= 1, got {a.jobs}")
-    run_study(a.out, settings_from_args(a), jobs=a.jobs, progress=not a.no_progress)
+    run_study(
+        a.out,
+        settings_from_args(a),
+        jobs=a.jobs,
+        progress=not a.no_progress,
+        allow_other_commit=a.allow_other_commit,
+    )
     if not a.no_report:
         from sncm.workflows.study_report import write_report
 
