@@ -14,7 +14,7 @@ spec:
     - record: sncm:drift_sample_share:by_command
       expr: |
         sum by (command) (sncm_drift * sncm_monitor_passages)
-          / sum by (command) (sncm_monitor_passages)
+          / clamp_min(sum by (command) (sncm_monitor_passages), 1)
     - alert: SNCMCommandDrift
       expr: sncm:drift_sample_share:by_command >= 0.5
       for: 5m

@@ -6,10 +6,11 @@ groups:
     rules:
       - record: sncm:drift_sample_share:by_command
         # Share of the judged passages held that sit in a window whose verdict is "not followed": a
-        # replica that just started (few passages, no verdict yet) barely counts; 1 = every replica.
+        # replica that just started (few passages, no verdict yet) barely counts; 1 = every replica;
+        # 0 (not NaN) while no replica has judged a passage of the command.
         expr: |
           sum by (command) (sncm_drift * sncm_monitor_passages)
-            / sum by (command) (sncm_monitor_passages)
+            / clamp_min(sum by (command) (sncm_monitor_passages), 1)
       - alert: SNCMCommandDrift
         expr: sncm:drift_sample_share:by_command >= 0.5
         for: 5m
