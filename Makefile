@@ -33,8 +33,9 @@ system-deps:
 # Two xdist workers, one module per worker at a time (--dist loadfile: a module's fixtures are built
 # once): the 2-core machines run the suite in about 60 % of the serial time. TEST_JOBS=0 runs it serially.
 TEST_JOBS ?= 2
+PYTEST_ARGS ?=
 test: install lint system-deps
-	$(PY) -m pytest -q -n $(TEST_JOBS) --dist loadfile
+	$(PY) -m pytest -q -n $(TEST_JOBS) --dist loadfile $(PYTEST_ARGS)
 
 # The suite without the tests marked slow (end-to-end runs): for a developer's edit-test loop.
 test-fast: install lint

@@ -28,24 +28,27 @@ from sncm.frame import FRAME_SHAPE
 from sncm.manifest import load_bundle_manifest
 from sncm.runtime import BundleRunner, RuntimeOptions
 from sncm.steering import smoothed_prior
-from sncm.training.checkpoint import load_checkpoint, model_from_checkpoint, save_checkpoint
+from sncm.training.checkpoint import Checkpoint, load_checkpoint, model_from_checkpoint, save_checkpoint
 from sncm.training.model import ModelConfig, SNCMPolicy
 from sncm.training.synthetic import STEER_BY_COMMAND, SyntheticSpec, write_synthetic_dataset
 
 
 def _random_checkpoint(path: Path) -> Path:
+    """A typed checkpoint (``Checkpoint``) of the full-size architecture with random weights; no
+    training config (``memory_capacity`` then falls back to the seed's 1000)."""
     torch.manual_seed(0)
     model = SNCMPolicy(ModelConfig()).eval()
     rng = np.random.default_rng(0)
     priors = np.stack([smoothed_prior(rng.normal(mu, sd, 5000)) for mu, sd in STEER_BY_COMMAND.values()])
-    payload = {
-        "model": model.state_dict(),
-        "model_config": model.cfg.to_dict(),
-        "priors": torch.from_numpy(priors),
-        "step": 0,
-        "config": {"loss": {"memory_capacity": 1000}, "note": "random weights (benchmark)"},
-    }
-    return save_checkpoint(path, payload)
+    ckpt = Checkpoint(
+        model=model.state_dict(),
+        model_config=model.cfg,
+        priors=torch.from_numpy(priors),
+        step=0,
+        config=None,
+        metrics={"note": "random weights (benchmark)"},
+    )
+    return save_checkpoint(path, ckpt)
 
 
 def _time(fn: Callable[[], object], seconds: float) -> list[float]:

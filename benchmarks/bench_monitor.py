@@ -43,7 +43,7 @@ RULES = {
 }
 
 
-def drive(bundle: Path, out: Path, episodes: int, workers: int) -> Path:
+def drive(bundle: Path, out: Path, episodes: int, workers: int, quick: bool = False) -> Path:
     from sncm.clients.serve import ServeProcess
     from sncm.evaluation.bench import BENCH_SERVE_ARGS, benchmark, served_policy_info
     from sncm.evaluation.protocol import Protocol
@@ -55,7 +55,12 @@ def drive(bundle: Path, out: Path, episodes: int, workers: int) -> Path:
     with ServeProcess(bundle, log_path=out / "serve.log", extra_args=BENCH_SERVE_ARGS, env=env) as server:
         info = served_policy_info(server.url)
         spec = DriverSpec("http", "monitor-bench", url=server.url)
-        benchmark(Protocol(episodes=episodes), spec, out / "corl", info=info, workers=workers, restart=True)
+        proto = (
+            Protocol(tasks=("straight",), conditions=("new_weather",), episodes=1)
+            if quick
+            else Protocol(episodes=episodes)
+        )
+        benchmark(proto, spec, out / "corl", info=info, workers=workers, restart=True, progress=not quick)
     return log
 
 
@@ -130,13 +135,14 @@ def main(argv=None) -> int:
     p.add_argument("--episodes", type=int, default=2, help="CoRL2017 episodes per task and weather")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--log", type=Path, help="replay this traffic log instead of driving")
+    p.add_argument("--quick", action="store_true", help="a smoke run: 1 straight episode in each new weather")
     p.add_argument(
         "--stride", type=int, default=50, help="evaluate a command's window every N of its samples"
     )
     args = p.parse_args(argv)
     print(f"machine: {machine.one_line()}", flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
-    log = args.log or drive(args.bundle, args.out, args.episodes, args.workers)
+    log = args.log or drive(args.bundle, args.out, args.episodes, args.workers, args.quick)
     manifest = load_bundle_manifest(args.bundle)
     traffic = read_log(log)
     n = len(traffic["steers"])
@@ -165,6 +171,11 @@ def main(argv=None) -> int:
         )
         for bad_name, like_name in drifts:
             bad_c, like_c = COMMAND_NAMES.index(bad_name), COMMAND_NAMES.index(like_name)
+            if not (traffic["commands"] == like_c).any() or not (traffic["commands"] == bad_c).any():
+                print(
+                    f"  drift ({bad_name} steers like {like_name}): not simulated (no {like_name} or {bad_name} traffic)"
+                )
+                continue
             d = replay(manifest, drifted(traffic, bad_c, like_c), rules, args.stride, watch=bad_c)
             results["drift"].setdefault(name, {})[f"{bad_name} like {like_name}"] = d
             ff = d["first_flag"]

@@ -76,6 +76,11 @@ def main() -> None:
     )
     p.add_argument("--variants", default="base,speed_head,dropout_pass,bw01")
     p.add_argument("--junction-conditions", default="training,new_town")
+    p.add_argument(
+        "--no-junctions",
+        action="store_true",
+        help="validation figures only (no export, no junction test): a smoke run",
+    )
     args = p.parse_args()
     print(f"machine: {machine.one_line()}", flush=True)
     names = [v.strip() for v in args.variants.split(",")]
@@ -92,11 +97,32 @@ def main() -> None:
         with ctx.Pool(min(2, len(jobs) - i)) as pool:
             for job, ckpt in zip(jobs[i : i + 2], pool.map(_train, jobs[i : i + 2]), strict=True):
                 best[job[0]] = ckpt
-    rows = [evaluate(n, best[n], args) for n in names]
+    rows = [
+        evaluate(n, best[n], args) if not args.no_junctions else validation_row(n, best[n]) for n in names
+    ]
     (args.out / "variants.json").write_text(
         json.dumps({"machine": machine.describe(), "variants": rows}, indent=1)
     )
     print_table(rows)
+
+
+def validation_row(n: str, checkpoint: str) -> dict:
+    """Variant ``n``'s validation figures (what the decision is read from), without the junction test."""
+    from sncm.training.checkpoint import load_checkpoint
+
+    ck = load_checkpoint(checkpoint)
+    val = ck.val_metrics
+    return {
+        "variant": n,
+        "best_step": ck.step,
+        "train_min": round(ck.extra["train_seconds"] / 60, 1),
+        "val_action": val.get("action"),
+        "val_db": {c: val.get(f"db_{c}") for c in NAMES},
+        "val_std": {c: val.get(f"std_{c}") for c in NAMES},
+        "junction_turns": None,
+        "junction_ci": None,
+        "lane_kept": None,
+    }
 
 
 def evaluate(n: str, checkpoint: str, args) -> dict:
@@ -143,13 +169,21 @@ def print_table(rows: list[dict]) -> None:
         "junction turns followed [95 %] | lane kept |"
     )
     print("|---|---|---|---|---|---|---|")
+
+    def num(v, fmt: str) -> str:
+        return "–" if v is None else format(v, fmt)
+
     for r in rows:
-        db = " / ".join(f"{r['val_db'][c]:.3f}" for c in NAMES)
-        sd = " / ".join(f"{r['val_std'][c]:.3f}" for c in NAMES)
-        lo, hi = r["junction_ci"]
+        db = " / ".join(num(r["val_db"][c], ".3f") for c in NAMES)
+        sd = " / ".join(num(r["val_std"][c], ".3f") for c in NAMES)
+        if r["junction_turns"] is None:
+            junctions, lane = "not run", "–"
+        else:
+            lo, hi = r["junction_ci"]
+            junctions = f"{100 * r['junction_turns']:.0f} [{100 * lo:.0f}-{100 * hi:.0f}]"
+            lane = f"{100 * r['lane_kept']:.0f} %"
         print(
-            f"| {r['variant']} | {r['best_step']} | {r['val_action']:.4f} | {db} | {sd} | "
-            f"{100 * r['junction_turns']:.0f} [{100 * lo:.0f}-{100 * hi:.0f}] | {100 * r['lane_kept']:.0f} % |"
+            f"| {r['variant']} | {r['best_step']} | {num(r['val_action'], '.4f')} | {db} | {sd} | {junctions} | {lane} |"
         )
 
 

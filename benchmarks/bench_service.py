@@ -206,7 +206,8 @@ def start_server(
             str(max_wait_ms),
             "--backend",
             backend,
-            "--int8" if int8 else "--no-int8",
+            "--int8",
+            "true" if int8 else "false",
         ],
         env=env,
     )
@@ -341,10 +342,10 @@ def main(argv=None) -> int:
     p.add_argument("--port", type=int, help=argparse.SUPPRESS)
     p.add_argument("--form", default="binary", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
-    print(f"machine: {machine.one_line()}", flush=True)
-    if args.loadgen:
+    if args.loadgen:  # its stdout is the JSON the parent reads: nothing else may be printed there
         loadgen_main(args)
         return 0
+    print(f"machine: {machine.one_line()}", flush=True)
     tmp = tempfile.TemporaryDirectory(prefix="sncm-bench-")
     bundle = args.bundle or make_bundle(Path(tmp.name))
     machine_info = machine.describe()

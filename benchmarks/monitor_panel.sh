@@ -14,11 +14,18 @@
 # checkpoints (300, 600), sncm-s1's int8 twin, and the command-blind twins (every branch = follow_lane's
 # weights) of sncm-s0 and sncm-s1. Which of them are the development part and which are held out is written in
 # evaluation/monitor_panel.py (PANEL), before any held-out figure.
+#
+# DATA=DIR VAL=DIR: train on these CIL recordings instead of collecting them.
+# QUICK=1: a smoke run of the same stages (the suite's tests/test_benchmarks.py): the tiny model
+# preset, a few steps per run, one bundle of each export form; nothing of it is a result.
 set -euo pipefail
 R=$(realpath -m "${R:-runs/panel}")
 PY=${PY:-$(command -v python)}
 B=${B:-$(dirname "$PY")}
 STAGE=${STAGE:-train}
+QUICK=${QUICK:-0}
+if [ "$QUICK" = 1 ]; then EPISODES="2 --max-frames 300"; VAL_EPISODES=8; SCALE=300; EXTRA="--config tiny"; else
+  EPISODES=100; VAL_EPISODES=12; SCALE=1; EXTRA=""; fi
 stage() { echo "=== $(date -u +%FT%TZ) $*"; }
 resume() { ls "$1"/checkpoints/step_*.pt >/dev/null 2>&1 && echo --resume || true; }  # $1 = run folder
 mkdir -p "$R"
@@ -29,18 +36,22 @@ train() {  # $1 = name, $2 = seed, $3 = matching weight, $4 = steps
   if [ ! -e "$R/runs/$1/done" ]; then
     stage "train $1 (seed $2, w_a $3, $4 steps)"
     $PY $B/sncm-train --data "$R/data/train" --val "$R/data/val" --out "$R/runs/$1" $(resume "$R/runs/$1") --seed $2 \
-      --matching-weight $3 --steps $4 --precision fp32 --threads 2 --workers 1 --val-every 600 \
-      --ckpt-every 300 --keep-checkpoints 0 --no-progress
+      --matching-weight $3 --steps $(( $4 / SCALE )) --precision fp32 --threads 2 --workers 1 \
+      --val-every $(( 600 / SCALE )) --ckpt-every $(( 300 / SCALE )) --keep-checkpoints 0 --no-progress $EXTRA
     touch "$R/runs/$1/done"
   fi
 }
 
 if [ "$STAGE" = train ]; then
+  if [ -n "${DATA:-}" ] && [ ! -e "$R/data/done" ]; then  # recordings given (DATA, VAL): no collection
+    mkdir -p "$R/data" && ln -sfn "$(realpath "$DATA")" "$R/data/train" && ln -sfn "$(realpath "$VAL")" "$R/data/val"
+    touch "$R/data/done"
+  fi
   if [ ! -e "$R/data/done" ]; then
     stage "collect"
     rm -rf "$R/data"
-    $PY $B/sncm-sim collect --town town01 --weathers 1,3,6,8 --episodes 100 --seed 0 --workers 2 --out "$R/data/train" --quiet
-    $PY $B/sncm-sim collect --town town01 --weathers 1,3,6,8 --episodes 12 --seed 10000 --workers 2 --out "$R/data/val" --quiet
+    $PY $B/sncm-sim collect --town town01 --weathers 1,3,6,8 --episodes $EPISODES --seed 0 --workers 2 --out "$R/data/train" --quiet
+    $PY $B/sncm-sim collect --town town01 --weathers 1,3,6,8 --episodes $VAL_EPISODES --seed 10000 --workers 2 --out "$R/data/val" --quiet
     touch "$R/data/done"
   fi
   train sncm-s0 0 0.1 1800
@@ -51,6 +62,8 @@ fi
 
 bundle() {  # $1 = name, $2 = checkpoint, extra sncm-export flags after
   local name=$1 ck=$2; shift 2
+  # QUICK: one bundle of each export form (plain, --int8, --command-blind): exports take ~30 s each
+  if [ "$QUICK" = 1 ] && [[ ! " sncm-s0 sncm-s1-int8 blind-sncm-s1 " =~ " $name " ]]; then return 0; fi
   if [ ! -e "$R/bundles/$name/manifest.json" ]; then
     stage "export $name"
     $PY $B/sncm-export "$ck" --out "$R/bundles/$name" --val "$R/data/val" --reference "$R/data/train" --force "$@"
@@ -58,7 +71,7 @@ bundle() {  # $1 = name, $2 = checkpoint, extra sncm-export flags after
 }
 
 if [ "$STAGE" = export ]; then
-  ck() { echo "$R/runs/$1/checkpoints/step_$(printf %07d $2).pt"; }
+  ck() { echo "$R/runs/$1/checkpoints/step_$(printf %07d $(( $2 / SCALE ))).pt"; }
   bundle sncm-s0 "$(ck sncm-s0 1800)"
   bundle sncm-s0-300 "$(ck sncm-s0 300)"
   bundle sncm-s0-600 "$(ck sncm-s0 600)"

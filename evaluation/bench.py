@@ -238,6 +238,7 @@ def benchmark(
     if restart and episodes_path.exists():
         episodes_path.unlink()
     specs = build_episodes(protocol)
+    prov = provenance.describe(base=out, command=command, inputs=inputs)  # the code as the run starts
     key = run_key(spec, info, nocrash=protocol.nocrash, traffic_scale=protocol.traffic_scale)
     records, stats = run_episodes(
         specs,
@@ -260,7 +261,7 @@ def benchmark(
         workers,
         spec.post if spec.kind == "http" else None,
         len(specs),
-        provenance=provenance.describe(base=out, command=command, inputs=inputs, wall_s=stats.wall_s),
+        provenance={**prov, "wall_s": round(stats.wall_s, 2)},
     )
     write_outputs(result, out)
     return result

@@ -70,6 +70,7 @@ def junction_test(
     progress: bool = True,
     inputs: dict | None = None,
     command: list[str] | None = None,
+    max_probes: int | None = None,
 ) -> dict:
     """Run (or resume) the junction test with ``spec``; writes and returns ``junctions.json``'s document.
     ``inputs``: named files behind the run (the bundle) for the provenance block."""
@@ -80,7 +81,10 @@ def junction_test(
     probes = build_probes(tuple(conditions), None if weathers is None else tuple(weathers), tuple(kinds))
     if not probes:
         raise ValueError("no probes: the chosen conditions and weathers do not overlap")
+    if max_probes is not None:  # a smoke run: the first N probes (the report says N of the total)
+        probes = probes[:max_probes]
     key = run_key(spec, info, test="junctions", script=spec.script)
+    prov = provenance.describe(base=out, command=command, inputs=inputs)  # the code as the run starts
     t0 = time.perf_counter()
     records, stats = run_episodes(
         probes,
@@ -98,9 +102,7 @@ def junction_test(
         "format": JUNCTION_FORMAT,
         "created_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "machine": machine.describe(),
-        "provenance": provenance.describe(
-            base=out, command=command, inputs=inputs, wall_s=time.perf_counter() - t0
-        ),
+        "provenance": {**prov, "wall_s": round(time.perf_counter() - t0, 2)},
         "policy": {
             **(info or {"kind": spec.kind}),
             "name": spec.name,
@@ -289,6 +291,9 @@ def parser() -> argparse.ArgumentParser:
         default=None,
         help="comma list of weather ids to keep (default: all of each condition)",
     )
+    p.add_argument(
+        "--max-probes", type=int, default=None, help="only the first N probes (a smoke run, not a result)"
+    )
     p.add_argument("--workers", type=int, default=2, help="probe worker processes (default 2)")
     p.add_argument("--restart", action="store_true", help="discard the probes already in --out")
     p.add_argument("--no-progress", action="store_true")
@@ -373,6 +378,7 @@ def main(argv: list[str]) -> int:
             "restart": args.restart,
             "progress": not args.no_progress,
             "command": ["sncm-bench", "junctions", *argv],
+            "max_probes": args.max_probes,
         }
         if args.policy == "expert":
             result = junction_test(DriverSpec("expert", args.name or "expert"), args.out, **common)
