@@ -11,6 +11,9 @@ and every training run folder carries ``describe()``'s block:
 - ``inputs``: per named input (bundle, checkpoint) its relative path and sha256 (a bundle folder's
   digest covers every file's name and bytes, in name order);
 - ``machine``: ``sncm.machine.describe()`` (CPU model, class, flags); ``wall_s`` when given.
+
+Evaluations take the block as they start (a commit made while a run goes on does not claim it)
+and add the wall time at the end.
 """
 
 from __future__ import annotations
