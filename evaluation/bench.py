@@ -383,10 +383,7 @@ def rebuild_result(folder: Path) -> dict:
         specs = build_episodes(
             Protocol(**{**proto, "tasks": tuple(proto["tasks"]), "conditions": tuple(proto["conditions"])})
         )
-        by_id = {r["id"]: r for r in rows}
-        picked = [
-            by_id[sp.id] for sp in specs if sp.id in by_id and by_id[sp.id]["fingerprint"] == sp.fingerprint()
-        ]
+        picked = record_files.belonging_to(rows, specs)
         if not picked:
             raise ValueError(f"{folder}: none of the records belongs to the protocol of {doc_path.name}")
         doc = {**doc, "finished": len(picked)}

@@ -321,10 +321,7 @@ def rebuild_result(folder: Path) -> dict:
             None if doc.get("weathers") is None else tuple(doc["weathers"]),
             tuple(doc["kinds"]),
         )
-        by_id = {r["id"]: r for r in rows}
-        rows = [
-            by_id[q.id] for q in probes if q.id in by_id and by_id[q.id]["fingerprint"] == q.fingerprint()
-        ]
+        rows = record_files.belonging_to(rows, probes)
         if not rows:
             raise ValueError(f"{folder}: none of the records belongs to the probes of {doc_path.name}")
     else:

@@ -189,6 +189,15 @@ def read_records(path: Path, kind: type[_Record]) -> list:
     return out
 
 
+def belonging_to(rows: list[dict], specs: list) -> list[dict]:
+    """The rows (in ``specs`` order) of the episodes or probes ``specs`` describe: same id and the
+    same spec fingerprint (a row from another protocol or seed under the same id is left out)."""
+    by_id = {r["id"]: r for r in rows}
+    return [
+        by_id[sp.id] for sp in specs if sp.id in by_id and by_id[sp.id]["fingerprint"] == sp.fingerprint()
+    ]
+
+
 def append(fh, record: _Record) -> None:
     """Write one record as a line and flush (an interrupted run loses at most the line being written)."""
     fh.write(json.dumps(record.to_row()) + "\n")
@@ -211,6 +220,7 @@ __all__ = [
     "ProbeRecord",
     "RecordError",
     "append",
+    "belonging_to",
     "read_records",
     "read_rows",
     "resolve",
