@@ -9,6 +9,7 @@
 # 12 validation episodes, seed 10 000). Runs, the study's settings (default preset, batch 64, fp32
 # so both CPU classes train the same numbers), checkpoints every 300 steps, all kept:
 #   sncm-s0  1800 steps, w_a = 0.1     cil-s0  900 steps, w_a = 0     sncm-s1  600 steps, w_a = 0.1
+#   and the second held-out part: sncm-s2 1200 steps, w_a = 0.1; cil-s1 900 steps, w_a = 0
 # (fp32 on a 2-core AVX-512 Xeon without bf16 trains about 1 step/s: 1800 steps take 30 minutes,
 # which is why the panel is no bigger.) Bundles (R/bundles/NAME): each run's end, sncm-s0's earlier
 # checkpoints (300, 600), sncm-s1's int8 twin, and the command-blind twins (every branch = follow_lane's
@@ -57,6 +58,8 @@ if [ "$STAGE" = train ]; then
   train sncm-s0 0 0.1 1800
   train cil-s0 0 0 900
   train sncm-s1 1 0.1 600
+  # the second held-out part (2026-12-20, written before any of its figures): a new seed of each arm
+  if [ "$QUICK" != 1 ]; then train sncm-s2 2 0.1 1200; train cil-s1 1 0 900; fi
   stage "train done"
 fi
 
@@ -80,5 +83,9 @@ if [ "$STAGE" = export ]; then
   bundle sncm-s1 "$(ck sncm-s1 600)"
   bundle sncm-s1-int8 "$(ck sncm-s1 600)" --int8
   bundle blind-sncm-s1 "$(ck sncm-s1 600)" --command-blind
+  bundle sncm-s2 "$(ck sncm-s2 1200)"
+  bundle sncm-s2-600 "$(ck sncm-s2 600)"
+  bundle cil-s1 "$(ck cil-s1 900)"
+  bundle blind-sncm-s2 "$(ck sncm-s2 1200)" --command-blind
   stage "export done"
 fi

@@ -10,14 +10,18 @@ the evaluation knows whether the monitor should flag it.
 - ``exposure``: pixel values x 2, clipped (over-exposure);
 - ``shift``: the image moved 20 px (10 % of the width) to the right, the left edge repeated (a camera
   yawed by about 10 degrees);
-- ``occlusion``: the left 35 % of the image dark grey (dirt or a sticker on the lens).
+- ``occlusion``: the left 35 % of the image dark grey (dirt or a sticker on the lens);
+- ``noise``: Gaussian noise of sd 30 grey levels per pixel and channel, drawn from a generator seeded
+  at each episode start (a failing sensor or gain turned up at night; added 2026-12-20 for the second
+  held-out part);
+- ``darken``: pixel values x 0.35 (under-exposure, a dusk the camera does not adapt to; likewise).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-FAULTS = ("blur", "blackout", "frozen", "exposure", "shift", "occlusion")
+FAULTS = ("blur", "blackout", "frozen", "exposure", "shift", "occlusion", "noise", "darken")
 
 
 def _box_blur(frame: np.ndarray, k: int = 9) -> np.ndarray:
@@ -41,9 +45,13 @@ class CameraFault:
             raise ValueError(f"unknown camera fault {kind!r}; one of {', '.join(FAULTS)}")
         self.kind = kind
         self._held: np.ndarray | None = None
+        self._episodes = 0
+        self._rng = np.random.default_rng(0)
 
     def begin(self) -> None:
         self._held = None
+        self._rng = np.random.default_rng(self._episodes)  # the same noise for the same episode order
+        self._episodes += 1
 
     def __call__(self, frame: np.ndarray) -> np.ndarray:
         k = self.kind
@@ -62,6 +70,11 @@ class CameraFault:
             out[:, 20:] = frame[:, :-20]
             out[:, :20] = frame[:, :1]
             return out
+        if k == "noise":
+            noisy = frame.astype(np.float32) + self._rng.normal(0.0, 30.0, frame.shape).astype(np.float32)
+            return np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+        if k == "darken":
+            return np.rint(frame.astype(np.float32) * 0.35).astype(np.uint8)
         out = frame.copy()  # occlusion
         out[:, : int(0.35 * frame.shape[1])] = 40
         return out

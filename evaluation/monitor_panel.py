@@ -15,6 +15,13 @@ the **development** cells only; the **held-out** cells are scored once, with the
 has one seed-1 run, no CIL checkpoint at 600, CoRL streams for the SNCM runs and blind twins only, and
 60 probes per fault; entries were cut for time before any of their figures existed.)
 
+**The second split** (2026-12-20, written before any figure of its entries, for the redesign that
+adds the implied heading change to the passage features): every cell of the first panel is
+development (its held-out part included: its figures were seen when the design changed), and the
+held-out part is new entries only, in every condition: SNCM seed 2 at steps 600 and 1200, CIL seed 1
+at 900, the command-blind twin of SNCM seed 2 at 1200, and two faults not used before (``noise``,
+``darken``) on SNCM seed 2 at 1200. ``SPLIT`` says which split a report uses.
+
 Bundles are made by ``benchmarks/monitor_panel.sh`` under ``runs/panel/bundles/<bundle>``.
 """
 
@@ -23,7 +30,9 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 DEV, HELD_OUT = "dev", "held_out"
-HELD_OUT_CONDITIONS = ("new_town",)  # held out for every entry
+HELD_OUT_2 = "held_out_2"  # an entry's part in the second split's held-out part (see the module doc)
+HELD_OUT_CONDITIONS = ("new_town",)  # held out for every entry in the first split
+SPLIT = 2  # the split reports use (1: the first panel's; 2: the redesign's)
 
 
 @dataclass(frozen=True)
@@ -39,7 +48,12 @@ class PanelEntry:
     def to_dict(self) -> dict:
         return asdict(self)
 
-    def part_of(self, condition: str) -> str:
+    def part_of(self, condition: str, split: int = SPLIT) -> str:
+        """DEV or HELD_OUT for a cell of this entry in ``condition`` under ``split``."""
+        if split == 2:
+            return HELD_OUT if self.part == HELD_OUT_2 else DEV
+        if self.part == HELD_OUT_2:
+            raise ValueError(f"{self.name} is not in the first split")
         return HELD_OUT if condition in HELD_OUT_CONDITIONS else self.part
 
 
@@ -60,6 +74,13 @@ PANEL: tuple[PanelEntry, ...] = (
     PanelEntry("exposure", "sncm-s0", HELD_OUT, fault="exposure", corl=False),
     PanelEntry("shift", "sncm-s0", HELD_OUT, fault="shift", corl=False),
     PanelEntry("occlusion", "sncm-s0", HELD_OUT, fault="occlusion", corl=False),
+    # the second split's held-out part (see the module doc)
+    PanelEntry("sncm-s2", "sncm-s2", HELD_OUT_2),
+    PanelEntry("sncm-s2-600", "sncm-s2-600", HELD_OUT_2, corl=False),
+    PanelEntry("cil-s1", "cil-s1", HELD_OUT_2, corl=False),
+    PanelEntry("blind-sncm-s2", "blind-sncm-s2", HELD_OUT_2),
+    PanelEntry("noise", "sncm-s2", HELD_OUT_2, fault="noise", corl=False),
+    PanelEntry("darken", "sncm-s2", HELD_OUT_2, fault="darken", corl=False),
 )
 
 
