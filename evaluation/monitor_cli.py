@@ -2,9 +2,12 @@
 
     sncm-bench monitor run --panel-dir runs/panel --out benchmarks/results/monitor_eval [--only a,b]
     sncm-bench monitor report --out benchmarks/results/monitor_eval
+    sncm-bench monitor pack --out runs/monitor_eval --panel-dir runs/panel --dest DIR [--demonstrations D]
 
 ``run`` drives every panel entry whose bundle exists (``sncm.evaluation.monitor_drive``; resumable:
-finished entries are kept); ``report`` replays the recorded traffic through the service's own
+finished entries are kept); ``pack`` copies the finished entries' records (the traffic log compacted)
+and the demonstrations' targets into a folder to commit, which ``report`` reads without the panel's
+bundles (``--out DIR --panel-dir DIR --demonstrations DIR/demonstrations.npz``); ``report`` replays the recorded traffic through the service's own
 monitor code and writes the records, the tables and the PNGs (``sncm.evaluation.monitor_report``).
 """
 
@@ -79,12 +82,39 @@ def _report(argv: list[str]) -> int:
     return report(argv)
 
 
+def _pack(argv: list[str]) -> int:
+    from sncm.evaluation.monitor_report import pack
+    from sncm.passages import pack_demonstrations
+
+    p = argparse.ArgumentParser(
+        prog="sncm-bench monitor pack", description="Copy the driven panel's records into a folder to commit."
+    )
+    p.add_argument("--out", type=Path, required=True, help="the folder `sncm-bench monitor run` wrote")
+    p.add_argument(
+        "--panel-dir", type=Path, default=Path("runs/panel"), help="the bundles (their references)"
+    )
+    p.add_argument("--dest", type=Path, required=True, help="where to write cells/<entry>/")
+    p.add_argument(
+        "--demonstrations",
+        type=Path,
+        default=None,
+        help="also write their targets as DEST/demonstrations.npz",
+    )
+    args = p.parse_args(argv)
+    names = pack(args.out, args.panel_dir, args.dest)
+    print(f"packed {len(names)} entries into {args.dest / 'cells'}: {', '.join(names)}")
+    if args.demonstrations is not None:
+        n = pack_demonstrations(args.demonstrations, args.dest / "demonstrations.npz")
+        print(f"wrote the targets of {n} demonstration frames to {args.dest / 'demonstrations.npz'}")
+    return 0
+
+
 def main(argv: list[str]) -> int:
-    if not argv or argv[0] not in ("run", "report"):
-        print("usage: sncm-bench monitor {run,report} ... (--help after either)", file=sys.stderr)
+    if not argv or argv[0] not in ("run", "report", "pack"):
+        print("usage: sncm-bench monitor {run,report,pack} ... (--help after any)", file=sys.stderr)
         return 2
     try:
-        return {"run": _run, "report": _report}[argv[0]](argv[1:])
+        return {"run": _run, "report": _report, "pack": _pack}[argv[0]](argv[1:])
     except (SNCMError, ValueError, RuntimeError) as exc:
         print(f"sncm-bench monitor: error: {exc}", file=sys.stderr)
         return 2

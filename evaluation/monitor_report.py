@@ -48,6 +48,7 @@ RESULT_FILE, CELLS_FILE, PASSAGES_FILE, REPORT_FILE = (
     "passages.jsonl.gz",
     "report.md",
 )
+TRAFFIC_FILE, PACKED_TRAFFIC, SERVED_REFERENCE = "traffic.jsonl", "traffic.jsonl.gz", "served_reference.json"
 
 
 def read_jsonl(path: Path) -> list:
@@ -59,11 +60,15 @@ def read_jsonl(path: Path) -> list:
 
 
 def traffic_rows(cell_dir: Path) -> list[tuple]:
-    """(time, agent, command index, steer, speed, repeated) per served frame, in serving order."""
+    """(time, agent, command index, steer, speed, repeated) per served frame, in serving order (from
+    the service's ``traffic.jsonl``, or the packed ``traffic.jsonl.gz``)."""
     index = {n: i for i, n in enumerate(COMMAND_NAMES)}
     last: dict[str, int] = {}
     out = []
-    for t, agent, cmd, steer, speed, digest in read_jsonl(cell_dir / "traffic.jsonl"):
+    path = cell_dir / TRAFFIC_FILE
+    if not path.exists() and (cell_dir / PACKED_TRAFFIC).exists():
+        path = cell_dir / PACKED_TRAFFIC
+    for t, agent, cmd, steer, speed, digest in read_jsonl(path):
         repeated = last.get(agent) == digest
         last[agent] = digest
         out.append((t, agent, index[cmd], steer, speed, repeated))
@@ -400,6 +405,49 @@ def bundle_reference(panel_dir: Path, bundle: str) -> dict | None:
     return m.get("monitor")
 
 
+def served_reference(cell_dir: Path, panel_dir: Path, bundle: str) -> dict | None:
+    """The reference the entry's service ran with: its bundle's, or the packed copy beside the traffic."""
+    if (panel_dir / "bundles" / bundle / "manifest.json").exists():
+        return bundle_reference(panel_dir, bundle)
+    if (cell_dir / SERVED_REFERENCE).exists():
+        return json.loads((cell_dir / SERVED_REFERENCE).read_text())
+    return None
+
+
+def pack(out: Path, panel_dir: Path, dest: Path) -> list[str]:
+    """Copy every finished entry's records under ``out/cells`` to ``dest/cells`` in a form to commit:
+    the traffic log gzipped with its floats rounded (time 1 ms, steer 1e-5, speed 1 mm/s) and its frame
+    digests cut to 12 hex digits (enough to tell a repeated frame), the probe and episode records, the
+    live views, meta and the served reference. ``report --out dest`` then scores them without the
+    panel's bundles. Returns the entries packed."""
+    import shutil
+
+    done = []
+    for d in sorted((out / "cells").glob("*/done.json")):
+        src = d.parent
+        meta = json.loads((src / "meta.json").read_text())
+        to = dest / "cells" / src.name
+        to.mkdir(parents=True, exist_ok=True)
+        for f in src.iterdir():
+            record = f.suffix == ".jsonl" and f.name != TRAFFIC_FILE
+            if record or f.name.startswith("monitor_") or f.name in ("meta.json", "done.json"):
+                shutil.copyfile(f, to / f.name)
+        with (
+            (src / TRAFFIC_FILE).open() as fin,
+            gzip.open(to / PACKED_TRAFFIC, "wt", compresslevel=9) as fout,
+        ):
+            for line in fin:
+                if line.strip():
+                    t, agent, cmd, steer, speed, digest = json.loads(line)
+                    row = [round(t, 3), agent, cmd, round(steer, 5), round(speed, 3), str(digest)[:12]]
+                    fout.write(json.dumps(row, separators=(",", ":")) + "\n")
+        ref = served_reference(src, panel_dir, meta["bundle"])
+        if ref is not None:
+            (to / SERVED_REFERENCE).write_text(json.dumps(ref))
+        done.append(src.name)
+    return done
+
+
 def evaluate(out: Path, panel_dir: Path, reference_fn=None) -> dict:
     """Every driven entry under ``out/cells``; ``reference_fn(entry)`` overrides the bundles' reference
     (design exploration on the development part)."""
@@ -411,10 +459,8 @@ def evaluate(out: Path, panel_dir: Path, reference_fn=None) -> dict:
         if not e.fault:
             by_bundle[e.bundle] += read_jsonl(d / "junctions.jsonl")
     for d, e in entries.items():
-        ref = reference_fn(e) if reference_fn else bundle_reference(panel_dir, e.bundle)
-        served = (
-            bundle_reference(panel_dir, e.bundle) if (panel_dir / "bundles" / e.bundle).exists() else None
-        )
+        served = served_reference(d, panel_dir, e.bundle)
+        ref = reference_fn(e) if reference_fn else served
         c, r, h, k = entry_cells(d, e, ref, follow_rates(by_bundle[e.bundle]), served)
         cells += c
         records += r

@@ -176,6 +176,10 @@ class PassageRulesSpec(_Strict):
     min_speed: float = Field(ge=0)
     stall_frames: int = Field(ge=1)
     frozen_share: float = Field(gt=0, le=1)
+    # the vehicle of the implied heading change (references before it: the embedded simulator's car)
+    wheelbase: float = Field(default=2.7, gt=0)
+    max_steer_deg: float = Field(default=35.0, gt=0, lt=90)
+    frame_s: float = Field(default=0.1, gt=0)
 
 
 class CommandReference(_Strict):
@@ -197,8 +201,11 @@ class CommandReference(_Strict):
     @model_validator(mode="after")
     def _bounds(self) -> CommandReference:
         if self.bounds is not None:
-            if set(self.bounds) != {"peak_left", "peak_right"}:
-                raise ValueError(f"bounds must name peak_left and peak_right, got {sorted(self.bounds)}")
+            # yaw_deg (the implied heading change) from the reference that added it; optional before
+            if set(self.bounds) - {"yaw_deg"} != {"peak_left", "peak_right"}:
+                raise ValueError(
+                    f"bounds must name peak_left, peak_right (and yaw_deg), got {sorted(self.bounds)}"
+                )
             for k, b in self.bounds.items():
                 if len(b) != 2 or not all(math.isfinite(x) for x in b) or b[0] > b[1]:
                     raise ValueError(f"bounds[{k!r}] must be a finite [lo, hi] with lo <= hi, got {b}")

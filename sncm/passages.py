@@ -12,9 +12,15 @@ What is measured on a passage (``PassageRules``):
 - frames slower than ``min_speed`` are *stationary* and frames identical to the agent's previous
   one are *repeated*; both are left out of the steering figures and counted;
 - on the remaining (moving, fresh) frames in order, the steer is smoothed by a running mean of
-  ``smooth_frames`` and the passage's two **features** are its peaks: ``peak_left`` = the largest
-  smoothed left steer (-steer, at least 0) and ``peak_right`` = the largest smoothed right steer.
-  A left turn has a large ``peak_left`` and a small ``peak_right``; a straight crossing both small;
+  ``smooth_frames`` and the passage's first two **features** are its peaks: ``peak_left`` = the
+  largest smoothed left steer (-steer, at least 0) and ``peak_right`` = the largest smoothed right
+  steer. A left turn has a large ``peak_left`` and a small ``peak_right``; a straight crossing both small;
+- the third feature, ``yaw_deg``, is the **implied heading change**: the served steer and the measured
+  speed of every frame of the passage integrated through the vehicle's kinematic bicycle
+  (``yaw_step``: wheelbase, front-wheel angle at full steer, frame period in the rules), in degrees,
+  > 0 = to the left. It is where the served controls take the car: ~+90 for a left turn driven
+  through, ~0 for a straight crossing, whatever the junction's radius. A turn started and given up,
+  or a crossing driven with a small steady bias, keeps small peaks but ends at the wrong heading;
 - a passage with fewer than ``min_frames`` moving fresh frames is *short*: no steering judgement;
 - a passage with at least ``min_frames`` frames is *interrupted* when it is *frozen* (at least
   ``frozen_share`` of its frames repeated: a stuck camera), *stalled* (at least ``stall_frames``
@@ -46,7 +52,8 @@ import numpy as np
 
 from sncm.commands import COMMAND_NAMES, N_COMMANDS
 
-FEATURES = ("peak_left", "peak_right")
+FEATURES = ("peak_left", "peak_right", "yaw_deg")
+N_PEAKS = 2  # the first features are steer peaks (>= 0, the steer margin); the last is the heading change
 FOLLOW_LANE = 0  # branch index: an episode normally ends under follow_lane, so it is never "unfinished"
 KINDS = ("judged", "short")
 
@@ -61,6 +68,12 @@ class PassageRules:
     min_speed: float = 0.5  # [m/s] slower frames are stationary
     stall_frames: int = 100  # stationary frames that make a passage stalled (10 s at 10 Hz)
     frozen_share: float = 0.5  # share of repeated frames that makes a passage frozen
+    # The vehicle the served steer drives, for the implied heading change: the embedded simulator's car
+    # (simulator/kinematics.py); a CARLA deployment sets its vehicle's at export. A reference built
+    # with other values than the traffic's vehicle scales every yaw_deg by the same factor.
+    wheelbase: float = 2.7  # [m]
+    max_steer_deg: float = 35.0  # [deg] front-wheel angle at steer = +-1
+    frame_s: float = 0.1  # [s] between frames of one agent (the client's step; CIL records at 10 Hz)
 
     def __post_init__(self) -> None:
         if not 1 <= self.smooth_frames <= self.min_frames <= self.max_frames:
@@ -70,6 +83,8 @@ class PassageRules:
             )
         if self.min_speed < 0 or self.stall_frames < 1 or not 0 < self.frozen_share <= 1:
             raise ValueError(f"PassageRules: bad min_speed, stall_frames or frozen_share in {self}")
+        if not (self.wheelbase > 0 and 0 < self.max_steer_deg < 90 and self.frame_s > 0):
+            raise ValueError(f"PassageRules: bad wheelbase, max_steer_deg or frame_s in {self}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -86,6 +101,21 @@ def peaks(steers: np.ndarray | list[float], smooth: int) -> tuple[float, float]:
     return max(0.0, float(-m.min())), max(0.0, float(m.max()))
 
 
+def yaw_step(steer: float, speed: float, rules: PassageRules) -> float:
+    """Heading change [deg] (> 0 = left) of one frame: ``speed`` [m/s] for ``rules.frame_s`` under
+    ``steer`` (< 0 = left), the centre-of-mass kinematic bicycle the embedded simulator drives."""
+    delta = -max(-1.0, min(1.0, steer)) * math.radians(rules.max_steer_deg)
+    beta = math.atan(math.tan(delta) / 2)
+    return math.degrees(2 * math.sin(beta) / rules.wheelbase * max(speed, 0.0) * rules.frame_s)
+
+
+def yaw_steps(steer: np.ndarray, speed: np.ndarray, rules: PassageRules) -> np.ndarray:
+    """``yaw_step`` of arrays (the demonstrations)."""
+    delta = -np.clip(np.asarray(steer, np.float64), -1, 1) * math.radians(rules.max_steer_deg)
+    beta = np.arctan(np.tan(delta) / 2)
+    return np.degrees(2 * np.sin(beta) / rules.wheelbase * np.maximum(speed, 0.0) * rules.frame_s)
+
+
 @dataclass
 class Passage:
     """One agent's open run of one command, as it is fed frame by frame."""
@@ -99,12 +129,20 @@ class Passage:
     frames: int = 0
     stationary: int = 0
     repeated: int = 0
+    yaw: float = 0.0  # [deg] implied heading change over every frame (repeated and stationary ones too)
 
     def add(
-        self, steer: float, *, stationary: bool = False, repeated: bool = False, now: float = 0.0
+        self,
+        steer: float,
+        *,
+        stationary: bool = False,
+        repeated: bool = False,
+        now: float = 0.0,
+        yaw: float = 0.0,
     ) -> None:
         self.frames += 1
         self.last = now
+        self.yaw += yaw
         if repeated:
             self.repeated += 1
         elif stationary:
@@ -120,7 +158,7 @@ class Judgement:
     command: int
     agent: str
     kind: str  # "judged" (enough moving fresh frames) or "short"
-    features: tuple[float, float] | None
+    features: tuple[float, float, float] | None  # FEATURES
     unlike: bool  # judged, and a feature outside the reference's interval
     frozen: bool
     stalled: bool
@@ -144,9 +182,9 @@ class Judgement:
 
 
 def judge(p: Passage, rules: PassageRules, bounds: np.ndarray | None) -> Judgement:
-    """A closed passage measured; ``unlike`` when judged and a feature is outside ``bounds`` (2, 2)."""
+    """A closed passage measured; ``unlike`` when judged and a feature is outside ``bounds`` (3, 2)."""
     judged = len(p.steers) >= rules.min_frames
-    feats = peaks(p.steers, rules.smooth_frames) if judged else None
+    feats = (*peaks(p.steers, rules.smooth_frames), p.yaw) if judged else None
     unlike = bool(judged and bounds is not None and outside(np.array(feats), bounds)[0])
     return Judgement(
         command=p.command,
@@ -172,7 +210,9 @@ class ReferenceConfig:
     """How the reference is built from demonstrations."""
 
     coverage: float = 0.99  # central share of the expert's passages each feature's interval holds
-    margin: float = 0.05  # [steer] each interval is widened by this (the policy is not the expert)
+    margin: float = 0.05  # [steer] each peak's interval is widened by this (the policy is not the expert)
+    yaw_margin: float = 10.0  # [deg] the heading change's interval is widened by this
+    heading: bool = True  # judge the heading change (False: bounds on the peaks only, as before it)
     folds: int = 5  # out-of-sample unlike rate: intervals from the other folds of episodes
     window: int = 20  # judged passages per command the verdict looks at
     min_passages: int = 8  # judged passages before "following" can be said
@@ -185,7 +225,7 @@ class ReferenceConfig:
     shift_bound: float = 0.2
 
     def __post_init__(self) -> None:
-        if not 0.5 < self.coverage < 1 or self.margin < 0 or self.folds < 2:
+        if not 0.5 < self.coverage < 1 or self.margin < 0 or self.yaw_margin < 0 or self.folds < 2:
             raise ValueError(f"ReferenceConfig: bad coverage, margin or folds in {self}")
         if not 1 <= self.min_passages <= self.window or not 0 < self.window_false_alarm < 1:
             raise ValueError(f"ReferenceConfig: bad window, min_passages or window_false_alarm in {self}")
@@ -216,15 +256,19 @@ def wilson_upper(hits: int, n: int, z: float = 1.6449) -> float:
 
 
 def intervals(feats: np.ndarray, cfg: ReferenceConfig) -> np.ndarray:
-    """(2, 2) [feature, lo/hi] central intervals of ``feats`` (n, 2), widened by the margin."""
+    """(3, 2) [feature, lo/hi] central intervals of ``feats`` (n, 3), each widened by its margin
+    (the peaks' ``margin``, floored at 0; the heading change's ``yaw_margin``)."""
     tail = (1 - cfg.coverage) / 2
-    lo = np.quantile(feats, tail, axis=0) - cfg.margin
-    hi = np.quantile(feats, 1 - tail, axis=0) + cfg.margin
-    return np.stack([np.maximum(lo, 0.0), hi], axis=1)
+    k = feats.shape[1]
+    margin = np.array([cfg.margin] * N_PEAKS + [cfg.yaw_margin] * (k - N_PEAKS))
+    lo = np.quantile(feats, tail, axis=0) - margin
+    hi = np.quantile(feats, 1 - tail, axis=0) + margin
+    lo[:N_PEAKS] = np.maximum(lo[:N_PEAKS], 0.0)
+    return np.stack([lo, hi], axis=1)
 
 
 def outside(feats: np.ndarray, bounds: np.ndarray) -> np.ndarray:
-    """Per row of ``feats`` (n, 2): True where a feature is outside its [lo, hi]."""
+    """Per row of ``feats`` (n, k): True where a feature is outside its [lo, hi] (k rows of bounds)."""
     f = np.atleast_2d(feats)
     return ((f < bounds[:, 0]) | (f > bounds[:, 1])).any(axis=1)
 
@@ -236,10 +280,13 @@ def demonstration_passages(
 
     Each episode is a dict of equal-length arrays: ``command`` (branch index), ``steer`` (the
     expert's label), ``speed`` [m/s] and optionally ``noise`` (True where noise was injected; those
-    frames are left out of the steering series, as they are not how the expert drives)."""
+    frames are left out of the steering series, as they are not how the expert drives) and
+    ``applied`` (the steer the car was driven with, noise included: the heading change integrates
+    it over every frame, as the car moved; the label where absent)."""
     out = []
     for e, ep in enumerate(episodes):
         noise = ep.get("noise")
+        yaw = yaw_steps(ep.get("applied", ep["steer"]), ep["speed"], rules)
         open_: Passage | None = None
         for i, (c, s, v) in enumerate(zip(ep["command"], ep["steer"], ep["speed"], strict=True)):
             c = int(c)
@@ -252,8 +299,9 @@ def demonstration_passages(
             if noise is not None and noise[i]:
                 open_.frames += 1
                 open_.last = float(i)
+                open_.yaw += float(yaw[i])
                 continue
-            open_.add(float(s), stationary=float(v) < rules.min_speed, now=float(i))
+            open_.add(float(s), stationary=float(v) < rules.min_speed, now=float(i), yaw=float(yaw[i]))
         if open_ is not None:  # the episode ended under this command: as an agent falling silent
             open_.closed_by = "silence"
             out.append((e, judge(open_, rules, None)))
@@ -272,6 +320,8 @@ def build_reference(episodes: list[dict[str, np.ndarray]], rules: PassageRules, 
             continue
         eps = np.array([e for e, _ in judged])
         feats = np.array([j.features for _, j in judged])
+        if not cfg.heading:
+            feats = feats[:, :N_PEAKS]
         fold = np.unique(eps, return_inverse=True)[1] % cfg.folds
         hits = 0
         for f in range(cfg.folds):
@@ -288,7 +338,7 @@ def build_reference(episodes: list[dict[str, np.ndarray]], rules: PassageRules, 
             "episodes": len(set(eps.tolist())),
             "bounds": {
                 k: [round(float(lo), 5), round(float(hi), 5)]
-                for k, (lo, hi) in zip(FEATURES, intervals(feats, cfg), strict=True)
+                for k, (lo, hi) in zip(FEATURES[: feats.shape[1]], intervals(feats, cfg), strict=True)
             },
             "unlike_out_of_sample": hits,
             "unlike_rate_upper": round(rate_upper, 5),
@@ -302,7 +352,7 @@ def build_reference(episodes: list[dict[str, np.ndarray]], rules: PassageRules, 
             "turn_quantiles": _turn_quantiles(name, feats),
             "quantiles": {
                 k: [round(float(x), 4) for x in np.quantile(feats[:, i], [0.01, 0.1, 0.5, 0.9, 0.99])]
-                for i, k in enumerate(FEATURES)
+                for i, k in enumerate(FEATURES[: feats.shape[1]])
             },
         }
     return {
@@ -349,6 +399,7 @@ def episodes_from_targets(targets: np.ndarray, dt_ms: float = 100.0) -> list[dic
             {
                 "command": np.array([codes[int(c)] for c in rows[:, cil.COMMAND]], dtype=np.int64),
                 "steer": rows[:, cil.STEER].astype(np.float64),
+                "applied": rows[:, cil.STEER_NOISE].astype(np.float64),
                 "speed": rows[:, cil.SPEED_KMH].astype(np.float64) / KMH_PER_MS,
                 "noise": rows[:, cil.NOISE_FLAG] > 0.5,
             }
@@ -462,7 +513,11 @@ class PassageMonitor:
         for name in COMMAND_NAMES:
             ref = (reference or {}).get("commands", {}).get(name) or {}
             b = ref.get("bounds")
-            self.bounds.append(None if b is None else np.array([b[k] for k in FEATURES], dtype=np.float64))
+            # a reference built before the heading change (no yaw_deg bounds) does not judge it
+            unbounded = [-math.inf, math.inf]
+            self.bounds.append(
+                None if b is None else np.array([b.get(k, unbounded) for k in FEATURES], dtype=np.float64)
+            )
             q = ref.get("turn_quantiles")
             self.turn_q.append(None if q is None or b is None else np.asarray(q, dtype=np.float64))
             self.alarms.append(
@@ -495,7 +550,13 @@ class PassageMonitor:
                 self._close(evicted)
         else:
             self._open.move_to_end(agent)
-        p.add(steer, stationary=speed < self.rules.min_speed, repeated=repeated, now=now)
+        p.add(
+            steer,
+            stationary=speed < self.rules.min_speed,
+            repeated=repeated,
+            now=now,
+            yaw=yaw_step(steer, speed, self.rules),
+        )
 
     def close_idle(self, now: float) -> None:
         while self._open:
@@ -554,7 +615,8 @@ class PassageMonitor:
 
 def read_demonstrations(folder) -> tuple[np.ndarray, list[str]]:
     """Every ``data_*.h5`` file's targets under ``folder`` (recursively, in name order) and the files'
-    paths relative to it; ``DatasetError`` naming the file that cannot be read. Images are not read."""
+    paths relative to it; ``DatasetError`` naming the file that cannot be read. Images are not read.
+    ``folder`` may also be the ``.npz`` that ``pack_demonstrations`` wrote."""
     from pathlib import Path
 
     import h5py
@@ -563,6 +625,12 @@ def read_demonstrations(folder) -> tuple[np.ndarray, list[str]]:
     from sncm.errors import DatasetError
 
     folder = Path(folder)
+    if folder.suffix == ".npz" and folder.is_file():  # pack_demonstrations' file
+        try:
+            with np.load(folder) as z:
+                return np.asarray(z["targets"], dtype=np.float32), [str(x) for x in z["files"]]
+        except (OSError, KeyError, ValueError) as exc:
+            raise DatasetError(f"cannot read the packed demonstrations {folder.name}: {exc}") from None
     files = sorted(folder.rglob(cil.FILE_GLOB))
     if not files:
         raise DatasetError(f"no {cil.FILE_GLOB} files under {folder}")
@@ -574,6 +642,14 @@ def read_demonstrations(folder) -> tuple[np.ndarray, list[str]]:
         except (OSError, KeyError) as exc:
             raise DatasetError(f"cannot read {cil.TARGETS_KEY!r} of {f.name}: {exc}") from None
     return np.concatenate(parts), [str(f.relative_to(folder)) for f in files]
+
+
+def pack_demonstrations(folder, path) -> int:
+    """The targets of the demonstrations under ``folder`` (no images) into one compressed ``.npz`` that
+    ``read_demonstrations`` reads as it reads the folder; returns the frame count."""
+    targets, files = read_demonstrations(folder)
+    np.savez_compressed(path, targets=targets, files=np.array(files))
+    return len(targets)
 
 
 def reference_from(folder, rules: PassageRules | None = None, cfg: ReferenceConfig | None = None) -> dict:

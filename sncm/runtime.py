@@ -76,12 +76,11 @@ class BackendUnavailableError(BundleError):
 
 @functools.cache
 def cpu_has_bf16() -> bool:
-    """True when the CPU advertises native BF16 arithmetic (AVX-512-BF16 or AMX-BF16)."""
-    try:
-        flags = Path("/proc/cpuinfo").read_text().split()
-    except OSError:
-        return False
-    return "avx512_bf16" in flags or "amx_bf16" in flags
+    """True when the CPU advertises native BF16 arithmetic (AVX-512-BF16 or AMX-BF16) and
+    ``SNCM_CPU_FLAGS_CAP`` does not take it away (``sncm.machine``)."""
+    from sncm import machine
+
+    return machine.has("bf16")
 
 
 @functools.cache

@@ -64,7 +64,13 @@ def _read_cil_arrays(data_dir):
 
 
 def _train_tiny_policy(data_dir, steps=TINY_TRAIN_STEPS, seed=0):
-    """A few seconds of real torch steps: plain MSE on each frame's commanded branch."""
+    """A few seconds of real torch steps: plain MSE on each frame's commanded branch.
+
+    Batch 32 and the learning rate decayed to 1e-4 (cosine): with a constant 2e-3 at batch 16 the
+    100-step model was as good or as bad as the last noisy steps left it, and which one depended on
+    the CPU's fp32 kernels (on an AMD EPYC with AVX-512-BF16 it steered 0.1-0.16 the wrong way on
+    straight road, where the Xeons' model did not); decayed, it steers within ~0.04 of its frames'
+    steer at 100, 200 and 300 steps alike."""
     import numpy as np
     import torch
 
@@ -82,14 +88,16 @@ def _train_tiny_policy(data_dir, steps=TINY_TRAIN_STEPS, seed=0):
     torch.manual_seed(seed)
     model = SNCMPolicy(ModelConfig.no_dropout(feature_dim=64))
     opt = torch.optim.Adam(model.parameters(), lr=2e-3)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps, eta_min=1e-4)
     gen = torch.Generator().manual_seed(seed)
     model.train()
     for _ in range(steps):
-        idx = torch.randint(0, len(images), (16,), generator=gen)
+        idx = torch.randint(0, len(images), (32,), generator=gen)
         loss = ((model(images[idx], speeds[idx], commands[idx]) - actions[idx]) ** 2).mean()
         opt.zero_grad()
         loss.backward()
         opt.step()
+        sched.step()
     priors = np.stack([smoothed_prior(targets[commands.numpy() == i, cil.STEER]) for i in range(4)])
     return model.eval(), torch.from_numpy(priors), loss.item()
 
@@ -194,9 +202,9 @@ def in_process(tiny_bundle):
 def tiny_monitor_bundles(tmp_path_factory, tiny_checkpoint, tiny_val_dir):
     """{"healthy", "blind"}: ``tiny_checkpoint`` exported with a passage reference built from
     passage-shaped demonstrations (``write_passage_episodes``, 150 episodes, black frames), the blind
-    one with every branch set to follow_lane's weights (``command_blind``). The window shift test is
-    off here (``shift_bound=0``): the 100-step tiny model turns less than its demonstrations, which
-    that test exists to flag; it has its own tests in tests/sncm/test_passages.py."""
+    one with every branch set to follow_lane's weights (``command_blind``). The reference is the
+    default one (peaks, heading change and the window shift test): the tiny model trained with a
+    decaying learning rate turns like its demonstrations (``_train_tiny_policy``)."""
     from sncm.export import ExportConfig, export_bundle
     from sncm.passages import ReferenceConfig
     from sncm.training.synthetic import write_passage_episodes
@@ -210,7 +218,7 @@ def tiny_monitor_bundles(tmp_path_factory, tiny_checkpoint, tiny_val_dir):
             reference_dir=root / "demos",
             version=name,
             command_blind=blind,
-            reference=ReferenceConfig(shift_bound=0.0),
+            reference=ReferenceConfig(),
         )
         out[name] = export_bundle(tiny_checkpoint, root / "bundles" / name, cfg)
     return out

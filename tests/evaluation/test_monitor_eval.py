@@ -40,6 +40,16 @@ def test_each_fault_changes_the_frame_as_documented():
     assert (shifted[:, 20:] == a[:, :-20]).all()
     occ = out["occlusion"](a)
     assert (occ[:, :70] == 40).all() and (occ[:, 70:] == a[:, 70:]).all()
+    noise = out["noise"]
+    noise.begin()
+    n1 = noise(a).astype(float)
+    assert 20 < np.abs(n1 - a).mean() < 30 and not (noise(a) == n1).all()  # fresh noise per frame
+    noise.begin()
+    again = CameraFault("noise")
+    again.begin()
+    assert (again(a) == n1.astype(np.uint8)).all()  # the first episode's noise, seeded
+    dark = out["darken"](a)
+    assert (dark <= a).all() and dark.mean() < 0.4 * a.mean() + 1
     with pytest.raises(ValueError, match="unknown camera fault"):
         CameraFault("fog")
 
@@ -61,7 +71,7 @@ def test_a_reduced_panel_runs_and_its_records_rebuild_its_report(panel_dir, tmp_
     from sncm.evaluation.bench import main as bench
 
     panel = [
-        {"name": "tiny-blind", "bundle": "tiny-blind", "part": "held_out"},
+        {"name": "tiny-blind", "bundle": "tiny-blind", "part": "held_out_2"},
         {"name": "tiny-frozen", "bundle": "tiny", "part": "dev", "fault": "frozen", "corl": False},
     ]
     (tmp_path / "panel.json").write_text(json.dumps(panel))
@@ -84,8 +94,8 @@ def test_a_reduced_panel_runs_and_its_records_rebuild_its_report(panel_dir, tmp_
     assert {c["entry"] for c in cells} == {"tiny-blind", "tiny-frozen"}
     for c in cells:
         assert c["probes"] >= 1 and 0 <= c["follow"] <= 1 and c["truth"] in ("failing", "grey", "healthy")
-        held_out = c["entry"] == "tiny-blind" or c["condition"] == "new_town"  # the new town: always held out
-        assert c["passages"] >= 1 and c["part"] == ("held_out" if held_out else "dev")
+        # the second split: held out = the held_out_2 entries in every condition
+        assert c["passages"] >= 1 and c["part"] == ("held_out" if c["entry"] == "tiny-blind" else "dev")
     frozen = [c for c in cells if c["entry"] == "tiny-frozen"]
     assert frozen and all(c["warmup_passages"] >= 0 for c in frozen)
     assert sum(c["interrupted"] for c in frozen) >= 1  # the frozen camera's passages are interrupted
@@ -95,3 +105,15 @@ def test_a_reduced_panel_runs_and_its_records_rebuild_its_report(panel_dir, tmp_
     assert bench(["monitor", "report", "--out", str(out), "--results", str(results), "--from-records"]) == 0
     assert (results / "report.md").read_text() == report
     assert (results / "monitor_eval.png").stat().st_size > 1000
+    # packed for a commit: scored again without the bundles, the same cells
+    packed = tmp_path / "packed"
+    assert (
+        bench(["monitor", "pack", "--out", str(out), "--panel-dir", str(panel_dir), "--dest", str(packed)])
+        == 0
+    )
+    assert (packed / "cells" / "tiny-blind" / "traffic.jsonl.gz").exists()
+    assert not (packed / "cells" / "tiny-blind" / "traffic.jsonl").exists()
+    again = tmp_path / "again"
+    args = ["--out", str(packed), "--panel-dir", str(tmp_path / "no-bundles"), "--results", str(again)]
+    assert bench(["monitor", "report", *args]) == 0
+    assert cells == [json.loads(x) for x in (again / "cells.jsonl").read_text().splitlines()]

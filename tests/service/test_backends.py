@@ -9,6 +9,7 @@ CPU is asserted as the documented behaviour for it, with the CPU in the failure 
 from __future__ import annotations
 
 import json
+import re
 
 import httpx
 import numpy as np
@@ -29,6 +30,9 @@ from sncm.runtime import (
 from tests.service.conftest import copy_bundle, serve, settings_for, val_frames
 
 pytest.importorskip("openvino", reason="the openvino extra is part of make test's install")
+# What auto picks on this CPU. The tests that assert serving within tolerance use f32: whether bf16
+# is within it depends on the CPU's bf16 kernels (the AMX Xeon's were; an AMD EPYC with AVX-512-BF16
+# differed by 0.0128 in steer on the tiny bundle), which the load check decides (tested below).
 OV_PRECISION = "bf16" if runtime.cpu_has_bf16() else "f32"
 
 
@@ -46,11 +50,11 @@ def test_auto_picks_openvino_only_with_bf16_and_the_package(monkeypatch):
 
 
 def test_openvino_runs_the_same_fp32_bundle_within_tolerance(tiny_bundle, tiny_val_dir):
-    opts = RuntimeOptions(backend="openvino", openvino_precision=OV_PRECISION)
+    opts = RuntimeOptions(backend="openvino", openvino_precision="f32")
     ov = BundleRunner.load(tiny_bundle, opts)
     ref = BundleRunner.load(tiny_bundle)
     assert ov.backend == "openvino" and not ov.int8
-    assert ov.describe()["backend"] == f"openvino {OV_PRECISION}"
+    assert ov.describe()["backend"] == "openvino f32"
     parity = ov.backend_parity
     assert parity["steer"] <= STEER_TOLERANCE and parity["throttle_brake"] <= PEDAL_TOLERANCE
     images, speeds, commands = val_frames(tiny_val_dir)
@@ -145,6 +149,25 @@ def test_a_format_2_int8_bundle_without_check_frames_is_refused(tiny_int8_bundle
         BundleRunner.load(bundle2, RuntimeOptions(int8="auto"))
 
 
+def test_openvino_bf16_is_served_only_within_tolerance(tiny_bundle):
+    """bf16 on this CPU: served with its measured parity inside the bounds, or refused with figures
+    that are outside them; ``auto`` (OpenVINO bf16 where the CPU has BF16) serves onnxruntime then."""
+    try:
+        ov = BundleRunner.load(tiny_bundle, RuntimeOptions(backend="openvino", openvino_precision="bf16"))
+    except BundleError as exc:
+        steer, pedals = (float(x) for x in re.search(r"by ([\d.]+) in steer and ([\d.]+)", str(exc)).groups())
+        assert steer > STEER_TOLERANCE or pedals > PEDAL_TOLERANCE, str(exc)
+        if resolve_backend("auto") == "openvino":
+            r = BundleRunner.load(tiny_bundle, RuntimeOptions(backend="auto"))
+            assert r.backend == "onnxruntime" and any("serving on onnxruntime" in n for n in r.notes)
+        return
+    parity = ov.backend_parity
+    assert parity["steer"] <= STEER_TOLERANCE and parity["throttle_brake"] <= PEDAL_TOLERANCE, (
+        machine.one_line(),
+        parity,
+    )
+
+
 def test_a_backend_that_disagrees_is_refused_or_falls_back(tiny_bundle, monkeypatch):
     monkeypatch.setattr(runtime, "STEER_TOLERANCE", -1.0)  # no backend can agree within a negative bound
     opts = RuntimeOptions(backend="openvino", openvino_precision=OV_PRECISION)
@@ -164,9 +187,9 @@ def test_parity_frames_are_deterministic_and_varied():
 
 
 def test_server_serves_on_openvino_and_says_so(tiny_bundle, direct):
-    with serve(settings_for(tiny_bundle, backend="openvino", openvino_precision=OV_PRECISION)) as s:
+    with serve(settings_for(tiny_bundle, backend="openvino", openvino_precision="f32")) as s:
         monitor = httpx.get(s.url + "/monitor").json()
-        assert monitor["model"]["backend"] == f"openvino {OV_PRECISION}"
+        assert monitor["model"]["backend"] == "openvino f32"
         images, speeds = parity_frames(3)
         for i, command in enumerate(["follow_lane", "left", "right"]):
             r = httpx.post(

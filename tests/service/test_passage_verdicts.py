@@ -5,8 +5,10 @@ weights (``sncm-export --command-blind``); both get the same monitor reference, 
 passage-shaped demonstrations (``write_passage_episodes``: left turns peak near -0.45). The traffic is
 left passages whose frames show the turn being driven (roads bending with the expert's steer), one
 agent per passage, as a simulator client sends them. The healthy left branch reads the bend and steers
-like a demonstration; the follow_lane branch was only trained on near-straight roads and does not,
-so the blind bundle's left passages are unlike every demonstration and ``left`` is not followed.
+like a demonstration; the follow_lane branch was only trained on near-straight roads (steer sd 0.06)
+and turns less than any demonstration into a bend of -0.45: passage by passage its peaks and heading
+change are mostly inside the widened intervals, but the window's commanded-direction peaks sit at
+the bottom of the demonstrations' (the window shift test), so ``left`` is not followed.
 """
 
 from __future__ import annotations
@@ -71,8 +73,9 @@ def test_command_blind_bundle_is_flagged_on_left_and_the_healthy_one_is_not(bund
     healthy, blind = views["healthy"]["commands"]["left"], views["blind"]["commands"]["left"]
     assert healthy["steering"]["passages"] == blind["steering"]["passages"] == 12
     assert healthy["verdict"] == "following" and healthy["steering"]["flagged"] < healthy["steering"]["alarm"]
+    assert not healthy["steering"]["shifted"] and healthy["steering"]["mean_percentile"] > 0.25
     assert blind["verdict"] == "not_followed" and blind["drifting"]
-    assert blind["steering"]["flagged"] >= blind["steering"]["alarm"] and not blind["steering"]["shifted"]
+    assert blind["steering"]["shifted"] and blind["steering"]["mean_percentile"] < 0.2
     m = views["blind"]["metrics"]
     assert 'sncm_monitor_verdict{command="left",state="not_followed"} 1.0' in m
     assert (

@@ -15,6 +15,8 @@ from sncm.passages import (
     build_reference,
     episodes_from_targets,
     peaks,
+    yaw_step,
+    yaw_steps,
 )
 
 L, R, S, F = int(Command.LEFT), int(Command.RIGHT), int(Command.STRAIGHT), int(Command.FOLLOW_LANE)
@@ -190,3 +192,91 @@ def test_systematic_under_turning_is_flagged_by_the_window_shift_test(reference)
         and v["state"] == "following"
         and 0.25 < v["steering"]["mean_percentile"] < 0.75
     )
+
+
+# -- the implied heading change ----------------------------------------------------------------------
+def test_yaw_step_is_the_simulators_heading_change():
+    """The monitor's kinematic bicycle is the embedded simulator's: same heading after each step."""
+    import math
+
+    from sncm.simulator.kinematics import DT, VehicleParams, VehicleState, advance, steer_to_angle
+
+    rules, params = PassageRules(), VehicleParams()
+    assert (rules.wheelbase, rules.max_steer_deg, rules.frame_s) == pytest.approx(
+        (params.wheelbase, math.degrees(params.max_steer_angle), DT)
+    )
+    for steer in (-1.0, -0.37, -0.02, 0.0, 0.11, 0.6, 1.0, 1.7):
+        for v in (0.0, 0.4, 5.0, 11.0):
+            s0 = VehicleState(0.0, 0.0, 0.3, v, 0.0)
+            s1 = advance(s0, steer_to_angle(steer, params), 0.0, DT, params.wheelbase)
+            assert yaw_step(steer, v, rules) == pytest.approx(math.degrees(s1.heading - 0.3), abs=1e-9)
+            assert yaw_steps(np.array([steer]), np.array([v]), rules)[0] == pytest.approx(
+                yaw_step(steer, v, rules)
+            )
+    assert yaw_step(-0.4, 5.0, rules) > 0 > yaw_step(0.4, 5.0, rules)  # steer < 0 = left = heading up
+
+
+def test_implied_heading_is_the_recorded_heading_of_expert_episodes(tmp_path):
+    """Recorded demonstrations (the simulator's expert, with injected noise): the applied steer and
+    the speed integrated give each episode's heading change as its recorded orientation does."""
+    from sncm import cil
+    from sncm.passages import read_demonstrations
+    from sncm.simulator.collect import CollectConfig, collect
+
+    collect(CollectConfig(episodes=2, seed=3, max_frames=400), tmp_path, progress=False)
+    t, _ = read_demonstrations(tmp_path)
+    turned = 0
+    for ep, part in zip(
+        episodes_from_targets(t),
+        np.split(np.arange(len(t)), np.flatnonzero(np.abs(np.diff(t[:, cil.GAME_TIME]) - 100) > 50) + 1),
+        strict=True,
+    ):
+        h = np.unwrap(np.arctan2(t[part, cil.ORIENT_Y], t[part, cil.ORIENT_X]))
+        true = np.degrees(h[-1] - h[0])
+        implied = yaw_steps(ep["applied"][:-1], ep["speed"][:-1], PassageRules()).sum()
+        assert implied == pytest.approx(true, abs=3.0)
+        turned += abs(true) > 45
+    assert turned >= 1  # the episodes hold at least one turn, so the check is not about straight roads
+
+
+def straight_with_bias(bias: float, rng, frames: int = 60) -> np.ndarray:
+    return bias + rng.normal(0, 0.01, frames)
+
+
+def test_a_crossing_driven_with_a_steady_bias_is_unlike_by_its_heading_alone(reference):
+    """A straight crossing steered 0.04 to the right throughout: its peaks are inside the
+    demonstrations' intervals, its heading change (about -15 deg) is not; without the heading
+    change in the reference (an older bundle) the same traffic is following."""
+    b = reference["commands"]["straight"]["bounds"]
+    assert b["yaw_deg"][1] - b["yaw_deg"][0] < 30  # straight crossings keep their heading
+    rng = np.random.default_rng(7)
+    biased = [straight_with_bias(0.04, rng) for _ in range(12)]
+    assert all(peaks(s, 5)[1] < b["peak_right"][1] for s in biased)
+    assert all(yaw_steps(s, np.full(len(s), 5.0), PassageRules()).sum() < b["yaw_deg"][0] for s in biased)
+    old = {**reference, "commands": {k: dict(v) for k, v in reference["commands"].items()}}
+    old["commands"]["straight"]["bounds"] = {k: v for k, v in b.items() if k != "yaw_deg"}
+    for ref, state in ((reference, "not_followed"), (old, "following")):
+        pm = PassageMonitor(ref)
+        t = 0.0
+        for k, s in enumerate(biased):
+            t = drive(pm, S, s, f"car-{k}", t)
+        assert pm.verdicts()[S]["state"] == state
+    pm = PassageMonitor(reference)  # unbiased crossings: following
+    t = 0.0
+    for k in range(12):
+        t = drive(pm, S, straight_with_bias(0.0, rng), f"ok-{k}", t)
+    assert pm.verdicts()[S]["state"] == "following"
+
+
+def test_a_reference_without_the_heading_change_judges_the_peaks_only():
+    ref = build_reference(demo_episodes(60), PassageRules(), ReferenceConfig(heading=False))
+    assert all(
+        set(c["bounds"]) == {"peak_left", "peak_right"} for c in ref["commands"].values() if c["bounds"]
+    )
+    assert set(
+        build_reference(demo_episodes(60), PassageRules(), ReferenceConfig())["commands"]["left"]["bounds"]
+    ) == {
+        "peak_left",
+        "peak_right",
+        "yaw_deg",
+    }
