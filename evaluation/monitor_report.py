@@ -134,21 +134,47 @@ def truth_class(rate: float | None) -> str:
 
 
 def _score(
-    passages: list[dict], turn_percentiles: list[float] | None = None, min_frames: int = 10
+    passages: list[dict],
+    turn_percentiles: list[float] | None = None,
+    min_frames: int = 10,
+    turn_short: float | None = None,
 ) -> float | None:
     """A cell's score: the largest of its unlike share, its interrupted share and, for a turn command,
-    1 - 2 x the mean percentile of its commanded-direction peaks among the demonstrations
-    (systematic under-turning); None when nothing was judged."""
+    1 - 2 x the mean percentile of its commanded-direction peaks among the demonstrations and
+    ``turn_short`` (how far its turns end short of the demonstrations', see ``_turn_short``);
+    None when nothing was judged."""
     judged = [p for p in passages if p["kind"] == "judged"]
     framed = [p for p in passages if p["frames"] >= min_frames]
     if not judged and not framed:
         return None
     unlike = sum(p["unlike"] for p in judged) / len(judged) if judged else 0.0
     stops = (
-        sum(p["frozen"] or p["stalled"] or p["unfinished"] for p in framed) / len(framed) if framed else 0.0
+        sum(p["frozen"] or p["stalled"] or p["unfinished"] or p.get("stuck_after", False) for p in framed)
+        / len(framed)
+        if framed
+        else 0.0
     )
     shift = max(0.0, 1 - 2 * float(np.mean(turn_percentiles))) if turn_percentiles else 0.0
-    return round(max(unlike, stops, shift), 4)
+    return round(max(unlike, stops, shift, turn_short or 0.0), 4)
+
+
+def _turn_short(passages: list[dict], reference: dict | None) -> float | None:
+    """For a turn command with the heading shift test on: the mean heading change toward the command
+    short of the demonstrations' mean, over twice the test's bound, in [0, 1] (0.5 = at the bound)."""
+    from sncm.passages import N_PEAKS, toward
+
+    if not passages or reference is None:
+        return None
+    bound = float((reference.get("config") or {}).get("shift_yaw_share", 0.0))
+    cmd = passages[0]["command"]
+    mean = (reference["commands"].get(cmd) or {}).get("turn_yaw_mean")
+    turns = [
+        p["features"][N_PEAKS] for p in passages if p["kind"] == "judged" and len(p["features"]) > N_PEAKS
+    ]
+    if bound <= 0 or mean is None or not turns:
+        return None
+    short = mean - float(np.mean(toward(COMMAND_NAMES.index(cmd), np.asarray(turns))))
+    return min(1.0, max(0.0, short / (2 * bound * abs(mean))))
 
 
 def _min_frames(reference: dict | None) -> int:
@@ -234,8 +260,12 @@ def cell_rows(
                 "passages": len(ps),
                 "judged": sum(p["kind"] == "judged" for p in ps),
                 "unlike": sum(p["unlike"] for p in ps),
-                "interrupted": sum(p["frozen"] or p["stalled"] or p["unfinished"] for p in ps),
-                "score": _score(ps, _turn_pcts(ps, reference), _min_frames(reference)),
+                "interrupted": sum(
+                    p["frozen"] or p["stalled"] or p["unfinished"] or p.get("stuck_after", False) for p in ps
+                ),
+                "score": _score(
+                    ps, _turn_pcts(ps, reference), _min_frames(reference), _turn_short(ps, reference)
+                ),
                 "final_state": ps[-1]["state"],
                 "flagged": hit is not None,
                 "delay_passages": None if hit is None else hit + 1,
@@ -641,6 +671,12 @@ def main(argv: list[str]) -> int:
         help="with --demonstrations: JSON of ReferenceConfig fields to change (design work), e.g. "
         "'{\"shift_bound\": 0.25}'",
     )
+    p.add_argument(
+        "--passage-rules",
+        default=None,
+        help="with --demonstrations: JSON of PassageRules fields to change (design work), e.g. "
+        "'{\"stuck_after_frames\": -1}'",
+    )
     p.add_argument("--part", choices=(DEV, HELD_OUT, "all"), default="all", help="which cells to report")
     p.add_argument(
         "--from-records",
@@ -654,14 +690,18 @@ def main(argv: list[str]) -> int:
         return 0
     fn = None
     if args.demonstrations is not None:
-        from sncm.passages import ReferenceConfig, reference_from
+        from sncm.passages import PassageRules, ReferenceConfig, reference_from
 
         try:
             changes = json.loads(args.reference_config) if args.reference_config else {}
             cfg = ReferenceConfig(**changes)
         except (ValueError, TypeError) as exc:
             raise ValueError(f"--reference-config {args.reference_config!r}: {exc}") from None
-        ref = reference_from(args.demonstrations, cfg=cfg)
+        try:
+            rules = PassageRules(**(json.loads(args.passage_rules) if args.passage_rules else {}))
+        except (ValueError, TypeError) as exc:
+            raise ValueError(f"--passage-rules {args.passage_rules!r}: {exc}") from None
+        ref = reference_from(args.demonstrations, rules=rules, cfg=cfg)
         fn = lambda e: ref  # noqa: E731  (one reference: it depends on the demonstrations only)
     res = evaluate(args.out, args.panel_dir, fn)
     if args.demonstrations is not None:

@@ -176,6 +176,7 @@ class PassageRulesSpec(_Strict):
     min_speed: float = Field(ge=0)
     stall_frames: int = Field(ge=1)
     frozen_share: float = Field(gt=0, le=1)
+    stuck_after_frames: int = Field(default=30, ge=-1)  # -1: no "stuck after" judgement
     # the vehicle of the implied heading change (references before it: the embedded simulator's car)
     wheelbase: float = Field(default=2.7, gt=0)
     max_steer_deg: float = Field(default=35.0, gt=0, lt=90)
@@ -197,6 +198,8 @@ class CommandReference(_Strict):
     interrupted_alarm: int | None = Field(default=None, ge=2)  # None: interruptions are normal here
     quantiles: dict[str, list[float]] = Field(default_factory=dict)
     turn_quantiles: list[float] | None = None  # left / right: 101 quantiles of the commanded-direction peak
+    turn_yaw_mean: float | None = None  # left / right: mean heading change toward the command [deg]
+    judged_on: list[str] | None = None  # the features a passage is judged on (None: every one in bounds)
 
     @model_validator(mode="after")
     def _bounds(self) -> CommandReference:

@@ -27,7 +27,12 @@ What is measured on a passage (``PassageRules``):
   stationary frames: a car stuck at a junction) or *unfinished* (its agent fell silent before the
   junction command changed back: the vehicle was removed or reset mid-junction, e.g. after a crash;
   not for follow_lane, the command an episode normally ends in). Interrupted
-  passages feed a verdict of their own, so a filter never hides a fault.
+  passages feed a verdict of their own, so a filter never hides a fault. A junction command's
+  passage is also interrupted when it was *stuck after*: the agent's next passage stood still
+  (below ``min_speed``, repeated frames included: a car standing in a static scene sends the same
+  frame) from within ``stuck_after_frames`` of its start for ``stall_frames`` (the maneuver ended with the car
+  stuck at the exit: a kerb or an object hit on the way out). The live monitor therefore enters a
+  junction passage into the interrupted window when the passage after it closes.
 
 The reference (``build_reference``) is the demonstrations' passages, cut by the same rules from
 recorded CIL episodes (the expert's steer labels, frames under injected noise left out). Per command
@@ -46,7 +51,7 @@ from __future__ import annotations
 
 import math
 from collections import OrderedDict, deque
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -68,6 +73,7 @@ class PassageRules:
     min_speed: float = 0.5  # [m/s] slower frames are stationary
     stall_frames: int = 100  # stationary frames that make a passage stalled (10 s at 10 Hz)
     frozen_share: float = 0.5  # share of repeated frames that makes a passage frozen
+    stuck_after_frames: int = 30  # a next passage standing still from this early on: the junction's fault
     # The vehicle the served steer drives, for the implied heading change: the embedded simulator's car
     # (simulator/kinematics.py); a CARLA deployment sets its vehicle's at export. A reference built
     # with other values than the traffic's vehicle scales every yaw_deg by the same factor.
@@ -130,6 +136,8 @@ class Passage:
     stationary: int = 0
     repeated: int = 0
     yaw: float = 0.0  # [deg] implied heading change over every frame (repeated and stationary ones too)
+    still: int = 0  # frames below min_speed, repeated ones too (a car standing still sends one frame over)
+    first_still: int = -1  # frame number of the first of them (-1: none)
 
     def add(
         self,
@@ -143,6 +151,10 @@ class Passage:
         self.frames += 1
         self.last = now
         self.yaw += yaw
+        if stationary:
+            self.still += 1
+            if self.first_still < 0:
+                self.first_still = self.frames
         if repeated:
             self.repeated += 1
         elif stationary:
@@ -169,10 +181,18 @@ class Judgement:
     repeated: int
     started: float
     ended: float
+    closed_by: str = ""  # "command", "max_frames" or "silence"
+    stuck_start: bool = False  # stalled, standing still from within stuck_after_frames of its start
+    stuck_after: bool = False  # a junction passage whose next passage was stuck_start
 
     @property
     def interrupted(self) -> bool:
-        return self.frozen or self.stalled or self.unfinished
+        return self.frozen or self.stalled or self.unfinished or self.stuck_after
+
+    @property
+    def awaits_next(self) -> bool:
+        """A junction passage ended by a command change: stuck_after is known once the next one closes."""
+        return self.command != FOLLOW_LANE and self.closed_by == "command"
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -201,6 +221,8 @@ def judge(p: Passage, rules: PassageRules, bounds: np.ndarray | None) -> Judgeme
         repeated=p.repeated,
         started=p.started,
         ended=p.last,
+        closed_by=p.closed_by,
+        stuck_start=p.still >= rules.stall_frames and 0 <= p.first_still <= rules.stuck_after_frames,
     )
 
 
@@ -222,10 +244,27 @@ class ReferenceConfig:
     # of the commanded-direction peak is below this (systematic under-turning); 0 = off. 0.2 is three
     # standard deviations below the mean of min_passages (8) uniform percentiles, i.e. a policy that
     # turns like the expert reaches it with probability ~1e-3 at 8 passages, less with more.
-    shift_bound: float = 0.2
+    # Off by default since the heading shift test below (2026-12-20): on the development part the
+    # peak percentiles flagged right turns followed in 100 % of the probes, in both towns (a policy
+    # that turns with a lower, longer peak than the expert is not failing the turn).
+    shift_bound: float = 0.0
+    # turn commands: also "not followed" when the window's mean heading change toward the command
+    # falls short of the demonstrations' mean by more than this share of it (turns that end short,
+    # whatever the junction's radius: 0.2 of the embedded towns' ~80 deg is 16 deg); 0 = off.
+    # Needs ``heading``. (Chosen on the monitor evaluation's development part, 2026-12-20.)
+    shift_yaw_share: float = 0.2
+    # commands judged on their heading change alone (with ``heading``): a straight crossing is
+    # followed when the car keeps its heading, however much it corrects on the way (a wobbling
+    # policy that takes the right exit is not "not following")
+    heading_only: tuple[str, ...] = ("straight",)
 
     def __post_init__(self) -> None:
-        if not 0.5 < self.coverage < 1 or self.margin < 0 or self.yaw_margin < 0 or self.folds < 2:
+        if (
+            not 0.5 < self.coverage < 1
+            or min(self.margin, self.yaw_margin) < 0
+            or not 0 <= self.shift_yaw_share < 1
+            or self.folds < 2
+        ):
             raise ValueError(f"ReferenceConfig: bad coverage, margin or folds in {self}")
         if not 1 <= self.min_passages <= self.window or not 0 < self.window_false_alarm < 1:
             raise ValueError(f"ReferenceConfig: bad window, min_passages or window_false_alarm in {self}")
@@ -305,6 +344,10 @@ def demonstration_passages(
         if open_ is not None:  # the episode ended under this command: as an agent falling silent
             open_.closed_by = "silence"
             out.append((e, judge(open_, rules, None)))
+    for k in range(len(out) - 1):  # a junction passage whose next one (same episode) got stuck at once
+        (e, j), (e2, nxt) = out[k], out[k + 1]
+        if e == e2 and j.awaits_next and nxt.stuck_start:
+            out[k] = (e, replace(j, stuck_after=True))
     return out
 
 
@@ -322,12 +365,14 @@ def build_reference(episodes: list[dict[str, np.ndarray]], rules: PassageRules, 
         feats = np.array([j.features for _, j in judged])
         if not cfg.heading:
             feats = feats[:, :N_PEAKS]
+        judged_on = judged_features(name, feats.shape[1], cfg)
+        use = [FEATURES.index(k) for k in judged_on]
         fold = np.unique(eps, return_inverse=True)[1] % cfg.folds
         hits = 0
         for f in range(cfg.folds):
             test = fold == f
             if test.any() and (~test).sum() >= 2:
-                hits += int(outside(feats[test], intervals(feats[~test], cfg)).sum())
+                hits += int(outside(feats[test][:, use], intervals(feats[~test], cfg)[use]).sum())
         rate_upper = wilson_upper(hits, len(judged))
         stops = sum(j.interrupted for _, j in rows if j.frames >= rules.min_frames)
         framed = sum(1 for _, j in rows if j.frames >= rules.min_frames)
@@ -340,6 +385,7 @@ def build_reference(episodes: list[dict[str, np.ndarray]], rules: PassageRules, 
                 k: [round(float(lo), 5), round(float(hi), 5)]
                 for k, (lo, hi) in zip(FEATURES[: feats.shape[1]], intervals(feats, cfg), strict=True)
             },
+            "judged_on": list(judged_on),
             "unlike_out_of_sample": hits,
             "unlike_rate_upper": round(rate_upper, 5),
             "alarm": alarm_count(cfg.window, rate, cfg.window_false_alarm),
@@ -350,6 +396,7 @@ def build_reference(episodes: list[dict[str, np.ndarray]], rules: PassageRules, 
                 cfg.window, max(stop_upper, cfg.min_rate), cfg.window_false_alarm
             ),
             "turn_quantiles": _turn_quantiles(name, feats),
+            "turn_yaw_mean": _turn_yaw_mean(name, feats),
             "quantiles": {
                 k: [round(float(x), 4) for x in np.quantile(feats[:, i], [0.01, 0.1, 0.5, 0.9, 0.99])]
                 for i, k in enumerate(FEATURES[: feats.shape[1]])
@@ -371,6 +418,27 @@ def _turn_quantiles(command: str, feats: np.ndarray) -> list[float] | None:
         return None
     col = feats[:, 0 if command == "left" else 1]
     return [round(float(x), 5) for x in np.quantile(col, np.linspace(0, 1, 101))]
+
+
+def judged_features(command: str, n_features: int, cfg: ReferenceConfig) -> tuple[str, ...]:
+    """The features a command's passages are judged on (every one the reference holds, or the heading
+    change alone for ``cfg.heading_only`` commands)."""
+    held = FEATURES[:n_features]
+    if n_features > N_PEAKS and command in cfg.heading_only:
+        return held[N_PEAKS:]
+    return held
+
+
+def _turn_yaw_mean(command: str, feats: np.ndarray) -> float | None:
+    """A turn command's mean heading change toward the command [deg] among the demonstrations."""
+    if command not in ("left", "right") or feats.shape[1] <= N_PEAKS:
+        return None
+    return round(float(np.mean(toward(COMMAND_NAMES.index(command), feats[:, N_PEAKS]))), 4)
+
+
+def toward(command: int, yaw):
+    """Heading change toward a turn command [deg]: yaw for left, -yaw for right."""
+    return yaw if command == 1 else -yaw
 
 
 def turn_percentile(command: int, feats: tuple[float, float], quantiles: np.ndarray) -> float:
@@ -413,7 +481,8 @@ VERDICTS = ("no_verdict", "following", "not_followed", "uncalibrated")
 
 @dataclass
 class _Window:
-    """The last ``size`` entries of one command for one signal: (agent, flagged, percentile or None)."""
+    """The last ``size`` entries of one command for one signal: (agent, flagged, percentile or None,
+    heading change toward the command or None)."""
 
     size: int
     share: float
@@ -421,7 +490,7 @@ class _Window:
     held: dict = field(default_factory=dict)  # agent -> entries it holds
     capped: int = 0  # entries refused under the agent-share rule
 
-    def add(self, agent: str, flagged: bool, pct: float | None = None) -> bool:
+    def add(self, agent: str, flagged: bool, pct: float | None = None, turn: float | None = None) -> bool:
         """Enter one passage's outcome; False when ``agent`` is over its share (see ``PassageMonitor``)."""
         mine = self.held.get(agent, 0)
         if len(self.entries) >= self.size and len(self.held) > 1 and mine > self.share * self.size:
@@ -434,7 +503,7 @@ class _Window:
                 self.held[old] = left
             else:
                 del self.held[old]
-        self.entries.append((agent, flagged, pct))
+        self.entries.append((agent, flagged, pct, turn))
         self.held[agent] = self.held.get(agent, 0) + 1
         return True
 
@@ -446,14 +515,33 @@ class _Window:
         ps = [e[2] for e in self.entries if e[2] is not None]
         return sum(ps) / len(ps) if ps else None
 
+    def mean_turn(self) -> float | None:
+        ts = [e[3] for e in self.entries if e[3] is not None]
+        return sum(ts) / len(ts) if ts else None
 
-def _verdict(window: _Window, alarm: int | None, needed: int, shift_bound: float = 0.0) -> dict:
+
+def _verdict(
+    window: _Window,
+    alarm: int | None,
+    needed: int,
+    shift_bound: float = 0.0,
+    turn_reference: float | None = None,
+    shift_yaw_share: float = 0.0,
+) -> dict:
     n, k = len(window.entries), window.flagged
     pct = window.mean_percentile()
+    turn = window.mean_turn()
     shifted = shift_bound > 0 and pct is not None and n >= needed and pct < shift_bound
+    short = (
+        shift_yaw_share > 0
+        and turn is not None
+        and turn_reference is not None
+        and n >= needed
+        and turn < turn_reference * (1 - shift_yaw_share)
+    )
     if alarm is None:
         state = "uncalibrated"
-    elif k >= alarm or shifted:
+    elif k >= alarm or shifted or short:
         state = "not_followed"
     elif n >= needed:
         state = "following"
@@ -469,6 +557,9 @@ def _verdict(window: _Window, alarm: int | None, needed: int, shift_bound: float
         "capped": window.capped,
         "mean_percentile": None if pct is None else round(pct, 4),
         "shifted": shifted,
+        "mean_turn_deg": None if turn is None else round(turn, 2),
+        "turn_deg_reference": turn_reference,
+        "turns_short": short,
     }
 
 
@@ -506,7 +597,10 @@ class PassageMonitor:
         self.gap_s = gap_s
         self.agent_share = agent_share
         self.max_agents = max_agents
-        self.shift_bound = float(((reference or {}).get("config") or {}).get("shift_bound", 0.0))
+        config = (reference or {}).get("config") or {}
+        self.shift_bound = float(config.get("shift_bound", 0.0))
+        self.shift_yaw_share = float(config.get("shift_yaw_share", 0.0))  # 0 for references before it
+        self.turn_yaw: list[float | None] = []
         self.bounds: list[np.ndarray | None] = []
         self.turn_q: list[np.ndarray | None] = []
         self.alarms: list[tuple[int | None, int | None]] = []
@@ -515,9 +609,16 @@ class PassageMonitor:
             b = ref.get("bounds")
             # a reference built before the heading change (no yaw_deg bounds) does not judge it
             unbounded = [-math.inf, math.inf]
+            # a command judged on some features only (``judged_on``) leaves the others unbounded
+            on = ref.get("judged_on") or list(FEATURES)
             self.bounds.append(
-                None if b is None else np.array([b.get(k, unbounded) for k in FEATURES], dtype=np.float64)
+                None
+                if b is None
+                else np.array(
+                    [b.get(k, unbounded) if k in on else unbounded for k in FEATURES], dtype=np.float64
+                )
             )
+            self.turn_yaw.append(ref.get("turn_yaw_mean") if b is not None else None)
             q = ref.get("turn_quantiles")
             self.turn_q.append(None if q is None or b is None else np.asarray(q, dtype=np.float64))
             self.alarms.append(
@@ -531,8 +632,9 @@ class PassageMonitor:
         self._open: OrderedDict[str, Passage] = OrderedDict()  # agent -> open passage, least recent first
         self.steering = [_Window(self.window, self.agent_share) for _ in COMMAND_NAMES]
         self.interrupted = [_Window(self.window, self.agent_share) for _ in COMMAND_NAMES]
-        kinds = ("passages", "judged", "short", "unlike", "frozen", "stalled", "unfinished")
+        kinds = ("passages", "judged", "short", "unlike", "frozen", "stalled", "unfinished", "stuck_after")
         self.counts = {k: [0] * N_COMMANDS for k in kinds}
+        self._awaiting: dict[str, Judgement] = {}  # agent -> its junction passage awaiting the next one
         self.recent: deque = deque(maxlen=self._recent_n)
 
     def feed(self, command: int, steer: float, speed: float, agent: str, repeated: bool, now: float) -> None:
@@ -568,8 +670,13 @@ class PassageMonitor:
 
     def _close(self, p: Passage) -> Judgement:
         j = judge(p, self.rules, self.bounds[p.command])
-        c = p.command
-        self.counts["passages"][c] += 1
+        before = self._awaiting.pop(p.agent, None)
+        if before is not None:  # the junction passage before this one is complete now
+            self._enter(replace(before, stuck_after=j.stuck_start))
+        c = j.command
+        self.counts["passages"][c] += (
+            1  # the counts and the steering verdict do not wait for the next passage
+        )
         self.counts[j.kind][c] += 1
         self.counts["unlike"][c] += j.unlike
         self.counts["frozen"][c] += j.frozen
@@ -577,20 +684,39 @@ class PassageMonitor:
         self.counts["unfinished"][c] += j.unfinished
         if j.kind == "judged":
             q = self.turn_q[c]
-            self.steering[c].add(p.agent, j.unlike, None if q is None else turn_percentile(c, j.features, q))
-        if p.frames >= self.rules.min_frames:
-            self.interrupted[c].add(p.agent, j.interrupted)
+            pct = None if q is None else turn_percentile(c, j.features, q)
+            turn = toward(c, j.features[N_PEAKS]) if self.turn_yaw[c] is not None else None
+            self.steering[c].add(j.agent, j.unlike, pct, turn)
+        if j.awaits_next:
+            self._awaiting[p.agent] = j
+        else:
+            self._enter(j)
+        return j
+
+    def _enter(self, j: Judgement) -> None:
+        """A complete judgement into its command's interrupted window, ``recent`` and the listener (its
+        counts and steering entry were made when it closed)."""
+        c = j.command
+        self.counts["stuck_after"][c] += j.stuck_after
+        if j.frames >= self.rules.min_frames:
+            self.interrupted[c].add(j.agent, j.interrupted)
         self.recent.append(j)
         if self.listener is not None:
             self.listener(j)
-        return j
 
     def verdicts(self) -> list[dict]:
         """Per command: the steering and interrupted verdicts and the command's overall state."""
         out = []
         for c in range(N_COMMANDS):
             steer_alarm, stop_alarm = self.alarms[c]
-            s = _verdict(self.steering[c], steer_alarm, self.min_passages, self.shift_bound)
+            s = _verdict(
+                self.steering[c],
+                steer_alarm,
+                self.min_passages,
+                self.shift_bound,
+                self.turn_yaw[c],
+                self.shift_yaw_share,
+            )
             i = _verdict(self.interrupted[c], stop_alarm, self.min_passages)
             states = (s["state"], i["state"])
             if "not_followed" in states:

@@ -7,8 +7,8 @@ left passages whose frames show the turn being driven (roads bending with the ex
 agent per passage, as a simulator client sends them. The healthy left branch reads the bend and steers
 like a demonstration; the follow_lane branch was only trained on near-straight roads (steer sd 0.06)
 and turns less than any demonstration into a bend of -0.45: passage by passage its peaks and heading
-change are mostly inside the widened intervals, but the window's commanded-direction peaks sit at
-the bottom of the demonstrations' (the window shift test), so ``left`` is not followed.
+change are mostly inside the widened intervals, but the window's turns end more than 20 % short of
+the demonstrations' mean heading change (the heading shift test), so ``left`` is not followed.
 """
 
 from __future__ import annotations
@@ -73,9 +73,10 @@ def test_command_blind_bundle_is_flagged_on_left_and_the_healthy_one_is_not(bund
     healthy, blind = views["healthy"]["commands"]["left"], views["blind"]["commands"]["left"]
     assert healthy["steering"]["passages"] == blind["steering"]["passages"] == 12
     assert healthy["verdict"] == "following" and healthy["steering"]["flagged"] < healthy["steering"]["alarm"]
-    assert not healthy["steering"]["shifted"] and healthy["steering"]["mean_percentile"] > 0.25
+    assert not healthy["steering"]["turns_short"]
     assert blind["verdict"] == "not_followed" and blind["drifting"]
-    assert blind["steering"]["shifted"] and blind["steering"]["mean_percentile"] < 0.2
+    ref_turn = blind["steering"]["turn_deg_reference"]
+    assert blind["steering"]["turns_short"] and blind["steering"]["mean_turn_deg"] < 0.8 * ref_turn
     m = views["blind"]["metrics"]
     assert 'sncm_monitor_verdict{command="left",state="not_followed"} 1.0' in m
     assert (

@@ -90,11 +90,23 @@ def test_left_passages_driven_straight_are_flagged_within_a_few_passages(referen
     v = pm.verdicts()[L]
     assert v["state"] == "following" and v["steering"]["flagged"] == 0
     alarm = reference["commands"]["left"]["alarm"]
+    k = 0
+    while pm.verdicts()[L]["state"] == "following":
+        t = drive(pm, L, turn(0.0, rng), f"blind-{k}", t)  # the junction driven straight under "left"
+        k += 1
+    # the heading shift test sees the window's turns end short before the alarm count is reached
+    v = pm.verdicts()[L]
+    assert v["state"] == "not_followed" and 1 <= k <= alarm and v["steering"]["turns_short"]
+    assert pm.verdicts()[R]["state"] == "no_verdict"  # nothing seen of right yet
+    # without the shift tests: the alarm count of unlike passages, exactly
+    bare = {**reference, "config": {**reference["config"], "shift_yaw_share": 0.0, "shift_bound": 0.0}}
+    pm = PassageMonitor(bare)
+    for k in range(reference["min_passages"]):
+        t = drive(pm, L, turn(-1.0, rng), f"car2-{k}", t)
     for k in range(alarm):
         assert pm.verdicts()[L]["state"] == "following"
-        t = drive(pm, L, turn(0.0, rng), f"blind-{k}", t)  # the junction driven straight under "left"
+        t = drive(pm, L, turn(0.0, rng), f"blind2-{k}", t)
     assert pm.verdicts()[L]["state"] == "not_followed"
-    assert pm.verdicts()[R]["state"] == "no_verdict"  # nothing seen of right yet
 
 
 def test_no_verdict_until_enough_passages_and_uncalibrated_without_a_reference(reference):
@@ -168,9 +180,13 @@ def test_episodes_split_where_the_game_time_restarts():
     assert eps[0]["speed"][0] == pytest.approx(5.0) and eps[0]["command"][0] == F
 
 
-def test_systematic_under_turning_is_flagged_by_the_window_shift_test(reference):
+def test_systematic_under_turning_is_flagged_by_the_window_shift_test():
     """Turns that all peak at 0.31 (the demonstrations: 0.35-0.45): each passage is inside the
-    intervals (the margin), but the window's mean percentile is 0, below the bound."""
+    intervals (the margin), but the window's mean percentile is 0, below the bound. (The peak test is
+    off by default; the heading shift test, off here, has its own test.)"""
+    reference = build_reference(
+        demo_episodes(300), PassageRules(), ReferenceConfig(shift_bound=0.2, shift_yaw_share=0.0)
+    )
     rng = np.random.default_rng(6)
     pm = PassageMonitor(reference)
     t = 0.0
@@ -280,3 +296,99 @@ def test_a_reference_without_the_heading_change_judges_the_peaks_only():
         "peak_right",
         "yaw_deg",
     }
+
+
+def test_turns_that_end_short_are_flagged_by_the_heading_shift_test(reference):
+    """Left turns with the demonstrations' peak but a shorter arc: each passage's heading change is
+    inside the widened interval, the window's mean is short of the demonstrations' mean by more
+    than shift_yaw_share of it; the demonstrations' own turns are not."""
+    rng = np.random.default_rng(8)
+    ref_left = reference["commands"]["left"]
+    t = np.linspace(0, 1, 60)
+
+    def short_turn() -> np.ndarray:
+        return -0.4 * np.exp(-(((t - 0.6) / (0.12 * 0.65)) ** 2)) + rng.normal(0, 0.01, 60)
+
+    turns = [short_turn() for _ in range(10)]
+    yaws = [yaw_steps(s, np.full(60, 5.0), PassageRules()).sum() for s in turns]
+    lo, hi = ref_left["bounds"]["yaw_deg"]
+    assert all(lo < y < hi for y in yaws)  # no single passage is unlike by its heading
+    assert np.mean(yaws) < ref_left["turn_yaw_mean"] * (1 - ReferenceConfig().shift_yaw_share)
+    pm = PassageMonitor(reference)
+    clock = 0.0
+    for k, s in enumerate(turns):
+        clock = drive(pm, L, s, f"short-{k}", clock)
+    v = pm.verdicts()[L]["steering"]
+    assert v["flagged"] < ref_left["alarm"] and v["turns_short"] and v["state"] == "not_followed"
+    assert v["mean_turn_deg"] == pytest.approx(np.mean(yaws), abs=0.01)
+    pm = PassageMonitor(reference)
+    for k in range(10):
+        clock = drive(pm, L, turn(-1.0, rng, peak=rng.uniform(0.35, 0.45)), f"ok-{k}", clock)
+    v = pm.verdicts()[L]["steering"]
+    assert not v["turns_short"] and v["state"] == "following"
+    off = {**reference, "config": {**reference["config"], "shift_yaw_share": 0.0}}  # the test switched off
+    pm = PassageMonitor(off)
+    for k, s in enumerate(turns):
+        clock = drive(pm, L, s, f"short-{k}", clock)
+    assert not pm.verdicts()[L]["steering"]["turns_short"]
+
+
+def test_a_wobbling_straight_crossing_is_judged_on_its_heading():
+    """Straight is judged on the heading change alone (``heading_only``): a crossing steered
+    +-0.3 back and forth keeps its heading and is followed; judged on its peaks too, it is not."""
+    rng = np.random.default_rng(9)
+    wobble = [0.3 * np.sin(np.linspace(0, 4 * np.pi, 60)) + rng.normal(0, 0.01, 60) for _ in range(12)]
+    assert all(abs(yaw_steps(w, np.full(60, 5.0), PassageRules()).sum()) < 3 for w in wobble)
+    states = {}
+    for name, cfg in (("heading", ReferenceConfig()), ("peaks too", ReferenceConfig(heading_only=()))):
+        ref = build_reference(demo_episodes(300), PassageRules(), cfg)
+        assert ref["commands"]["straight"]["judged_on"] == (
+            ["yaw_deg"] if name == "heading" else ["peak_left", "peak_right", "yaw_deg"]
+        )
+        pm = PassageMonitor(ref)
+        t = 0.0
+        for k, w in enumerate(wobble):
+            t = drive(pm, S, w, f"w{k}", t)
+        states[name] = pm.verdicts()[S]["state"]
+    assert states == {"heading": "following", "peaks too": "not_followed"}
+
+
+def test_a_turn_that_ends_stuck_at_the_exit_is_interrupted_once_the_next_passage_closes(reference):
+    """The turn steers like a demonstration; right after it (follow_lane) the car stands still for
+    12 s from its 5th frame: the turn's passage is *stuck after*, entered when the next one closes."""
+    rng = np.random.default_rng(10)
+    pm = PassageMonitor(reference)
+    t = 0.0
+    alarm = reference["commands"]["left"]["interrupted_alarm"]
+    for k in range(max(alarm, reference["min_passages"])):
+        a = f"stuck-{k}"
+        for s in turn(-1.0, rng):
+            pm.feed(L, float(s), 5.0, a, False, t)
+            t += 0.1
+        assert pm.verdicts()[L]["interrupted"]["passages"] == k  # waits for the next passage
+        for i in range(125):
+            pm.feed(F, 0.0, 5.0 if i < 5 else 0.0, a, False, t)
+            t += 0.1
+        t += 3.0  # silence: the follow_lane passage closes, and the turn's with it
+        pm.close_idle(t)
+        assert pm.verdicts()[L]["interrupted"]["passages"] == k + 1
+    v = pm.verdicts()[L]
+    assert (
+        v["steering"]["flagged"] == 0
+        and v["interrupted"]["flagged"] >= alarm
+        and v["state"] == "not_followed"
+    )
+    assert pm.counts["stuck_after"][L] == pm.verdicts()[L]["interrupted"]["flagged"]
+    # a car that stops later in the next passage (a red light a minute on) is not the junction's fault
+    pm = PassageMonitor(reference)
+    for k in range(10):
+        a = f"late-{k}"
+        for s in turn(-1.0, rng):
+            pm.feed(L, float(s), 5.0, a, False, t)
+            t += 0.1
+        for i in range(200):
+            pm.feed(F, 0.0, 5.0 if i < 60 else 0.0, a, False, t)
+            t += 0.1
+        t += 3.0
+        pm.close_idle(t)
+    assert pm.counts["stuck_after"][L] == 0 and pm.verdicts()[L]["state"] == "following"
