@@ -74,7 +74,6 @@ class BackendUnavailableError(BundleError):
     """A backend was named that this installation or CPU cannot run."""
 
 
-@functools.cache
 def cpu_has_bf16() -> bool:
     """True when the CPU advertises native BF16 arithmetic (AVX-512-BF16 or AMX-BF16) and
     ``SNCM_CPU_FLAGS_CAP`` does not take it away (``sncm.machine``)."""

@@ -96,7 +96,8 @@ def test_int8_is_checked_on_this_cpu_against_fp32_on_the_bundles_frames(tiny_int
 
 def _disagreeing_int8_bundle(src, dst):
     """A copy whose int8 right branch is the int8 left branch (hashes updated): int8 graphs that load,
-    run, and steer the other way from fp32 on every CPU."""
+    run, and act unlike fp32 on the right-command check frames (in steer, throttle or brake: a left
+    branch that reads the road steers with a right bend too, and brakes and accelerates differently)."""
     bundle = copy_bundle(src, dst)
     (bundle / "branch_right.int8.onnx").write_bytes((bundle / "branch_left.int8.onnx").read_bytes())
     doc = json.loads((bundle / MANIFEST_FILE).read_text())
@@ -117,7 +118,11 @@ def test_int8_that_disagrees_with_fp32_is_not_served(tiny_int8_bundle, tmp_path,
     auto = BundleRunner.load(bundle, RuntimeOptions(int8="auto", **base))
     assert not auto.int8 and auto.int8_check["passed"] is False
     assert any("serving fp32" in n and "bounds" in n for n in auto.notes)
-    assert auto.describe()["int8_check"]["steer_max_abs_diff"] > auto.describe()["int8_check"]["steer_bound"]
+    check = auto.describe()["int8_check"]
+    assert (
+        check["steer_max_abs_diff"] > check["steer_bound"]
+        or check["throttle_brake_max_abs_diff"] > check["throttle_brake_bound"]
+    ), check
     assert not BundleRunner.load(bundle, RuntimeOptions(int8=False, **base)).int8
 
 
