@@ -52,6 +52,9 @@ TRAFFIC_FILE, PACKED_TRAFFIC, SERVED_REFERENCE = "traffic.jsonl", "traffic.jsonl
 
 
 def read_jsonl(path: Path) -> list:
+    """The rows of a JSON-lines file, or of its packed ``.gz`` twin; [] when neither exists."""
+    if not path.exists() and path.suffix != ".gz" and path.with_name(path.name + ".gz").exists():
+        path = path.with_name(path.name + ".gz")
     if not path.exists():
         return []
     opener = gzip.open if path.suffix == ".gz" else open
@@ -459,8 +462,10 @@ def pack(out: Path, panel_dir: Path, dest: Path) -> list[str]:
         to = dest / "cells" / src.name
         to.mkdir(parents=True, exist_ok=True)
         for f in src.iterdir():
-            record = f.suffix == ".jsonl" and f.name != TRAFFIC_FILE
-            if record or f.name.startswith("monitor_") or f.name in ("meta.json", "done.json"):
+            if f.suffix == ".jsonl" and f.name != TRAFFIC_FILE:  # probe / episode records, gzipped
+                with f.open("rb") as fin, gzip.open(to / (f.name + ".gz"), "wb", compresslevel=9) as fout:
+                    shutil.copyfileobj(fin, fout)
+            elif f.name.startswith("monitor_") or f.name in ("meta.json", "done.json"):
                 shutil.copyfile(f, to / f.name)
         with (
             (src / TRAFFIC_FILE).open() as fin,

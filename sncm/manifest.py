@@ -176,7 +176,7 @@ class PassageRulesSpec(_Strict):
     min_speed: float = Field(ge=0)
     stall_frames: int = Field(ge=1)
     frozen_share: float = Field(gt=0, le=1)
-    stuck_after_frames: int = Field(default=30, ge=-1)  # -1: no "stuck after" judgement
+    stuck_after_frames: int = Field(default=-1, ge=-1)  # -1 (references before it): not judged
     # the vehicle of the implied heading change (references before it: the embedded simulator's car)
     wheelbase: float = Field(default=2.7, gt=0)
     max_steer_deg: float = Field(default=35.0, gt=0, lt=90)

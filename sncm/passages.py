@@ -591,7 +591,9 @@ class PassageMonitor:
         recent: int = 50,
     ) -> None:
         self.reference = reference
-        self.rules = PassageRules(**reference["rules"]) if reference else PassageRules()
+        # a reference from before "stuck after" existed does not judge it (as its service did not)
+        rules = {"stuck_after_frames": -1, **reference["rules"]} if reference else {}
+        self.rules = PassageRules(**rules)
         self.window = int(reference["window"]) if reference else ReferenceConfig().window
         self.min_passages = int(reference["min_passages"]) if reference else ReferenceConfig().min_passages
         self.gap_s = gap_s
