@@ -534,8 +534,9 @@ def markdown(res: dict, meta: dict) -> str:
         "",
         f"Cells are (entry, stream, condition, command); truth = the junction test's follow rate: failing "
         f"< {FAILING:.0%}, healthy >= {HEALTHY:.0%}. Score = the largest of: the share of the cell's passages "
-        f"unlike the demonstrations, the share interrupted (frozen, stalled, unfinished), and for a turn 1 - 2 x the mean "
-        f"percentile of its turn peaks among the demonstrations. A miss = a failing cell not flagged within {MAX_DELAY} passages.",
+        f"unlike the demonstrations, the share interrupted (frozen, stalled, unfinished, stuck after), and for a turn "
+        f"how far its mean heading change ends short of the demonstrations' (0.5 = at the heading shift test's bound) "
+        f"or, with the peak shift test on, 1 - 2 x the mean percentile of its turn peaks. A miss = a failing cell not flagged within {MAX_DELAY} passages.",
         "",
         "| part | cells | failing | healthy | grey | AUROC | failing flagged | miss rate | median delay [passages] | max delay | median delay [s] | healthy flagged |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
