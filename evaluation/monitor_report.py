@@ -191,7 +191,9 @@ def _turn_pcts(passages: list[dict], reference: dict | None) -> list[float] | No
     if not passages or reference is None:
         return None
     if float((reference.get("config") or {}).get("shift_bound", 0.0)) <= 0:
-        return None  # the peak shift test is off: its percentiles are no part of the verdict, nor of the score
+        return (
+            None  # the peak shift test is off: its percentiles are no part of the verdict, nor of the score
+        )
     cmd = passages[0]["command"]
     q = (reference["commands"].get(cmd) or {}).get("turn_quantiles")
     if q is None:
