@@ -11,7 +11,9 @@
 #   sncm-s0  1800 steps, w_a = 0.1     cil-s0  900 steps, w_a = 0     sncm-s1  600 steps, w_a = 0.1
 #   and the second held-out part: sncm-s2 1200 steps, w_a = 0.1; cil-s1 900 steps, w_a = 0
 # (fp32 on a 2-core AVX-512 Xeon without bf16 trains about 1 step/s: 1800 steps take 30 minutes,
-# which is why the panel is no bigger.) Bundles (R/bundles/NAME): each run's end, sncm-s0's earlier
+# which is why the panel is no bigger; on an AMD EPYC with AVX-512-BF16, fp32, with a suite run beside it,
+# sncm-s0's 1800 steps took 31 minutes and the whole train stage, 5 runs, 100 with drives beside it.)
+# Bundles (R/bundles/NAME): each run's end, sncm-s0's earlier
 # checkpoints (300, 600), sncm-s1's int8 twin, and the command-blind twins (every branch = follow_lane's
 # weights) of sncm-s0 and sncm-s1. Which of them are the development part and which are held out is written in
 # evaluation/monitor_panel.py (PANEL), before any held-out figure.
