@@ -15,7 +15,7 @@
 # sncm-s0's 1800 steps took 31 minutes and the whole train stage, 5 runs, 100 with drives beside it.)
 # Bundles (R/bundles/NAME): each run's end, sncm-s0's earlier
 # checkpoints (300, 600), sncm-s1's int8 twin, and the command-blind twins (every branch = follow_lane's
-# weights) of sncm-s0 and sncm-s1. Which of them are the development part and which are held out is written in
+# weights) of sncm-s0 and sncm-s1; the second held-out part's sncm-s2 (1200, 600), cil-s1, blind-sncm-s2. Which of them are the development part and which are held out is written in
 # evaluation/monitor_panel.py (PANEL), before any held-out figure.
 #
 # DATA=DIR VAL=DIR: train on these CIL recordings instead of collecting them.
