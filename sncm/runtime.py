@@ -383,7 +383,15 @@ class BundleRunner:
         """fp32 graphs on the asked backend; a backend other than onnxruntime must agree with it."""
         backend = resolve_backend(opts.backend)
         build = functools.partial(cls._from_bytes, bundle_dir, graphs, manifest, False, notes)
-        runner = build(replace(opts, backend=backend))
+        try:
+            runner = build(replace(opts, backend=backend))
+        except BundleError as exc:
+            if opts.backend != "auto" or backend == "onnxruntime":
+                raise
+            # auto chose OpenVINO and it cannot compile the graph here (e.g. bf16 under an ISA cap such
+            # as ONEDNN_MAX_CPU_ISA=AVX2): serve on the reference backend instead of not at all
+            notes.append(f"{exc}: serving on onnxruntime")
+            return build(replace(opts, backend="onnxruntime"))
         if backend == "onnxruntime":
             return runner
         steer, pedals = backend_parity(runner, build(replace(opts, backend="onnxruntime")))

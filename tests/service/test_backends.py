@@ -160,7 +160,14 @@ def test_openvino_bf16_is_served_only_within_tolerance(tiny_bundle):
     try:
         ov = BundleRunner.load(tiny_bundle, RuntimeOptions(backend="openvino", openvino_precision="bf16"))
     except BundleError as exc:
-        steer, pedals = (float(x) for x in re.search(r"by ([\d.]+) in steer and ([\d.]+)", str(exc)).groups())
+        figures = re.search(r"by ([\d.]+) in steer and ([\d.]+)", str(exc))
+        if figures is None:  # not compiled at all: only where bf16 is not the CPU's (an ISA cap)
+            assert "cannot load the graph" in str(exc) and not machine.has("bf16"), (
+                machine.one_line(),
+                str(exc),
+            )
+            return
+        steer, pedals = (float(x) for x in figures.groups())
         assert steer > STEER_TOLERANCE or pedals > PEDAL_TOLERANCE, str(exc)
         if resolve_backend("auto") == "openvino":
             r = BundleRunner.load(tiny_bundle, RuntimeOptions(backend="auto"))
