@@ -459,8 +459,13 @@ def pack(out: Path, panel_dir: Path, dest: Path) -> list[str]:
     panel's bundles. Returns the entries packed."""
     import shutil
 
+    finished = sorted((out / "cells").glob("*/done.json"))
+    if not finished:
+        raise ValueError(
+            f"no finished entry under {out / 'cells'} (each needs its done.json): nothing to pack"
+        )
     done = []
-    for d in sorted((out / "cells").glob("*/done.json")):
+    for d in finished:
         src = d.parent
         meta = json.loads((src / "meta.json").read_text())
         to = dest / "cells" / src.name

@@ -54,6 +54,15 @@ def test_each_fault_changes_the_frame_as_documented():
         CameraFault("fog")
 
 
+def test_pack_without_a_finished_entry_is_a_clear_error(tmp_path, capsys):
+    from sncm.evaluation.bench import main as bench
+
+    (tmp_path / "eval" / "cells" / "half-driven").mkdir(parents=True)  # no done.json
+    args = ["monitor", "pack", "--out", str(tmp_path / "eval"), "--dest", str(tmp_path / "packed")]
+    assert bench(args) == 2
+    assert "no finished entry" in capsys.readouterr().err and not (tmp_path / "packed").exists()
+
+
 @pytest.fixture(scope="module")
 def panel_dir(tiny_monitor_bundles):
     """A panel folder (bundles/<name>) over the session's tiny monitor bundles."""
