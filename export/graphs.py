@@ -73,6 +73,37 @@ def _export(
             verbose=False,
         )
         program.save(str(path), external_data=False)
+    _strip_stack_traces(path)
+
+
+# The dynamo exporter stamps every node with the Python stack that built it: absolute source paths of
+# the exporting machine (its checkout, its venv). They are not the graph's business, they make a bundle
+# exported in two folders differ byte for byte, and committed bundles would carry the host's paths.
+# Name scopes and the FX node text (module names, no paths) stay for debugging.
+STACK_TRACE_KEY = "pkg.torch.onnx.stack_trace"
+
+
+def _strip_stack_traces(path: Path) -> None:
+    model = onnx.load(str(path))
+
+    def nodes(graph):
+        for node in graph.node:
+            yield node
+            for attr in node.attribute:
+                if attr.g.node:
+                    yield from nodes(attr.g)
+                for g in attr.graphs:
+                    yield from nodes(g)
+
+    touched = False
+    for node in [*nodes(model.graph), *(n for f in model.functions for n in f.node)]:
+        keep = [p for p in node.metadata_props if p.key != STACK_TRACE_KEY]
+        if len(keep) != len(node.metadata_props):
+            del node.metadata_props[:]
+            node.metadata_props.extend(keep)
+            touched = True
+    if touched:
+        onnx.save(model, str(path))
 
 
 def _tensor_specs(values) -> list[TensorSpec]:

@@ -54,3 +54,23 @@ def test_manifest_describes_the_files(tiny_bundle, tiny_checkpoint):
     assert raw["monitor"]["method"] == "expert_passages" and set(raw["monitor"]["commands"]) == set(
         GRAPH_KEYS[1:]
     )
+
+
+def test_graphs_carry_no_stack_traces_or_paths_of_the_exporting_machine(tiny_bundle):
+    import sys
+    from pathlib import Path
+
+    import onnx
+
+    from sncm.export.graphs import STACK_TRACE_KEY
+
+    checkout = str(Path(__file__).resolve().parents[2]).encode()
+    env = sys.prefix.encode()
+    for key in GRAPH_KEYS:
+        path = tiny_bundle / graph_file(key)
+        raw = path.read_bytes()
+        assert checkout not in raw and env not in raw, key
+        model = onnx.load(str(path))
+        props = [p.key for n in model.graph.node for p in n.metadata_props]
+        assert props, "the exporter's other node metadata (name scopes) stays"
+        assert STACK_TRACE_KEY not in props, key
