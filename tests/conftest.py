@@ -9,12 +9,13 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
 def pytest_collection_modifyitems(session, config, items):
-    """The end-to-end modules (marked slow: the quick demo, the study, ~2.5 min each on a 2 GHz Xeon)
-    first, so that under ``make test``'s two xdist workers (``--dist loadfile``) they run beside the
-    rest instead of after it. A stable sort: the order within each group is the collection's."""
+    """The longest modules (the quick demo, the study, the benchmarks/ shell scripts' smoke runs: 1.5 to
+    3 minutes each on a quiet machine) first, so that under ``make test``'s two xdist workers
+    (``--dist loadfile``) they run beside the rest instead of after it. A stable sort: the order
+    within each group is the collection's."""
 
     def rank(item) -> int:
-        if "workflows" in item.path.parts:  # the two longest modules
+        if "workflows" in item.path.parts or item.path.name.endswith("_script.py"):
             return 0
         return 1 if item.get_closest_marker("slow") else 2
 
