@@ -15,6 +15,19 @@
 #     training resumed over everything to step 6667;
 #   - round 2: 100 more (seeds 30000+), the same traffic and take-overs; training to step 11 438;
 #   - the final checkpoint exported (not best.pt: validation is on expert frames only).
+#
+# Version 2 (2026-12-20), after version 1's figure on the validation routes (its bundle:
+# benchmarks/results/nocrash/policy/; regular 26 of 56 episodes, dense 5 of 55 before it was stopped,
+# the expert 100 % on the same episodes; no test-route figure of it was taken). Its collisions were
+# traced on validation episodes (ego speed, the policy's and the expert's brake, step by step): at
+# junctions it must yield at and in turns, the policy braked 0.2-0.3 where the expert braked 0.8-1.0,
+# so it arrived at 4-8 m/s. Two changes, both arms of the study alike:
+#   - the action MSE weights brake as throttle: 0.5 / 0.25 / 0.25 (CIL's 0.5 / 0.45 / 0.05 gives the
+#     brake a tenth of the throttle's gradient) -- ACTION_WEIGHTS=S,T,B;
+#   - a third take-over in the DAgger rounds: the expert drives when it brakes at least 0.5 harder
+#     than the policy would (sncm-sim collect --takeover-brake; SafeDAgger's disagreement rule on the
+#     brake) -- BRAKE_GAP.
+# VERSION=1 runs version 1's settings (CIL's weights, no brake take-over).
 # Step boundaries are today's DAgger recipe's, so the study at convergence trains the same runs on
 # either CPU class. Then NoCrash on the *validation* routes (regular and dense, all four training
 # weathers, one repetition): the figure a recipe is chosen on. The test protocol is a separate command
@@ -34,6 +47,12 @@ R=$(realpath -m "${R:-runs/nocrash_recipe}")
 PY=${PY:-$(command -v python)}
 B=${B:-$(dirname "$PY")}
 TTC=${TTC:-1.5}
+VERSION=${VERSION:-2}
+if [ "$VERSION" = 1 ]; then
+  ACTION_WEIGHTS=${ACTION_WEIGHTS:-0.5,0.45,0.05}; BRAKE=""
+else
+  ACTION_WEIGHTS=${ACTION_WEIGHTS:-0.5,0.25,0.25}; BRAKE="--takeover-brake ${BRAKE_GAP:-0.5}"
+fi
 SEED=${SEED:-0}
 WA=${WA:-0.1}
 QUICK=${QUICK:-0}
@@ -48,6 +67,7 @@ fi
 mkdir -p "$R/data" "$R/train/checkpoints"
 $PY -c "import json; from sncm import machine; print(json.dumps(machine.describe()))" > "$R/machine.json"
 git rev-parse HEAD > "$R/commit.txt" 2>/dev/null || true
+echo "version=$VERSION action_weights=$ACTION_WEIGHTS take-overs: ttc=$TTC ${BRAKE:-no brake rule} seed=$SEED w_a=$WA" > "$R/settings.txt"
 collect() {  # $1 = folder under data/, the rest: sncm-sim collect arguments
   local d=$R/data/$1; shift
   if [ ! -e "$d/done" ]; then
@@ -69,14 +89,14 @@ train_to() {  # $1 = total steps
   local resume=""; [ -n "$(latest)" ] && resume=--resume
   stage "train to step $1"
   $PY $B/sncm-train --data "$R/data" --val "$R/val" --out "$R/train" $resume --steps $1 --max-minutes 0 \
-    --seed $SEED --matching-weight $WA --precision fp32 --workers 1 --threads 2 --no-progress $EXTRA
+    --seed $SEED --matching-weight $WA --action-weights $ACTION_WEIGHTS --precision fp32 --workers 1 --threads 2 --no-progress $EXTRA
 }
 round() {  # $1 = round, $2 = seed, $3 = steps after it
   if [ ! -e "$R/data/r$1/done" ]; then
     local ck; ck=$(latest)
     stage "round $1: export $ck"
     rm -rf "$R/bundle_r$1" && $PY $B/sncm-export "$ck" --out "$R/bundle_r$1" --val "$R/val"
-    collect r$1 --policy "$R/bundle_r$1" --episodes $ROUND --seed $2 --vehicles 40 --pedestrians 100 --takeover-ttc $TTC
+    collect r$1 --policy "$R/bundle_r$1" --episodes $ROUND --seed $2 --vehicles 40 --pedestrians 100 --takeover-ttc $TTC $BRAKE
   fi
   train_to $3
 }

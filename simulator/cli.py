@@ -38,6 +38,7 @@ def _collect(args: argparse.Namespace) -> int:
             stall_seconds=args.takeover_stall,
             seconds=args.takeover_seconds,
             ttc_seconds=args.takeover_ttc,
+            brake_gap=args.takeover_brake,
         ),
         avoid_stopping=not args.no_avoid_stopping,
     )
@@ -135,6 +136,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=None,
         help="[s] also take over when the time to collision with the car or pedestrian ahead falls below this (off by default)",
+    )
+    d.add_argument(
+        "--takeover-brake",
+        type=float,
+        default=None,
+        help="also take over when the expert brakes at least this much harder than the policy (0-1; off by default)",
     )
     d.add_argument("--no-avoid-stopping", action="store_true", help="drop CIL's restart rule for the policy")
     c.set_defaults(func=_collect)

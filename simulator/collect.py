@@ -52,6 +52,11 @@ class TakeoverConfig:
     # below which the expert takes over, so "about to hit something" states get the expert's braking
     # as labels instead of ending the episode; None: no such take-over (the recipe before NoCrash)
     ttc_seconds: float | None = None
+    # the expert brakes at least this much harder than the policy (brake in [0, 1], the car above
+    # 1 m/s): a junction it must yield at, a turn taken too fast, a car it brakes for too gently --
+    # SafeDAgger's "the policy and the expert disagree" rule on the output the policy gets wrong in
+    # traffic. None: no such take-over (the recipes before NoCrash's second)
+    brake_gap: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("deviation", "off_road", "stall_seconds", "seconds"):
@@ -59,6 +64,8 @@ class TakeoverConfig:
                 raise InvalidInputError(f"must be > 0, got {getattr(self, name)}", where=f"takeover.{name}")
         if self.ttc_seconds is not None and not self.ttc_seconds > 0:
             raise InvalidInputError(f"must be > 0, got {self.ttc_seconds}", where="takeover.ttc_seconds")
+        if self.brake_gap is not None and not 0 < self.brake_gap <= 1:
+            raise InvalidInputError(f"must be in (0, 1], got {self.brake_gap}", where="takeover.brake_gap")
 
 
 @dataclass(frozen=True)
@@ -160,21 +167,40 @@ class Takeover:
         self.stalled = 0  # steps the car has stood while the expert wanted to move
         self.count = 0
         self.ttc_count = 0  # of ``count``: take-overs for a short time to collision
+        self.brake_count = 0  # of ``count``: take-overs where the policy brakes far less than the expert
 
     def expert_drives(
-        self, deviation: float, off_road: float, speed: float, expert: Control, gap: float = float("inf")
+        self,
+        deviation: float,
+        off_road: float,
+        speed: float,
+        expert: Control,
+        gap: float = float("inf"),
+        policy: Control | None = None,
     ) -> bool:
-        """``gap``: the free distance [m] to the car or pedestrian ahead on the route (``Expert.gap_ahead``)."""
+        """``gap``: the free distance [m] to the car or pedestrian ahead on the route (``Expert.gap_ahead``);
+        ``policy``: what the policy would do this step (for ``brake_gap``)."""
         cfg = self.cfg
         wants_to_move = expert.throttle > 0.2 and expert.brake == 0.0
         self.stalled = self.stalled + 1 if (speed < 0.5 and wants_to_move) else 0
         close = cfg.ttc_seconds is not None and speed > 0.5 and max(gap, 0.0) / speed < cfg.ttc_seconds
+        under_brakes = (
+            cfg.brake_gap is not None
+            and policy is not None
+            and speed > 1.0
+            and expert.brake - policy.brake >= cfg.brake_gap
+        )
         if self.expert_left == 0 and (
-            deviation > cfg.deviation or off_road > cfg.off_road or self.stalled >= self.stall_steps or close
+            deviation > cfg.deviation
+            or off_road > cfg.off_road
+            or self.stalled >= self.stall_steps
+            or close
+            or under_brakes
         ):
             self.expert_left, self.stalled = self.hold_steps, 0
             self.count += 1
             self.ttc_count += bool(close)
+            self.brake_count += bool(under_brakes and not close)
         if self.expert_left > 0:
             self.expert_left -= 1
             return True
@@ -204,10 +230,12 @@ def run_episode(config: CollectConfig, index: int, policy=None) -> EpisodeResult
     for _ in range(limit):
         clean = expert(obs)
         gap = expert.gap_ahead() if config.takeover.ttc_seconds is not None else float("inf")
+        # the policy's action first when a take-over rule compares it with the expert's
+        proposed = policy(obs) if policy is not None and config.takeover.brake_gap is not None else None
         if policy is not None and not takeover.expert_drives(
-            _deviation(sim.world), obs.info.off_road, obs.speed, clean, gap
+            _deviation(sim.world), obs.info.off_road, obs.speed, clean, gap, proposed
         ):
-            applied = policy(obs)
+            applied = proposed if proposed is not None else policy(obs)
             policy_frames += 1
             noise.active = False
         else:

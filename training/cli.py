@@ -172,6 +172,13 @@ def _loss_options(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument("--bandwidth", type=float, default=None, help="soft-histogram kernel std in steer units")
     g.add_argument(
+        "--action-weights",
+        type=_numbers(3, "steer, throttle, brake"),
+        default=None,
+        metavar="STEER,THROTTLE,BRAKE",
+        help="weights of the action MSE per output (default CIL's 0.5,0.45,0.05)",
+    )
+    g.add_argument(
         "--matching-pass",
         choices=MATCHING_PASSES,
         default=None,
@@ -200,16 +207,22 @@ def _model_options(p: argparse.ArgumentParser) -> None:
     )
 
 
-def _floats(text: str) -> tuple[float, ...]:
-    try:
-        values = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
-    if len(values) != 5:
-        raise argparse.ArgumentTypeError(
-            f"expected 5 numbers (image, speed, join, branch 1, branch 2), got {len(values)}"
-        )
-    return values
+def _numbers(n: int, names: str):
+    """An argparse type: ``n`` comma-separated numbers (``names`` says which, for the error)."""
+
+    def parse(text: str) -> tuple[float, ...]:
+        try:
+            values = tuple(float(v) for v in text.split(","))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+        if len(values) != n:
+            raise argparse.ArgumentTypeError(f"expected {n} numbers ({names}), got {len(values)}")
+        return values
+
+    return parse
+
+
+_floats = _numbers(5, "image, speed, join, branch 1, branch 2")
 
 
 def _pick(**kv):
@@ -254,6 +267,7 @@ def config_from_args(a: argparse.Namespace):
         bandwidth=a.bandwidth,
         matching_pass=a.matching_pass,
         speed_weight=a.speed_weight,
+        action_weights=a.action_weights,
     )
     model = _pick(speed_head=a.speed_head)
     if a.dropout is not None:

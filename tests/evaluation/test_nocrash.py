@@ -162,6 +162,22 @@ def test_ttc_takeover_fires_only_when_closing_in():
         TakeoverConfig(ttc_seconds=0.0)
 
 
+def test_brake_takeover_fires_where_the_policy_brakes_far_less_than_the_expert():
+    expert_brakes, expert_coasts = Control(0.0, 0.0, 0.97), Control(0.0, 0.0, 0.3)
+    gentle = Control(0.0, 0.02, 0.24)  # what the first NoCrash recipe's policy did at a yield
+    off = Takeover(TakeoverConfig(), 0.1)
+    assert not off.expert_drives(0.0, 0.0, 6.0, expert_brakes, policy=gentle)  # no rule: the old recipes
+    on = Takeover(TakeoverConfig(brake_gap=0.5), 0.1)
+    assert not on.expert_drives(0.0, 0.0, 6.0, expert_coasts, policy=gentle)  # 0.06 apart
+    assert not on.expert_drives(0.0, 0.0, 0.5, expert_brakes, policy=gentle)  # standing: nothing to label
+    assert not on.expert_drives(0.0, 0.0, 6.0, expert_brakes)  # no policy action given: no comparison
+    assert on.expert_drives(0.0, 0.0, 6.0, expert_brakes, policy=gentle)  # 0.73 apart
+    assert on.count == on.brake_count == 1 and on.ttc_count == 0
+    for bad in (0.0, 1.5):
+        with pytest.raises(Exception, match="must be in"):
+            TakeoverConfig(brake_gap=bad)
+
+
 def test_expert_ceiling_and_blind_reference_on_dense_traffic(tmp_path):
     """The expert finishes dense episodes that the traffic-blind expert crashes in."""
     proto = nc.NoCrashProtocol(

@@ -41,11 +41,20 @@ def _args(train, val, out, *extra):
 def test_writes_checkpoint_priors_png_and_logs(synth_train, synth_val, tmp_path, capsys):
     out = tmp_path / "run"
     assert (
-        main(_args(synth_train, synth_val, out, "--matching-weight", "0.3", "--balanced", "--augment")) == 0
+        main(
+            _args(
+                synth_train,
+                synth_val,
+                out,
+                *("--matching-weight", "0.3", "--balanced", "--augment", "--action-weights", "0.5,0.25,0.25"),
+            )
+        )
+        == 0
     )
     assert "checkpoint:" in capsys.readouterr().out
     ckpt = load_checkpoint(out / "checkpoints" / "step_0000004.pt")
     assert ckpt.config.loss.matching_weight == 0.3 and ckpt.config.data.balanced is True
+    assert ckpt.config.loss.action_weights == (0.5, 0.25, 0.25)
     for png in ("priors.png", "val_steering.png"):
         with Image.open(out / png) as im:
             assert im.format == "PNG" and im.width > 800 and im.height > 200
