@@ -38,7 +38,7 @@
 # SEED (default 0: the trainer's seed of weights, data order, augmentation, dropout) and WA (the SNCM
 # matching weight w_a, default 0.1; 0 = plain CIL) let the study at convergence run both arms through
 # the same recipe; each arm's DAgger rounds are driven by its own policy on the same episode seeds.
-# DEMOS_DIR=DIR: the expert recordings (expert/corl, expert/dense, val) of an earlier run, linked instead
+# DEMOS_DIR=DIR: the expert recordings (expert/corl, expert/dense, val) of an earlier run, hard-linked instead
 # of collected again (they depend on the seeds above only).
 #
 # QUICK=1: a smoke run of the same stages on the tiny preset (tests/test_benchmarks.py); not a result.
@@ -78,8 +78,9 @@ collect() {  # $1 = folder under data/, the rest: sncm-sim collect arguments
 }
 if [ -n "${DEMOS_DIR:-}" ] && [ ! -e "$R/data/expert/corl/done" ]; then  # an earlier run's recordings
   mkdir -p "$R/data/expert"
-  for d in corl dense; do ln -sfn "$(realpath "$DEMOS_DIR/data/expert/$d")" "$R/data/expert/$d"; done
-  ln -sfn "$(realpath "$DEMOS_DIR/val")" "$R/val"
+  # hard links (the trainer's recursive search does not enter linked folders); a copy across filesystems
+  for d in corl dense; do rm -rf "$R/data/expert/$d"; cp -rl "$DEMOS_DIR/data/expert/$d" "$R/data/expert/$d" 2>/dev/null || cp -r "$DEMOS_DIR/data/expert/$d" "$R/data/expert/$d"; done
+  rm -rf "$R/val"; cp -rl "$DEMOS_DIR/val" "$R/val" 2>/dev/null || cp -r "$DEMOS_DIR/val" "$R/val"
 fi
 collect expert/corl --episodes $DEMOS --seed 0 --vehicles 20 --pedestrians 50
 collect expert/dense --episodes $DEMOS --seed 50000 --vehicles 60 --pedestrians 150
