@@ -38,6 +38,8 @@
 # SEED (default 0: the trainer's seed of weights, data order, augmentation, dropout) and WA (the SNCM
 # matching weight w_a, default 0.1; 0 = plain CIL) let the study at convergence run both arms through
 # the same recipe; each arm's DAgger rounds are driven by its own policy on the same episode seeds.
+# CURVE=S1,S2,... (default 1800,3600,7200): training checkpoints kept at these steps besides the last
+# three (sncm-train --keep-steps), for the study's learning curve; keeping them changes no step.
 # DEMOS_DIR=DIR: the expert recordings (expert/corl, expert/dense, val) of an earlier run, hard-linked instead
 # of collected again (they depend on the seeds above only).
 #
@@ -60,9 +62,11 @@ stage() { echo "=== $(date -u +%FT%TZ) $*"; }
 if [ "$QUICK" = 1 ]; then
   DEMOS="2 --max-frames 150"; VALEP="8 --max-frames 300"; ROUND="1 --max-frames 150"; S1=2; S2=3; S3=4
   EXTRA="--config tiny --val-every 1 --ckpt-every 1"; VALNC="--routes-per-town 1 --tasks regular --weathers 1"
+  CURVE=${CURVE:-2,3}
 else
   DEMOS=100; VALEP=16; ROUND=100; S1=1800; S2=6667; S3=11438
   EXTRA="--val-every 1000 --ckpt-every 500"; VALNC="--tasks regular,dense"
+  CURVE=${CURVE:-1800,3600,7200}  # checkpoints kept for the study's learning curve (train/checkpoints/)
 fi
 mkdir -p "$R/data" "$R/train/checkpoints"
 $PY -c "import json; from sncm import machine; print(json.dumps(machine.describe()))" > "$R/machine.json"
@@ -90,7 +94,7 @@ train_to() {  # $1 = total steps
   local resume=""; [ -n "$(latest)" ] && resume=--resume
   stage "train to step $1"
   $PY $B/sncm-train --data "$R/data" --val "$R/val" --out "$R/train" $resume --steps $1 --max-minutes 0 \
-    --seed $SEED --matching-weight $WA --action-weights $ACTION_WEIGHTS --precision fp32 --workers 1 --threads 2 --no-progress $EXTRA
+    --seed $SEED --matching-weight $WA --action-weights $ACTION_WEIGHTS --keep-steps $CURVE --precision fp32 --workers 1 --threads 2 --no-progress $EXTRA
 }
 round() {  # $1 = round, $2 = seed, $3 = steps after it
   if [ ! -e "$R/data/r$1/done" ]; then

@@ -119,6 +119,13 @@ def _run_options(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--keep-checkpoints", type=int, default=None, help="newest N checkpoints kept (0 = all; default 3)"
     )
+    g.add_argument(
+        "--keep-steps",
+        type=_steps,
+        default=None,
+        metavar="S1,S2,...",
+        help="also checkpoint at these steps and never prune them (a learning curve's points)",
+    )
     g.add_argument("--device", choices=("cpu", "cuda"), default=None, help="default cpu")
     g.add_argument("--threads", type=int, default=None, help="torch intra-op threads (0 = torch default)")
     g.add_argument(
@@ -225,6 +232,16 @@ def _numbers(n: int, names: str):
 _floats = _numbers(5, "image, speed, join, branch 1, branch 2")
 
 
+def _steps(text: str) -> tuple[int, ...]:
+    try:
+        steps = tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated steps, got {text!r}") from None
+    if not steps or min(steps) < 1:
+        raise argparse.ArgumentTypeError(f"expected steps >= 1, got {text!r}")
+    return steps
+
+
 def _pick(**kv):
     return {k: v for k, v in kv.items() if v is not None}
 
@@ -244,6 +261,7 @@ def config_from_args(a: argparse.Namespace):
         val_every=a.val_every,
         ckpt_every=a.ckpt_every,
         keep_checkpoints=a.keep_checkpoints,
+        keep_steps=a.keep_steps,
         device=a.device,
         threads=a.threads,
         batch_size=a.batch_size,

@@ -92,6 +92,8 @@ class TrainConfig:
     val_every: int = 2000  # [steps] 0 = only at the end
     ckpt_every: int = 2000  # [steps] a checkpoint is also written at the end
     keep_checkpoints: int = 3  # newest N kept; 0 = keep all
+    # steps at which a checkpoint is also written and never pruned (a learning curve's points)
+    keep_steps: tuple[int, ...] = ()
     resume: bool = False  # continue from the newest checkpoint in out_dir
     progress: bool = True  # tqdm bar on rank 0
     device: str = "cpu"  # "cpu" or "cuda" (CUDA untested on the CPU-only build machines)
@@ -113,6 +115,9 @@ class TrainConfig:
         for name in ("val_every", "ckpt_every", "keep_checkpoints", "threads", "seed"):
             if getattr(self, name) < 0:
                 raise ValueError(f"TrainConfig.{name} must be >= 0, got {getattr(self, name)}")
+        object.__setattr__(self, "keep_steps", tuple(sorted({int(k) for k in self.keep_steps})))
+        if any(k < 1 for k in self.keep_steps):
+            raise ValueError(f"TrainConfig.keep_steps must be steps >= 1, got {self.keep_steps}")
         if self.max_minutes < 0:
             raise ValueError(f"TrainConfig.max_minutes must be >= 0, got {self.max_minutes}")
         if self.prior_pseudo_count < 0:

@@ -349,7 +349,8 @@ def save(run: Run) -> Path:
     if run.dist.is_main:
         save_checkpoint(path, _payload(run))
         if run.cfg.keep_checkpoints:
-            for _, old in list_checkpoints(run.cfg.out_dir)[: -run.cfg.keep_checkpoints]:
+            prunable = [(k, c) for k, c in list_checkpoints(run.cfg.out_dir) if k not in run.cfg.keep_steps]
+            for _, old in prunable[: -run.cfg.keep_checkpoints]:
                 old.unlink(missing_ok=True)
     distributed.barrier(run.dist)
     return path
@@ -531,7 +532,8 @@ def _loop(run: Run) -> Path:
                 run.stopped_by_budget = True
                 log.info("time budget of %.1f min reached at step %d", cfg.max_minutes, run.step)
             stopping = stop_asked or over_budget
-            if (cfg.ckpt_every and run.step % cfg.ckpt_every == 0) or run.step == cfg.steps or stopping:
+            on_grid = cfg.ckpt_every and run.step % cfg.ckpt_every == 0
+            if on_grid or run.step in cfg.keep_steps or run.step == cfg.steps or stopping:
                 last = save(run)
             if stopping:
                 break

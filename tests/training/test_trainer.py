@@ -181,3 +181,16 @@ def test_config_validation_and_lr_decay():
         OptimConfig(lr_decay_factor=0)
     opt = OptimConfig(lr=1e-4, lr_decay_every=10)
     assert [opt.lr_at(s) for s in (0, 9, 10, 25)] == pytest.approx([1e-4, 1e-4, 5e-5, 2.5e-5])
+
+
+def test_keep_steps_are_checkpointed_off_the_grid_and_never_pruned(synth_train, tmp_path, make_config):
+    cfg = make_config(synth_train, tmp_path / "run", steps=5, keep_checkpoints=1, keep_steps=(3, 2))
+    assert cfg.keep_steps == (2, 3)  # sorted, as the checkpoint stores them
+    train(cfg)
+    assert [k for k, _ in list_checkpoints(tmp_path / "run")] == [2, 3, 5]  # 5: the newest, kept by N=1
+    args = build_parser().parse_args(["--data", "d", "--val", "v", "--out", "o", "--keep-steps", "1800,3600"])
+    assert config_from_args(args).keep_steps == (1800, 3600)
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["--data", "d", "--out", "o", "--keep-steps", "0,5"])
+    with pytest.raises(ValueError, match="keep_steps"):
+        cfg.replace(keep_steps=(0,))
