@@ -7,36 +7,90 @@ speed head's prediction. Output: collision_traces.txt.
 
     python benchmarks/results/nocrash/policy/validation/trace_collisions.py 6
 """
-import gzip, json, math, sys
+
+import gzip
+import json
+import math
+import sys
 from pathlib import Path
+
 import numpy as np
-from sncm.evaluation.nocrash import NoCrashProtocol, build_episodes, COLLISION_THRESHOLDS
-from sncm.evaluation.harness import Scene, collision_impact, goal_reached
+
+from sncm.evaluation.harness import Scene, collision_impact
+from sncm.evaluation.nocrash import COLLISION_THRESHOLDS, NoCrashProtocol, build_episodes
 from sncm.simulator.collect import PolicyDriver
-B = Path('benchmarks/results/nocrash/policy/bundle')
+
 HERE = Path(__file__).parent
-rec = HERE / 'episodes.jsonl.gz'
-rows = [json.loads(l) for l in (gzip.open(rec, 'rt') if rec.exists() else open(HERE / 'episodes.jsonl'))]
-bad = [r['id'] for r in rows if r['ended'] == 'collision' and r['weather'] == 1][: int(sys.argv[1])]
-proto = NoCrashProtocol(split='validation', repetitions=1, conditions=('training',), tasks=('regular', 'dense'))
-specs = {s.id: s for s in build_episodes(proto)}
-scene = Scene(); drv = PolicyDriver(B)
-for eid in bad:
-    spec = specs[eid]; sim = scene.simulator(spec.town)
-    obs = sim.reset(seed=spec.seed, start=spec.start, goal=spec.goal, n_vehicles=spec.n_vehicles,
-                    n_pedestrians=spec.n_pedestrians, weather=spec.weather)
-    ex = sim.expert(); w = sim.world; hist = []
-    for t in range(int(spec.time_budget_s / w.cfg.dt)):
-        obs = obs._replace(frame=sim.render()); before = obs
-        c = drv(obs); e = ex(obs)
-        hist.append((round(obs.speed,2), round(c.throttle,2), round(c.brake,2), round(e.throttle,2), round(e.brake,2), round(min(ex.gap_ahead(),99),1), w.may_enter_next_junction(), int(w.town.roadmap.junction_at(w.ego.x, w.ego.y)), round(drv.predicted_speed or -1,2)))
-        obs = sim.step(c)
+BUNDLE = HERE.parent / "bundle"
+
+
+def records() -> list[dict]:
+    packed = HERE / "episodes.jsonl.gz"
+    with gzip.open(packed, "rt") if packed.exists() else open(HERE / "episodes.jsonl") as f:
+        return [json.loads(line) for line in f]
+
+
+def trace(spec, scene: Scene, driver: PolicyDriver) -> None:
+    sim = scene.simulator(spec.town)
+    obs = sim.reset(
+        seed=spec.seed,
+        start=spec.start,
+        goal=spec.goal,
+        n_vehicles=spec.n_vehicles,
+        n_pedestrians=spec.n_pedestrians,
+        weather=spec.weather,
+    )
+    expert, world, history = sim.expert(), sim.world, []
+    for _ in range(int(spec.time_budget_s / world.cfg.dt)):
+        obs = obs._replace(frame=sim.render())
+        before, control, wanted = obs, driver(obs), expert(obs)
+        junction = int(world.town.roadmap.junction_at(world.ego.x, world.ego.y))
+        history.append(
+            (
+                round(obs.speed, 2),
+                round(control.throttle, 2),
+                round(control.brake, 2),
+                round(wanted.throttle, 2),
+                round(wanted.brake, 2),
+                round(min(expert.gap_ahead(), 99), 1),
+                world.may_enter_next_junction(),
+                junction,
+                round(driver.predicted_speed or -1, 2),
+            )
+        )
+        obs = sim.step(control)
         if obs.info.collided and collision_impact(before, obs, COLLISION_THRESHOLDS):
-            t_ = w.traffic; ego = w.ego
-            d = np.hypot(t_.x - ego.x, t_.y - ego.y) if t_.n else np.array([99.])
-            k = int(np.argmin(d)); rel = (math.degrees(t_.h[k] - ego.heading) + 180) % 360 - 180 if t_.n else None
-            bearing = (math.degrees(math.atan2(t_.y[k]-ego.y, t_.x[k]-ego.x) - ego.heading) + 180) % 360 - 180
-            print(eid, 'v_other', round(float(t_.v[k]),1), 'cmd', obs.command, 'nearest car d=%.1f heading_rel=%s bearing=%.0f' % (d[k], None if rel is None else round(rel), bearing))
-            print('  last 3 s (speed, thr, brk | expert thr, brk, gap, may_enter, junction, predspeed):')
-            for h in hist[-30::3]: print('   ', h)
             break
+    else:
+        print(spec.id, "no collision this time")
+        return
+    cars, ego = world.traffic, world.ego
+    if cars.n:
+        dist = np.hypot(cars.x - ego.x, cars.y - ego.y)
+        k = int(np.argmin(dist))
+        heading = (math.degrees(cars.h[k] - ego.heading) + 180) % 360 - 180
+        bearing = (
+            math.degrees(math.atan2(cars.y[k] - ego.y, cars.x[k] - ego.x) - ego.heading) + 180
+        ) % 360 - 180
+        near = f"v_other {float(cars.v[k]):.1f} nearest car d={dist[k]:.1f} heading_rel={heading:.0f} bearing={bearing:.0f}"
+    else:
+        near = "no traffic car"
+    print(spec.id, near, "cmd", obs.command)
+    print("  last 3 s (speed, thr, brk | expert thr, brk, gap, may_enter, junction, predspeed):")
+    for row in history[-30::3]:
+        print("   ", row)
+
+
+def main(n: int) -> None:
+    failed = [r["id"] for r in records() if r["ended"] == "collision" and r["weather"] == 1][:n]
+    protocol = NoCrashProtocol(
+        split="validation", repetitions=1, conditions=("training",), tasks=("regular", "dense")
+    )
+    specs = {s.id: s for s in build_episodes(protocol)}
+    scene, driver = Scene(), PolicyDriver(BUNDLE)
+    for episode in failed:
+        trace(specs[episode], scene, driver)
+
+
+if __name__ == "__main__":
+    main(int(sys.argv[1]) if len(sys.argv) > 1 else 6)
