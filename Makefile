@@ -32,14 +32,17 @@ system-deps:
 
 # Two xdist workers, one module per worker at a time (--dist loadfile: a module's fixtures are built
 # once): the 2-core machines run the suite in about 60 % of the serial time. TEST_JOBS=0 runs it serially.
+# --no-loadscope-reorder keeps tests/conftest.py's order (the minute-long single-test modules first):
+# xdist >= 3.6 otherwise sorts modules by their number of tests, which sent those modules last, onto
+# whichever worker was free, after everything else.
 TEST_JOBS ?= 2
 PYTEST_ARGS ?=
 test: install lint system-deps
-	$(PY) -m pytest -q -n $(TEST_JOBS) --dist loadfile $(PYTEST_ARGS)
+	$(PY) -m pytest -q -n $(TEST_JOBS) --dist loadfile --no-loadscope-reorder $(PYTEST_ARGS)
 
 # The suite without the tests marked slow (end-to-end runs): for a developer's edit-test loop.
 test-fast: install lint
-	$(PY) -m pytest -q -n $(TEST_JOBS) --dist loadfile -m "not slow"
+	$(PY) -m pytest -q -n $(TEST_JOBS) --dist loadfile --no-loadscope-reorder -m "not slow"
 
 demo: install
 	$(VENV)/bin/sncm demo --out $(OUT)
