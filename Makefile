@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.sncm-installed
 OUT ?= runs/demo
 
-.PHONY: install test test-fast lint system-deps demo demo-quick bench clean
+.PHONY: install test test-fast lint system-deps demo demo-quick bench clean proto
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -52,3 +52,8 @@ demo-quick: install
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .ruff_cache *.egg-info
+
+# The gRPC wire contract: service/grpc_v2/protocol.desc from the .proto files beside it (committed;
+# tests/service/test_grpc.py checks it matches them). grpcio-tools comes with the dev extra.
+proto: install
+	cd service/grpc_v2 && ../../$(PY) -m grpc_tools.protoc -I. --descriptor_set_out=protocol.desc inference.proto health.proto

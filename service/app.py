@@ -26,7 +26,7 @@ from sncm.errors import SNCMError
 from sncm.runtime import BundleRunner
 from sncm.service.dataplane import DataPlane
 from sncm.service.errors import PayloadTooLargeError, ValidationFailedError
-from sncm.service.fastpath import ActFastPath
+from sncm.service.fastpath import ROUTE_KEY, ActFastPath
 from sncm.service.routes import ACT_ROUTES, STATIC_DIR, build_router
 from sncm.service.settings import Settings
 
@@ -189,7 +189,9 @@ class TimingMiddleware:
             await self.app(scope, receive, send_wrapper)
         finally:
             elapsed = time.perf_counter() - t0
-            route = getattr(scope.get("route"), "path", None) or "unmatched"
+            # the FastAPI route's template, or what the /act fast path (which answers before
+            # routing) names in the scope
+            route = getattr(scope.get("route"), "path", None) or scope.get(ROUTE_KEY) or "unmatched"
             m = self.plane.metrics
             m.latency.labels(route=route).observe(elapsed)
             m.http.labels(route=route, code=str(status["code"])).inc()
@@ -216,9 +218,14 @@ def create_app(
     plane = DataPlane(settings, registry, policy)
 
     @contextlib.asynccontextmanager
-    async def lifespan(_: FastAPI):
+    async def lifespan(app_: FastAPI):
         plane.start()
-        task = None
+        task, front = None, None
+        if settings.grpc_port is not None:  # the same plane over gRPC, in this event loop
+            from sncm.service.grpc_server import GrpcFrontEnd
+
+            front = GrpcFrontEnd(plane, settings)
+            app_.state.grpc_port = await front.start()
         if not plane.ready and settings.bundle is not None:
             task = asyncio.create_task(_initial_load(plane))
         try:
@@ -226,6 +233,8 @@ def create_app(
         finally:
             if task is not None and not task.done():
                 task.cancel()
+            if front is not None:
+                await front.stop(settings.graceful_shutdown_s)
             plane.stop()
 
     app = FastAPI(
@@ -242,7 +251,7 @@ def create_app(
     app.include_router(build_router(plane, settings))
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
     app.mount("/docs-static", StaticFiles(directory=swagger_ui_path), name="docs-static")
-    app.add_middleware(ActFastPath, plane=plane, error_response=error_response)  # POST /act, both forms
+    app.add_middleware(ActFastPath, plane=plane, error_response=error_response)  # every POST /act
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
     app.add_middleware(
         GuardMiddleware, hosts=settings.hosts(), max_concurrent=settings.max_concurrent_requests

@@ -83,12 +83,13 @@ class MicroBatcher:
         runner: Runner,
         config: BatcherConfig,
         on_batch: Callable[[int, float, float], None] | None = None,
-        after_delivery: Callable[[], None] | None = None,
+        after_delivery: Callable[[list], None] | None = None,
     ):
         self._runner = runner
         self.config = config
         self._on_batch = on_batch  # (frames, inference seconds, oldest queue wait seconds)
-        # bookkeeping that no caller waits for (the drift monitor): run once the answers are on their way
+        # bookkeeping that no caller waits for (the drift monitor): called with the batch's results
+        # once the answers are on their way
         self._after_delivery = after_delivery
         self._queue: deque[Job] = deque()
         self._pending = 0  # frames in the queue
@@ -193,7 +194,7 @@ class MicroBatcher:
                     pass
             if self._after_delivery is not None and exc is None:
                 try:
-                    self._after_delivery()
+                    self._after_delivery(results)
                 except Exception:  # bookkeeping must never stop the worker
                     log.exception("after-batch bookkeeping failed")
             self._busy_since = None

@@ -1,22 +1,19 @@
-"""The handler every transport calls: parse and validate, batch, infer, monitor, reload.
+"""The handler every transport calls: parse and validate, batch, infer, monitor.
 
 Routes in ``sncm.service.app`` only move bytes and headers; everything a request means happens
-here, so a gRPC or message-queue front end could call the same methods. The served bundle and its
-monitor form one ``Deployment`` behind a single reference: a batch reads it once and uses that
-bundle throughout, and a reload swaps the reference only after the new bundle is fully verified,
-so requests in flight during a swap finish on the old one.
+here, so a second transport (gRPC) calls the same methods. What is served -- the bundle and its
+monitor, loaded, verified and swapped as one -- is the ``Registry``'s (``sncm.service.registry``).
+Every parser reports a refused request through one counting context (``_refused``), and the batch
+the inference worker answered is handed to the monitor explicitly (``ServedBatch``).
 """
 
 from __future__ import annotations
 
 import asyncio
-import ctypes
-import gc
 import json
 import logging
 import multiprocessing
 import os
-import re
 import time
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass
@@ -26,62 +23,37 @@ import numpy as np
 from prometheus_client import CollectorRegistry
 
 from sncm import machine
-from sncm.commands import COMMAND_NAMES, Command, parse_command
-from sncm.errors import InvalidInputError, SNCMError
-from sncm.frame import BRAKE, FRAME_SHAPE, STEER, THROTTLE, validate_speed
-from sncm.runtime import BundleRunner, RuntimeOptions
+from sncm.commands import COMMAND_NAMES, Command
+from sncm.errors import SNCMError
+from sncm.frame import BRAKE, STEER, THROTTLE
+from sncm.runtime import BundleRunner
 from sncm.service import oip
 from sncm.service.batcher import BatcherConfig, Job, MicroBatcher
-from sncm.service.decode import decode_base64, decode_frame
-from sncm.service.errors import (
-    ForbiddenPathError,
-    ModelNotFoundError,
-    NotReadyError,
-    ReloadFailedError,
-    UnsupportedMediaTypeError,
-)
+from sncm.service.errors import ModelNotFoundError, UnsupportedMediaTypeError
 from sncm.service.metrics import Metrics, TrafficStats
-from sncm.service.monitor import SteeringMonitor
+from sncm.service.parsing import RequestParsing
+from sncm.service.registry import Deployment, Registry
 from sncm.service.schemas import (
-    MAX_REQUEST_SPEED_MS,
-    ActBatchRequest,
-    ActRequest,
     ActResponse,
     Frames,
-    json_body,
-    validate_body,
 )
 from sncm.service.settings import Settings
 
 log = logging.getLogger("sncm.service")
 # OIP JSON bodies larger than this are parsed in a worker process (a small one is cheaper in a thread)
 JSON_IN_PROCESS_BYTES = 16 * 1024
-_ABS_PATH = re.compile(r"(?<![\w.])/(?:[^\s:'\"]+/)+([^\s:'\"/]+)")
-
-
-def _release_memory() -> None:
-    """After a reload: collect the old deployment's cycles, then hand freed heap back to the OS
-    (glibc keeps what onnxruntime freed in its arenas, which showed as RSS growing with each reload)."""
-    gc.collect()
-    try:
-        ctypes.CDLL("libc.so.6").malloc_trim(0)
-    except (OSError, AttributeError):  # not glibc: nothing to trim
-        pass
-
-
-def _public(message: str) -> str:
-    """A message fit for a response body: absolute paths cut to their last part, memory addresses gone."""
-    message = _ABS_PATH.sub(lambda m: m.group(1), message)
-    return re.sub(r" at 0x[0-9a-fA-F]+", "", message)
 
 
 @dataclass(frozen=True)
-class Deployment:
-    """A verified policy and the monitor built from its manifest; swapped as one."""
+class ServedBatch:
+    """What one batch was, handed from the inference worker to the monitor after the answers left."""
 
-    policy: BundleRunner
-    monitor: SteeringMonitor
-    loaded_at: float
+    deployment: Deployment  # the one that served it (a reload may have swapped since)
+    frames: list[Frames]
+    images: np.ndarray  # (B, 88, 200, 3)
+    speeds: np.ndarray  # (B,)
+    commands: np.ndarray  # (B,)
+    steers: np.ndarray  # (B,)
 
 
 @dataclass(frozen=True)
@@ -93,27 +65,21 @@ class BatchResult:
     posterior: np.ndarray  # (n, 4)
     model_version: str
     predicted_speed: np.ndarray | None = None  # (n,) m/s, bundles with CIL's speed head only
+    batch: ServedBatch | None = None  # the whole batch this share came from (the monitor's input)
 
 
-def _command_labels(frames: list) -> list[str]:
-    """Best-effort command label per raw frame, for counting rejected requests."""
-    out = []
-    for f in frames:
-        try:
-            out.append(parse_command(f.get("command")).label if isinstance(f, dict) else "unknown")
-        except (SNCMError, TypeError, ValueError):
-            out.append("unknown")
-    return out or ["unknown"]
-
-
-class DataPlane:
-    """Owns the deployment, the batcher, the metrics and the request log the dashboard reads."""
+class DataPlane(RequestParsing):
+    """Owns the registry, the batcher, the metrics and the request log the dashboard reads; parses
+    requests as ``RequestParsing`` (``sncm.service.parsing``)."""
 
     def __init__(
         self, settings: Settings, registry: CollectorRegistry, policy: BundleRunner | None = None
     ) -> None:
         self.settings = settings
         self.metrics = Metrics(registry, self.state)
+        self.registry = Registry(
+            settings, policy, on_reload=lambda outcome: self.metrics.reloads.labels(outcome=outcome).inc()
+        )
         cfg = BatcherConfig(
             max_batch=settings.max_batch_size,
             max_wait_s=settings.max_wait_ms / 1000.0,
@@ -127,14 +93,8 @@ class DataPlane:
         self._json_pool: ProcessPoolExecutor | None = None  # OIP JSON tensors: started on first use
         self._traffic = open(settings.traffic_log, "a", buffering=1 << 16) if settings.traffic_log else None  # noqa: SIM115
         self.batcher = MicroBatcher(
-            self._run, cfg, on_batch=self.metrics.observe_batch, after_delivery=self._observe_last
+            self._run, cfg, on_batch=self.metrics.observe_batch, after_delivery=self._observe
         )
-        self._last_batch: tuple | None = (
-            None  # what the monitor sees of the batch just answered (worker only)
-        )
-        self._deployment: Deployment | None = self._deploy(policy) if policy is not None else None
-        self._reload_lock = asyncio.Lock()
-        self.load_error: str | None = None
         self.traffic_stats = TrafficStats(
             settings.latency_window, settings.history_points, settings.history_interval_s
         )
@@ -156,11 +116,11 @@ class DataPlane:
 
     @property
     def ready(self) -> bool:
-        return self._deployment is not None and self.batcher.health() is None
+        return self.registry.loaded and self.batcher.health() is None
 
     def not_ready_reason(self) -> str:
-        if self._deployment is None:
-            return _public(self.load_error) if self.load_error else "no bundle loaded yet"
+        if not self.registry.loaded:
+            return self.registry.why_not_loaded()
         return self.batcher.health() or ""
 
     async def offload(self, fn, *args):
@@ -169,175 +129,15 @@ class DataPlane:
 
     @property
     def deployment(self) -> Deployment:
-        dep = self._deployment
-        if dep is None:
-            why = f": {self.load_error}" if self.load_error else " yet"
-            raise NotReadyError(f"no bundle is loaded{why}")
-        return dep
-
-    def _deploy(self, policy: BundleRunner) -> Deployment:
-        st = self.settings
-        monitor = SteeringMonitor.from_manifest(
-            policy.manifest,
-            history_points=st.history_points,
-            history_interval_s=st.history_interval_s,
-            min_speed=st.monitor_min_speed_ms,
-            agent_share=st.monitor_agent_share,
-            skip_repeats=st.monitor_skip_repeats,
-            passage_gap_s=st.monitor_passage_gap_s,
-        )
-        return Deployment(policy, monitor, time.time())
-
-    def _load(self, path: Path) -> Deployment:
-        st = self.settings
-        opts = RuntimeOptions(
-            st.intra_op_threads,
-            st.inter_op_threads,
-            st.int8_option(),
-            backend=st.backend,
-            openvino_precision=st.openvino_precision,
-        )
-        policy = BundleRunner.load(path, opts)
-        log.info(
-            "bundle %s: %s on %s (int8 setting %s, check %s)%s",
-            policy.model_version,
-            "int8" if policy.int8 else "fp32",
-            policy.backend_label,
-            st.int8,
-            policy.int8_check,
-            "".join(f"; {n}" for n in policy.notes),
-        )
-        return self._deploy(policy)
-
-    def _reload_path(self, bundle: str | None) -> Path:
-        """The bundle a reload may load: the configured one, or a folder inside the bundle root.
-
-        Refusals never say whether a path exists (no probing of the host's files through this route).
-        """
-        if not bundle:
-            if self.settings.bundle is None:
-                raise InvalidInputError("no bundle given and SNCM_BUNDLE is not set", where="bundle")
-            return self.settings.bundle
-        root = self.settings.reload_root()
-        if root is None:
-            raise ForbiddenPathError("reloading another bundle needs SNCM_BUNDLE_ROOT", where="bundle")
-        candidate = Path(bundle)
-        if not candidate.is_absolute():
-            candidate = root / candidate
-        resolved = candidate.resolve()
-        if resolved != root and root not in resolved.parents:
-            raise ForbiddenPathError("the bundle must be a folder inside the bundle root", where="bundle")
-        return resolved
+        return self.registry.current
 
     async def reload(self, bundle: str | Path | None = None) -> dict:
-        """Load and verify ``bundle`` (default: the configured one) beside the old, then swap atomically."""
-        path = self._reload_path(str(bundle) if bundle else None)
-        async with self._reload_lock:
-            old = self._deployment
-            try:
-                new = await asyncio.to_thread(self._load, path)
-            except Exception as exc:  # any failure to load is the bundle's, and the old one keeps serving
-                self.metrics.reloads.labels(outcome="failed").inc()
-                serving = f"still serving {old.policy.model_version}" if old else "nothing is being served"
-                if not isinstance(exc, SNCMError):
-                    log.exception("unexpected error loading %s", path)
-                self.load_error = str(exc)
-                reason = _public(str(exc)) if isinstance(exc, SNCMError) else "unexpected error (logged)"
-                raise ReloadFailedError(f"bundle {path.name!r} not loaded ({serving}): {reason}") from None
-            self._deployment = new  # one reference store: atomic for every reader
-            self.load_error = None
-            self.metrics.reloads.labels(outcome="ok").inc()
-        log.info("serving %s from %s", new.policy.model_version, path)
-        previous = old.policy.describe() if old else None
-        del old
-        await asyncio.to_thread(_release_memory)
-        return {"status": "ok", "serving": new.policy.describe(), "previous": previous}
-
-    # -- parsing -------------------------------------------------------------------------------
-    def _frames(self, reqs: list[ActRequest], prefix: str) -> Frames:
-        images = np.empty((len(reqs), *FRAME_SHAPE), dtype=np.uint8)
-        for i, r in enumerate(reqs):
-            where = f"{prefix}.{i}.image" if prefix else "image"
-            images[i] = decode_frame(decode_base64(r.image, where), r.format, where)
-        speeds = np.array([r.speed for r in reqs], dtype=np.float32)
-        commands = np.array([int(parse_command(r.command)) for r in reqs], dtype=np.int64)
-        return Frames(images, speeds, commands, [r.agent_id for r in reqs])
-
-    def _json(self, body: bytes) -> object:
-        try:
-            return json_body(body)
-        except InvalidInputError:
-            self.metrics.count_frames(["unknown"], "invalid")
-            raise
-
-    def parse_act_body(self, body: bytes) -> Frames:
-        """A JSON /act body (bytes) to one validated frame (decode pool)."""
-        return self.parse_act(self._json(body))
-
-    def parse_act_batch_body(self, body: bytes) -> Frames:
-        """A JSON /act/batch body (bytes) to validated frames (decode pool)."""
-        return self.parse_act_batch(self._json(body))
-
-    async def parse_binary_async(
-        self, body: bytes, fmt: str, speed: object, command: object, agent_id: str | None
-    ) -> Frames:
-        """``parse_binary``: raw frames inline (a bounded copy), PNG/JPEG on the decode pool."""
-        if fmt == "raw":
-            return self.parse_binary(body, fmt, speed, command, agent_id)
-        return await self.offload(self.parse_binary, body, fmt, speed, command, agent_id)
-
-    def parse_act(self, obj: object) -> Frames:
-        """A JSON /act body (already parsed) to one validated frame."""
-        try:
-            return self._frames([validate_body(ActRequest, obj)], "")
-        except InvalidInputError:
-            self.metrics.count_frames(_command_labels([obj]), "invalid")
-            raise
-
-    def parse_act_batch(self, obj: object) -> Frames:
-        """A JSON /act/batch body to validated frames (at most ``max_request_frames``)."""
-        raw = obj.get("frames") if isinstance(obj, dict) else None
-        raw = raw if isinstance(raw, list) else []
-        try:
-            if len(raw) > self.settings.max_request_frames:
-                raise InvalidInputError(
-                    f"{len(raw)} frames in one request; at most {self.settings.max_request_frames}",
-                    where="frames",
-                )
-            return self._frames(validate_body(ActBatchRequest, obj).frames, "frames")
-        except InvalidInputError:
-            self.metrics.count_frames(_command_labels(raw), "invalid")
-            raise
-
-    def parse_binary(
-        self, body: bytes, fmt: str, speed: object, command: object, agent_id: str | None
-    ) -> Frames:
-        """The binary /act form: the body is the frame, speed and command come beside it."""
-        label = _command_labels([{"command": command}])
-        try:
-            if speed is None:
-                raise InvalidInputError(
-                    "missing: the binary form takes speed as a query parameter", where="speed"
-                )
-            if command is None:
-                raise InvalidInputError(
-                    "missing: the binary form takes command as a query parameter", where="command"
-                )
-            v = validate_speed(speed, where="speed")
-            if v > MAX_REQUEST_SPEED_MS:
-                raise InvalidInputError(
-                    f"must be at most {MAX_REQUEST_SPEED_MS:g} m/s, got {v}", where="speed"
-                )
-            cmd = parse_command(command)
-            image = decode_frame(body, fmt, where="body")  # type: ignore[arg-type]
-        except InvalidInputError:
-            self.metrics.count_frames(label, "invalid")
-            raise
-        return Frames(image[None], np.array([v], dtype=np.float32), np.array([int(cmd)]), [agent_id])
+        """``Registry.reload``: load and verify beside the old bundle, then swap."""
+        return await self.registry.reload(bundle)
 
     # -- inference -----------------------------------------------------------------------------
     def _run(self, jobs: list[Job]) -> list[BatchResult]:
-        """Worker thread: one batch through one deployment, then the monitor."""
+        """Worker thread: one batch through one deployment; each job's share carries the batch."""
         dep = self.deployment  # read once: the whole batch is served by one bundle
         frames = [j.payload for j in jobs]
         images = np.concatenate([f.images for f in frames])  # (B, 88, 200, 3)
@@ -345,28 +145,30 @@ class DataPlane:
         commands = np.concatenate([f.commands for f in frames])  # (B,)
         actions, predicted = dep.policy.act_full(images, speeds, commands)  # (B, 3), (B,) or None
         consistency, posterior = dep.monitor.consistency(commands, actions[:, STEER])
-        self._last_batch = (dep, frames, images, speeds, commands, actions[:, STEER].copy())
+        served = ServedBatch(dep, frames, images, speeds, commands, actions[:, STEER].copy())
         out, start = [], 0
         for f in frames:
             s = slice(start, start + len(f))
             pred = predicted[s] if predicted is not None else None
-            out.append(BatchResult(actions[s], consistency[s], posterior[s], dep.policy.model_version, pred))
+            out.append(
+                BatchResult(actions[s], consistency[s], posterior[s], dep.policy.model_version, pred, served)
+            )
             start += len(f)
         return out
 
-    def _observe_last(self) -> None:
+    def _observe(self, results: list[BatchResult]) -> None:
         """Worker thread, after the batch's answers went out: the drift monitor and the traffic log."""
-        if self._last_batch is None:
+        served = results[0].batch if results else None
+        if served is None:
             return
-        dep, frames, images, speeds, commands, steers = self._last_batch
-        self._last_batch = None
-        agents = [a for f in frames for a in (f.agent_ids or [None] * len(f))]
+        dep, images = served.deployment, served.images
+        agents = [a for f in served.frames for a in (f.agent_ids or [None] * len(f))]
         digests = (
             [hash(images[i].tobytes()) for i in range(len(images))] if dep.monitor.skip_repeats else None
         )
-        dep.monitor.observe(commands, steers, speeds, agents, digests)
+        dep.monitor.observe(served.commands, served.steers, served.speeds, agents, digests)
         if self._traffic is not None:
-            self._log_traffic(agents, commands, steers, speeds, images)
+            self._log_traffic(agents, served.commands, served.steers, served.speeds, images)
 
     def _log_traffic(self, agents, commands, steers, speeds, images) -> None:
         now = round(time.time(), 3)
@@ -490,15 +292,22 @@ class DataPlane:
         )
         if result[0] == "ok":
             return result[1]
-        self.metrics.count_frames(["unknown"], "invalid")
-        oip.raise_portable(*result[1:])
+        with self._refused(["unknown"]):
+            oip.raise_portable(*result[1:])
+
+    async def parse_oip_split(self, split) -> oip.InferRequest:
+        """An infer request another transport has: ``split()`` gives its JSON-shaped header and binary
+        part (gRPC's message converted); validated as the HTTP body is, on the decode pool."""
+        return await self.offload(self._parse_oip_split, split)
+
+    def _parse_oip_split(self, split) -> oip.InferRequest:
+        with self._refused(["unknown"]):
+            header, binary = split()
+            return oip.parse_infer_header(header, binary, self.settings.max_request_frames)
 
     def _parse_oip(self, body: bytes, header_length: str | None) -> oip.InferRequest:
-        try:
+        with self._refused(["unknown"]):
             return oip.parse_infer(body, header_length, self.settings.max_request_frames)
-        except InvalidInputError:
-            self.metrics.count_frames(["unknown"], "invalid")
-            raise
 
     def monitor_view(self) -> dict:
         """GET /monitor: the bundle, every command's window against its prior, and recent traffic."""
@@ -512,7 +321,7 @@ class DataPlane:
 
     def state(self) -> dict:
         """What the scrape-time metrics collector reads."""
-        dep = self._deployment
+        dep = self.registry.peek()
         base = {
             "ready": dep is not None,
             "queue_frames": self.batcher.pending_frames,

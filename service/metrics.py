@@ -59,6 +59,13 @@ METRICS: tuple[tuple[str, str, tuple[str, ...], str], ...] = (
     ),
     ("sncm_request_duration_seconds", "histogram", ("route",), "HTTP request latency by route [s]."),
     (
+        "sncm_grpc_requests_total",
+        "counter",
+        ("method", "code"),
+        "gRPC calls (Open Inference Protocol, grpc.health.v1) by method and status code name.",
+    ),
+    ("sncm_grpc_duration_seconds", "histogram", ("method",), "gRPC call latency by method [s]."),
+    (
         "sncm_inference_duration_seconds",
         "histogram",
         (),
@@ -212,12 +219,18 @@ class Metrics:
         self.queue_wait = _histogram("sncm_queue_wait_seconds", LATENCY_BUCKETS, registry)
         self.batch_size = _histogram("sncm_batch_size_frames", BATCH_BUCKETS, registry)
         self.reloads = _counter("sncm_reloads_total", registry)
+        self.grpc = _counter("sncm_grpc_requests_total", registry)
+        self.grpc_latency = _histogram("sncm_grpc_duration_seconds", LATENCY_BUCKETS, registry)
         registry.register(_StateCollector(state))
 
     def count_frames(self, commands: list[str], outcome: str) -> None:
         """One count per frame, labelled by its command (``unknown`` when it never parsed)."""
         for c in commands:
             self.requests.labels(command=c, outcome=outcome).inc()
+
+    def observe_grpc(self, method: str, code: str, seconds: float) -> None:
+        self.grpc.labels(method=method, code=code).inc()
+        self.grpc_latency.labels(method=method).observe(seconds)
 
     def observe_batch(self, frames: int, inference_s: float, wait_s: float) -> None:
         self.batch_size.observe(frames)

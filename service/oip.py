@@ -260,6 +260,12 @@ def raise_portable(status: int, message: str, where: str | None):
 def parse_infer(body: bytes, header_length: str | None, max_frames: int) -> InferRequest:
     """An OIP infer body (JSON, or JSON + binary) to validated frames."""
     header, binary = _split_body(body, header_length)
+    return parse_infer_header(header, binary, max_frames)
+
+
+def parse_infer_header(header: dict, binary: bytes, max_frames: int) -> InferRequest:
+    """An infer request already split into its JSON-shaped header and the binary inputs' bytes (in
+    the order the header lists them): what the HTTP body and the gRPC message both come to."""
     inputs = header.get("inputs")
     if not isinstance(inputs, list):
         raise InvalidInputError(f"must be a list of tensors {sorted(INPUTS)}", where="inputs")

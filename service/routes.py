@@ -12,12 +12,12 @@ from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
 from sncm.service import oip
 from sncm.service.dataplane import DataPlane
-from sncm.service.decode import MEDIA_TYPES, media_type_format
+from sncm.service.decode import MEDIA_TYPES
 from sncm.service.errors import (
     AdminDisabledError,
     UnauthorizedError,
-    UnsupportedMediaTypeError,
 )
+from sncm.service.parsing import refuse_media_type
 from sncm.service.schemas import (
     ActBatchRequest,
     ActBatchResponse,
@@ -88,8 +88,7 @@ def media_type(request: Request) -> str:
 
 def require_json(request: Request) -> None:
     if media_type(request) != JSON:
-        got = request.headers.get("content-type") or "none"
-        raise UnsupportedMediaTypeError(f"Content-Type must be {JSON}, got {got}", where="Content-Type")
+        refuse_media_type(request.headers.get("content-type"), (JSON,))
 
 
 def check_oip_body_type(request: Request) -> None:
@@ -105,12 +104,8 @@ def check_oip_body_type(request: Request) -> None:
         return
     if not mtype and "origin" not in request.headers:
         return
-    got = request.headers.get("content-type") or "none"
     why = " (a request with an Origin header must name its Content-Type)" if not mtype else ""
-    raise UnsupportedMediaTypeError(
-        f"Content-Type must be one of {', '.join(OIP_BODY_TYPES)}, got {got[:80]}{why}",
-        where="Content-Type",
-    )
+    refuse_media_type(request.headers.get("content-type"), OIP_BODY_TYPES, why)
 
 
 def check_bearer(settings: Settings, authorization: str | None) -> None:
@@ -155,19 +150,14 @@ def act_router(plane: DataPlane) -> APIRouter:
         request: Request,
         speed: str | None = Query(None, description="binary form only: speed [m/s]"),
         command: str | None = Query(None, description="binary form only: command name or CIL code"),
-        agent_id: str | None = Query(None, max_length=128, description="binary form only: echoed back"),
+        agent_id: str | None = Query(
+            None, description="binary form only: echoed back (at most 128 characters)"
+        ),
     ) -> Response:
-        mtype = media_type(request)
-        if mtype == JSON:
-            frames = await plane.offload(plane.parse_act_body, await request.body())
-        elif (fmt := media_type_format(mtype)) is not None:
-            frames = await plane.parse_binary_async(await request.body(), fmt, speed, command, agent_id)
-        else:
-            accepted = ", ".join([JSON, *MEDIA_TYPES])
-            got = request.headers.get("content-type") or "none"
-            raise UnsupportedMediaTypeError(
-                f"Content-Type must be one of {accepted}; got {got}", where="Content-Type"
-            )
+        query = {"speed": speed, "command": command, "agent_id": agent_id}
+        frames = await plane.parse_act_http(
+            media_type(request), request.headers.get("content-type"), await request.body(), query
+        )
         return model_json((await plane.act(frames))[0])
 
     @r.post(

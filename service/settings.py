@@ -24,6 +24,17 @@ class Settings(BaseSettings):
     )
     host: str = Field(default="127.0.0.1", description="Address to listen on (0.0.0.0 in a container).")
     port: int = Field(default=8000, ge=0, le=65535, description="TCP port to listen on.")
+    grpc_port: int | None = Field(
+        default=None,
+        ge=0,
+        le=65535,
+        description="Also serve the Open Inference Protocol over gRPC (inference.GRPCInferenceService and "
+        "grpc.health.v1) on this port, in the same process and through the same batcher and monitor; "
+        "None (the default): no gRPC endpoint. Needs the grpc extra (pip install sncm[grpc]).",
+    )
+    grpc_max_concurrent_calls: int = Field(
+        default=256, ge=1, description="gRPC calls handled at once; RESOURCE_EXHAUSTED beyond it."
+    )
     int8: Literal["auto", "true", "false"] = Field(
         default="false",
         description="int8 graphs: false (fp32), true (the bundle's int8 graphs, refused when they fail this CPU's "
