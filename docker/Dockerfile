@@ -44,6 +44,7 @@ ENV PATH=/opt/venv/bin:$PATH \
     SNCM_BUNDLE=/models/bundle \
     SNCM_HOST=0.0.0.0 \
     SNCM_PORT=8000 \
+    SNCM_GRPC_PORT=8001 \
     SNCM_INTRA_OP_THREADS=2 \
     SNCM_INTER_OP_THREADS=1 \
     SNCM_MAX_BATCH_SIZE=32 \
@@ -56,7 +57,8 @@ ENV PATH=/opt/venv/bin:$PATH \
 
 USER ${SNCM_UID}:${SNCM_UID}
 WORKDIR /home/sncm
-EXPOSE 8000
+# 8000: HTTP (/act, OIP REST, /metrics, the dashboard); 8001: OIP over gRPC and grpc.health.v1
+EXPOSE 8000 8001
 HEALTHCHECK --interval=15s --timeout=3s --start-period=20s --retries=3 \
     CMD ["python", "/usr/local/bin/sncm-healthcheck.py"]
 ENTRYPOINT ["sncm-serve"]

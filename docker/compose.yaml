@@ -16,10 +16,13 @@ services:
     # A range, so --scale sncm=N publishes each replica on its own host port (8000, 8001, ...).
     ports:
       - "${SNCM_HOST_PORT:-8000-8009}:8000"
+      # the Open Inference Protocol over gRPC (tritonclient.grpc, KServe clients): host 8100, 8101, ...
+      - "${SNCM_GRPC_HOST_PORT:-8100-8109}:8001"
     environment:
       SNCM_BUNDLE: /models/bundle
       SNCM_HOST: 0.0.0.0
       SNCM_PORT: "8000"
+      SNCM_GRPC_PORT: "8001"
       # onnxruntime threads = the CPUs given below (cpus), one server process per container.
       SNCM_INTRA_OP_THREADS: "2"
       SNCM_INTER_OP_THREADS: "1"

@@ -46,11 +46,16 @@ spec:
             - name: http
               containerPort: 8000
               protocol: TCP
+            - name: grpc
+              containerPort: 8001
+              protocol: TCP
           env:
             - name: SNCM_HOST
               value: "0.0.0.0"
             - name: SNCM_PORT
               value: "8000"
+            - name: SNCM_GRPC_PORT
+              value: "8001"
             # A directory on the bundles volume; change it (kubectl set env) to roll out a new bundle.
             - name: SNCM_BUNDLE
               value: /models/v1

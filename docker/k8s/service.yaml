@@ -15,3 +15,8 @@ spec:
       port: 80
       targetPort: http
       protocol: TCP
+    - name: grpc
+      port: 8001
+      targetPort: grpc
+      protocol: TCP
+      appProtocol: grpc

@@ -22,6 +22,7 @@ from sncm.service.settings import Settings
 K8S = DOCKER / "k8s"
 K8S_VERSION = "1.31.0"  # oldest Kubernetes release the manifests are checked against
 DEFAULT_PORT = Settings.model_fields["port"].default
+GRPC_PORT = 8001  # the images' gRPC port (Triton's default); off unless SNCM_GRPC_PORT is set
 LIVE, READY, METRICS = "/v2/health/live", "/v2/health/ready", "/metrics"
 
 
@@ -99,7 +100,7 @@ def test_compose_service_matches_image_and_settings(compose, routes):
     settings = Settings(**sncm_env(env))
     assert settings.port == DEFAULT_PORT and settings.host == "0.0.0.0"
     container_ports = {int(p.rsplit(":", 1)[1]) for p in svc["ports"]}
-    assert container_ports == {settings.port}
+    assert container_ports == {settings.port, settings.grpc_port} and settings.grpc_port == GRPC_PORT
     targets = {v["target"] for v in svc["volumes"]}
     assert str(settings.bundle) in targets, "SNCM_BUNDLE must be a mounted path"
     assert int(env["SNCM_INTRA_OP_THREADS"]) == svc["cpus"], "onnxruntime threads should equal the CPUs given"
@@ -182,7 +183,7 @@ def test_deployment_probes_ports_and_settings(routes):
     docs = k8s_docs()
     c = _container(docs)
     ports = {p["name"]: p["containerPort"] for p in c["ports"]}
-    assert ports == {"http": DEFAULT_PORT}
+    assert ports == {"http": DEFAULT_PORT, "grpc": GRPC_PORT}
     assert c["livenessProbe"]["httpGet"]["path"] == LIVE and c["startupProbe"]["httpGet"]["path"] == LIVE
     assert c["readinessProbe"]["httpGet"]["path"] == READY
     for probe in ("livenessProbe", "readinessProbe", "startupProbe"):
@@ -196,7 +197,7 @@ def test_deployment_probes_ports_and_settings(routes):
     env["SNCM_INTRA_OP_THREADS"] = str(-(-int(c["resources"]["limits"]["cpu"]) // 1))
     env.pop("SNCM_ADMIN_TOKEN")  # from a Secret
     settings = Settings(**sncm_env(env))
-    assert settings.port == DEFAULT_PORT and settings.host == "0.0.0.0"
+    assert settings.port == DEFAULT_PORT and settings.host == "0.0.0.0" and settings.grpc_port == GRPC_PORT
     mounts = [m["mountPath"] for m in c["volumeMounts"]]
     assert any(str(settings.bundle).startswith(m + "/") for m in mounts), (
         "SNCM_BUNDLE must lie on a mounted volume"
@@ -226,7 +227,7 @@ def test_service_hpa_pdb_monitor_select_the_pods(routes):
 
     svc = docs["Service"]
     assert selects(svc["spec"]["selector"])
-    assert svc["spec"]["ports"][0]["targetPort"] in {p["name"] for p in c["ports"]}
+    assert {p["targetPort"] for p in svc["spec"]["ports"]} == {p["name"] for p in c["ports"]}
     hpa = docs["HorizontalPodAutoscaler"]["spec"]
     assert hpa["scaleTargetRef"] == {
         "apiVersion": "apps/v1",

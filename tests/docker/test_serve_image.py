@@ -64,6 +64,19 @@ def test_server_from_image_env_is_live_and_ready(served):
     assert status == 200 and json.loads(body)["ready"] is True
     status, _, body = http("GET", served.url + "/v2/models/sncm")
     assert status == 200 and json.loads(body)["name"] == "sncm"
+    # the image's gRPC endpoint (grpcio in the serve venv): the standard health service says serving
+    import grpc
+
+    from sncm.service.grpc_v2 import HEALTH_SERVICE, INFERENCE_SERVICE, messages
+
+    with grpc.insecure_channel(f"127.0.0.1:{served.env['SNCM_GRPC_PORT']}") as channel:
+        check = channel.unary_unary(
+            f"/{HEALTH_SERVICE}/Check",
+            request_serializer=messages["HealthCheckRequest"].SerializeToString,
+            response_deserializer=messages["HealthCheckResponse"].FromString,
+        )
+        reply = check(messages["HealthCheckRequest"](service=INFERENCE_SERVICE), timeout=30)
+    assert reply.status == messages["HealthCheckResponse"].ServingStatus.Value("SERVING")
 
 
 def test_dockerfile_env_is_valid_settings():
@@ -74,7 +87,9 @@ def test_dockerfile_env_is_valid_settings():
     s = Settings(**sncm)
     assert s.host == "0.0.0.0" and str(s.bundle) == "/models/bundle"
     exposed = [args for _, instr, args in dockerfile_instructions(DOCKER / "Dockerfile") if instr == "EXPOSE"]
-    assert exposed == [str(s.port)], f"EXPOSE {exposed} but SNCM_PORT={s.port}"
+    assert exposed == [f"{s.port} {s.grpc_port}"], (
+        f"EXPOSE {exposed} but SNCM_PORT={s.port}, SNCM_GRPC_PORT={s.grpc_port}"
+    )
 
 
 def test_dockerfile_shape():
