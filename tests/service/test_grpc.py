@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import time
 
 import grpc
 import httpx
@@ -12,11 +13,15 @@ import numpy as np
 import pytest
 import tritonclient.grpc as grpcclient  # the dev extra: make test always has it
 from google.protobuf import descriptor_pb2
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from tritonclient.grpc import service_pb2, service_pb2_grpc
 from tritonclient.utils import InferenceServerException
 
 from sncm.commands import CIL_CODES, COMMAND_NAMES
-from sncm.service import grpc_v2
+from sncm.errors import SNCMError
+from sncm.service import grpc_v2, oip
+from sncm.service.grpc_server import CONTENTS_FIELD, grpc_status, infer_header
 from sncm.service.grpc_v2 import HEALTH_SERVICE, INFERENCE_SERVICE, messages
 
 from .conftest import road_frames, serve, settings_for
@@ -227,3 +232,47 @@ def test_the_committed_descriptor_set_is_the_proto_files():
         extra = set(fields) - set(common)
         assert common == {k: v for k, v in fields.items() if k in common}, name
         assert extra == ({"properties"} if name == "ModelMetadataResponse" else set()), (name, extra)
+
+
+FUZZ = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+DATATYPES = st.sampled_from(["UINT8", "INT32", "INT64", "FP32", "FP64", "BYTES", "BOOL", "", "uint8"])
+TENSOR = st.fixed_dictionaries(
+    {
+        "name": st.sampled_from(["image", "speed", "command", "", "other"]),
+        "datatype": DATATYPES,
+        "shape": st.lists(st.integers(-(2**40), 2**40) | st.integers(0, 90), max_size=6),
+        "typed": st.lists(st.integers(0, 300), max_size=20),
+        "raw": st.binary(max_size=64),
+    }
+)
+
+
+@FUZZ
+@given(
+    st.lists(TENSOR, max_size=4),
+    st.booleans(),
+    st.text(max_size=300),
+    st.lists(st.sampled_from(["action", "consistency", "nope", ""]), max_size=3),
+)
+def test_any_infer_message_is_parsed_or_refused_as_invalid_argument(tensors, as_raw, rid, outputs):
+    """hypothesis over the ModelInferRequest fields: the gRPC conversion plus the HTTP route's
+    validation returns frames or raises a 4xx SNCMError (INVALID_ARGUMENT / RESOURCE_EXHAUSTED on
+    the wire), nothing else, quickly."""
+    req = messages["ModelInferRequest"](model_name="sncm", id=rid)
+    for t in tensors:
+        msg = req.inputs.add(name=t["name"], datatype=t["datatype"], shape=t["shape"])
+        if as_raw:
+            req.raw_input_contents.append(t["raw"])
+        elif t["datatype"] in CONTENTS_FIELD:
+            values = t["typed"] if t["datatype"] != "FP32" else [float(v) for v in t["typed"]]
+            getattr(msg.contents, CONTENTS_FIELD[t["datatype"]]).extend(values)
+    for name in outputs:
+        req.outputs.add(name=name)
+    t0 = time.perf_counter()
+    try:
+        parsed = oip.parse_infer_header(*infer_header(req), max_frames=32)
+        assert len(parsed.frames) >= 1
+    except SNCMError as exc:
+        assert 400 <= exc.status_code < 500, exc
+        assert grpc_status(exc) in (grpc.StatusCode.INVALID_ARGUMENT, grpc.StatusCode.RESOURCE_EXHAUSTED)
+    assert time.perf_counter() - t0 < 1.0
