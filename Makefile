@@ -53,7 +53,7 @@ demo-quick: install
 clean:
 	rm -rf $(VENV) runs .pytest_cache .ruff_cache *.egg-info
 
-# The gRPC wire contract: service/grpc_v2/protocol.desc from the .proto files beside it (committed;
+# The gRPC wire contract: sncm/grpc_v2/protocol.desc from the .proto files beside it (committed;
 # tests/service/test_grpc.py checks it matches them). grpcio-tools comes with the dev extra.
 proto: install
-	cd service/grpc_v2 && ../../$(PY) -m grpc_tools.protoc -I. --descriptor_set_out=protocol.desc inference.proto health.proto
+	cd sncm/grpc_v2 && ../../$(PY) -m grpc_tools.protoc -I. --descriptor_set_out=protocol.desc inference.proto health.proto

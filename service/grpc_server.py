@@ -30,9 +30,9 @@ from google.protobuf.message import DecodeError
 
 from sncm import __version__
 from sncm.errors import InvalidInputError, SNCMError
+from sncm.grpc_v2 import HEALTH_SERVICE, INFERENCE_SERVICE, messages, method
 from sncm.service import oip
 from sncm.service.dataplane import DataPlane
-from sncm.service.grpc_v2 import HEALTH_SERVICE, INFERENCE_SERVICE, messages, method
 from sncm.service.settings import Settings
 
 log = logging.getLogger("sncm.service")

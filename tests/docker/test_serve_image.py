@@ -67,7 +67,7 @@ def test_server_from_image_env_is_live_and_ready(served):
     # the image's gRPC endpoint (grpcio in the serve venv): the standard health service says serving
     import grpc
 
-    from sncm.service.grpc_v2 import HEALTH_SERVICE, INFERENCE_SERVICE, messages
+    from sncm.grpc_v2 import HEALTH_SERVICE, INFERENCE_SERVICE, messages
 
     with grpc.insecure_channel(f"127.0.0.1:{served.env['SNCM_GRPC_PORT']}") as channel:
         check = channel.unary_unary(

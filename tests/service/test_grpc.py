@@ -18,11 +18,12 @@ from hypothesis import strategies as st
 from tritonclient.grpc import service_pb2, service_pb2_grpc
 from tritonclient.utils import InferenceServerException
 
+from sncm import grpc_v2
 from sncm.commands import CIL_CODES, COMMAND_NAMES
 from sncm.errors import SNCMError
-from sncm.service import grpc_v2, oip
+from sncm.grpc_v2 import HEALTH_SERVICE, INFERENCE_SERVICE, messages
+from sncm.service import oip
 from sncm.service.grpc_server import CONTENTS_FIELD, grpc_status, infer_header
-from sncm.service.grpc_v2 import HEALTH_SERVICE, INFERENCE_SERVICE, messages
 
 from .conftest import road_frames, serve, settings_for
 
@@ -223,7 +224,7 @@ def test_the_committed_descriptor_set_is_the_proto_files():
     ).stdout
     fresh = descriptor_pb2.FileDescriptorSet.FromString(out)
     committed = descriptor_pb2.FileDescriptorSet.FromString(grpc_v2.DESCRIPTOR_SET.read_bytes())
-    assert fresh == committed, "service/grpc_v2/*.proto changed: run `make proto` and commit protocol.desc"
+    assert fresh == committed, "sncm/grpc_v2/*.proto changed: run `make proto` and commit protocol.desc"
     # the wire facts the standard client relies on: same full names and field numbers as its own stubs
     ours = {m.name: {f.name: f.number for f in m.field} for m in committed.file[0].message_type}
     theirs = service_pb2.DESCRIPTOR.message_types_by_name
