@@ -33,6 +33,7 @@ from sncm.errors import InvalidInputError, SNCMError
 from sncm.grpc_v2 import HEALTH_SERVICE, INFERENCE_SERVICE, messages, method
 from sncm.service import oip
 from sncm.service.dataplane import DataPlane
+from sncm.service.errors import NotReadyError, QueueFullError
 from sncm.service.settings import Settings
 
 log = logging.getLogger("sncm.service")
@@ -58,8 +59,6 @@ MAX_NAME = 256  # characters of a model name or version in a request
 
 
 def grpc_status(exc: SNCMError) -> grpc.StatusCode:
-    from sncm.service.errors import NotReadyError, QueueFullError
-
     if isinstance(exc, QueueFullError):
         return grpc.StatusCode.RESOURCE_EXHAUSTED
     if isinstance(exc, NotReadyError):
@@ -73,9 +72,8 @@ def _message_text(exc: SNCMError) -> str:
     return f"{exc.where}: {exc.message}" if getattr(exc, "where", None) else str(exc)
 
 
-def _decode(name: str, raw: bytes):
+def _decode(request_cls: type, raw: bytes):
     """A request message from its bytes; INVALID_ARGUMENT (not grpc's INTERNAL) when it is not one."""
-    request_cls, _ = method(INFERENCE_SERVICE if name != "Check" else HEALTH_SERVICE, name)
     try:
         return request_cls.FromString(raw)
     except (DecodeError, ValueError, RuntimeError) as exc:  # protobuf's decoders raise these
@@ -205,12 +203,12 @@ class HealthServicer:
 
 def _handler(plane: DataPlane, service: str, name: str, fn):
     """One RPC: bytes in (decoded here), timed and counted by method and code, errors as statuses."""
-    _, response_cls = method(service, name)
+    request_cls, response_cls = method(service, name)  # resolved once, not per call
 
     async def call(raw: bytes, context: grpc.aio.ServicerContext):
         t0, code = time.perf_counter(), grpc.StatusCode.OK
         try:
-            return await fn(_decode(name, raw), context)
+            return await fn(_decode(request_cls, raw), context)
         except SNCMError as exc:
             code = grpc_status(exc)
             await context.abort(code, _message_text(exc))
