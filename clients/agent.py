@@ -22,7 +22,8 @@ from sncm.driving import (  # noqa: F401 - the clients' names for them
 
 
 class HttpPolicy:
-    """A policy behind ``POST /act`` of a running ``sncm-serve``."""
+    """A policy behind ``POST /act`` of a running ``sncm-serve`` — or behind its gRPC ``ModelInfer``
+    when ``client`` is a ``sncm.clients.grpc_client.GrpcActClient`` (the same ``act``)."""
 
     def __init__(self, client: ActClient) -> None:
         self.client = client

@@ -50,11 +50,15 @@ class ServeProcess:
         port: int | None = None,
         extra_args: tuple[str, ...] = (),
         env: dict[str, str] | None = None,
+        grpc: bool = False,
     ) -> None:
         self.bundle = Path(bundle)
         self.host = "127.0.0.1"
         self.port = port or free_port(self.host)
         self.url = f"http://{self.host}:{self.port}"
+        # grpc: also the Open Inference Protocol over gRPC (sncm-serve --grpc-port), on a free port
+        self.grpc_port = free_port(self.host) if grpc else None
+        self.grpc_target = f"{self.host}:{self.grpc_port}" if grpc else None
         self.log_path = Path(log_path) if log_path else None
         self.extra_args = tuple(extra_args)
         self.env = env
@@ -72,6 +76,7 @@ class ServeProcess:
             str(self.port),
             "--log-level",
             "warning",
+            *(["--grpc-port", str(self.grpc_port)] if self.grpc_port else []),
             *self.extra_args,
         ]
         env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1"), **(self.env or {})}

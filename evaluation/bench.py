@@ -126,6 +126,16 @@ def add_agent_args(g) -> None:
         "--json-body", action="store_true", help="send /act as JSON with base64 (default: the binary body)"
     )
     g.add_argument(
+        "--transport",
+        choices=("http", "grpc"),
+        default="http",
+        help="http: POST /act (default); grpc: the Open Inference Protocol's ModelInfer over gRPC "
+        "(the grpc extra; with --url, name the server's gRPC port with --grpc-target)",
+    )
+    g.add_argument(
+        "--grpc-target", help="HOST:PORT of a running server's gRPC endpoint (--url --transport grpc)"
+    )
+    g.add_argument(
         "--image-format", choices=("raw", "png", "jpeg"), default="raw", help="frame encoding (default raw)"
     )
     g.add_argument(
@@ -225,7 +235,9 @@ def run_key(spec: DriverSpec, info: dict | None, **settings) -> str:
     doc = {
         "kind": spec.kind,
         "post": spec.post.to_dict() if spec.kind == "http" else None,
-        "wire": [spec.binary, spec.image_format] if spec.kind == "http" else None,
+        "wire": (["grpc"] if spec.grpc_target else [spec.binary, spec.image_format])
+        if spec.kind == "http"
+        else None,
         "model": [info.get("source_checkpoint_sha256"), info.get("int8"), info.get("model_version")],
         **settings,
     }
@@ -281,14 +293,39 @@ def benchmark(
     return result
 
 
-def served_spec(url: str, args: argparse.Namespace) -> tuple[DriverSpec, dict]:
-    """The driver for the policy served at ``url``, named after its model unless ``--name``."""
+def served_spec(
+    url: str, args: argparse.Namespace, grpc_target: str | None = None
+) -> tuple[DriverSpec, dict]:
+    """The driver for the policy served at ``url`` (over gRPC at ``grpc_target`` when given), named
+    after its model unless ``--name``."""
     info = served_policy_info(url)
+    if grpc_target:
+        info["transport"], info["grpc_target"] = "grpc", grpc_target
     label = args.name or f"{info['model_name']}:{info['model_version']}"
     spec = DriverSpec(
-        "http", label, url=url, binary=not args.json_body, image_format=args.image_format, post=_post(args)
+        "http",
+        label,
+        url=url,
+        binary=not args.json_body,
+        image_format=args.image_format,
+        post=_post(args),
+        grpc_target=grpc_target,
     )
     return spec, info
+
+
+def _grpc_transport(args: argparse.Namespace) -> bool:
+    if getattr(args, "transport", "http") != "grpc":
+        if getattr(args, "grpc_target", None):
+            raise SystemExit("sncm-bench: error: --grpc-target needs --transport grpc")
+        return False
+    if args.policy:
+        raise SystemExit("sncm-bench: error: --transport grpc drives a served policy (--url or --bundle)")
+    if args.url and not args.grpc_target:
+        raise SystemExit("sncm-bench: error: --url --transport grpc needs --grpc-target HOST:PORT")
+    if args.bundle and args.grpc_target:
+        raise SystemExit("sncm-bench: error: --bundle serves its own gRPC port; --grpc-target is for --url")
+    return True
 
 
 REMOVED_FLAGS = ("--nocrash", "--traffic-scale")  # NoCrash has its own command since issue 22
@@ -299,16 +336,19 @@ def drive_source(args: argparse.Namespace, run) -> dict:
     ``--policy``, ``--url`` (a running server), or ``--bundle`` (served on a free loopback port for the
     run, its log in ``args.out``); ``kw`` carries the served model's ``info`` and the ``inputs`` whose
     sha256 the provenance records. One copy for ``sncm-bench``, ``junctions`` and ``nocrash``."""
+    grpc = _grpc_transport(args)
     if args.policy == "expert":
         return run(DriverSpec("expert", args.name or "expert"))
     if args.policy:
         return run(DriverSpec("scripted", args.name or f"scripted-{args.policy}", script=args.policy))
     if args.url:
-        spec, info = served_spec(args.url, args)
+        spec, info = served_spec(args.url, args, args.grpc_target if grpc else None)
         return run(spec, info=info)
     args.out.mkdir(parents=True, exist_ok=True)
-    with ServeProcess(args.bundle, log_path=args.out / "serve.log", extra_args=BENCH_SERVE_ARGS) as server:
-        spec, info = served_spec(server.url, args)
+    with ServeProcess(
+        args.bundle, log_path=args.out / "serve.log", extra_args=BENCH_SERVE_ARGS, grpc=grpc
+    ) as server:
+        spec, info = served_spec(server.url, args, server.grpc_target)
         return run(spec, info=info, inputs={"bundle": args.bundle})
 
 

@@ -38,6 +38,7 @@ class DriverSpec:
     binary: bool = True
     image_format: str = "raw"
     post: PostProcessConfig = field(default_factory=PostProcessConfig)
+    grpc_target: str | None = None  # host:port: the served policy over gRPC ModelInfer instead of /act
 
     def __post_init__(self) -> None:
         if self.kind not in ("expert", "http", "scripted"):
@@ -54,6 +55,12 @@ class DriverSpec:
             from sncm.evaluation.scripted import scripted_driver
 
             return scripted_driver(self.script)
+        agent = f"bench-{os.getpid()}"
+        if self.grpc_target:
+            from sncm.clients.grpc_client import GrpcActClient
+
+            grpc_client = GrpcActClient(self.grpc_target, timeout=60.0, agent_id=agent)
+            return AgentDriver(DrivingAgent(HttpPolicy(grpc_client), self.post), self.name)
         from sncm.clients.client import ActClient
 
         client = ActClient(
@@ -61,7 +68,7 @@ class DriverSpec:
             binary=self.binary,
             image_format=self.image_format,
             timeout=60.0,
-            agent_id=f"bench-{os.getpid()}",
+            agent_id=agent,
         )
         return AgentDriver(DrivingAgent(HttpPolicy(client), self.post), self.name)
 

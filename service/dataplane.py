@@ -247,6 +247,11 @@ class DataPlane(RequestParsing):
             k: v for k, v in params.items() if v is not None
         }  # a protocol parameter is a bool, number or string
 
+    def model_metadata(self, model_name: str, version: str | None = None) -> dict:
+        """The OIP model metadata of the served bundle (both transports)."""
+        served = self.served_version(model_name, version)
+        return oip.model_metadata(served, self.model_parameters(), self.deployment.policy.speed_output)
+
     def served_version(self, model_name: str, version: str | None = None) -> str:
         """The served model's version, after checking the OIP model name (and version, when given)."""
         if model_name != oip.MODEL_NAME:
@@ -275,8 +280,11 @@ class DataPlane(RequestParsing):
             req = await self._parse_oip_json_elsewhere(body)
         else:
             req = await self.offload(self._parse_oip, body, header_length)
+        req.check_outputs(self.deployment.policy.speed_output)
         result = await self.infer(req.frames)
-        return oip.infer_response(req, result.model_version, result.actions, result.consistency)
+        return oip.infer_response(
+            req, result.model_version, result.actions, result.consistency, result.predicted_speed
+        )
 
     async def _parse_oip_json_elsewhere(self, body: bytes) -> oip.InferRequest:
         """The JSON form (tensors as nested lists) parsed in a worker process: parsing JSON numbers holds

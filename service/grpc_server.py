@@ -25,7 +25,6 @@ import logging
 import time
 
 import grpc
-import numpy as np
 from google.protobuf.message import DecodeError
 
 from sncm import __version__
@@ -113,6 +112,11 @@ def infer_header(request) -> tuple[dict, bytes]:
             spec["data"] = values
         specs.append(spec)
     header: dict = {"inputs": specs}
+    if request.parameters:
+        header["parameters"] = {
+            key: getattr(p, p.WhichOneof("parameter_choice") or "string_param")
+            for key, p in request.parameters.items()
+        }
     if request.id:
         header["id"] = request.id
     if request.outputs:
@@ -126,10 +130,14 @@ class InferenceServicer:
     def __init__(self, plane: DataPlane) -> None:
         self.plane = plane
 
-    def _check_names(self, name: str, version: str) -> str:
+    @staticmethod
+    def _names(name: str, version: str) -> tuple[str, str | None]:
         if len(name) > MAX_NAME or len(version) > MAX_NAME:
             raise InvalidInputError(f"model name and version are at most {MAX_NAME} characters", where="name")
-        return self.plane.served_version(name, version or None)
+        return name, version or None
+
+    def _check_names(self, name: str, version: str) -> str:
+        return self.plane.served_version(*self._names(name, version))
 
     async def ServerLive(self, request, context):
         return messages["ServerLiveResponse"](live=True)
@@ -150,8 +158,7 @@ class InferenceServicer:
         )
 
     async def ModelMetadata(self, request, context):
-        served = self._check_names(request.name, request.version)
-        meta = oip.model_metadata(served, self.plane.model_parameters())
+        meta = self.plane.model_metadata(*self._names(request.name, request.version))
         tensor = messages["ModelMetadataResponse"].TensorMetadata
         return messages["ModelMetadataResponse"](
             name=meta["name"],
@@ -165,17 +172,15 @@ class InferenceServicer:
     async def ModelInfer(self, request, context):
         self._check_names(request.model_name, request.model_version)
         req = await self.plane.parse_oip_split(lambda: infer_header(request))
+        req.check_outputs(self.plane.deployment.policy.speed_output)
         result = await self.plane.infer(req.frames)
-        tensors = {
-            oip.OUTPUT_ACTION: result.actions.astype("<f4"),
-            oip.OUTPUT_CONSISTENCY: result.consistency.astype("<f4"),
-        }
         out_cls = messages["ModelInferResponse"].InferOutputTensor
         outputs, raw = [], []
-        for name, _ in req.outputs:
-            arr = tensors[name]
+        for name, arr, _ in oip.output_tensors(
+            req, result.actions, result.consistency, result.predicted_speed
+        ):
             outputs.append(out_cls(name=name, datatype="FP32", shape=list(arr.shape)))
-            raw.append(np.ascontiguousarray(arr).tobytes())
+            raw.append(arr.tobytes())
         return messages["ModelInferResponse"](
             model_name=oip.MODEL_NAME,
             model_version=result.model_version,

@@ -2,7 +2,10 @@
 the binary tensor data extension, so Triton and KServe clients work unchanged.
 
 Inputs ``image`` UINT8 [B, 88, 200, 3], ``speed`` FP32 [B, 1] (m/s), ``command`` INT32 [B] (CIL
-codes); output ``action`` FP32 [B, 3], and ``consistency`` FP32 [B] when asked for by name. With the
+codes); outputs ``action`` FP32 [B, 3], ``consistency`` FP32 [B] and, for a bundle whose model has
+CIL's speed head, ``predicted_speed`` FP32 [B] (m/s); a request that names none gets all the bundle
+has. The request parameter ``agent_id`` (a string) says which car the frames come from, as ``/act``'s
+``agent_id`` does, so the drift monitor counts them per agent. With the
 binary extension the body is the JSON header (its length in ``Inference-Header-Content-Length``)
 followed by each binary input's little-endian bytes, in the order the header lists them.
 """
@@ -21,9 +24,9 @@ import numpy as np
 from sncm import __version__
 from sncm.commands import from_cil_code
 from sncm.errors import InvalidInputError, SNCMError
-from sncm.frame import FRAME_SHAPE, INPUT_IMAGE, INPUT_SPEED, OUTPUT_ACTION
+from sncm.frame import FRAME_SHAPE, INPUT_IMAGE, INPUT_SPEED, OUTPUT_ACTION, PREDICTED_SPEED
 from sncm.service.errors import PayloadTooLargeError
-from sncm.service.schemas import MAX_REQUEST_SPEED_MS, Frames
+from sncm.service.schemas import MAX_AGENT_ID, MAX_REQUEST_SPEED_MS, Frames
 from sncm.wire import (
     JSON_TYPE,
     MEDIA_TYPES,
@@ -52,7 +55,9 @@ INPUTS: dict[str, tuple[tuple[str, ...], tuple[tuple[int, ...], ...]]] = {
     INPUT_SPEED: (("FP32", "FP64"), ((1,), ())),
     INPUT_COMMAND: (("INT32", "INT64"), ((), (1,))),
 }
-OUTPUTS = (OUTPUT_ACTION, OUTPUT_CONSISTENCY)
+OUTPUT_SPEED = PREDICTED_SPEED  # FP32 [B] m/s, bundles with CIL's speed head only
+OUTPUTS = (OUTPUT_ACTION, OUTPUT_CONSISTENCY, OUTPUT_SPEED)
+AGENT_PARAMETER = "agent_id"  # request parameter: the car the frames come from (the monitor's agent)
 MAX_RANK = 4  # no input has more dimensions (image: [B, 88, 200, 3])
 # [bytes] the JSON part of an infer request (all of it without the binary extension). Parsing JSON
 # numbers holds the interpreter (a decode-pool thread cannot give the loop the GIL back mid-parse):
@@ -67,9 +72,10 @@ def server_metadata() -> dict:
     return {"name": "sncm-serve", "version": __version__, "extensions": list(EXTENSIONS)}
 
 
-def model_metadata(model_version: str, parameters: dict | None = None) -> dict:
+def model_metadata(model_version: str, parameters: dict | None = None, speed_output: bool = False) -> dict:
     """``GET /v2/models/sncm``: names, datatypes and shapes (-1 = the batch dimension), and
-    ``parameters`` (the protocol's optional extension object): how the model is being run."""
+    ``parameters`` (the protocol's optional extension object): how the model is being run.
+    ``speed_output``: the bundle's model has CIL's speed head (output ``predicted_speed``)."""
     meta = {
         "name": MODEL_NAME,
         "versions": [model_version],
@@ -84,6 +90,8 @@ def model_metadata(model_version: str, parameters: dict | None = None) -> dict:
             {"name": OUTPUT_CONSISTENCY, "datatype": "FP32", "shape": [-1]},
         ],
     }
+    if speed_output:
+        meta["outputs"].append({"name": OUTPUT_SPEED, "datatype": "FP32", "shape": [-1]})
     if parameters:
         meta["parameters"] = parameters
     return meta
@@ -96,6 +104,17 @@ class InferRequest:
     frames: Frames
     request_id: str | None
     outputs: list[tuple[str, bool]]  # (name, as binary)
+    outputs_named: bool = True  # False: the request named none, so every output the bundle has
+
+    def check_outputs(self, speed_output: bool) -> None:
+        """Refuse a named ``predicted_speed`` when the served bundle has no speed head."""
+        if self.outputs_named and not speed_output:
+            for i, (name, _) in enumerate(self.outputs):
+                if name == OUTPUT_SPEED:
+                    raise InvalidInputError(
+                        f"the served bundle's model has no speed head, so no {OUTPUT_SPEED!r} output",
+                        where=f"outputs.{i}",
+                    )
 
 
 def _split_body(body: bytes, header_length: str | None) -> tuple[dict, bytes]:
@@ -206,6 +225,18 @@ def _tensor(spec: dict, binary: bytes, offset: int, where: str, max_frames: int)
     return raw.reshape(shape).astype(dtype), offset
 
 
+def _agent_id(header: dict) -> str | None:
+    params = header.get("parameters")
+    if not isinstance(params, dict) or params.get(AGENT_PARAMETER) is None:
+        return None
+    agent = params[AGENT_PARAMETER]
+    if not isinstance(agent, str) or len(agent) > MAX_AGENT_ID:
+        raise InvalidInputError(
+            f"must be a string of at most {MAX_AGENT_ID} characters", where=f"parameters.{AGENT_PARAMETER}"
+        )
+    return agent
+
+
 def _requested_outputs(header: dict) -> list[tuple[str, bool]]:
     params = header.get("parameters") or {}
     all_binary = bool(params.get("binary_data_output", False)) if isinstance(params, dict) else False
@@ -289,10 +320,26 @@ def parse_infer_header(header: dict, binary: bytes, max_frames: int) -> InferReq
     if missing:
         raise InvalidInputError(f"missing input(s) {missing}", where="inputs")
     frames = _frames(arrays, max_frames)
+    agent = _agent_id(header)
+    if agent is not None:
+        frames.agent_ids[:] = [agent] * len(frames)
     rid = header.get("id")
     if rid is not None and (not isinstance(rid, str) or len(rid) > 256):
         raise InvalidInputError("id must be a string of at most 256 characters", where="id")
-    return InferRequest(frames, rid, _requested_outputs(header))
+    return InferRequest(frames, rid, _requested_outputs(header), header.get("outputs") is not None)
+
+
+def output_tensors(
+    req: InferRequest, actions: np.ndarray, consistency: np.ndarray, predicted_speed: np.ndarray | None
+) -> list[tuple[str, np.ndarray, bool]]:
+    """(name, little-endian FP32 array, as binary) for each output the request gets, in its order;
+    shared by the HTTP and gRPC transports. ``predicted_speed`` None: the bundle has no speed head."""
+    tensors = {OUTPUT_ACTION: actions, OUTPUT_CONSISTENCY: consistency, OUTPUT_SPEED: predicted_speed}
+    return [
+        (name, np.ascontiguousarray(tensors[name], dtype="<f4"), as_binary)
+        for name, as_binary in req.outputs
+        if tensors[name] is not None
+    ]
 
 
 def _frames(arrays: dict[str, np.ndarray], max_frames: int) -> Frames:
@@ -323,13 +370,15 @@ def _frames(arrays: dict[str, np.ndarray], max_frames: int) -> Frames:
 
 
 def infer_response(
-    req: InferRequest, model_version: str, actions: np.ndarray, consistency: np.ndarray
+    req: InferRequest,
+    model_version: str,
+    actions: np.ndarray,
+    consistency: np.ndarray,
+    predicted_speed: np.ndarray | None = None,
 ) -> tuple[bytes, dict[str, str]]:
     """The response body and its headers; binary outputs follow the JSON header when asked for."""
-    tensors = {OUTPUT_ACTION: actions.astype("<f4"), OUTPUT_CONSISTENCY: consistency.astype("<f4")}
     outputs, blobs = [], []
-    for name, as_binary in req.outputs:
-        arr = tensors[name]
+    for name, arr, as_binary in output_tensors(req, actions, consistency, predicted_speed):
         out = {"name": name, "datatype": "FP32", "shape": list(arr.shape)}
         if as_binary:
             blob = arr.tobytes()

@@ -210,7 +210,7 @@ def oip_metadata_router(plane: DataPlane) -> APIRouter:
 
     @r.get("/v2/models/{model_name}", responses=ERRORS, summary="OIP model metadata")
     async def v2_model(model_name: str) -> dict:
-        return oip.model_metadata(served_version(model_name), plane.model_parameters())
+        return plane.model_metadata(model_name)
 
     @r.get(
         "/v2/models/{model_name}/versions/{version}",
@@ -218,7 +218,7 @@ def oip_metadata_router(plane: DataPlane) -> APIRouter:
         summary="OIP model metadata, one version",
     )
     async def v2_model_version(model_name: str, version: str) -> dict:
-        return oip.model_metadata(served_version(model_name, version), plane.model_parameters())
+        return plane.model_metadata(model_name, version)
 
     def _model_ready(model_name: str, version: str | None) -> JSONResponse:
         if model_name != oip.MODEL_NAME:

@@ -52,6 +52,49 @@ def bench_runs(tmp_path_factory, tiny_bundle):
     return out
 
 
+def test_served_over_grpc_equals_over_http(bench_runs, tiny_bundle):
+    """The same seeded episodes driven through the Open Inference Protocol's gRPC ModelInfer (the
+    GrpcActClient) end exactly as over /act: every record field but the timing and the run key."""
+    pytest.importorskip("grpc", reason="the grpc extra (in dev: make test has it)")
+    grpc_out = bench_runs / "grpc"
+    argv = [
+        *ARGS,
+        "--bundle",
+        str(tiny_bundle),
+        "--transport",
+        "grpc",
+        "--out",
+        str(grpc_out),
+        "--name",
+        "tiny",
+    ]
+    assert main(argv) == 0
+    rows = {
+        name: {
+            r["id"]: r
+            for r in map(json.loads, (bench_runs / name / "episodes.jsonl").read_text().splitlines())
+        }
+        for name in ("served", "grpc")
+    }
+    assert sorted(rows["grpc"]) == sorted(rows["served"]) and rows["grpc"]
+    for key, rec in rows["grpc"].items():
+        assert _comparable(rec) == _comparable(rows["served"][key])
+    res = json.loads((grpc_out / "results.json").read_text())
+    assert res["policy"]["transport"] == "grpc" and res["policy"]["grpc_target"].startswith("127.0.0.1:")
+    assert rows["grpc"][key]["run_key"] != rows["served"][key]["run_key"]  # the wire is part of the run key
+
+
+def test_transport_flags_are_checked(tmp_path, capsys):
+    for argv, says in [
+        (["--policy", "expert", "--transport", "grpc"], "served policy"),
+        (["--url", "http://127.0.0.1:9", "--transport", "grpc"], "--grpc-target"),
+        (["--url", "http://127.0.0.1:9", "--grpc-target", "127.0.0.1:9"], "needs --transport grpc"),
+    ]:
+        with pytest.raises(SystemExit) as info:
+            main([*ARGS, *argv, "--out", str(tmp_path / "x")])
+        assert says in str(info.value)
+
+
 def test_served_over_http_equals_the_bundle_in_process(bench_runs, in_process):
     served = [json.loads(x) for x in (bench_runs / "served" / "episodes.jsonl").read_text().splitlines()]
     specs = build_episodes(Protocol(tasks=("straight",), conditions=("new_town_weather",), episodes=1))

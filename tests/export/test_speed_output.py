@@ -85,3 +85,48 @@ def test_act_answers_carry_the_predicted_speed(speed_bundle, tiny_bundle):
     with serve(settings_for(tiny_bundle)) as s:  # a model without the head: null, not a guess
         r = httpx.post(s.url + "/act", content=frame.tobytes(), params=params, headers=headers)
         assert r.status_code == 200 and r.json()["predicted_speed"] is None
+
+
+def test_oip_carries_the_predicted_speed_on_both_transports(speed_bundle):
+    """The protocol's ``predicted_speed`` output (metadata, HTTP infer, gRPC ModelInfer) equals
+    ``/act``'s field, so a client of either transport can run CIL's avoid-stopping rule."""
+    pytest.importorskip("grpc", reason="the grpc extra (in dev: make test has it)")
+    from sncm.clients import ActClient
+    from sncm.clients.grpc_client import GrpcActClient
+    from tests.service.conftest import serve, settings_for
+
+    bundle, _ = speed_bundle
+    images, speeds = parity_frames(3)
+    commands = ["left", "right", "straight"]
+    with serve(settings_for(bundle, grpc_port=0)) as s:
+        target = f"127.0.0.1:{s.app.state.grpc_port}"
+        with ActClient(s.url, binary=True) as http, GrpcActClient(target) as grpc_client:
+            meta = http.model_metadata()
+            assert PREDICTED_SPEED in [o["name"] for o in meta["outputs"]]
+            assert PREDICTED_SPEED in [o.name for o in grpc_client.model_metadata().outputs]
+            for i, c in enumerate(commands):
+                a = http.act(images[i], float(speeds[i]), c)
+                b = grpc_client.act(images[i], float(speeds[i]), c)
+                assert a.predicted_speed is not None and b.predicted_speed == pytest.approx(
+                    a.predicted_speed, abs=1e-5
+                )
+            r = httpx.post(  # HTTP OIP, JSON form, no outputs named: every output the bundle has
+                s.url + "/v2/models/sncm/infer",
+                json={
+                    "inputs": [
+                        {
+                            "name": "image",
+                            "datatype": "UINT8",
+                            "shape": [1, 88, 200, 3],
+                            "data": images[0].ravel().tolist(),
+                        },
+                        {"name": "speed", "datatype": "FP32", "shape": [1, 1], "data": [float(speeds[0])]},
+                        {"name": "command", "datatype": "INT32", "shape": [1], "data": [3]},
+                    ]
+                },
+            )
+            assert r.status_code == 200, r.text
+            outs = {o["name"]: o["data"] for o in r.json()["outputs"]}
+            first = http.act(images[0], float(speeds[0]), "left")
+            assert sorted(outs) == ["action", "consistency", PREDICTED_SPEED]
+            assert outs[PREDICTED_SPEED][0] == pytest.approx(first.predicted_speed, abs=1e-5)
