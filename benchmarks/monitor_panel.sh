@@ -21,6 +21,8 @@
 # evaluation/monitor_panel.py (PANEL), before any held-out figure.
 #
 # DATA=DIR VAL=DIR: train on these CIL recordings instead of collecting them.
+# ONLY="NAME ...": train (or export) only these runs (or bundles), e.g. a new split's entries on a
+# machine where the earlier ones are not needed (their traffic is committed).
 # QUICK=1: a smoke run of the same stages (the suite's tests/test_benchmarks.py): the tiny model
 # preset, a few steps per run, one bundle of each export form; nothing of it is a result.
 set -euo pipefail
@@ -37,7 +39,10 @@ mkdir -p "$R"
 $PY -c "import json; from sncm import machine; print(json.dumps(machine.describe()))" > "$R/machine_$STAGE.json"
 git rev-parse HEAD > "$R/commit_$STAGE.txt" 2>/dev/null || true
 
+only() { [ -z "${ONLY:-}" ] || [[ " $ONLY " =~ " $1 " ]]; }  # $1 = run or bundle name
+
 train() {  # $1 = name, $2 = seed, $3 = matching weight, $4 = steps
+  only "$1" || return 0
   if [ ! -e "$R/runs/$1/done" ]; then
     stage "train $1 (seed $2, w_a $3, $4 steps)"
     $PY $B/sncm-train --data "$R/data/train" --val "$R/data/val" --out "$R/runs/$1" $(resume "$R/runs/$1") --seed $2 \
@@ -71,6 +76,7 @@ fi
 
 bundle() {  # $1 = name, $2 = checkpoint, extra sncm-export flags after
   local name=$1 ck=$2; shift 2
+  only "$name" || return 0
   # QUICK: one bundle of each export form (plain, --int8, --command-blind): exports take ~30 s each
   if [ "$QUICK" = 1 ] && [[ ! " sncm-s0 sncm-s1-int8 blind-sncm-s1 " =~ " $name " ]]; then return 0; fi
   if [ ! -e "$R/bundles/$name/manifest.json" ]; then

@@ -6,12 +6,16 @@ free gap ahead, whether the world lets the ego into the next junction, the junct
 speed head's prediction. Output: collision_traces.txt.
 
     python benchmarks/results/nocrash/policy/validation/trace_collisions.py 6
+    # another version's bundle and records, one task:
+    python benchmarks/results/nocrash/policy/validation/trace_collisions.py 8 \
+        --bundle benchmarks/results/nocrash/policy_v2/bundle \
+        --records benchmarks/results/nocrash/policy_v2/validation --task dense
 """
 
+import argparse
 import gzip
 import json
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -24,9 +28,9 @@ HERE = Path(__file__).parent
 BUNDLE = HERE.parent / "bundle"
 
 
-def records() -> list[dict]:
-    packed = HERE / "episodes.jsonl.gz"
-    with gzip.open(packed, "rt") if packed.exists() else open(HERE / "episodes.jsonl") as f:
+def records(folder: Path = HERE) -> list[dict]:
+    packed = folder / "episodes.jsonl.gz"
+    with gzip.open(packed, "rt") if packed.exists() else open(folder / "episodes.jsonl") as f:
         return [json.loads(line) for line in f]
 
 
@@ -81,16 +85,26 @@ def trace(spec, scene: Scene, driver: PolicyDriver) -> None:
         print("   ", row)
 
 
-def main(n: int) -> None:
-    failed = [r["id"] for r in records() if r["ended"] == "collision" and r["weather"] == 1][:n]
+def main(n: int, bundle: Path, folder: Path, tasks: tuple[str, ...]) -> None:
+    failed = [
+        r["id"]
+        for r in records(folder)
+        if r["ended"] == "collision" and r["weather"] == 1 and r["task"] in tasks
+    ][:n]
     protocol = NoCrashProtocol(
         split="validation", repetitions=1, conditions=("training",), tasks=("regular", "dense")
     )
     specs = {s.id: s for s in build_episodes(protocol)}
-    scene, driver = Scene(), PolicyDriver(BUNDLE)
+    scene, driver = Scene(), PolicyDriver(bundle)
     for episode in failed:
         trace(specs[episode], scene, driver)
 
 
 if __name__ == "__main__":
-    main(int(sys.argv[1]) if len(sys.argv) > 1 else 6)
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("n", nargs="?", type=int, default=6, help="collision episodes to re-drive")
+    ap.add_argument("--bundle", type=Path, default=BUNDLE)
+    ap.add_argument("--records", type=Path, default=HERE, help="folder with episodes.jsonl(.gz)")
+    ap.add_argument("--task", choices=("regular", "dense"), action="append")
+    a = ap.parse_args()
+    main(a.n, a.bundle, a.records, tuple(a.task or ("regular", "dense")))
