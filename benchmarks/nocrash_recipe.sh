@@ -28,6 +28,18 @@
 #     than the policy would (sncm-sim collect --takeover-brake; SafeDAgger's disagreement rule on the
 #     brake) -- BRAKE_GAP.
 # VERSION=1 runs version 1's settings (CIL's weights, no brake take-over).
+#
+# Version 3 (2026-12-20), after version 2's figure on the validation routes (regular 74 %, dense 9 %;
+# benchmarks/results/nocrash/policy_v2/validation/). Its dense collisions were traced the same way
+# (trace_collisions.py --task dense, 10 weather-1 episodes): 6 of 10 ran into a car standing or
+# crawling ahead at 7-8 m/s, the expert's label going from no brake to 0.97 within the last ~1 s (the
+# benchmarks' expert plans 4 m/s^2 and starts ~10 m behind a stopped car); 3 were side hits in a
+# junction the world had not granted, where the expert brakes for a car the camera may not show yet.
+# One change, both arms alike: the demonstrator and the DAgger labeller is the *cautious* expert
+# (sncm-sim collect --expert cautious: 2 m/s^2 planned for what is ahead, so braking starts ~17 m
+# behind a stopped car and grows as it nears; every junction taken at <= 4.5 m/s) -- EXPERT. The
+# benchmarks' expert, and its frozen NoCrash ceiling, are unchanged. Version 2's weights and
+# take-overs stay. The recordings differ, so DEMOS_DIR must come from a run with the same expert.
 # Step boundaries are today's DAgger recipe's, so the study at convergence trains the same runs on
 # either CPU class. Then NoCrash on the *validation* routes (regular and dense, all four training
 # weathers, one repetition): the figure a recipe is chosen on. The test protocol is a separate command
@@ -49,12 +61,13 @@ R=$(realpath -m "${R:-runs/nocrash_recipe}")
 PY=${PY:-$(command -v python)}
 B=${B:-$(dirname "$PY")}
 TTC=${TTC:-1.5}
-VERSION=${VERSION:-2}
+VERSION=${VERSION:-3}
 if [ "$VERSION" = 1 ]; then
   ACTION_WEIGHTS=${ACTION_WEIGHTS:-0.5,0.45,0.05}; BRAKE=""
 else
   ACTION_WEIGHTS=${ACTION_WEIGHTS:-0.5,0.25,0.25}; BRAKE="--takeover-brake ${BRAKE_GAP:-0.5}"
 fi
+if [ "$VERSION" -ge 3 ]; then EXPERT=${EXPERT:-cautious}; else EXPERT=${EXPERT:-default}; fi
 SEED=${SEED:-0}
 WA=${WA:-0.1}
 QUICK=${QUICK:-0}
@@ -71,16 +84,20 @@ fi
 mkdir -p "$R/data" "$R/train/checkpoints"
 $PY -c "import json; from sncm import machine; print(json.dumps(machine.describe()))" > "$R/machine.json"
 git rev-parse HEAD > "$R/commit.txt" 2>/dev/null || true
-echo "version=$VERSION action_weights=$ACTION_WEIGHTS take-overs: ttc=$TTC ${BRAKE:-no brake rule} seed=$SEED w_a=$WA" > "$R/settings.txt"
+echo "version=$VERSION expert=$EXPERT action_weights=$ACTION_WEIGHTS take-overs: ttc=$TTC ${BRAKE:-no brake rule} seed=$SEED w_a=$WA" > "$R/settings.txt"
 collect() {  # $1 = folder under data/, the rest: sncm-sim collect arguments
   local d=$R/data/$1; shift
   if [ ! -e "$d/done" ]; then
     stage "collect $(basename "$d")"
-    rm -rf "$d" && $PY $B/sncm-sim collect --town town01 --weathers 1,3,6,8 --workers 2 --out "$d" --quiet "$@"
+    rm -rf "$d" && $PY $B/sncm-sim collect --town town01 --weathers 1,3,6,8 --workers 2 --out "$d" --quiet --expert $EXPERT "$@"
     touch "$d/done"
   fi
 }
 if [ -n "${DEMOS_DIR:-}" ] && [ ! -e "$R/data/expert/corl/done" ]; then  # an earlier run's recordings
+  theirs=$(grep -o 'expert=[a-z]*' "$DEMOS_DIR/settings.txt" 2>/dev/null || echo expert=default)
+  if [ "$theirs" != "expert=$EXPERT" ]; then
+    echo "DEMOS_DIR=$DEMOS_DIR was recorded with $theirs; this run's demonstrator is expert=$EXPERT" >&2; exit 2
+  fi
   mkdir -p "$R/data/expert"
   # hard links (the trainer's recursive search does not enter linked folders); a copy across filesystems
   for d in corl dense; do rm -rf "$R/data/expert/$d"; cp -rl "$DEMOS_DIR/data/expert/$d" "$R/data/expert/$d" 2>/dev/null || cp -r "$DEMOS_DIR/data/expert/$d" "$R/data/expert/$d"; done

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from sncm.errors import SNCMError
 from sncm.simulator.collect import TakeoverConfig
-from sncm.simulator.expert import NoiseConfig
+from sncm.simulator.expert import EXPERT_PRESETS, NoiseConfig
 
 
 def _collect(args: argparse.Namespace) -> int:
@@ -41,6 +41,7 @@ def _collect(args: argparse.Namespace) -> int:
             brake_gap=args.takeover_brake,
         ),
         avoid_stopping=not args.no_avoid_stopping,
+        expert=args.expert,
     )
     s = collect(cfg, args.out, progress=not args.quiet)
     driven = ""
@@ -144,6 +145,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="also take over when the expert brakes at least this much harder than the policy (0-1; off by default)",
     )
     d.add_argument("--no-avoid-stopping", action="store_true", help="drop CIL's restart rule for the policy")
+    c.add_argument(
+        "--expert",
+        choices=sorted(EXPERT_PRESETS),
+        default="default",
+        help="the demonstrator (and the DAgger labeller): default = the benchmarks' expert; cautious = "
+        "brakes earlier for what is ahead (2 m/s^2 planned, not 4) and takes every junction at <= 4.5 m/s",
+    )
     c.set_defaults(func=_collect)
     s = sub.add_parser("show", help="drive one expert episode and write pictures of it")
     s.add_argument("--town", default="town01")

@@ -28,7 +28,7 @@ import numpy as np
 from sncm.corl import TRAIN_WEATHERS
 from sncm.errors import InvalidInputError
 from sncm.progress import bar as progress_bar
-from sncm.simulator.expert import NoiseConfig, SteerNoise
+from sncm.simulator.expert import EXPERT_PRESETS, NoiseConfig, SteerNoise
 from sncm.simulator.kinematics import Control
 from sncm.simulator.recorder import CILWriter, targets_row
 from sncm.simulator.routes import time_budget
@@ -85,6 +85,7 @@ class CollectConfig:
     policy: Path | None = None  # a bundle folder: DAgger collection (the policy drives, the expert labels)
     takeover: TakeoverConfig = field(default_factory=TakeoverConfig)
     avoid_stopping: bool = True  # the policy's post-processing, as sncm-bench applies it
+    expert: str = "default"  # the demonstrator and labeller (sncm.simulator.expert.EXPERT_PRESETS)
 
     def __post_init__(self) -> None:
         if self.episodes <= 0:
@@ -97,6 +98,10 @@ class CollectConfig:
                 raise InvalidInputError(
                     "not a bundle folder (no manifest.json)", where=f"policy {self.policy.name}"
                 )
+        if self.expert not in EXPERT_PRESETS:
+            raise InvalidInputError(
+                f"unknown preset {self.expert!r}; presets: {', '.join(EXPERT_PRESETS)}", where="expert"
+            )
         if not self.weathers:
             raise InvalidInputError("give at least one weather", where="weathers")
         for w in self.weathers:
@@ -219,7 +224,7 @@ def run_episode(config: CollectConfig, index: int, policy=None) -> EpisodeResult
     weather = config.weathers[index % len(config.weathers)]
     cars, peds = config.traffic()
     obs = sim.reset(seed=config.seed + index, n_vehicles=cars, n_pedestrians=peds, weather=weather)
-    expert = sim.expert()
+    expert = sim.expert(EXPERT_PRESETS[config.expert])
     noise = SteerNoise(sim.world.rngs["noise"], config.noise, sim.world.cfg.dt)
     limit = min(config.max_frames, int(time_budget(obs.info.route_length) / sim.world.cfg.dt))
     if policy is None and config.policy is not None:

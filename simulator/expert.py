@@ -33,6 +33,9 @@ class ExpertConfig:
     scan_ahead: float = 30.0
     speed_gain: float = 2.0  # [1/s] acceleration per m/s of speed error
     reacts_to_traffic: bool = True  # False: no stop for cars or pedestrians ahead, no junction yield
+    junction_speed: float | None = (
+        None  # [m/s] cap through every junction (None: turns only, by lateral_accel)
+    )
 
     def __post_init__(self) -> None:
         for name in (
@@ -46,11 +49,32 @@ class ExpertConfig:
         ):
             if not getattr(self, name) > 0:
                 raise ValueError(f"ExpertConfig.{name} must be > 0, got {getattr(self, name)}")
+        if self.junction_speed is not None and not self.junction_speed > 0:
+            raise ValueError(f"ExpertConfig.junction_speed must be > 0, got {self.junction_speed}")
         lo, hi = self.lookahead_range
         if not 0 < lo <= hi:
             raise ValueError(
                 f"ExpertConfig.lookahead_range must be 0 < low <= high, got {self.lookahead_range}"
             )
+
+
+# Demonstrators for collection (``sncm-sim collect --expert``). "default" is the benchmarks' expert
+# (its NoCrash score is the frozen ceiling). "cautious" (NoCrash recipe version 3) plans 2 m/s^2 for
+# something on the route ahead instead of 4, so at 7.5 m/s it starts braking ~17 m behind a stopped
+# car (the default: ~10 m, then near full brake within a second), and takes every junction at
+# <= 4.5 m/s whether or not the world has granted it: braking that grows with what the camera shows
+# (a car ahead getting bigger, a junction coming) rather than a late step on a cue it may not show.
+EXPERT_PRESETS: dict[str, ExpertConfig] = {
+    "default": ExpertConfig(),
+    "cautious": ExpertConfig(obstacle_brake=2.0, junction_speed=4.5),
+}
+
+
+def expert_preset(name: str) -> ExpertConfig:
+    try:
+        return EXPERT_PRESETS[name]
+    except KeyError:
+        raise ValueError(f"unknown expert preset {name!r}; presets: {', '.join(EXPERT_PRESETS)}") from None
 
 
 def speed_profile(route: Route, cfg: ExpertConfig) -> np.ndarray:
@@ -59,9 +83,11 @@ def speed_profile(route: Route, cfg: ExpertConfig) -> np.ndarray:
     limit = np.full(len(route.s), cfg.cruise_speed)
     for j in route.junctions:
         kappa = abs(route.graph.pieces[j.piece].curvature)
+        sel = (route.s >= j.s_begin) & (route.s <= j.s_end)
         if kappa > 1e-6:
-            sel = (route.s >= j.s_begin) & (route.s <= j.s_end)
             limit[sel] = min(cfg.cruise_speed, math.sqrt(cfg.lateral_accel / kappa))
+        if cfg.junction_speed is not None:
+            limit[sel] = np.minimum(limit[sel], cfg.junction_speed)
     limit[-1] = 0.0
     # v(s)^2 = min over later points j of (limit_j^2 + 2 b (s_j - s))
     reach = limit**2 + 2 * cfg.comfort_brake * route.s

@@ -73,3 +73,37 @@ def test_noise_pulses_are_triangular_and_flagged():
     assert np.all(values[~flags] == 0.0)
     assert np.abs(values).max() == pytest.approx(0.3, abs=0.031)  # the peak of a 1 s pulse at 10 Hz
     assert noise(clean, speed=0.5).steer == clean.steer or noise.active  # no new pulse when slow
+
+
+def test_cautious_preset_brakes_earlier_and_takes_junctions_slowly(monkeypatch):
+    """The NoCrash recipe's demonstrator (``--expert cautious``): every junction of a route at <= 4.5
+    m/s where the default expert crosses straight ones at cruise speed, and a target speed that
+    already falls 10 m behind something on the route where the default one does not yet."""
+    from sncm.simulator.expert import EXPERT_PRESETS, expert_preset, speed_profile
+
+    default, cautious = EXPERT_PRESETS["default"], expert_preset("cautious")
+    world = World("town01")
+    crossed_fast = 0
+    for ep in episode_routes("town01", "navigation", 4, seed=11):
+        world.reset(seed=0, start=ep.start, goal=ep.goal)
+        route = world.route
+        slow, fast = speed_profile(route, cautious), speed_profile(route, default)
+        assert (slow <= fast + 1e-9).all()
+        in_junction = np.zeros(len(route.s), bool)
+        for j in route.junctions:
+            in_junction |= (route.s >= j.s_begin) & (route.s <= j.s_end)
+        assert in_junction.any() and slow[in_junction].max() <= 4.5 + 1e-9
+        crossed_fast += fast[in_junction].max() > 7.0  # the default crosses straight at cruise speed
+    assert crossed_fast >= 1
+    k = int(np.argmax(~in_junction & (fast >= default.cruise_speed - 1e-9)))  # a point at cruise speed
+    targets = {}
+    for name, cfg in (("default", default), ("cautious", cautious)):
+        e = Expert(world, cfg)
+        e._route, e._profile = route, speed_profile(route, cfg)
+        monkeypatch.setattr(e, "_obstacle_gap", lambda route, k: 10.0)  # a car 13 m ahead (3 m kept free)
+        monkeypatch.setattr(e, "_junction_stop", lambda route, k: np.inf)
+        targets[name] = e._target_speed(route, k)
+    assert targets["default"] == pytest.approx(default.cruise_speed)  # sqrt(2 * 4 * 10) > 7.5: no braking yet
+    assert targets["cautious"] == pytest.approx(np.sqrt(2 * 2.0 * 10.0))  # 6.3 m/s: braking has begun
+    with pytest.raises(ValueError, match="presets"):
+        expert_preset("reckless")
