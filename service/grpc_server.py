@@ -15,13 +15,17 @@ routes'. On when ``SNCM_GRPC_PORT`` is set (``Settings.grpc_port``).
 - Errors: a malformed message or tensor is INVALID_ARGUMENT naming the field (requests are decoded
   in the handler, so a bad protobuf never becomes grpc's own INTERNAL); an unknown model or version
   NOT_FOUND; a full queue or too many calls in flight RESOURCE_EXHAUSTED; no bundle loaded
-  UNAVAILABLE; a batch over its time DEADLINE_EXCEEDED. A message over ``max_body_bytes`` is refused
-  by grpc (RESOURCE_EXHAUSTED) before it is read.
+  UNAVAILABLE; a batch over its time DEADLINE_EXCEEDED. A message over ``max_body_bytes`` and a
+  call beyond ``grpc_max_concurrent_calls`` in flight (the health and readiness RPCs excepted, as
+  the HTTP probes are) are RESOURCE_EXHAUSTED, refused by this module's
+  handler before the message is decoded, so ``sncm_grpc_requests_total`` counts them (grpc's own
+  limits sit above as a backstop: 1 MiB over the body limit, twice the call bound).
 """
 
 from __future__ import annotations
 
 import logging
+import sys
 import time
 
 import grpc
@@ -32,7 +36,12 @@ from sncm.errors import InvalidInputError, SNCMError
 from sncm.grpc_v2 import HEALTH_SERVICE, INFERENCE_SERVICE, messages, method
 from sncm.service import oip
 from sncm.service.dataplane import DataPlane
-from sncm.service.errors import NotReadyError, QueueFullError
+from sncm.service.errors import (
+    NotReadyError,
+    PayloadTooLargeError,
+    QueueFullError,
+    TooManyRequestsError,
+)
 from sncm.service.settings import Settings
 
 log = logging.getLogger("sncm.service")
@@ -58,7 +67,7 @@ MAX_NAME = 256  # characters of a model name or version in a request
 
 
 def grpc_status(exc: SNCMError) -> grpc.StatusCode:
-    if isinstance(exc, QueueFullError):
+    if isinstance(exc, (QueueFullError, TooManyRequestsError, PayloadTooLargeError)):
         return grpc.StatusCode.RESOURCE_EXHAUSTED
     if isinstance(exc, NotReadyError):
         return grpc.StatusCode.UNAVAILABLE
@@ -206,13 +215,34 @@ class HealthServicer:
         return resp(status=status.Value("SERVICE_UNKNOWN"))
 
 
-def _handler(plane: DataPlane, service: str, name: str, fn):
-    """One RPC: bytes in (decoded here), timed and counted by method and code, errors as statuses."""
+class CallGate:
+    """Calls in flight (one event loop: no lock) against the bound, and the message size limit."""
+
+    def __init__(self, max_calls: int, max_bytes: int) -> None:
+        self.max_calls, self.max_bytes, self.in_flight = max_calls, max_bytes, 0
+
+    def admit(self, raw: bytes) -> None:
+        if len(raw) > self.max_bytes:
+            raise PayloadTooLargeError(
+                f"message of {len(raw)} bytes; at most {self.max_bytes} (SNCM_MAX_BODY_BYTES)"
+            )
+        if self.in_flight >= self.max_calls:
+            raise TooManyRequestsError(
+                f"{self.in_flight} calls in flight; at most {self.max_calls} (SNCM_GRPC_MAX_CONCURRENT_CALLS)"
+            )
+
+
+def _handler(plane: DataPlane, service: str, name: str, fn, gate: CallGate):
+    """One RPC: bytes in (decoded here), admitted by ``gate``, timed and counted by method and code,
+    errors as statuses."""
     request_cls, response_cls = method(service, name)  # resolved once, not per call
 
     async def call(raw: bytes, context: grpc.aio.ServicerContext):
-        t0, code = time.perf_counter(), grpc.StatusCode.OK
+        t0, code, admitted = time.perf_counter(), grpc.StatusCode.OK, False
         try:
+            gate.admit(raw)
+            gate.in_flight += 1
+            admitted = True
             return await fn(_decode(request_cls, raw), context)
         except SNCMError as exc:
             code = grpc_status(exc)
@@ -224,6 +254,7 @@ def _handler(plane: DataPlane, service: str, name: str, fn):
             log.exception("gRPC %s failed", name)
             await context.abort(code, "internal error (logged)")
         finally:
+            gate.in_flight -= admitted
             elapsed = time.perf_counter() - t0
             plane.metrics.observe_grpc(name, code.name, elapsed)
             if name == "ModelInfer":
@@ -234,6 +265,7 @@ def _handler(plane: DataPlane, service: str, name: str, fn):
     )
 
 
+PROBES = ("ServerLive", "ServerReady", "ModelReady")  # and grpc.health.v1 Check: outside the call bound
 INFERENCE_METHODS = (
     "ServerLive",
     "ServerReady",
@@ -255,26 +287,36 @@ class GrpcFrontEnd:
     async def start(self) -> int:
         st = self.settings
         limit = st.max_body_bytes
+        backstop = limit + (1 << 20)  # grpc refuses beyond this unread and uncounted; CallGate below it
         server = grpc.aio.server(
             options=[
-                ("grpc.max_receive_message_length", limit),
-                ("grpc.max_send_message_length", limit),
+                ("grpc.max_receive_message_length", backstop),
+                ("grpc.max_send_message_length", backstop),
                 ("grpc.so_reuseport", 0),
             ],
-            maximum_concurrent_rpcs=st.grpc_max_concurrent_calls,
+            maximum_concurrent_rpcs=2 * st.grpc_max_concurrent_calls,
         )
+        gate = CallGate(st.grpc_max_concurrent_calls, limit)
+        probes = CallGate(sys.maxsize, limit)  # liveness and readiness are never turned away (as on HTTP)
         infer, health = InferenceServicer(self.plane), HealthServicer(self.plane)
         server.add_generic_rpc_handlers(
             (
                 grpc.method_handlers_generic_handler(
                     INFERENCE_SERVICE,
                     {
-                        m: _handler(self.plane, INFERENCE_SERVICE, m, getattr(infer, m))
+                        m: _handler(
+                            self.plane,
+                            INFERENCE_SERVICE,
+                            m,
+                            getattr(infer, m),
+                            probes if m in PROBES else gate,
+                        )
                         for m in INFERENCE_METHODS
                     },
                 ),
                 grpc.method_handlers_generic_handler(
-                    HEALTH_SERVICE, {"Check": _handler(self.plane, HEALTH_SERVICE, "Check", health.Check)}
+                    HEALTH_SERVICE,
+                    {"Check": _handler(self.plane, HEALTH_SERVICE, "Check", health.Check, probes)},
                 ),
             )
         )
