@@ -492,11 +492,17 @@ def pack(out: Path, panel_dir: Path, dest: Path) -> list[str]:
     return done
 
 
-def evaluate(out: Path, panel_dir: Path, reference_fn=None) -> dict:
-    """Every driven entry under ``out/cells``; ``reference_fn(entry)`` overrides the bundles' reference
-    (design exploration on the development part)."""
+def evaluate(out: Path | list[Path], panel_dir: Path, reference_fn=None) -> dict:
+    """Every driven entry under ``out/cells`` (or under each of several such folders: e.g. a split's
+    new entries beside the committed traffic of the earlier ones; an entry name may appear once);
+    ``reference_fn(entry)`` overrides the bundles' reference (design exploration on the development part)."""
     cells, records, hours, checks = [], [], [], []
-    dirs = [d.parent for d in sorted((out / "cells").glob("*/done.json"))]
+    outs = out if isinstance(out, list) else [out]
+    dirs = [d.parent for o in outs for d in sorted((o / "cells").glob("*/done.json"))]
+    names = [d.name for d in dirs]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ValueError(f"entries {twice} are in more than one of {[str(o) for o in outs]}")
     entries = {d: PanelEntry(**json.loads((d / "meta.json").read_text())["entry"]) for d in dirs}
     by_bundle: dict[str, list[dict]] = defaultdict(list)
     for d, e in entries.items():
@@ -667,7 +673,12 @@ def main(argv: list[str]) -> int:
         prog="sncm-bench monitor report", description="Score the recorded panel traffic."
     )
     p.add_argument(
-        "--out", type=Path, required=True, help="the folder `sncm-bench monitor run` wrote (cells/)"
+        "--out",
+        type=Path,
+        action="append",
+        required=True,
+        help="the folder `sncm-bench monitor run` wrote (cells/), or its packed traffic; repeat it to "
+        "score several together (then --results is needed)",
     )
     p.add_argument(
         "--panel-dir", type=Path, default=Path("runs/panel"), help="where the bundles are (their references)"
@@ -699,6 +710,9 @@ def main(argv: list[str]) -> int:
         help="only rebuild report.md and the PNG from the records in --results (cells.jsonl, results.json)",
     )
     args = p.parse_args(argv)
+    if len(args.out) > 1 and args.results is None:
+        p.error("several --out folders need --results (where the report goes)")
+    outs, args.out = args.out, args.out[0]
     if args.from_records:
         text = rebuild(args.results or args.out)
         print(text)
@@ -718,7 +732,7 @@ def main(argv: list[str]) -> int:
             raise ValueError(f"--passage-rules {args.passage_rules!r}: {exc}") from None
         ref = reference_from(args.demonstrations, rules=rules, cfg=cfg)
         fn = lambda e: ref  # noqa: E731  (one reference: it depends on the demonstrations only)
-    res = evaluate(args.out, args.panel_dir, fn)
+    res = evaluate(outs, args.panel_dir, fn)
     if args.demonstrations is not None:
         (args.results or args.out).mkdir(parents=True, exist_ok=True)
         (args.results or args.out).joinpath("reference.json").write_text(json.dumps(ref, indent=1))

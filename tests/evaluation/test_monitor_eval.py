@@ -144,3 +144,24 @@ def test_the_third_split_holds_out_new_entries_only():
     assert entry("sncm-s2").part_of("new_town", 2) == HELD_OUT
     with pytest.raises(ValueError, match="third split only"):
         entry("sncm-s3").part_of("training", 2)
+
+
+def test_report_scores_several_traffic_folders_as_one(tmp_path):
+    """``--out`` repeated: a split's new entries beside the committed traffic of the earlier ones give
+    the cells one folder holding both gives; an entry in two folders is refused."""
+    import shutil
+    from pathlib import Path
+
+    from sncm.evaluation.monitor_report import evaluate
+
+    committed = Path(__file__).parents[2] / "benchmarks/results/monitor_heading/traffic/cells"
+    both, a, b = (tmp_path / n / "cells" for n in ("both", "a", "b"))
+    for name, part in (("frozen", a), ("shift", b)):
+        for dest in (both, part):
+            shutil.copytree(committed / name, dest / name)
+    nowhere = tmp_path / "no-panel"
+    whole = evaluate(both.parent, nowhere)
+    split = evaluate([a.parent, b.parent], nowhere)
+    assert whole["cells"] and split["cells"] == whole["cells"] and split["parts"] == whole["parts"]
+    with pytest.raises(ValueError, match="more than one"):
+        evaluate([a.parent, both.parent], nowhere)
