@@ -87,6 +87,22 @@ class ClientConfig:
         return self.backoff_s * (2**attempt)
 
 
+def poll_ready(ready, name: str, timeout_s: float, poll_s: float) -> None:
+    """Call ``ready()`` until it is true; the last ``TransportError``, or a 503 ``ServerError`` naming
+    ``name``, after ``timeout_s`` [s] (both clients' ``wait_until_ready``)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            if ready():
+                return
+            last: ActClientError = ServerError(f"{name} is not ready", status_code=503, error="not ready")
+        except TransportError as exc:
+            last = exc
+        if time.monotonic() > deadline:
+            raise last
+        time.sleep(poll_s)
+
+
 def _config(base_url: str, config: ClientConfig | None, overrides: dict) -> ClientConfig:
     if config is not None:
         if overrides:
@@ -226,19 +242,7 @@ class ActClient:
 
     def wait_until_ready(self, timeout_s: float = 30.0, poll_s: float = 0.1) -> None:
         """Poll readiness until it holds; ``TransportError`` or ``ServerError`` after ``timeout_s``."""
-        deadline = time.monotonic() + timeout_s
-        while True:
-            try:
-                if self.ready():
-                    return
-                last: ActClientError = ServerError(
-                    f"{self.config.base_url} is not ready", status_code=503, error="not ready"
-                )
-            except TransportError as exc:
-                last = exc
-            if time.monotonic() > deadline:
-                raise last
-            time.sleep(poll_s)
+        poll_ready(self.ready, self.config.base_url, timeout_s, poll_s)
 
 
 class AsyncActClient:

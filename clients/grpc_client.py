@@ -24,11 +24,10 @@ connected, ``TransportError``, DEADLINE_EXCEEDED ``RequestTimeoutError``. Nothin
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
 from sncm.clients import wire
+from sncm.clients.client import poll_ready
 from sncm.clients.errors import (
     ActClientError,
     ClientInputError,
@@ -172,19 +171,8 @@ class GrpcActClient:
     def infer_request(self, images, speeds, commands, *, agent_id: str | None = None, outputs=None):
         """The ModelInferRequest message (raw contents) for ``images`` (B, 88, 200, 3) uint8,
         ``speeds`` (B,) m/s and ``commands`` (B,); checked as ``ActClient.infer`` checks them."""
-        imgs = np.asarray(images)
-        if imgs.ndim != 4 or imgs.shape[1:] != FRAME_SHAPE or imgs.dtype != np.uint8 or len(imgs) == 0:
-            raise ClientInputError(
-                f"images must be uint8 (B, 88, 200, 3) with B >= 1, got {imgs.dtype} {imgs.shape}"
-            )
+        imgs, spd, codes = wire.infer_tensors(images, speeds, commands)
         b = len(imgs)
-        spd = np.asarray(speeds, dtype=np.float32).reshape(-1)
-        cmds = list(commands)
-        if len(spd) != b or len(cmds) != b:
-            raise ClientInputError(f"{b} images need {b} speeds and commands, got {len(spd)} and {len(cmds)}")
-        for i, v in enumerate(spd.tolist()):
-            wire.check_inputs(imgs[i], v, cmds[i], where=f"inputs[{i}]")
-        codes = np.array([parse_command(c).cil_code for c in cmds], dtype="<i4")
         m = self._messages["ModelInferRequest"]
         tensor = m.InferInputTensor
         req = m(
@@ -276,19 +264,7 @@ class GrpcActClient:
 
     def wait_until_ready(self, timeout_s: float = 30.0, poll_s: float = 0.1) -> None:
         """Poll ModelReady until it holds; the last error (or ``ServerError``) after ``timeout_s``."""
-        deadline = time.monotonic() + timeout_s
-        while True:
-            try:
-                if self.ready():
-                    return
-                last: ActClientError = ServerError(
-                    f"gRPC {self.target} is not ready", status_code=503, error="not ready"
-                )
-            except TransportError as exc:
-                last = exc
-            if time.monotonic() > deadline:
-                raise last
-            time.sleep(poll_s)
+        poll_ready(self.ready, f"gRPC {self.target}", timeout_s, poll_s)
 
 
 __all__ = ["DEFAULT_TARGET", "GrpcActClient"]

@@ -215,16 +215,11 @@ def parse_act_batch(body: bytes, expected: int) -> list[ActResult]:
 
 
 # -- OIP infer ----------------------------------------------------------------------------------
-def infer_request(
-    images: object,
-    speeds: object,
-    commands: object,
-    *,
-    binary: bool,
-    consistency: bool,
-    request_id: str | None,
-) -> Prepared:
-    """``POST /v2/models/sncm/infer``: images (B, 88, 200, 3) uint8, speeds (B,) m/s, commands (B,)."""
+def infer_tensors(
+    images: object, speeds: object, commands: object
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """An infer request's inputs, checked before anything is sent: images (B, 88, 200, 3) uint8,
+    speeds (B,) float32 m/s, commands (B,) little-endian int32 CIL codes (both transports)."""
     imgs = np.asarray(images)
     if imgs.ndim != 4 or imgs.shape[1:] != FRAME_SHAPE or imgs.dtype != np.uint8 or len(imgs) == 0:
         raise ClientInputError(
@@ -237,7 +232,21 @@ def infer_request(
         raise ClientInputError(f"{b} images need {b} speeds and commands, got {len(spd)} and {len(cmds)}")
     for i, v in enumerate(spd.tolist()):
         check_inputs(imgs[i], v, cmds[i], where=f"inputs[{i}]")
-    codes = np.array([parse_command(c).cil_code for c in cmds], dtype="<i4")
+    return imgs, spd, np.array([parse_command(c).cil_code for c in cmds], dtype="<i4")
+
+
+def infer_request(
+    images: object,
+    speeds: object,
+    commands: object,
+    *,
+    binary: bool,
+    consistency: bool,
+    request_id: str | None,
+) -> Prepared:
+    """``POST /v2/models/sncm/infer``: images (B, 88, 200, 3) uint8, speeds (B,) m/s, commands (B,)."""
+    imgs, spd, codes = infer_tensors(images, speeds, commands)
+    b = len(imgs)
     tensors = [
         (INPUT_IMAGE, "UINT8", [b, *FRAME_SHAPE], np.ascontiguousarray(imgs)),
         (INPUT_SPEED, "FP32", [b, 1], spd.astype("<f4").reshape(b, 1)),
