@@ -1,6 +1,7 @@
 """sncm-serve under load: /act over loopback against a bare loop of the same bundle runner.
 
     .venv/bin/python benchmarks/bench_service.py [--bundle DIR] [--seconds 5] [--clients 1 8 32]
+    .venv/bin/python benchmarks/bench_service.py --grpc --pin --clients 1 16 --no-json   # issue 23's figures
 
 Without ``--bundle`` it exports one from a freshly initialised full-size checkpoint (feature_dim 512;
 needs torch, which only this set-up step uses). Then, in one run:
@@ -11,6 +12,12 @@ needs torch, which only this set-up step uses). Then, in one run:
    keep-alive HTTP/1.1 connection per client, the binary /act form with raw frames; also the JSON
    base64 form at 8 clients) for each client count: requests/s, p50/p99 latency, the server's
    CPU-seconds per 1000 requests (from /proc/<pid>/stat), mean micro-batch size (from /metrics).
+
+``--grpc``: the server also listens for the Open Inference Protocol over gRPC and every client count
+is driven over it too (one HTTP/2 channel per client, unary ``ModelInfer`` with the frame in
+``raw_input_contents``, the message serialised once before the clock starts). ``--pin``: the bare
+loop and the server on CPU 0, the load generator on CPU 1 (``os.sched_setaffinity``, as ``taskset``),
+so the client's own work does not land in the server's figures.
 
 Ratios (server / bare, same run) are the figures to read; the machine may be shared, so absolute
 numbers move between runs. Output: a table on stdout, and JSON with ``--out``.
@@ -50,7 +57,9 @@ def make_bundle(out: Path) -> Path:
 
     from sncm.export import ExportConfig, export_bundle
     from sncm.steering import smoothed_prior
-    from sncm.training.checkpoint import save_checkpoint
+    from sncm.training.checkpoint import Checkpoint, save_checkpoint
+    from sncm.training.config import DataConfig, TrainConfig
+    from sncm.training.loss import LossConfig
     from sncm.training.model import ModelConfig, SNCMPolicy
 
     torch.manual_seed(0)
@@ -59,16 +68,22 @@ def make_bundle(out: Path) -> Path:
     means = (0.0, -0.45, 0.45, 0.0)
     priors = np.stack([smoothed_prior(np.clip(rng.normal(m, 0.15, 5000), -1, 1)) for m in means])
     ckpt = out / "init.pt"
+    config = TrainConfig(
+        data=DataConfig(train_dir=out),
+        out_dir=out,
+        steps=1,
+        model=model.cfg,
+        loss=LossConfig(memory_capacity=1000),
+    )
     save_checkpoint(
         ckpt,
-        {
-            "model": model.state_dict(),
-            "model_config": model.cfg.to_dict(),
-            "priors": torch.from_numpy(priors),
-            "step": 0,
-            "config": {"loss": {"memory_capacity": 1000}},
-            "metrics": {},
-        },
+        Checkpoint(
+            model=model.state_dict(),
+            model_config=model.cfg,
+            priors=torch.from_numpy(priors),
+            step=0,
+            config=config,
+        ),
     )
     return export_bundle(ckpt, out / "bundle", ExportConfig(version="bench-init", force=True))
 
@@ -130,12 +145,52 @@ async def _client(host, port, reqs, deadline, warm_until, lat, errors):
         writer.close()
 
 
+GRPC_METHOD = "/inference.GRPCInferenceService/ModelInfer"
+
+
+async def _grpc_client(host, port, reqs, deadline, warm_until, lat, errors):
+    import grpc
+
+    async with grpc.aio.insecure_channel(f"{host}:{port}") as channel:
+        call = channel.unary_unary(GRPC_METHOD)  # bytes in, bytes out: no client-side (de)serialising
+        k = 0
+        while (now := time.perf_counter()) < deadline:
+            t0 = now
+            try:
+                await call(reqs[k % len(reqs)])
+            except grpc.aio.AioRpcError as exc:
+                errors.append(exc.code().name)
+            k += 1
+            if t0 >= warm_until:
+                lat.append(time.perf_counter() - t0)
+
+
 def _requests(form: str) -> list[bytes]:
     import base64
 
     out = []
     for i, f in enumerate(frames(16, seed=1)):
         cmd = ("follow_lane", "left", "right", "straight")[i % 4]
+        if form == "grpc":
+            from sncm.grpc_v2 import messages
+
+            m = messages["ModelInferRequest"]
+            t = m.InferInputTensor
+            req = m(
+                model_name="sncm",
+                inputs=[
+                    t(name="image", datatype="UINT8", shape=[1, 88, 200, 3]),
+                    t(name="speed", datatype="FP32", shape=[1, 1]),
+                    t(name="command", datatype="INT32", shape=[1]),
+                ],
+                raw_input_contents=[
+                    f.tobytes(),
+                    np.float32(5.0).tobytes(),
+                    np.int32(2 + i % 4).tobytes(),  # CIL codes 2-5
+                ],
+            )
+            out.append(req.SerializeToString())
+            continue
         if form == "binary":
             body = f.tobytes()
             head = f"POST /act?speed=5.0&command={cmd} HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/octet-stream\r\n"
@@ -149,7 +204,10 @@ def _requests(form: str) -> list[bytes]:
 
 
 def loadgen_main(args) -> None:
+    if args.pin:
+        os.sched_setaffinity(0, {1})
     reqs = _requests(args.form)
+    client = _grpc_client if args.form == "grpc" else _client
     lat: list[float] = []
     errors: list[str] = []
 
@@ -158,7 +216,7 @@ def loadgen_main(args) -> None:
         warm, deadline = start + WARMUP_S, start + WARMUP_S + args.seconds
         await asyncio.gather(
             *(
-                _client("127.0.0.1", args.port, reqs, deadline, warm, lat, errors)
+                client("127.0.0.1", args.port, reqs, deadline, warm, lat, errors)
                 for _ in range(args.clients[0])
             )
         )
@@ -185,6 +243,8 @@ def start_server(
     max_wait_ms: float,
     backend: str = "onnxruntime",
     int8: bool = False,
+    grpc_port: int | None = None,
+    pin: bool = False,
 ) -> subprocess.Popen:
     import httpx
 
@@ -208,8 +268,10 @@ def start_server(
             backend,
             "--int8",
             "true" if int8 else "false",
+            *(["--grpc-port", str(grpc_port)] if grpc_port else []),
         ],
         env=env,
+        preexec_fn=(lambda: os.sched_setaffinity(0, {0})) if pin else None,
     )
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
@@ -223,7 +285,8 @@ def start_server(
     raise SystemExit("sncm-serve did not become ready")
 
 
-def serve_level(proc, port, clients, seconds, form) -> dict:
+def serve_level(proc, port, clients, seconds, form, target_port=None, pin=False) -> dict:
+    """One load level; ``port`` is the HTTP port (metrics), ``target_port`` the port driven (gRPC's)."""
     import httpx
 
     m0 = httpx.get(f"http://127.0.0.1:{port}/metrics").text
@@ -232,7 +295,8 @@ def serve_level(proc, port, clients, seconds, form) -> dict:
         __file__,
         "--loadgen",
         "--port",
-        str(port),
+        str(target_port or port),
+        *(["--pin"] if pin else []),
         "--clients",
         str(clients),
         "--seconds",
@@ -278,15 +342,25 @@ def run_variant(name: str, bundle: Path, args) -> dict:
     runner = BundleRunner.load(
         bundle, RuntimeOptions(intra_op_threads=args.threads, backend=backend, int8=int8)
     )
-    bare = [bare_loop(runner, b, args.seconds) for b in (1, 8, 32)]
+    mask = os.sched_getaffinity(0)
+    if args.pin:
+        os.sched_setaffinity(0, {0})  # the bare loop on the server's core
+    try:
+        bare = [bare_loop(runner, b, args.seconds) for b in (1, 8, 32)]
+    finally:
+        os.sched_setaffinity(0, mask)
     info = {"backend": runner.backend_label, "int8": runner.int8, "parity": runner.backend_parity}
     del runner
-    port = free_port()
-    proc = start_server(bundle, port, args.threads, args.max_wait_ms, backend, int8)
+    port, gport = free_port(), (free_port() if args.grpc else None)
+    proc = start_server(bundle, port, args.threads, args.max_wait_ms, backend, int8, gport, args.pin)
     try:
-        levels = [serve_level(proc, port, c, args.seconds, "binary") for c in args.clients]
+        levels = []
+        for c in args.clients:
+            levels.append(serve_level(proc, port, c, args.seconds, "binary", pin=args.pin))
+            if args.grpc:
+                levels.append(serve_level(proc, port, c, args.seconds, "grpc", gport, args.pin))
         if not args.no_json:
-            levels.append(serve_level(proc, port, 8, args.seconds, "json"))
+            levels.append(serve_level(proc, port, 8, args.seconds, "json", pin=args.pin))
     finally:
         proc.terminate()
         proc.wait(10)
@@ -303,7 +377,9 @@ def print_variant(v: dict, ref: dict) -> None:
             f"{b['batch']:>5} {b['frames_per_s']:>9.1f} {b['p50_ms']:>7.2f} {b['p99_ms']:>7.2f} "
             f"{b['cpu_s_per_1000']:>10.2f} {b['frames_per_s'] / rb['frames_per_s']:>7.2f}"
         )
-    print("sncm-serve /act over loopback (load generator in its own process)")
+    print(
+        "sncm-serve over loopback: /act (binary, json) and gRPC ModelInfer (load generator in its own process)"
+    )
     print(
         f"{'form':>6} {'clients':>7} {'req/s':>8} {'vs b1':>6} {'vs b32':>6} {'p50 ms':>7} {'p99 ms':>7} "
         f"{'CPU s/1000':>10} {'vs b1':>6} {'batch':>5} {'errors':>6}"
@@ -337,6 +413,12 @@ def main(argv=None) -> int:
         help="backend and graph variants to run, each against its own bare loop (first = reference)",
     )
     p.add_argument("--no-json", action="store_true", help="skip the JSON base64 level")
+    p.add_argument("--grpc", action="store_true", help="also drive every client count over gRPC ModelInfer")
+    p.add_argument(
+        "--pin",
+        action="store_true",
+        help="bare loop and server on CPU 0, load generator on CPU 1 (needs 2 CPUs)",
+    )
     p.add_argument("--out", type=Path, help="write the figures as JSON here")
     p.add_argument("--loadgen", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--port", type=int, help=argparse.SUPPRESS)
@@ -369,6 +451,7 @@ def main(argv=None) -> int:
                     "seconds": args.seconds,
                     "threads": args.threads,
                     "max_wait_ms": args.max_wait_ms,
+                    "pinned": args.pin,
                     "variants": results,
                 },
                 indent=2,

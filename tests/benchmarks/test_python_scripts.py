@@ -21,7 +21,10 @@ QUICK: dict[str, tuple[list[str], str]] = {
         + ["--variants", "base", "--no-junctions"],
         "| base |",
     ),
-    "bench_service.py": (["--bundle", "{bundle}", "--seconds", "0.5", "--clients", "1", "--no-json"], "bare"),
+    "bench_service.py": (  # both transports, pinned: the issue-23 figures' form ("  grpc  " = its rows)
+        ["--bundle", "{bundle}", "--seconds", "0.5", "--clients", "1", "--no-json", "--grpc", "--pin"],
+        "  grpc       1",
+    ),
     "bench_simulator.py": (["--steps", "20", "--routes", "1"], "steps/s"),
     "bench_training.py": (["--batch", "4", "--steps", "1", "--rounds", "1", "--threads", "1"], "samples/s"),
     "soak_service.py": (
