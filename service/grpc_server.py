@@ -3,8 +3,8 @@ served by ``grpc.aio`` on its own port in the same process and event loop as the
 the same ``DataPlane``: the batcher, the monitor, the limits and the model metadata are the HTTP
 routes'. On when ``SNCM_GRPC_PORT`` is set (``Settings.grpc_port``).
 
-- ServerLive, ServerReady, ModelReady, ServerMetadata, ModelMetadata, ModelInfer answer as their
-  HTTP counterparts (``/v2/health/live``, ``/v2/health/ready``, ``/v2/models/sncm/ready``, ``/v2``,
+- ServerLive, ServerReady, ModelReady, ServerMetadata, ModelMetadata, ModelInfer (and Triton's
+  bidirectional ModelStreamInfer, one answer per request in order) answer as their HTTP counterparts (``/v2/health/live``, ``/v2/health/ready``, ``/v2/models/sncm/ready``, ``/v2``,
   ``/v2/models/sncm``, ``.../infer``); any other method of Triton's service is UNIMPLEMENTED (grpc's
   answer for a method no handler registers).
 - ModelInfer takes each input's bytes in ``raw_input_contents`` (in the order of ``inputs``) or
@@ -222,10 +222,16 @@ class CallGate:
         self.max_calls, self.max_bytes, self.in_flight = max_calls, max_bytes, 0
 
     def admit(self, raw: bytes) -> None:
+        self.check_size(raw)
+        self.check_calls()
+
+    def check_size(self, raw: bytes) -> None:
         if len(raw) > self.max_bytes:
             raise PayloadTooLargeError(
                 f"message of {len(raw)} bytes; at most {self.max_bytes} (SNCM_MAX_BODY_BYTES)"
             )
+
+    def check_calls(self) -> None:
         if self.in_flight >= self.max_calls:
             raise TooManyRequestsError(
                 f"{self.in_flight} calls in flight; at most {self.max_calls} (SNCM_GRPC_MAX_CONCURRENT_CALLS)"
@@ -266,6 +272,48 @@ def _handler(plane: DataPlane, service: str, name: str, fn, gate: CallGate):
 
 
 PROBES = ("ServerLive", "ServerReady", "ModelReady")  # and grpc.health.v1 Check: outside the call bound
+
+
+def _stream_handler(plane: DataPlane, infer: InferenceServicer, gate: CallGate):
+    """Triton's ModelStreamInfer: requests answered one by one, in order, on one stream (one call in
+    flight for the bound); a refused request is an answer with ``error_message`` (Triton's form) and
+    the stream goes on. Each message is counted and timed as method ``ModelStreamInfer``."""
+    request_cls, response_cls = method(INFERENCE_SERVICE, "ModelStreamInfer")
+
+    async def call(requests, context: grpc.aio.ServicerContext):
+        try:
+            gate.check_calls()
+        except SNCMError as exc:
+            plane.metrics.observe_grpc("ModelStreamInfer", grpc_status(exc).name, 0.0)
+            await context.abort(grpc_status(exc), _message_text(exc))
+        gate.in_flight += 1
+        try:
+            async for raw in requests:
+                t0, code = time.perf_counter(), grpc.StatusCode.OK
+                try:
+                    gate.check_size(raw)
+                    answer = response_cls(
+                        infer_response=await infer.ModelInfer(_decode(request_cls, raw), context)
+                    )
+                except SNCMError as exc:
+                    code = grpc_status(exc)
+                    answer = response_cls(error_message=_message_text(exc))
+                except Exception:  # a bug: logged; the stream goes on
+                    code = grpc.StatusCode.INTERNAL
+                    log.exception("gRPC ModelStreamInfer failed")
+                    answer = response_cls(error_message="internal error (logged)")
+                elapsed = time.perf_counter() - t0
+                plane.metrics.observe_grpc("ModelStreamInfer", code.name, elapsed)
+                plane.record_latency(elapsed)
+                yield answer
+        finally:
+            gate.in_flight -= 1
+
+    return grpc.stream_stream_rpc_method_handler(
+        call, request_deserializer=None, response_serializer=response_cls.SerializeToString
+    )
+
+
 INFERENCE_METHODS = (
     "ServerLive",
     "ServerReady",
@@ -312,7 +360,8 @@ class GrpcFrontEnd:
                             probes if m in PROBES else gate,
                         )
                         for m in INFERENCE_METHODS
-                    },
+                    }
+                    | {"ModelStreamInfer": _stream_handler(self.plane, infer, gate)},
                 ),
                 grpc.method_handlers_generic_handler(
                     HEALTH_SERVICE,

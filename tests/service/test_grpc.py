@@ -122,6 +122,32 @@ def test_raw_contents_infer_equals_the_http_route_exactly(triton, served):
     assert got.shape == (4, 3) and np.array_equal(got, want)
 
 
+def test_stream_infer_answers_in_order_with_errors_in_band(triton):
+    """Triton's ModelStreamInfer through tritonclient's own stream: one answer per request in order,
+    each equal to unary infer's; a refused request is an error on its answer and the stream goes on."""
+    import queue
+
+    images, speeds, codes = _frames(4)
+    answers: queue.Queue = queue.Queue()
+    triton.start_stream(callback=lambda result, error: answers.put((result, error)))
+    try:
+        for i in range(4):
+            one = _inputs(images[i : i + 1], speeds[i : i + 1], codes[i : i + 1])
+            triton.async_stream_infer("sncm", one, request_id=f"s{i}")
+            if i == 1:  # a bad one in the middle: speed out of range
+                bad = _inputs(images[:1], np.array([1e6], np.float32), codes[:1])
+                triton.async_stream_infer("sncm", bad, request_id="bad")
+        got = [answers.get(timeout=30) for _ in range(5)]
+    finally:
+        triton.stop_stream()
+    errors = [e for _, e in got if e is not None]
+    assert len(errors) == 1 and "speed" in str(errors[0])
+    ok = [r for r, e in got if e is None]
+    assert [r.get_response().id for r in ok] == ["s0", "s1", "s2", "s3"]
+    unary = triton.infer("sncm", _inputs(images, speeds, codes)).as_numpy("action")
+    assert np.array_equal(np.concatenate([r.as_numpy("action") for r in ok]), unary)
+
+
 def test_typed_contents_and_requested_outputs(channel, triton):
     images, speeds, codes = _frames(2)
     req = service_pb2.ModelInferRequest(model_name="sncm", id="typed")
