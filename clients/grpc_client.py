@@ -222,7 +222,7 @@ class GrpcActClient:
         """OIP infer over gRPC: ``actions`` (B, 3) and ``consistency`` (B,)."""
         req = self.infer_request(images, speeds, commands, agent_id=agent_id)
         resp = self._call("ModelInfer", req)
-        arrays = self._outputs(resp, len(req.inputs) and req.inputs[0].shape[0])
+        arrays = self._outputs(resp, req.inputs[0].shape[0])  # the batch, as sent
         return InferResult(arrays[OUTPUT_ACTION], arrays.get(OIP_CONSISTENCY), resp.model_version)
 
     def act(self, frame, speed: float, command, *, agent_id: str | None = None) -> ActResult:
