@@ -43,7 +43,7 @@ DEV, HELD_OUT = "dev", "held_out"
 HELD_OUT_2 = "held_out_2"  # an entry's part in the second split's held-out part (see the module doc)
 HELD_OUT_3 = "held_out_3"  # ... in the third split's (development in the second)
 HELD_OUT_CONDITIONS = ("new_town",)  # held out for every entry in the first split
-SPLIT = 2  # the split reports use (1: the first panel's; 2: the redesign's)
+SPLIT = 3  # the split reports use by default (1: the first panel's; 2: the heading redesign's; 3: the heading holes')
 
 
 @dataclass(frozen=True)

@@ -35,7 +35,7 @@ import numpy as np
 
 from sncm import machine, provenance
 from sncm.commands import COMMAND_NAMES
-from sncm.evaluation.monitor_panel import DEV, HELD_OUT, PanelEntry
+from sncm.evaluation.monitor_panel import DEV, HELD_OUT, SPLIT, PanelEntry
 from sncm.passages import PassageMonitor, PassageRules
 
 DT_S = 0.1  # the simulator's step [s]
@@ -492,10 +492,11 @@ def pack(out: Path, panel_dir: Path, dest: Path) -> list[str]:
     return done
 
 
-def evaluate(out: Path | list[Path], panel_dir: Path, reference_fn=None) -> dict:
+def evaluate(out: Path | list[Path], panel_dir: Path, reference_fn=None, split: int | None = None) -> dict:
     """Every driven entry under ``out/cells`` (or under each of several such folders: e.g. a split's
     new entries beside the committed traffic of the earlier ones; an entry name may appear once);
-    ``reference_fn(entry)`` overrides the bundles' reference (design exploration on the development part)."""
+    ``reference_fn(entry)`` overrides the bundles' reference (design exploration on the development part);
+    ``split``: which split's development / held-out parts the cells fall in (default ``SPLIT``)."""
     cells, records, hours, checks = [], [], [], []
     outs = out if isinstance(out, list) else [out]
     dirs = [d.parent for o in outs for d in sorted((o / "cells").glob("*/done.json"))]
@@ -512,6 +513,9 @@ def evaluate(out: Path | list[Path], panel_dir: Path, reference_fn=None) -> dict
         served = served_reference(d, panel_dir, e.bundle)
         ref = reference_fn(e) if reference_fn else served
         c, r, h, k = entry_cells(d, e, ref, follow_rates(by_bundle[e.bundle]), served)
+        if split is not None:
+            for cell in c:
+                cell["part"] = e.part_of(cell["condition"], split)
         cells += c
         records += r
         hours += h
@@ -705,6 +709,14 @@ def main(argv: list[str]) -> int:
     )
     p.add_argument("--part", choices=(DEV, HELD_OUT, "all"), default="all", help="which cells to report")
     p.add_argument(
+        "--split",
+        type=int,
+        choices=(1, 2, 3),
+        default=SPLIT,
+        help=f"the split whose development / held-out parts the cells are in (default {SPLIT}; "
+        "evaluation/monitor_panel.py says which entries each holds out)",
+    )
+    p.add_argument(
         "--from-records",
         action="store_true",
         help="only rebuild report.md and the PNG from the records in --results (cells.jsonl, results.json)",
@@ -732,7 +744,8 @@ def main(argv: list[str]) -> int:
             raise ValueError(f"--passage-rules {args.passage_rules!r}: {exc}") from None
         ref = reference_from(args.demonstrations, rules=rules, cfg=cfg)
         fn = lambda e: ref  # noqa: E731  (one reference: it depends on the demonstrations only)
-    res = evaluate(outs, args.panel_dir, fn)
+    res = evaluate(outs, args.panel_dir, fn, args.split)
+    res["split"] = args.split
     if args.demonstrations is not None:
         (args.results or args.out).mkdir(parents=True, exist_ok=True)
         (args.results or args.out).joinpath("reference.json").write_text(json.dumps(ref, indent=1))
