@@ -427,6 +427,9 @@ def main(argv=None) -> int:
     if args.loadgen:  # its stdout is the JSON the parent reads: nothing else may be printed there
         loadgen_main(args)
         return 0
+    if args.pin and not {0, 1} <= os.sched_getaffinity(0):
+        print(f"--pin needs CPUs 0 and 1, this process may use {sorted(os.sched_getaffinity(0))}: not pinned")
+        args.pin = False
     print(f"machine: {machine.one_line()}", flush=True)
     tmp = tempfile.TemporaryDirectory(prefix="sncm-bench-")
     bundle = args.bundle or make_bundle(Path(tmp.name))
