@@ -303,9 +303,13 @@ class DataPlane(RequestParsing):
         with self._refused(["unknown"]):
             oip.raise_portable(*result[1:])
 
-    async def parse_oip_split(self, split) -> oip.InferRequest:
+    async def parse_oip_split(self, split, inline: bool = False) -> oip.InferRequest:
         """An infer request another transport has: ``split()`` gives its JSON-shaped header and binary
-        part (gRPC's message converted); validated as the HTTP body is, on the decode pool."""
+        part (gRPC's message converted); validated as the HTTP body is, on the decode pool, or here
+        when ``inline`` (raw tensors of a few frames: a bounded copy, cheaper than the hand-off, as
+        the binary ``/act`` form is parsed)."""
+        if inline:
+            return self._parse_oip_split(split)
         return await self.offload(self._parse_oip_split, split)
 
     def _parse_oip_split(self, split) -> oip.InferRequest:

@@ -64,6 +64,9 @@ _STATUS = {  # SNCMError.status_code -> gRPC status
     504: grpc.StatusCode.DEADLINE_EXCEEDED,
 }
 MAX_NAME = 256  # characters of a model name or version in a request
+# [bytes] raw-contents requests up to this size are validated on the event loop (a few frames: copies
+# of ~50 KB each, cheaper than the decode pool's hand-off); typed contents and bigger ones go there
+INLINE_PARSE_BYTES = 256 * 1024
 
 
 def grpc_status(exc: SNCMError) -> grpc.StatusCode:
@@ -180,7 +183,8 @@ class InferenceServicer:
 
     async def ModelInfer(self, request, context):
         self._check_names(request.model_name, request.model_version)
-        req = await self.plane.parse_oip_split(lambda: infer_header(request))
+        inline = bool(request.raw_input_contents) and request.ByteSize() <= INLINE_PARSE_BYTES
+        req = await self.plane.parse_oip_split(lambda: infer_header(request), inline)
         req.check_outputs(self.plane.deployment.policy.speed_output)
         result = await self.plane.infer(req.frames)
         out_cls = messages["ModelInferResponse"].InferOutputTensor
