@@ -19,6 +19,7 @@ from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 from prometheus_client import CollectorRegistry
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.middleware import Middleware
 from swagger_ui_bundle import swagger_ui_path
 
 from sncm import __version__
@@ -206,6 +207,22 @@ async def _initial_load(plane: DataPlane) -> None:
         log.error("%s; the server stays not ready until POST /admin/reload succeeds", exc)
 
 
+class ServiceApp(FastAPI):
+    """FastAPI with this service's own ASGI layers *outside* FastAPI's stack: ``outer_middleware``
+    (outermost first) wraps what FastAPI builds (its ServerErrorMiddleware, its exception-telemetry
+    and body-limit layers, the routes). So ``POST /act``, answered by the fast path, passes four thin
+    layers instead of seven; every other request goes through all of them as before. A layer here
+    that raised something other than an ``SNCMError`` would reach uvicorn (a plain 500, logged)."""
+
+    outer_middleware: tuple = ()
+
+    def build_middleware_stack(self):
+        app = super().build_middleware_stack()
+        for cls, args, kwargs in reversed(self.outer_middleware):
+            app = cls(app, *args, **kwargs)
+        return app
+
+
 def create_app(
     settings: Settings | None = None,
     policy: BundleRunner | None = None,
@@ -237,7 +254,7 @@ def create_app(
                 await front.stop(settings.graceful_shutdown_s)
             plane.stop()
 
-    app = FastAPI(
+    app = ServiceApp(
         title="sncm-serve",
         version=__version__,
         description="Command-conditional driving policy over HTTP: /act, OIP v2, per-command drift monitor.",
@@ -251,10 +268,10 @@ def create_app(
     app.include_router(build_router(plane, settings))
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
     app.mount("/docs-static", StaticFiles(directory=swagger_ui_path), name="docs-static")
-    app.add_middleware(ActFastPath, plane=plane, error_response=error_response)  # every POST /act
-    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
-    app.add_middleware(
-        GuardMiddleware, hosts=settings.hosts(), max_concurrent=settings.max_concurrent_requests
+    app.outer_middleware = (  # outermost first
+        Middleware(TimingMiddleware, plane=plane),  # times everything, 413s included
+        Middleware(GuardMiddleware, hosts=settings.hosts(), max_concurrent=settings.max_concurrent_requests),
+        Middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes),
+        Middleware(ActFastPath, plane=plane, error_response=error_response),  # every POST /act
     )
-    app.add_middleware(TimingMiddleware, plane=plane)  # outermost: times everything, 413s included
     return app
