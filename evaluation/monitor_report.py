@@ -644,6 +644,8 @@ def plot(res: dict, path: Path) -> Path:
             for c in res["cells"]
             if c["part"] == part and c["score"] is not None and c["follow"] is not None
         ]
+        if not cs:  # a part the report does not hold (--part): no legend entry for it
+            continue
         axes[0].scatter(
             [c["follow"] for c in cs], [c["score"] for c in cs], c=col, label=part, alpha=0.7, s=18
         )
