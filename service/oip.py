@@ -364,7 +364,8 @@ def _frames(arrays: dict[str, np.ndarray], max_frames: int) -> Frames:
         )
     speeds = raw.astype(np.float32)
     codes = command.reshape(b).astype(np.int64)
-    branches = {int(c): int(from_cil_code(int(c))) for c in np.unique(codes)}  # UnknownCommandError names it
+    # UnknownCommandError names the lowest unknown code (a set, not np.unique: cheaper on few frames)
+    branches = {c: int(from_cil_code(c)) for c in sorted(set(codes.tolist()))}
     commands = np.array([branches[int(c)] for c in codes], dtype=np.int64)
     return Frames(np.ascontiguousarray(image), speeds, commands, [None] * b)
 

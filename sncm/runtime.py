@@ -567,8 +567,11 @@ class BundleRunner:
 
     def _route(self, feats: np.ndarray, commands: np.ndarray) -> np.ndarray:
         commands = np.asarray(commands)
+        present = set(commands.tolist())  # a set, not np.unique: cheaper on the few frames of a request
+        if len(present) == 1:  # one command (every lone frame): its branch takes the whole batch
+            return np.asarray(self.branch(int(commands[0]), feats), np.float32)
         out = np.empty((len(commands), N_ACTION), dtype=np.float32)
-        for c in np.unique(commands):
+        for c in sorted(present):
             idx = np.flatnonzero(commands == c)
             out[idx] = self.branch(int(c), feats[idx])
         return out
