@@ -108,7 +108,8 @@ collect expert/dense --episodes $DEMOS --seed 50000 --vehicles 60 --pedestrians 
 collect ../val --episodes $VALEP --seed 10000 --vehicles 20 --pedestrians 50
 latest() { ls "$R"/train/checkpoints/step_*.pt 2>/dev/null | sort | tail -1; }
 train_to() {  # $1 = total steps
-  local resume=""; [ -n "$(latest)" ] && resume=--resume
+  local resume="" at=0; [ -n "$(latest)" ] && resume=--resume && at=$((10#$(basename "$(latest)" .pt | sed 's/step_//')))
+  [ "$at" -ge "$1" ] && return 0  # a resumed run that is already past this stage
   stage "train to step $1"
   $PY $B/sncm-train --data "$R/data" --val "$R/val" --out "$R/train" $resume --steps $1 --max-minutes 0 \
     --seed $SEED --matching-weight $WA --action-weights $ACTION_WEIGHTS --keep-steps $CURVE --precision fp32 --workers 1 --threads 2 --no-progress $EXTRA
