@@ -4,7 +4,7 @@ The public surface of the client is pinned here (``__all__``); the benchmark is 
 (``sncm.evaluation.bench``), the CARLA agent ``sncm-carla`` and the demo ``sncm demo``.
 """
 
-from sncm.clients.agent import Action, DrivingAgent, HttpPolicy, PostProcessConfig, post_process
+from sncm.clients.agent import Action, DrivingAgent, HttpPolicy, PostProcessConfig, ServedPolicy, post_process
 from sncm.clients.client import ActClient, AsyncActClient, ClientConfig
 from sncm.clients.errors import (
     ActClientError,
@@ -36,6 +36,7 @@ __all__ = [
     "RequestRejectedError",
     "RequestTimeoutError",
     "ResponseDecodingError",
+    "ServedPolicy",
     "ServerError",
     "TransportError",
     "post_process",

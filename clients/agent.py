@@ -1,4 +1,5 @@
-"""The driving agent over HTTP: ``HttpPolicy`` behind ``POST /act``, post-processed by
+"""The driving agent against a running service: ``ServedPolicy`` behind ``POST /act`` (or gRPC
+``ModelInfer``), post-processed by
 ``sncm.driving`` (CIL's rules, ``DrivingAgent``), which this module re-exports for the clients."""
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from sncm.driving import (  # noqa: F401 - the clients' names for them
 )
 
 
-class HttpPolicy:
+class ServedPolicy:
     """A policy behind ``POST /act`` of a running ``sncm-serve`` — or behind its gRPC ``ModelInfer``
     when ``client`` is a ``sncm.clients.grpc_client.GrpcActClient`` (the same ``act``)."""
 
@@ -33,7 +34,7 @@ class HttpPolicy:
     @classmethod
     def connect(
         cls, url: str, *, binary: bool = True, agent_id: str | None = None, timeout: float = 30.0
-    ) -> HttpPolicy:
+    ) -> ServedPolicy:
         return cls(ActClient(url, binary=binary, agent_id=agent_id, timeout=timeout))
 
     def act(self, frame: np.ndarray, speed: float, command: Command) -> tuple[float, float, float]:
@@ -44,3 +45,6 @@ class HttpPolicy:
 
     def close(self) -> None:
         self.client.close()
+
+
+HttpPolicy = ServedPolicy  # its name before the gRPC transport; kept for existing callers

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sncm.clients.agent import Action, DrivingAgent, HttpPolicy, PostProcessConfig
+from sncm.clients.agent import Action, DrivingAgent, PostProcessConfig, ServedPolicy
 from sncm.commands import Command, from_road_option
 from sncm.corl import goal_reached, time_budget_s  # noqa: F401 (time_budget_s: part of this module's API)
 from sncm.frame import (
@@ -323,7 +323,7 @@ def main(argv: list[str] | None = None) -> int:
     settings.fixed_delta_seconds = FIXED_DELTA_S
     world.apply_settings(settings)
     post = PostProcessConfig.none() if args.no_post_process else PostProcessConfig()
-    agent = DrivingAgent(HttpPolicy.connect(args.url), post)
+    agent = DrivingAgent(ServedPolicy.connect(args.url), post)
     planner = _route_planner(carla, world.get_map())
     spawns = world.get_map().get_spawn_points()
     rng = random.Random(args.seed)

@@ -15,7 +15,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from sncm.clients.agent import DrivingAgent, HttpPolicy, PostProcessConfig
+from sncm.clients.agent import DrivingAgent, PostProcessConfig, ServedPolicy
 from sncm.errors import InvalidInputError
 from sncm.evaluation import records
 from sncm.evaluation.harness import AgentDriver, Driver, ExpertDriver, Scene, run_episode
@@ -60,7 +60,7 @@ class DriverSpec:
             from sncm.clients.grpc_client import GrpcActClient
 
             grpc_client = GrpcActClient(self.grpc_target, timeout=60.0, agent_id=agent)
-            return AgentDriver(DrivingAgent(HttpPolicy(grpc_client), self.post), self.name)
+            return AgentDriver(DrivingAgent(ServedPolicy(grpc_client), self.post), self.name)
         from sncm.clients.client import ActClient
 
         client = ActClient(
@@ -70,7 +70,7 @@ class DriverSpec:
             timeout=60.0,
             agent_id=agent,
         )
-        return AgentDriver(DrivingAgent(HttpPolicy(client), self.post), self.name)
+        return AgentDriver(DrivingAgent(ServedPolicy(client), self.post), self.name)
 
 
 def read_results(path: Path, kind: type = EpisodeRecord) -> list[dict]:

@@ -327,7 +327,7 @@ def record_probe_frames(
     bundle: Path, probe_id: str, every: int = 6, count: int = 8
 ) -> list[tuple[np.ndarray, str]]:
     """Re-drive one probe with a served bundle, keeping every ``every``-th frame and its command."""
-    from sncm.clients.agent import DrivingAgent, HttpPolicy
+    from sncm.clients.agent import DrivingAgent, ServedPolicy
     from sncm.clients.client import ActClient
     from sncm.clients.serve import ServeProcess
     from sncm.evaluation.bench import BENCH_SERVE_ARGS
@@ -346,7 +346,7 @@ def record_probe_frames(
             return super().control(obs)
 
     with ServeProcess(bundle, extra_args=BENCH_SERVE_ARGS) as server, ActClient(server.url) as client:
-        run_probe(probe, Recording(DrivingAgent(HttpPolicy(client)), "record"), Scene())
+        run_probe(probe, Recording(DrivingAgent(ServedPolicy(client)), "record"), Scene())
     return kept
 
 
