@@ -9,6 +9,7 @@ import pytest
 # script -> (arguments; {FIXTURE} names are filled in, text its output must contain)
 QUICK: dict[str, tuple[list[str], str]] = {
     "bench_export.py": (["--rounds", "1", "--seconds", "0.02", "--no-int8"], "1-frame latency"),
+    "bench_handler.py": (["--bundle", "{bundle}", "--n", "20", "--repeats", "1"], "gRPC ModelInfer handler"),
     "bench_handoff.py": (["--bundle", "{bundle}", "--n", "20"], "ms"),
     "bench_liveness.py": (["--bundle", "{bundle}", "--seconds", "1", "--clients", "1"], "p99"),
     "bench_monitor.py": (
