@@ -1,0 +1,85 @@
+"""How each long stall in the served traffic began: the hardest deceleration before the car stood.
+
+    python benchmarks/results/monitor_holes/analysis/stall_onsets.py > .../stall_onsets.txt
+
+Reads the packed traffic of every cell (``traffic/cells/*/traffic.jsonl.gz`` of this folder and of
+``hours_long/``: one row per served frame, [time, agent, command, steer, speed m/s, digest]); per
+agent, every run of >= 100 frames below 0.5 m/s (the monitor's *stalled*: 10 s at 10 Hz) that does
+not open the agent's stream; the largest frame-to-frame speed drop in the 20 frames before it, as
+m/s² at the simulator's 10 Hz; and whether that agent's episode record (the cell's other
+``*.jsonl.gz``, rows with ``"record": "episode"``) has a collision. A collision stops a car within a
+frame or two (tens of m/s²); braking behind a queue is a few m/s². A question for the monitor's next
+design, not a verdict.
+"""
+
+from __future__ import annotations
+
+import collections
+import gzip
+import json
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent.parent
+MIN_SPEED, RUN, BEFORE, HZ = 0.5, 100, 20, 10.0
+GENTLE = 8.0  # [m/s²] above the hardest braking a driver plans; below any impact seen here
+
+
+def collided(cell: Path) -> dict[str, bool]:
+    """agent -> its episode had a collision (cells whose records name the agent)."""
+    out = {}
+    for path in cell.glob("*.jsonl.gz"):
+        if path.name == "traffic.jsonl.gz":
+            continue
+        with gzip.open(path, "rt") as f:
+            for line in f:
+                r = json.loads(line)
+                if r.get("record") == "episode" and r.get("agent"):
+                    out[r["agent"]] = sum((r.get("collisions") or {}).values()) > 0
+    return out
+
+
+def onsets(path: Path) -> list[tuple[float, str]]:
+    speeds = collections.defaultdict(list)
+    with gzip.open(path, "rt") as f:
+        for line in f:
+            row = json.loads(line)
+            speeds[row[1]].append(row[4])
+    out = []
+    for agent, vs in ((a, np.asarray(v)) for a, v in speeds.items()):
+        still = vs < MIN_SPEED
+        i = 0
+        while i < len(vs):
+            if not still[i]:
+                i += 1
+                continue
+            j = i
+            while j < len(vs) and still[j]:
+                j += 1
+            if j - i >= RUN and i > 0:
+                seg = vs[max(0, i - BEFORE) : i + 1]
+                out.append((float(np.max(-np.diff(seg))) * HZ, agent))
+            i = j
+    return sorted(out)
+
+
+def main() -> None:
+    print(__doc__.split("\n\n")[0])
+    for run in ("traffic", "hours_long/traffic"):
+        for cell in sorted((HERE / run / "cells").glob("*/traffic.jsonl.gz")):
+            d, crash = onsets(cell), collided(cell.parent)
+            parts = []
+            for name, keep in (("gentle", lambda x: x <= GENTLE), ("abrupt", lambda x: x > GENTLE)):
+                mine = [(x, a) for x, a in d if keep(x)]
+                known = [a for _, a in mine if a in crash]
+                told = f", {sum(crash[a] for a in known)} of {len(known)} with a collision" if known else ""
+                parts.append(f"{len(mine):2d} {name}{told}")
+            print(
+                f"{run.split('/')[0]:>10} {cell.parent.name:<14} {len(d):3d} stalls: {'; '.join(parts)}; "
+                f"onsets m/s² {[round(x, 1) for x, _ in d]}"
+            )
+
+
+if __name__ == "__main__":
+    main()
