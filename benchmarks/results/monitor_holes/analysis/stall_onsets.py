@@ -79,6 +79,43 @@ def main() -> None:
                 f"{run.split('/')[0]:>10} {cell.parent.name:<14} {len(d):3d} stalls: {'; '.join(parts)}; "
                 f"onsets m/s² {[round(x, 1) for x, _ in d]}"
             )
+    hours_timeline(HERE / "hours_long")
+
+
+def hours_timeline(folder: Path) -> None:
+    """The hours streams: each stall's place in its stream (simulated hours, frames / 36 000 as the
+    evaluation counts them), its command and onset, beside the alarms ``results.json`` records."""
+    rows = []
+    with gzip.open(folder / "traffic/cells/best-hours/traffic.jsonl.gz", "rt") as f:
+        rows = [json.loads(line) for line in f]
+    crash = collided(folder / "traffic/cells/best-hours")
+    for h in json.loads((folder / "results.json").read_text())["hours"]:
+        stream = [r for r in rows if r[1].startswith(h["stream"] + "-")]
+        seqs = collections.defaultdict(list)
+        for k, r in enumerate(stream):
+            seqs[r[1]].append((k, r[4], r[2]))
+        stalls = []
+        for agent, seq in seqs.items():
+            vs = np.array([v for _, v, _ in seq])
+            still, i = vs < MIN_SPEED, 0
+            while i < len(vs):
+                if not still[i]:
+                    i += 1
+                    continue
+                j = i
+                while j < len(vs) and still[j]:
+                    j += 1
+                if j - i >= RUN and i > 0:
+                    onset = float(np.max(-np.diff(vs[max(0, i - BEFORE) : i + 1]))) * HZ
+                    stalls.append((seq[i][0] / 36000, seq[i][2], onset, crash.get(agent)))
+                i = j
+        alarms = {c: v["alarms"] for c, v in h["by_command"].items() if v["alarms"]}
+        print(
+            f"\n{h['stream']} ({h['simulated_hours']} h): alarms by command {alarms}, false-alarm hours "
+            f"{h['false_alarm_hours']}; stalls (hour, command, onset m/s², collision in the episode):"
+        )
+        for t, c, onset, hit in sorted(stalls):
+            print(f"  {t:6.3f} h  {c:<11} {onset:5.1f}  {hit}")
 
 
 if __name__ == "__main__":
