@@ -55,6 +55,9 @@
 # DEMOS_DIR=DIR: the expert recordings (expert/corl, expert/dense, val) of an earlier run, hard-linked instead
 # of collected again (they depend on the seeds above only).
 #
+# UNTIL=s1: stop after the first training stage (the study's extra seeds at the learning curve's first
+# point); NOVAL=1: skip the closing NoCrash validation run (the study evaluates on its own).
+#
 # QUICK=1: a smoke run of the same stages on the tiny preset (tests/test_benchmarks.py); not a result.
 set -euo pipefail
 R=$(realpath -m "${R:-runs/nocrash_recipe}")
@@ -124,12 +127,14 @@ round() {  # $1 = round, $2 = seed, $3 = steps after it
   train_to $3
 }
 train_to $S1
+if [ "${UNTIL:-}" = s1 ]; then stage "done (UNTIL=s1)"; exit 0; fi
 round 1 20000 $S2
 round 2 30000 $S3
 if [ ! -e "$R/bundle/manifest.json" ]; then
   stage "final export $(latest)"
   rm -rf "$R/bundle" && $PY $B/sncm-export "$(latest)" --out "$R/bundle" --val "$R/val"
 fi
+if [ "${NOVAL:-0}" = 1 ]; then stage "done (NOVAL=1: no validation run)"; exit 0; fi
 stage "NoCrash, validation routes"
 $PY $B/sncm-bench nocrash --bundle "$R/bundle" --routes validation --repetitions 1 --conditions training \
   $VALNC --out "$R/nocrash_val" --workers 2 --no-progress

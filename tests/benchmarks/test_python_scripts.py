@@ -33,7 +33,7 @@ QUICK: dict[str, tuple[list[str], str]] = {
         "RSS",
     ),
 }
-SHELL = ("dagger_recipe.sh", "monitor_panel.sh", "nocrash_recipe.sh", "nocrash_eval.sh")
+SHELL = ("dagger_recipe.sh", "monitor_panel.sh", "nocrash_recipe.sh", "nocrash_eval.sh", "study_converged.sh")
 
 
 def test_every_benchmark_script_has_a_smoke_run(bench) -> None:
