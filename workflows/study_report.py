@@ -46,6 +46,10 @@ def load_runs(dirs: list[Path]) -> dict[str, dict[int, dict]]:
                 "monitor": json.loads((folder / "monitor.json").read_text())
                 if (folder / "monitor.json").exists()
                 else {},
+                # NoCrash episodes (the converged study's end point; absent in the short study)
+                "nocrash": {r["id"]: r for r in read_results(folder / "nocrash" / "episodes.jsonl")}
+                if (folder / "nocrash" / "episodes.jsonl").exists()
+                else {},
             }
     return runs
 
@@ -168,6 +172,7 @@ def analyse(runs: dict[str, dict[int, dict]], arm_order: list[str], seed: int = 
             ids = [i for i in pr_ids if probes[i]["kind"] == k]
             j[f"follow/{k}"] = _boot(_aligned(runs[a], "probes", ids, followed), rng)
         out["junction"][a] = j
+    out["nocrash"] = _nocrash(runs, arms, rng)
     out["confusion"] = {a: _confusion(runs[a]) for a in arms}
     out["corl_mismatch"] = {a: _corl_mismatch(runs[a]) for a in arms}
     out["monitor_db"] = {
@@ -203,6 +208,28 @@ def analyse(runs: dict[str, dict[int, dict]], arm_order: list[str], seed: int = 
                         _aligned(ra, "episodes", ids, success), _aligned(rb, "episodes", ids, success), rng
                     )
             out["paired"][f"{b} - {base}"] = p
+    return out
+
+
+def _nocrash(runs: dict[str, dict[int, dict]], arms: list[str], rng: np.random.Generator) -> dict:
+    """NoCrash success per task and arm, and each later arm's paired difference to the first, on the
+    episodes every run has (an empty dict when no run has NoCrash records)."""
+    if not all(run["nocrash"] for a in arms for run in runs[a].values()):
+        return {}
+    ids = _common_ids(runs, "nocrash", lambda r: True)
+    some = next(iter(runs[arms[0]].values()))["nocrash"]
+    tasks = [t for t in ("empty", "regular", "dense") if any(some[i]["task"] == t for i in ids)]
+    success = lambda r: float(r["success"])  # noqa: E731
+    out: dict = {"episodes": len(ids), "tasks": tasks, "success": {}, "paired": {}}
+    for t in tasks:
+        tid = [i for i in ids if some[i]["task"] == t]
+        out["success"][t] = {a: _boot(_aligned(runs[a], "nocrash", tid, success), rng) for a in arms}
+        for b in arms[1:]:
+            shared = sorted(set(runs[arms[0]]) & set(runs[b]))
+            ra, rb = {k: runs[arms[0]][k] for k in shared}, {k: runs[b][k] for k in shared}
+            out["paired"].setdefault(f"{b} - {arms[0]}", {})[t] = _boot_paired(
+                _aligned(ra, "nocrash", tid, success), _aligned(rb, "nocrash", tid, success), rng
+            )
     return out
 
 
@@ -378,7 +405,8 @@ def plot_fig6(cases: list[dict], path: Path) -> Path:
 def markdown(res: dict, settings: dict, figures: dict[str, str]) -> str:
     """The report: one function a section (settings and Tables 2/3, paired differences, the junction
     test, CoRL mismatch, the monitor's D_B), then the figures."""
-    L = _md_tables(res, settings) + _md_paired(res) + _md_junction(res) + _md_corl_mismatch(res)
+    L = _md_tables(res, settings) + _md_nocrash(res) + _md_paired(res) + _md_junction(res)
+    L += _md_corl_mismatch(res)
     L += _md_monitor(res)
     L += ["", "## Figures", ""] + [f"- {k}: ![{k}]({v})" for k, v in figures.items()]
     return "\n".join(L) + "\n"
@@ -423,6 +451,27 @@ def _md_tables(res: dict, settings: dict) -> list[str]:
         ],
         "",
     ]
+
+
+def _md_nocrash(res: dict) -> list[str]:
+    """NoCrash success per task (test routes, as the runs drove them) and the paired differences."""
+    nc = res.get("nocrash") or {}
+    if not nc:
+        return []
+    arms, tasks = res["arms"], nc["tasks"]
+    L = [
+        "## NoCrash success [%] (test routes; a collision or the time-out fails an episode)",
+        "",
+        f"{nc['episodes']} episodes per run; seeds are the repetitions.",
+        "",
+        "| Method | " + " | ".join(t for t in tasks) + " |",
+        "|" + "---|" * (1 + len(tasks)),
+        *[f"| {a} | " + " | ".join(_fmt(nc["success"][t][a]) for t in tasks) + " |" for a in arms],
+        "",
+    ]
+    for name, p in nc["paired"].items():
+        L += [_verdict(p[t], f"NoCrash {t}, paired {name}") for t in tasks] + [""]
+    return L
 
 
 def _md_paired(res: dict) -> list[str]:

@@ -15,7 +15,7 @@ import pytest
 
 from sncm.workflows.cli import main as sncm_main
 from sncm.workflows.study import Arm, StudySettings, init_study, parse_only
-from sncm.workflows.study_report import _boot, _boot_paired, _verdict
+from sncm.workflows.study_report import _boot, _boot_paired, _md_nocrash, _nocrash, _verdict
 from sncm.workflows.visualize import heatmaps, load_frames
 from sncm.workflows.visualize import main as visualize
 
@@ -90,6 +90,30 @@ def test_bootstrap_intervals():
     assert 0.3 < d[0] < 0.5 and d[1] > 0 and "ahead" in _verdict(d, "x")
     same = _boot_paired(a, a, rng)
     assert same == (0.0, 0.0, 0.0) and "no measurable difference" in _verdict(same, "x")
+
+
+def test_nocrash_rows_pair_the_same_episodes_and_say_who_is_ahead():
+    rng = np.random.default_rng(1)
+
+    def run(p_regular, seed):
+        r = np.random.default_rng(seed)
+        eps = {
+            f"r/{t}/e{i:03d}": {"task": t, "success": bool(r.random() < p)}
+            for t, p in (("regular", p_regular), ("dense", 0.2))
+            for i in range(100)
+        }
+        return {"nocrash": eps}
+
+    runs = {"cil": {s: run(0.4, s) for s in range(3)}, "sncm": {s: run(0.9, 10 + s) for s in range(3)}}
+    nc = _nocrash(runs, ["cil", "sncm"], rng)
+    assert nc["episodes"] == 200 and nc["tasks"] == ["regular", "dense"]
+    assert 0.3 < nc["success"]["regular"]["cil"][0] < 0.5 and nc["success"]["regular"]["sncm"][0] > 0.8
+    reg, dense = nc["paired"]["sncm - cil"]["regular"], nc["paired"]["sncm - cil"]["dense"]
+    assert reg[1] > 0 and dense[1] < 0 < dense[2]  # ahead on regular; dense alike (both 20 %)
+    text = "\n".join(_md_nocrash({"arms": ["cil", "sncm"], "nocrash": nc}))
+    assert "NoCrash regular, paired sncm - cil: B is ahead" in text and "NoCrash dense" in text
+    runs["cil"][0]["nocrash"] = {}  # a run without NoCrash records: no NoCrash section at all
+    assert _nocrash(runs, ["cil", "sncm"], rng) == {}
 
 
 @pytest.mark.slow
