@@ -46,12 +46,98 @@ def load_runs(dirs: list[Path]) -> dict[str, dict[int, dict]]:
                 "monitor": json.loads((folder / "monitor.json").read_text())
                 if (folder / "monitor.json").exists()
                 else {},
+                "curve": _curve_probes(folder),
                 # NoCrash episodes (the converged study's end point; absent in the short study)
                 "nocrash": {r["id"]: r for r in read_results(folder / "nocrash" / "episodes.jsonl")}
                 if (folder / "nocrash" / "episodes.jsonl").exists()
                 else {},
             }
     return runs
+
+
+def _curve_probes(folder: Path) -> dict[int, dict[str, dict]]:
+    """step -> probe id -> record, of a run's learning-curve points (``curve/<step>/junctions/``)."""
+    out = {}
+    for path in sorted(Path(folder).glob("curve/*/junctions/probes.jsonl")):
+        step = path.parent.parent.name
+        if step.isdigit():
+            out[int(step)] = {r["id"]: r for r in read_results(path, ProbeRecord)}
+    return out
+
+
+def load_curve_only(dirs: list[Path]) -> dict[str, dict[int, dict]]:
+    """arm -> seed -> {curve, done} of the runs trained only to the curve's first point (``curve_runs/``)."""
+    out: dict[str, dict[int, dict]] = {}
+    for d in dirs:
+        for done_path in sorted(Path(d).glob(f"curve_runs/*/{DONE_FILE}")):
+            done = json.loads(done_path.read_text())
+            out.setdefault(done["arm"], {})[int(done["seed"])] = {
+                "done": done,
+                "curve": _curve_probes(done_path.parent),
+            }
+    return out
+
+
+def learning_curve(
+    runs: dict[str, dict[int, dict]], curve_only: dict[str, dict[int, dict]], arms: list[str], rng
+) -> dict:
+    """Commands followed in the junction test (all four, and the turn commands alone) per arm and step,
+    over every seed that has the step (the end point counts at its final step, on the curve's
+    probes), with two-level intervals."""
+    points: dict[str, dict[int, list[dict]]] = {a: {} for a in arms}
+    for a in arms:
+        for r in [*curve_only.get(a, {}).values(), *runs.get(a, {}).values()]:
+            for step, probes in r["curve"].items():
+                points[a].setdefault(step, []).append(probes)
+        curve_ids = set().union(*(set(p) for ps in points[a].values() for p in ps))
+        for r in runs.get(a, {}).values():  # the end point, restricted to the curve's probes
+            final = r["done"].get("best_step")
+            if final and curve_ids and r.get("probes") and int(final) not in r["curve"]:
+                points[a].setdefault(int(final), []).append(
+                    {i: p for i, p in r["probes"].items() if i in curve_ids}
+                )
+    out: dict = {}
+    for a in arms:
+        for step, ps in sorted(points[a].items()):
+            ids = sorted(set.intersection(*(set(p) for p in ps)))
+            turn = [i for i in ids if ps[0][i]["command"] != "follow_lane"]
+            out.setdefault(a, {})[step] = {
+                "seeds": len(ps),
+                "probes": len(ids),
+                "turn_probes": len(turn),
+                "follow": _boot([np.array([float(p[i]["followed"]) for i in ids]) for p in ps], rng),
+                "turn_follow": _boot([np.array([float(p[i]["followed"]) for i in turn]) for p in ps], rng),
+            }
+    return out
+
+
+def plot_learning_curve(curve: dict, path: Path) -> Path:
+    """Commands followed vs training steps (left: turn commands, right: all four), one line per arm,
+    its 95 % interval shaded, n = seeds at each point."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8), sharey=True)
+    for ax, key, title in ((axes[0], "turn_follow", "turn commands"), (axes[1], "follow", "all commands")):
+        for arm, pts in curve.items():
+            steps = [s for s in sorted(pts) if pts[s][key]]
+            if not steps:
+                continue
+            m = [100 * pts[s][key][0] for s in steps]
+            lo, hi = [100 * pts[s][key][1] for s in steps], [100 * pts[s][key][2] for s in steps]
+            (line,) = ax.plot(steps, m, "o-", label=arm)
+            ax.fill_between(steps, lo, hi, color=line.get_color(), alpha=0.2)
+            for s, y in zip(steps, m, strict=True):
+                ax.annotate(
+                    f"n={pts[s]['seeds']}", (s, y), fontsize=7, textcoords="offset points", xytext=(3, -10)
+                )
+        ax.set(xlabel="training steps", ylim=(0, 100), title=f"junction test, {title} followed [%]")
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend()
+    fig.suptitle("Mean over seeds, 95 % two-level bootstrap interval (the curve's probes)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
 
 
 def _boot(values: list[np.ndarray], rng: np.random.Generator) -> tuple[float, float, float] | None:
@@ -278,8 +364,11 @@ def plot_curves(runs: dict[str, dict[int, dict]], path: Path) -> Path:
     styles = ["-", "--", ":", "-."]
     for ai, (arm, seeds) in enumerate(runs.items()):
         for s, run in seeds.items():
-            tr = read_csv(run["folder"] / "train" / "train.csv", missing_ok=True)
-            va = read_csv(run["folder"] / "train" / "val.csv", missing_ok=True)
+            tdir = run["folder"] / "train"
+            if not tdir.exists():  # the converged study: the recipe's run holds the trainer's folder
+                tdir = run["folder"] / "recipe" / "train"
+            tr = read_csv(tdir / "train.csv", missing_ok=True)
+            va = read_csv(tdir / "val.csv", missing_ok=True)
             kw = {
                 "color": colours[ai % len(colours)],
                 "ls": styles[s % len(styles)],
@@ -405,7 +494,7 @@ def plot_fig6(cases: list[dict], path: Path) -> Path:
 def markdown(res: dict, settings: dict, figures: dict[str, str]) -> str:
     """The report: one function a section (settings and Tables 2/3, paired differences, the junction
     test, CoRL mismatch, the monitor's D_B), then the figures."""
-    L = _md_tables(res, settings) + _md_nocrash(res) + _md_paired(res) + _md_junction(res)
+    L = _md_tables(res, settings) + _md_nocrash(res) + _md_curve(res) + _md_paired(res) + _md_junction(res)
     L += _md_corl_mismatch(res)
     L += _md_monitor(res)
     L += ["", "## Figures", ""] + [f"- {k}: ![{k}]({v})" for k, v in figures.items()]
@@ -472,6 +561,28 @@ def _md_nocrash(res: dict) -> list[str]:
     for name, p in nc["paired"].items():
         L += [_verdict(p[t], f"NoCrash {t}, paired {name}") for t in tasks] + [""]
     return L
+
+
+def _md_curve(res: dict) -> list[str]:
+    """The learning curve as a table: commands followed per arm and step (turns, then all four)."""
+    curve = res.get("learning_curve") or {}
+    if not any(len(p) > 1 for p in curve.values()):
+        return []
+    steps = sorted({s for p in curve.values() for s in p})
+    L = [
+        "## Learning curve: junction-test commands followed [%] (the curve's probes; n = seeds)",
+        "",
+        "| Method | " + " | ".join(f"step {s}" for s in steps) + " |",
+        "|" + "---|" * (1 + len(steps)),
+    ]
+    for arm, pts in curve.items():
+        for key, what in (("turn_follow", "turns"), ("follow", "all")):
+            cells = [
+                f"{_fmt(pts[s][key])} (n={pts[s]['seeds']})" if s in pts and pts[s][key] else "–"
+                for s in steps
+            ]
+            L.append(f"| {arm}, {what} | " + " | ".join(cells) + " |")
+    return L + [""]
 
 
 def _md_paired(res: dict) -> list[str]:
@@ -595,8 +706,11 @@ def write_report(dirs: list[Path], out: Path, *, figures: bool = True) -> dict[s
         a for a in runs if a not in {Arm.parse(x).name for x in st.arms}
     )
     res = analyse(runs, order)
+    res["learning_curve"] = learning_curve(runs, load_curve_only(dirs), res["arms"], np.random.default_rng(1))
     out.mkdir(parents=True, exist_ok=True)
     figs: dict[str, str] = {}
+    if figures and any(len(p) > 1 for p in res["learning_curve"].values()):
+        figs["learning curve"] = plot_learning_curve(res["learning_curve"], out / "learning_curve.png").name
     if figures:
         figs["training curves"] = plot_curves(runs, out / "training_curves.png").name
         figs["summary"] = plot_summary(res, out / "summary.png").name

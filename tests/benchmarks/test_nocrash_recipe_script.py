@@ -62,4 +62,6 @@ def test_nocrash_recipe_and_the_converged_study_on_it_run_quick(run_script, benc
         ],
         timeout=300,
     )
-    assert (study / "report" / "report.md").exists(), report[-2000:]
+    text = (study / "report" / "report.md").read_text()
+    assert "## NoCrash success" in text and "## Learning curve" in text, report[-2000:]
+    assert (study / "report" / "learning_curve.png").exists()

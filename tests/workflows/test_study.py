@@ -15,7 +15,15 @@ import pytest
 
 from sncm.workflows.cli import main as sncm_main
 from sncm.workflows.study import Arm, StudySettings, init_study, parse_only
-from sncm.workflows.study_report import _boot, _boot_paired, _md_nocrash, _nocrash, _verdict
+from sncm.workflows.study_report import (
+    _boot,
+    _boot_paired,
+    _md_curve,
+    _md_nocrash,
+    _nocrash,
+    _verdict,
+    learning_curve,
+)
 from sncm.workflows.visualize import heatmaps, load_frames
 from sncm.workflows.visualize import main as visualize
 
@@ -114,6 +122,34 @@ def test_nocrash_rows_pair_the_same_episodes_and_say_who_is_ahead():
     assert "NoCrash regular, paired sncm - cil: B is ahead" in text and "NoCrash dense" in text
     runs["cil"][0]["nocrash"] = {}  # a run without NoCrash records: no NoCrash section at all
     assert _nocrash(runs, ["cil", "sncm"], rng) == {}
+
+
+def test_learning_curve_counts_every_seed_at_its_steps_and_the_end_on_the_curves_probes():
+    def probes(p_turn, seed, n=40):
+        r = np.random.default_rng(seed)
+        cmds = ["left", "right", "straight", "follow_lane"]
+        return {f"p{i}": {"command": cmds[i % 4], "followed": bool(r.random() < p_turn)} for i in range(n)}
+
+    end_only = {f"q{i}": {"command": "left", "followed": False} for i in range(10)}  # not a curve probe
+    runs = {
+        arm: {
+            s: {
+                "done": {"best_step": 11438},
+                "curve": {1800: probes(p0, s), 7200: probes(p1, 10 + s)},
+                "probes": {**probes(p1, 20 + s), **end_only},
+            }
+            for s in range(3)
+        }
+        for arm, p0, p1 in (("cil", 0.3, 0.5), ("sncm", 0.7, 0.9))
+    }
+    curve_only = {arm: {s: {"curve": {1800: probes(0.5, 30 + s)}} for s in (3, 4)} for arm in ("cil", "sncm")}
+    lc = learning_curve(runs, curve_only, ["cil", "sncm"], np.random.default_rng(0))
+    assert sorted(lc["sncm"]) == [1800, 7200, 11438]
+    assert lc["sncm"][1800]["seeds"] == 5 and lc["sncm"][7200]["seeds"] == 3  # 5 seeds at the first point
+    assert lc["sncm"][11438]["probes"] == 40  # the end point on the curve's probes only
+    assert lc["sncm"][11438]["turn_follow"][0] > lc["cil"][11438]["turn_follow"][0]
+    table = "\n".join(_md_curve({"learning_curve": lc}))
+    assert "| sncm, turns |" in table and "step 11438" in table and "(n=5)" in table
 
 
 @pytest.mark.slow
