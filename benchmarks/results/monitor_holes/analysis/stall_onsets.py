@@ -40,28 +40,30 @@ def collided(cell: Path) -> dict[str, bool]:
     return out
 
 
+def stalls(vs: np.ndarray) -> list[tuple[int, float]]:
+    """(first still frame, onset m/s²) of every run of >= RUN frames below MIN_SPEED that does not open
+    the series: the largest frame-to-frame drop in the BEFORE frames before it, at HZ."""
+    still, out, i = vs < MIN_SPEED, [], 0
+    while i < len(vs):
+        if not still[i]:
+            i += 1
+            continue
+        j = i
+        while j < len(vs) and still[j]:
+            j += 1
+        if j - i >= RUN and i > 0:
+            out.append((i, float(np.max(-np.diff(vs[max(0, i - BEFORE) : i + 1]))) * HZ))
+        i = j
+    return out
+
+
 def onsets(path: Path) -> list[tuple[float, str]]:
     speeds = collections.defaultdict(list)
     with gzip.open(path, "rt") as f:
         for line in f:
             row = json.loads(line)
             speeds[row[1]].append(row[4])
-    out = []
-    for agent, vs in ((a, np.asarray(v)) for a, v in speeds.items()):
-        still = vs < MIN_SPEED
-        i = 0
-        while i < len(vs):
-            if not still[i]:
-                i += 1
-                continue
-            j = i
-            while j < len(vs) and still[j]:
-                j += 1
-            if j - i >= RUN and i > 0:
-                seg = vs[max(0, i - BEFORE) : i + 1]
-                out.append((float(np.max(-np.diff(seg))) * HZ, agent))
-            i = j
-    return sorted(out)
+    return sorted((onset, a) for a, v in speeds.items() for _, onset in stalls(np.asarray(v)))
 
 
 def main() -> None:
@@ -94,27 +96,17 @@ def hours_timeline(folder: Path) -> None:
         seqs = collections.defaultdict(list)
         for k, r in enumerate(stream):
             seqs[r[1]].append((k, r[4], r[2]))
-        stalls = []
-        for agent, seq in seqs.items():
-            vs = np.array([v for _, v, _ in seq])
-            still, i = vs < MIN_SPEED, 0
-            while i < len(vs):
-                if not still[i]:
-                    i += 1
-                    continue
-                j = i
-                while j < len(vs) and still[j]:
-                    j += 1
-                if j - i >= RUN and i > 0:
-                    onset = float(np.max(-np.diff(vs[max(0, i - BEFORE) : i + 1]))) * HZ
-                    stalls.append((seq[i][0] / 36000, seq[i][2], onset, crash.get(agent)))
-                i = j
+        found = [
+            (seq[i][0] / 36000, seq[i][2], onset, crash.get(agent))
+            for agent, seq in seqs.items()
+            for i, onset in stalls(np.array([v for _, v, _ in seq]))
+        ]
         alarms = {c: v["alarms"] for c, v in h["by_command"].items() if v["alarms"]}
         print(
             f"\n{h['stream']} ({h['simulated_hours']} h): alarms by command {alarms}, false-alarm hours "
             f"{h['false_alarm_hours']}; stalls (hour, command, onset m/s², collision in the episode):"
         )
-        for t, c, onset, hit in sorted(stalls):
+        for t, c, onset, hit in sorted(found):
             print(f"  {t:6.3f} h  {c:<11} {onset:5.1f}  {hit}")
 
 
