@@ -55,6 +55,7 @@
 # DEMOS_DIR=DIR: the expert recordings (expert/corl, expert/dense, val) of an earlier run, hard-linked instead
 # of collected again (they depend on the seeds above only).
 #
+# COMMIT=<sha>: the commit of the code that runs, for commit.txt (a frozen install: the checkout's HEAD may differ).
 # UNTIL=s1: stop after the first training stage (the study's extra seeds at the learning curve's first
 # point); NOVAL=1: skip the closing NoCrash validation run (the study evaluates on its own).
 #
@@ -86,7 +87,8 @@ else
 fi
 mkdir -p "$R/data" "$R/train/checkpoints"
 $PY -c "import json; from sncm import machine; print(json.dumps(machine.describe()))" > "$R/machine.json"
-git rev-parse HEAD > "$R/commit.txt" 2>/dev/null || true
+# the code that runs: COMMIT when given (a frozen install outside the checkout has no git), else the checkout's HEAD
+if [ -n "${COMMIT:-}" ]; then echo "$COMMIT" > "$R/commit.txt"; else git rev-parse HEAD > "$R/commit.txt" 2>/dev/null || true; fi
 echo "version=$VERSION expert=$EXPERT action_weights=$ACTION_WEIGHTS take-overs: ttc=$TTC ${BRAKE:-no brake rule} seed=$SEED w_a=$WA" > "$R/settings.txt"
 collect() {  # $1 = folder under data/, the rest: sncm-sim collect arguments
   local d=$R/data/$1; shift

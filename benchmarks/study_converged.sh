@@ -136,7 +136,7 @@ recipe() {  # $1 = recipe run folder, $2 = arm, $3 = seed, rest: env for the rec
   local r=$1 arm=$2 seed=$3; shift 3
   local wa=0.1; [ "$arm" = cil ] && wa=0
   stage "$(basename "$(dirname "$r")") recipe (seed $seed, w_a $wa $*)"
-  env "$@" SEED="$seed" WA="$wa" DEMOS_DIR="$DEMOS_DIR" R="$r" QUICK="$QUICK" CURVE="$CURVE" PY="$PY" B="$B" \
+  env "$@" SEED="$seed" WA="$wa" DEMOS_DIR="$DEMOS_DIR" R="$r" QUICK="$QUICK" CURVE="$CURVE" PY="$PY" B="$B" COMMIT="$COMMIT" \
     bash "$HERE/nocrash_recipe.sh" > "$r.log" 2>&1 || { echo "recipe failed: see $r.log" >&2; tail -5 "$r.log" >&2; exit 1; }
 }
 finish() {  # $1 = job folder, $2 = recipe run, $3 = arm, $4 = seed, $5 = end|curve
