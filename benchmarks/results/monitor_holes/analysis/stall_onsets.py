@@ -82,6 +82,38 @@ def main() -> None:
                 f"onsets m/s² {[round(x, 1) for x, _ in d]}"
             )
     hours_timeline(HERE / "hours_long")
+    alarm_triggers(HERE)
+
+
+def alarm_triggers(folder: Path) -> None:
+    """Which count raised each held-out cell's first *not followed* verdict: the window's unlike
+    passages (>= the reference's ``alarm``), its interrupted ones (>= ``interrupted_alarm``), or both."""
+    with gzip.open(folder / "passages.jsonl.gz", "rt") as f:
+        rows = [json.loads(line) for line in f]
+    cells = {c["cell"]: c for c in map(json.loads, (folder / "cells.jsonl").read_text().splitlines())}
+    refs = {
+        p.parent.name: json.loads(p.read_text())["commands"]
+        for p in (folder / "traffic" / "cells").glob("*/served_reference.json")
+    }
+    first: dict[str, dict] = {}
+    for r in rows:
+        if r["state"] == "not_followed":
+            first.setdefault(r["cell"], r)
+    by: dict[tuple, list[str]] = collections.defaultdict(list)
+    for name, r in first.items():
+        ref = refs[cells[name]["entry"]][r["command"]]
+        why = [
+            k
+            for k, n, bar in (
+                ("unlike", r["unlike_in_window"], ref["alarm"]),
+                ("interrupted", r["interrupted_in_window"], ref["interrupted_alarm"]),
+            )
+            if n >= bar
+        ]
+        by[(cells[name]["truth"], " + ".join(why))].append(name)
+    print("\nheld-out cells flagged, by what raised the first verdict (truth, count):")
+    for (truth, why), names in sorted(by.items()):
+        print(f"  {truth:<8} {why:<22} {len(names):2d}  {', '.join(sorted(names))}")
 
 
 def hours_timeline(folder: Path) -> None:
