@@ -667,7 +667,8 @@ def plot(res: dict, path: Path) -> Path:
     axes[1].set_xlabel("detection delay [passages of the command]")
     axes[1].set_ylabel("failing cells")
     axes[1].set_title("delay of the failing cells that were flagged")
-    axes[1].legend()
+    if axes[1].get_legend_handles_labels()[0]:  # no failing cell flagged: nothing to label
+        axes[1].legend()
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
