@@ -494,7 +494,18 @@ def plot_fig6(cases: list[dict], path: Path) -> Path:
 def markdown(res: dict, settings: dict, figures: dict[str, str]) -> str:
     """The report: one function a section (settings and Tables 2/3, paired differences, the junction
     test, CoRL mismatch, the monitor's D_B), then the figures."""
-    L = _md_tables(res, settings) + _md_nocrash(res) + _md_curve(res) + _md_paired(res) + _md_junction(res)
+    L = _md_tables(res, settings)
+    if res.get("primary"):
+        p = res["primary"]
+        L += [
+            "## Primary endpoint (named before the first result)",
+            "",
+            f"{p['endpoint']}.",
+            "",
+            f"**{p['verdict']}**",
+            "",
+        ]
+    L += _md_nocrash(res) + _md_curve(res) + _md_paired(res) + _md_junction(res)
     L += _md_corl_mismatch(res)
     L += _md_monitor(res)
     L += ["", "## Figures", ""] + [f"- {k}: ![{k}]({v})" for k, v in figures.items()]
@@ -540,6 +551,36 @@ def _md_tables(res: dict, settings: dict) -> list[str]:
         ],
         "",
     ]
+
+
+def primary_endpoint(folder: Path, res: dict) -> dict | None:
+    """The endpoint ``protocol.json`` names before any result (the converged study: NoCrash regular,
+    paired later arm - first arm) and its verdict sentence; None for a study without one."""
+    path = Path(folder) / "protocol.json"
+    if not path.exists():
+        return None
+    named = json.loads(path.read_text()).get("primary_endpoint", "")
+    nc = res.get("nocrash") or {}
+    if not named.startswith("NoCrash regular"):
+        return {"endpoint": named, "verdict": "The primary endpoint is not one this report computes."}
+    if len(res["arms"]) < 2:
+        return {"endpoint": named, "verdict": "Only one arm has finished runs: no paired verdict yet."}
+    a, b = res["arms"][0], res["arms"][1]
+    ci = (nc.get("paired", {}).get(f"{b} - {a}") or {}).get("regular")
+    if ci is None:
+        verdict = f"No NoCrash regular records for both {a} and {b} yet: no verdict."
+    else:
+        m, lo, hi = (100 * v for v in ci)
+        if lo > 0:
+            verdict = f"At convergence {b} is ahead of {a} by {m:.1f} points [{lo:.1f}, {hi:.1f}]"
+        elif hi < 0:
+            verdict = f"At convergence {b} is behind {a} by {-m:.1f} points [{lo:.1f}, {hi:.1f}]"
+        else:
+            verdict = (
+                f"At convergence {b} is not measurably ahead of {a}: {m:+.1f} points [{lo:.1f}, {hi:.1f}]"
+            )
+        verdict += " of NoCrash-regular success (paired, 95 % two-level bootstrap over seeds and episodes)."
+    return {"endpoint": named, "paired": ci, "verdict": verdict}
 
 
 def _md_nocrash(res: dict) -> list[str]:
@@ -706,6 +747,7 @@ def write_report(dirs: list[Path], out: Path, *, figures: bool = True) -> dict[s
         a for a in runs if a not in {Arm.parse(x).name for x in st.arms}
     )
     res = analyse(runs, order)
+    res["primary"] = primary_endpoint(dirs[0], res)
     res["learning_curve"] = learning_curve(runs, load_curve_only(dirs), res["arms"], np.random.default_rng(1))
     out.mkdir(parents=True, exist_ok=True)
     figs: dict[str, str] = {}

@@ -23,6 +23,7 @@ from sncm.workflows.study_report import (
     _nocrash,
     _verdict,
     learning_curve,
+    primary_endpoint,
 )
 from sncm.workflows.visualize import heatmaps, load_frames
 from sncm.workflows.visualize import main as visualize
@@ -122,6 +123,19 @@ def test_nocrash_rows_pair_the_same_episodes_and_say_who_is_ahead():
     assert "NoCrash regular, paired sncm - cil: B is ahead" in text and "NoCrash dense" in text
     runs["cil"][0]["nocrash"] = {}  # a run without NoCrash records: no NoCrash section at all
     assert _nocrash(runs, ["cil", "sncm"], rng) == {}
+
+
+def test_the_primary_endpoint_named_in_protocol_json_gets_its_sentence(tmp_path):
+    assert primary_endpoint(tmp_path, {"arms": ["cil", "sncm"]}) is None  # a study that named none
+    (tmp_path / "protocol.json").write_text(json.dumps({"primary_endpoint": "NoCrash regular success, test"}))
+    for ci, words in (
+        ((0.12, 0.05, 0.2), "sncm is ahead of cil by 12.0 points [5.0, 20.0]"),
+        ((0.02, -0.04, 0.09), "sncm is not measurably ahead of cil: +2.0 points [-4.0, 9.0]"),
+        ((-0.1, -0.2, -0.01), "sncm is behind cil by 10.0 points"),
+    ):
+        res = {"arms": ["cil", "sncm"], "nocrash": {"paired": {"sncm - cil": {"regular": ci}}}}
+        assert words in primary_endpoint(tmp_path, res)["verdict"]
+    assert "no verdict" in primary_endpoint(tmp_path, {"arms": ["cil", "sncm"], "nocrash": {}})["verdict"]
 
 
 def test_learning_curve_counts_every_seed_at_its_steps_and_the_end_on_the_curves_probes():
