@@ -12,6 +12,8 @@
 #   and the second held-out part: sncm-s2 1200 steps, w_a = 0.1; cil-s1 900 steps, w_a = 0
 #   and the third: sncm-s3 1800 steps, w_a = 0.1; cil-s2 900 steps, w_a = 0 (BEST=DIR: the best policy's
 #   bundle, copied in as bundles/best for the hours entry)
+#   and the fourth: sncm-s4 1800 steps, w_a = 0.1; cil-s3 900 steps, w_a = 0 (BEST3=CHECKPOINT: the best
+#   policy's checkpoint, NoCrash recipe v3's last, exported like the others as bundles/best3)
 # (fp32 on a 2-core AVX-512 Xeon without bf16 trains about 1 step/s: 1800 steps take 30 minutes,
 # which is why the panel is no bigger; on an AMD EPYC with AVX-512-BF16, fp32, with a suite run beside it,
 # sncm-s0's 1800 steps took 31 minutes and the whole train stage, 5 runs, 100 with drives beside it.)
@@ -71,6 +73,8 @@ if [ "$STAGE" = train ]; then
   if [ "$QUICK" != 1 ]; then train sncm-s2 2 0.1 1200; train cil-s1 1 0 900; fi
   # the third held-out part (2026-12-20, written before any of its figures; evaluation/monitor_panel.py)
   if [ "$QUICK" != 1 ]; then train sncm-s3 3 0.1 1800; train cil-s2 2 0 900; fi
+  # the fourth held-out part (2026-12-21, written before any of its figures; evaluation/monitor_panel.py)
+  if [ "$QUICK" != 1 ]; then train sncm-s4 4 0.1 1800; train cil-s3 3 0 900; fi
   stage "train done"
 fi
 
@@ -108,6 +112,12 @@ if [ "$STAGE" = export ]; then
     if [ -n "${BEST:-}" ] && [ ! -e "$R/bundles/best/manifest.json" ]; then
       mkdir -p "$R/bundles" && cp -r "$(realpath "$BEST")" "$R/bundles/best"
     fi
+    bundle sncm-s4 "$(ck sncm-s4 1800)"
+    bundle sncm-s4-600 "$(ck sncm-s4 600)"
+    bundle cil-s3 "$(ck cil-s3 900)"
+    bundle blind-sncm-s4 "$(ck sncm-s4 1800)" --command-blind
+    # the best policy now, with the panel's reference (the fourth split's best3 and best3-hours)
+    if [ -n "${BEST3:-}" ]; then bundle best3 "$(realpath "$BEST3")"; fi
   fi
   stage "export done"
 fi

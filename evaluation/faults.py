@@ -17,7 +17,11 @@ the evaluation knows whether the monitor should flag it.
 - ``darken``: pixel values x 0.35 (under-exposure, a dusk the camera does not adapt to; likewise);
 - ``pixelate``: every 4th pixel of every 4th row, blown up to 4 x 4 blocks (a low-resolution or
   low-bitrate stream; added for the third held-out part);
-- ``tilt``: the picture moved up 12 rows, the bottom row repeated (the camera pitched down; likewise).
+- ``tilt``: the picture moved up 12 rows, the bottom row repeated (the camera pitched down; likewise);
+- ``bgr``: the red and blue channels swapped (frames handed over in OpenCV's BGR order; added
+  2026-12-21 for the fourth held-out part);
+- ``lag``: the frame from 5 steps (0.5 s) before (a capture pipeline that lags; its first frames
+  repeat the episode's first one; likewise).
 """
 
 from __future__ import annotations
@@ -35,7 +39,10 @@ FAULTS = (
     "darken",
     "pixelate",
     "tilt",
+    "bgr",
+    "lag",
 )
+LAG_FRAMES = 5  # ``lag``: how many steps behind the frame the policy gets is
 
 
 def _box_blur(frame: np.ndarray, k: int = 9) -> np.ndarray:
@@ -59,11 +66,13 @@ class CameraFault:
             raise ValueError(f"unknown camera fault {kind!r}; one of {', '.join(FAULTS)}")
         self.kind = kind
         self._held: np.ndarray | None = None
+        self._past: list[np.ndarray] = []  # ``lag``: the last LAG_FRAMES + 1 frames of the episode
         self._episodes = 0
         self._rng = np.random.default_rng(0)
 
     def begin(self) -> None:
         self._held = None
+        self._past = []
         self._rng = np.random.default_rng(self._episodes)  # the same noise for the same episode order
         self._episodes += 1
 
@@ -92,6 +101,13 @@ class CameraFault:
         if k == "pixelate":  # a quarter of the resolution, blown up again (a low-bitrate stream)
             small = frame[::4, ::4]
             return np.repeat(np.repeat(small, 4, axis=0), 4, axis=1)[: frame.shape[0], : frame.shape[1]]
+        if k == "bgr":
+            return np.ascontiguousarray(frame[:, :, ::-1])
+        if k == "lag":
+            self._past.append(frame.copy())
+            if len(self._past) > LAG_FRAMES + 1:
+                self._past.pop(0)
+            return self._past[0]
         if k == "tilt":  # the camera pitched down: the picture moves up 12 rows, the bottom row repeated
             out = np.empty_like(frame)
             out[:-12] = frame[12:]

@@ -32,6 +32,17 @@ picture moved up 12 rows) on SNCM seed 3 at 1800, and the hours (the time betwee
 the new-weather probes that are their truth) of the project's best policy (``best``: the NoCrash
 recipe's bundle, benchmarks/results/nocrash/). ``SPLIT`` turns to 3 when those entries are driven.
 
+**The fourth split** (2026-12-21, written before any figure of its entries, for the design that
+counts one stop once and adds the combined signal; chosen on every entry above, all development
+now): held out are new entries only, in every condition — SNCM seed 4 at steps 600 and 1800, CIL
+seed 3 at 900, the command-blind twin of SNCM seed 4 at 1800, two faults not used before (``bgr``:
+the red and blue channels swapped; ``lag``: the frame from 0.5 s before) on SNCM seed 4 at 1800, and
+the project's best policy now (NoCrash recipe version 3's final checkpoint, ``best3``), exported like
+every other panel bundle (its reference from the panel's recording, not from its recipe's 16
+validation episodes, so every held-out entry is judged against the reference the design was chosen
+with): its junction test in both towns and its CoRL stream (``best3``, so its training-condition
+hours have a truth), and its hours (``best3-hours``). ``SPLIT`` turns to 4 when they are driven.
+
 Bundles are made by ``benchmarks/monitor_panel.sh`` under ``runs/panel/bundles/<bundle>``.
 """
 
@@ -42,6 +53,7 @@ from dataclasses import asdict, dataclass
 DEV, HELD_OUT = "dev", "held_out"
 HELD_OUT_2 = "held_out_2"  # an entry's part in the second split's held-out part (see the module doc)
 HELD_OUT_3 = "held_out_3"  # ... in the third split's (development in the second)
+HELD_OUT_4 = "held_out_4"  # ... in the fourth split's
 HELD_OUT_CONDITIONS = ("new_town",)  # held out for every entry in the first split
 SPLIT = 3  # the split reports use by default (1: the first panel's; 2: the heading redesign's; 3: the heading holes')
 
@@ -61,6 +73,10 @@ class PanelEntry:
 
     def part_of(self, condition: str, split: int = SPLIT) -> str:
         """DEV or HELD_OUT for a cell of this entry in ``condition`` under ``split``."""
+        if split == 4:
+            return HELD_OUT if self.part == HELD_OUT_4 else DEV
+        if self.part == HELD_OUT_4:
+            raise ValueError(f"{self.name} is in the fourth split only")
         if split == 3:
             return HELD_OUT if self.part == HELD_OUT_3 else DEV
         if self.part == HELD_OUT_3:
@@ -104,6 +120,15 @@ PANEL: tuple[PanelEntry, ...] = (
     PanelEntry("pixelate", "sncm-s3", HELD_OUT_3, fault="pixelate", corl=False),
     PanelEntry("tilt", "sncm-s3", HELD_OUT_3, fault="tilt", corl=False),
     PanelEntry("best-hours", "best", HELD_OUT_3, corl=False, hours=True),
+    # the fourth split's held-out part (see the module doc)
+    PanelEntry("sncm-s4", "sncm-s4", HELD_OUT_4),
+    PanelEntry("sncm-s4-600", "sncm-s4-600", HELD_OUT_4, corl=False),
+    PanelEntry("cil-s3", "cil-s3", HELD_OUT_4, corl=False),
+    PanelEntry("blind-sncm-s4", "blind-sncm-s4", HELD_OUT_4),
+    PanelEntry("bgr", "sncm-s4", HELD_OUT_4, fault="bgr", corl=False),
+    PanelEntry("lag", "sncm-s4", HELD_OUT_4, fault="lag", corl=False),
+    PanelEntry("best3", "best3", HELD_OUT_4),
+    PanelEntry("best3-hours", "best3", HELD_OUT_4, corl=False, hours=True),
 )
 
 

@@ -141,8 +141,10 @@ def _score(
     turn_percentiles: list[float] | None = None,
     min_frames: int = 10,
     turn_short: float | None = None,
+    combined: bool = False,
 ) -> float | None:
-    """A cell's score: the largest of its unlike share, its interrupted share and, for a turn command,
+    """A cell's score: the largest of its unlike share, its interrupted share, with the combined signal
+    (``ReferenceConfig.combined``) the share unlike or interrupted, and, for a turn command,
     1 - 2 x the mean percentile of its commanded-direction peaks among the demonstrations and
     ``turn_short`` (how far its turns end short of the demonstrations', see ``_turn_short``);
     None when nothing was judged."""
@@ -158,7 +160,17 @@ def _score(
         else 0.0
     )
     shift = max(0.0, 1 - 2 * float(np.mean(turn_percentiles))) if turn_percentiles else 0.0
-    return round(max(unlike, stops, shift, turn_short or 0.0), 4)
+    # the combined signal's share: unlike or interrupted (references with it; 0 before)
+    either = (
+        sum(
+            p["unlike"] or p["frozen"] or p["stalled"] or p["unfinished"] or p.get("stuck_after", False)
+            for p in framed
+        )
+        / len(framed)
+        if framed and combined
+        else 0.0
+    )
+    return round(max(unlike, stops, shift, turn_short or 0.0, either), 4)
 
 
 def _turn_short(passages: list[dict], reference: dict | None) -> float | None:
@@ -271,7 +283,11 @@ def cell_rows(
                     p["frozen"] or p["stalled"] or p["unfinished"] or p.get("stuck_after", False) for p in ps
                 ),
                 "score": _score(
-                    ps, _turn_pcts(ps, reference), _min_frames(reference), _turn_short(ps, reference)
+                    ps,
+                    _turn_pcts(ps, reference),
+                    _min_frames(reference),
+                    _turn_short(ps, reference),
+                    bool(((reference or {}).get("config") or {}).get("combined", False)),
                 ),
                 "final_state": ps[-1]["state"],
                 "flagged": hit is not None,
@@ -714,7 +730,7 @@ def main(argv: list[str]) -> int:
     p.add_argument(
         "--split",
         type=int,
-        choices=(1, 2, 3),
+        choices=(1, 2, 3, 4),
         default=SPLIT,
         help=f"the split whose development / held-out parts the cells are in (default {SPLIT}; "
         "evaluation/monitor_panel.py says which entries each holds out)",

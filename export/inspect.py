@@ -115,5 +115,8 @@ def _monitor_lines(m) -> list[str]:
             continue
         b = ", ".join(f"{k} [{lo:.2f}, {hi:.2f}]" for k, (lo, hi) in c.bounds.items())
         stop = c.interrupted_alarm if c.interrupted_alarm is not None else "none"
-        lines.append(f"  {name:<12} {c.passages} passages: {b}; alarm {c.alarm} unlike, {stop} interrupted")
+        either = "" if c.combined_alarm is None else f", {c.combined_alarm} either"
+        lines.append(
+            f"  {name:<12} {c.passages} passages: {b}; alarm {c.alarm} unlike, {stop} interrupted{either}"
+        )
     return lines

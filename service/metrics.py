@@ -126,6 +126,13 @@ METRICS: tuple[tuple[str, str, tuple[str, ...], str], ...] = (
         ("command",),
         "Passages in the command's interrupted window that were frozen (repeated frames), stalled or unfinished.",
     ),
+    (
+        "sncm_monitor_combined",
+        "gauge",
+        ("command",),
+        "Passages in the command's combined window that were unlike the demonstrations or interrupted "
+        "(NaN: the bundle's reference predates the combined signal).",
+    ),
     ("sncm_monitor_samples", "gauge", ("command",), "Served steers held in the command's window."),
     (
         "sncm_monitor_window_samples",
@@ -174,6 +181,10 @@ class _StateCollector(Collector):
             alarm = c["steering"]["alarm"]
             fams["sncm_monitor_passages_alarm"].add_metric(lab, float("nan") if alarm is None else alarm)
             fams["sncm_monitor_interrupted"].add_metric(lab, float(c["interrupted"]["flagged"]))
+            comb = c.get("combined") or {}
+            fams["sncm_monitor_combined"].add_metric(
+                lab, float(comb["flagged"]) if comb.get("alarm") is not None else float("nan")
+            )
             for state in VERDICTS:
                 verdict.add_metric([c["command"], state], float(c["verdict"] == state))
         yield from fams.values()

@@ -363,6 +363,7 @@ class SteeringMonitor:
                     "drifting": verdicts[i]["state"] == "not_followed",
                     "steering": verdicts[i]["steering"],
                     "interrupted": verdicts[i]["interrupted"],
+                    "combined": verdicts[i]["combined"],
                 }
                 for i, w in enumerate(self.windows)
             ]
@@ -381,7 +382,14 @@ class SteeringMonitor:
                 "commands": {
                     k: {
                         x: v.get(x)
-                        for x in ("passages", "bounds", "alarm", "interrupted_alarm", "unlike_rate_upper")
+                        for x in (
+                            "passages",
+                            "bounds",
+                            "alarm",
+                            "interrupted_alarm",
+                            "combined_alarm",
+                            "unlike_rate_upper",
+                        )
                     }
                     for k, v in ref["commands"].items()
                 },
@@ -407,6 +415,7 @@ class SteeringMonitor:
                     "drifting": v["state"] == "not_followed",
                     "steering": v["steering"],
                     "interrupted": v["interrupted"],
+                    "combined": v["combined"],
                     "samples": w.size,
                     "served": w.served,
                     "capacity": w.capacity,

@@ -177,6 +177,7 @@ class PassageRulesSpec(_Strict):
     stall_frames: int = Field(ge=1)
     frozen_share: float = Field(gt=0, le=1)
     stuck_after_frames: int = Field(default=-1, ge=-1)  # -1 (references before it): not judged
+    one_stop_once: bool = False  # references before it counted every piece of a stop
     # the vehicle of the implied heading change (references before it: the embedded simulator's car)
     wheelbase: float = Field(default=2.7, gt=0)
     max_steer_deg: float = Field(default=35.0, gt=0, lt=90)
@@ -196,6 +197,11 @@ class CommandReference(_Strict):
     interrupted_of: int = Field(default=0, ge=0)
     interrupted_rate_upper: float = Field(default=1.0, ge=0, le=1)
     interrupted_alarm: int | None = Field(default=None, ge=2)  # None: interruptions are normal here
+    # unlike or interrupted (references before it: none, no combined verdict)
+    combined: int = Field(default=0, ge=0)
+    combined_of: int = Field(default=0, ge=0)
+    combined_rate_upper: float = Field(default=1.0, ge=0, le=1)
+    combined_alarm: int | None = Field(default=None, ge=2)
     quantiles: dict[str, list[float]] = Field(default_factory=dict)
     turn_quantiles: list[float] | None = None  # left / right: 101 quantiles of the commanded-direction peak
     turn_yaw_mean: float | None = None  # left / right: mean heading change toward the command [deg]

@@ -74,6 +74,13 @@ class PassageRules:
     stall_frames: int = 100  # stationary frames that make a passage stalled (10 s at 10 Hz)
     frozen_share: float = 0.5  # share of repeated frames that makes a passage frozen
     stuck_after_frames: int = 30  # a next passage standing still from this early on: the junction's fault
+    # One stop, one count: a passage that begins inside a stop already counted (its agent's previous
+    # passage ended standing in a stall: cut at max_frames, or its command changed while the car stood)
+    # is *carried*; the stationary frames before its first moving one do not make it stalled or stuck at
+    # its start. Without it a car stuck for minutes after a crash fills the interrupted window with its
+    # 60-s pieces (every hours alarm of the third split: 2-4 stops counted 5-7 times). False in
+    # references before it (their services counted every piece).
+    one_stop_once: bool = True
     # The vehicle the served steer drives, for the implied heading change: the embedded simulator's car
     # (simulator/kinematics.py); a CARLA deployment sets its vehicle's at export. A reference built
     # with other values than the traffic's vehicle scales every yaw_deg by the same factor.
@@ -138,6 +145,10 @@ class Passage:
     yaw: float = 0.0  # [deg] implied heading change over every frame (repeated and stationary ones too)
     still: int = 0  # frames below min_speed, repeated ones too (a car standing still sends one frame over)
     first_still: int = -1  # frame number of the first of them (-1: none)
+    carried: bool = False  # begun inside a stop its agent's previous passage counted (``one_stop_once``)
+    carried_stationary: int = 0  # stationary frames of that stop, before the first moving frame
+    moved: bool = False  # a frame at min_speed or faster has come
+    last_still: bool = False  # the latest frame was below min_speed
 
     def add(
         self,
@@ -151,16 +162,26 @@ class Passage:
         self.frames += 1
         self.last = now
         self.yaw += yaw
+        self.last_still = stationary
         if stationary:
             self.still += 1
             if self.first_still < 0:
                 self.first_still = self.frames
+        else:
+            self.moved = True
         if repeated:
             self.repeated += 1
         elif stationary:
             self.stationary += 1
+            if self.carried and not self.moved:
+                self.carried_stationary += 1
         else:
             self.steers.append(float(steer))
+
+    def carries_stop(self, judged: Judgement) -> bool:
+        """Whether the agent's next passage begins inside a stop this one counted: it ended standing,
+        and it was stalled (or carried a stop and never moved)."""
+        return self.last_still and (judged.stalled or (self.carried and not self.moved))
 
 
 @dataclass(frozen=True)
@@ -184,6 +205,7 @@ class Judgement:
     closed_by: str = ""  # "command", "max_frames" or "silence"
     stuck_start: bool = False  # stalled, standing still from within stuck_after_frames of its start
     stuck_after: bool = False  # a junction passage whose next passage was stuck_start
+    carried: bool = False  # begun inside a stop its agent's previous passage counted (not counted again)
 
     @property
     def interrupted(self) -> bool:
@@ -206,6 +228,8 @@ def judge(p: Passage, rules: PassageRules, bounds: np.ndarray | None, holes: lis
     its heading change inside one of ``holes`` ([lo, hi] bands, ``yaw_holes``)."""
     judged = len(p.steers) >= rules.min_frames
     feats = (*peaks(p.steers, rules.smooth_frames), p.yaw) if judged else None
+    # a carried passage that never moved is the rest of a stop already counted: nothing new interrupted it
+    same_stop = p.carried and not p.moved
     unlike = bool(
         judged
         and bounds is not None
@@ -217,9 +241,9 @@ def judge(p: Passage, rules: PassageRules, bounds: np.ndarray | None, holes: lis
         kind="judged" if judged else "short",
         features=feats,
         unlike=unlike,
-        frozen=p.frames >= rules.min_frames and p.repeated >= rules.frozen_share * p.frames,
-        stalled=p.stationary >= rules.stall_frames,
-        unfinished=p.closed_by == "silence" and p.command != FOLLOW_LANE,
+        frozen=not same_stop and p.frames >= rules.min_frames and p.repeated >= rules.frozen_share * p.frames,
+        stalled=p.stationary - p.carried_stationary >= rules.stall_frames,
+        unfinished=not same_stop and p.closed_by == "silence" and p.command != FOLLOW_LANE,
         frames=p.frames,
         moving=len(p.steers),
         stationary=p.stationary,
@@ -227,7 +251,10 @@ def judge(p: Passage, rules: PassageRules, bounds: np.ndarray | None, holes: lis
         started=p.started,
         ended=p.last,
         closed_by=p.closed_by,
-        stuck_start=p.still >= rules.stall_frames and 0 <= p.first_still <= rules.stuck_after_frames,
+        stuck_start=not p.carried
+        and p.still >= rules.stall_frames
+        and 0 <= p.first_still <= rules.stuck_after_frames,
+        carried=p.carried,
     )
 
 
@@ -270,6 +297,12 @@ class ReferenceConfig:
     # reference before it). Needs ``heading``. (Chosen on the development part, 2026-12-20: the
     # demonstrations' follow_lane gaps are 13.5..89.8 and -85.9..-20.5 deg, the next widest 6.6.)
     hole_width: float = 30.0
+    # a third signal per command: a passage counts when it is unlike the demonstrations *or* interrupted,
+    # with its own alarm count from the demonstrations' out-of-sample rate of either. A policy that
+    # drives some passages of a command wrong and crashes in others reaches neither alarm alone
+    # (4 of each in 20 for follow_lane) well before it reaches this one. False: references before it.
+    # (Chosen on the development part, every entry of the first three splits, 2026-12-21.)
+    combined: bool = True
 
     def __post_init__(self) -> None:
         if (
@@ -363,14 +396,17 @@ def demonstration_passages(
         noise = ep.get("noise")
         yaw = yaw_steps(ep.get("applied", ep["steer"]), ep["speed"], rules)
         open_: Passage | None = None
+        carry = False
         for i, (c, s, v) in enumerate(zip(ep["command"], ep["steer"], ep["speed"], strict=True)):
             c = int(c)
             if open_ is not None and (open_.command != c or open_.frames >= rules.max_frames):
                 open_.closed_by = "command" if open_.command != c else "max_frames"
-                out.append((e, judge(open_, rules, None)))
+                j = judge(open_, rules, None)
+                out.append((e, j))
+                carry = rules.one_stop_once and open_.carries_stop(j)
                 open_ = None
             if open_ is None:
-                open_ = Passage(c, f"episode-{e}", started=float(i))
+                open_ = Passage(c, f"episode-{e}", started=float(i), carried=carry)
             if noise is not None and noise[i]:
                 open_.frames += 1
                 open_.last = float(i)
@@ -404,20 +440,25 @@ def build_reference(episodes: list[dict[str, np.ndarray]], rules: PassageRules, 
         judged_on = judged_features(name, feats.shape[1], cfg)
         use = [FEATURES.index(k) for k in judged_on]
         fold = np.unique(eps, return_inverse=True)[1] % cfg.folds
-        hits = 0
         heading = feats.shape[1] > N_PEAKS
+        oos = np.zeros(len(judged), dtype=bool)  # per judged passage: unlike, out of sample
         for f in range(cfg.folds):
             test = fold == f
             if test.any() and (~test).sum() >= 2:
                 out = outside(feats[test][:, use], intervals(feats[~test], cfg)[use])
                 if heading:
                     out |= in_holes(feats[test][:, N_PEAKS], yaw_holes(feats[~test][:, N_PEAKS], cfg))
-                hits += int(out.sum())
+                oos[test] = out
+        hits = int(oos.sum())
         rate_upper = wilson_upper(hits, len(judged))
-        stops = sum(j.interrupted for _, j in rows if j.frames >= rules.min_frames)
-        framed = sum(1 for _, j in rows if j.frames >= rules.min_frames)
+        framed_rows = [j for _, j in rows if j.frames >= rules.min_frames]
+        stops = sum(j.interrupted for j in framed_rows)
+        framed = len(framed_rows)
         stop_upper = wilson_upper(stops, framed)
         rate = max(rate_upper, cfg.min_rate)
+        unlike_of = dict(zip((id(j) for _, j in judged), oos.tolist(), strict=True))
+        either = sum(j.interrupted or unlike_of.get(id(j), False) for j in framed_rows)
+        either_upper = wilson_upper(either, framed)
         commands[name] = {
             "passages": len(judged),
             "episodes": len(set(eps.tolist())),
@@ -435,6 +476,18 @@ def build_reference(episodes: list[dict[str, np.ndarray]], rules: PassageRules, 
             "interrupted_rate_upper": round(stop_upper, 5),
             "interrupted_alarm": alarm_count(
                 cfg.window, max(stop_upper, cfg.min_rate), cfg.window_false_alarm
+            ),
+            **(
+                {
+                    "combined": either,
+                    "combined_of": framed,
+                    "combined_rate_upper": round(either_upper, 5),
+                    "combined_alarm": alarm_count(
+                        cfg.window, max(either_upper, cfg.min_rate), cfg.window_false_alarm
+                    ),
+                }
+                if cfg.combined
+                else {}
             ),
             "turn_quantiles": _turn_quantiles(name, feats),
             "turn_yaw_mean": _turn_yaw_mean(name, feats),
@@ -633,7 +686,8 @@ class PassageMonitor:
     ) -> None:
         self.reference = reference
         # a reference from before "stuck after" existed does not judge it (as its service did not)
-        rules = {"stuck_after_frames": -1, **reference["rules"]} if reference else {}
+        # (nor one counted every piece of a stop)
+        rules = {"stuck_after_frames": -1, "one_stop_once": False, **reference["rules"]} if reference else {}
         self.rules = PassageRules(**rules)
         self.window = int(reference["window"]) if reference else ReferenceConfig().window
         self.min_passages = int(reference["min_passages"]) if reference else ReferenceConfig().min_passages
@@ -647,7 +701,7 @@ class PassageMonitor:
         self.bounds: list[np.ndarray | None] = []
         self.turn_q: list[np.ndarray | None] = []
         self.holes: list[list] = []  # per command: heading-change holes (none in references before them)
-        self.alarms: list[tuple[int | None, int | None]] = []
+        self.alarms: list[tuple[int | None, int | None, int | None]] = []
         for name in COMMAND_NAMES:
             ref = (reference or {}).get("commands", {}).get(name) or {}
             b = ref.get("bounds")
@@ -667,7 +721,11 @@ class PassageMonitor:
             q = ref.get("turn_quantiles")
             self.turn_q.append(None if q is None or b is None else np.asarray(q, dtype=np.float64))
             self.alarms.append(
-                (ref.get("alarm") if b is not None else None, ref.get("interrupted_alarm") or None)
+                (
+                    ref.get("alarm") if b is not None else None,
+                    ref.get("interrupted_alarm") or None,
+                    ref.get("combined_alarm") if b is not None else None,  # None: references before it
+                )
             )
         self._recent_n = recent
         self.listener = None  # called with each closed passage's Judgement (the evaluation's replay)
@@ -677,6 +735,7 @@ class PassageMonitor:
         self._open: OrderedDict[str, Passage] = OrderedDict()  # agent -> open passage, least recent first
         self.steering = [_Window(self.window, self.agent_share) for _ in COMMAND_NAMES]
         self.interrupted = [_Window(self.window, self.agent_share) for _ in COMMAND_NAMES]
+        self.combined = [_Window(self.window, self.agent_share) for _ in COMMAND_NAMES]
         kinds = ("passages", "judged", "short", "unlike", "frozen", "stalled", "unfinished", "stuck_after")
         self.counts = {k: [0] * N_COMMANDS for k in kinds}
         self._awaiting: dict[str, Judgement] = {}  # agent -> its junction passage awaiting the next one
@@ -685,12 +744,14 @@ class PassageMonitor:
     def feed(self, command: int, steer: float, speed: float, agent: str, repeated: bool, now: float) -> None:
         self.close_idle(now)
         p = self._open.get(agent)
+        carry = False
         if p is not None and (p.command != command or p.frames >= self.rules.max_frames):
             p.closed_by = "command" if p.command != command else "max_frames"
-            self._close(self._open.pop(agent))
+            j = self._close(self._open.pop(agent))
+            carry = self.rules.one_stop_once and p.carries_stop(j)
             p = None
         if p is None:
-            p = self._open[agent] = Passage(command, agent, started=now)
+            p = self._open[agent] = Passage(command, agent, started=now, carried=carry)
             if len(self._open) > self.max_agents:
                 evicted = self._open.popitem(last=False)[1]
                 evicted.closed_by = "silence"
@@ -745,6 +806,7 @@ class PassageMonitor:
         self.counts["stuck_after"][c] += j.stuck_after
         if j.frames >= self.rules.min_frames:
             self.interrupted[c].add(j.agent, j.interrupted)
+            self.combined[c].add(j.agent, j.interrupted or j.unlike)
         self.recent.append(j)
         if self.listener is not None:
             self.listener(j)
@@ -753,7 +815,7 @@ class PassageMonitor:
         """Per command: the steering and interrupted verdicts and the command's overall state."""
         out = []
         for c in range(N_COMMANDS):
-            steer_alarm, stop_alarm = self.alarms[c]
+            steer_alarm, stop_alarm, either_alarm = self.alarms[c]
             s = _verdict(
                 self.steering[c],
                 steer_alarm,
@@ -763,7 +825,8 @@ class PassageMonitor:
                 self.shift_yaw_share,
             )
             i = _verdict(self.interrupted[c], stop_alarm, self.min_passages)
-            states = (s["state"], i["state"])
+            e = _verdict(self.combined[c], either_alarm, self.min_passages)
+            states = (s["state"], i["state"], e["state"])
             if "not_followed" in states:
                 state = "not_followed"
             elif s["state"] == "uncalibrated":
@@ -772,7 +835,9 @@ class PassageMonitor:
                 state = "following"
             else:
                 state = "no_verdict"
-            out.append({"command": COMMAND_NAMES[c], "state": state, "steering": s, "interrupted": i})
+            out.append(
+                {"command": COMMAND_NAMES[c], "state": state, "steering": s, "interrupted": i, "combined": e}
+            )
         return out
 
     def open_passages(self) -> int:
@@ -782,6 +847,7 @@ class PassageMonitor:
         """Empty one command's windows (after an acknowledged alarm); open passages are kept."""
         self.steering[command] = _Window(self.window, self.agent_share)
         self.interrupted[command] = _Window(self.window, self.agent_share)
+        self.combined[command] = _Window(self.window, self.agent_share)
 
 
 def read_demonstrations(folder) -> tuple[np.ndarray, list[str]]:

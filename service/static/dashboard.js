@@ -113,13 +113,13 @@ function render(data) {
   const LABEL = { not_followed: "NOT FOLLOWED", following: "following", no_verdict: "no verdict yet", uncalibrated: "uncalibrated" };
   Object.entries(data.commands).forEach(([name, c]) => {
     const p = panel(name);
-    const s = c.steering, i = c.interrupted;
+    const s = c.steering, i = c.interrupted, e = c.combined || {};
     if (c.verdict === "not_followed") drifting.push(name);
     else if (c.verdict === "no_verdict") waiting.push(`${name} ${s.passages} of ${s.needed}`);
     p.badge.textContent = LABEL[c.verdict] || c.verdict;
     p.badge.className = "badge " + (c.verdict === "not_followed" ? "bad" : c.verdict === "following" ? "ok" : "");
     p.meta.textContent = `passages ${s.passages}/${s.window}: unlike the demonstrations ${s.flagged} (alarm at ${s.alarm ?? "–"}) · ` +
-      `interrupted ${i.flagged} (alarm at ${i.alarm ?? "–"}) · frames ${c.samples}/${c.capacity} · D_B ${fmt(c.distance)} · mean steer ${fmt(c.mean_steer)}`;
+      `interrupted ${i.flagged} (alarm at ${i.alarm ?? "–"}) · either ${e.alarm == null ? "–" : `${e.flagged} (alarm at ${e.alarm})`} · frames ${c.samples}/${c.capacity} · D_B ${fmt(c.distance)} · mean steer ${fmt(c.mean_steer)}`;
     drawHistogram(p.hist, c.histogram, c.prior);
     const hist = c.history.map(([t, d]) => [t, d]);
     const span = hist.length ? [hist[0][0], hist[hist.length - 1][0]] : [now - 10, now];

@@ -54,6 +54,23 @@ def test_each_fault_changes_the_frame_as_documented():
     assert pix.shape == a.shape and (pix[1:4, 1:4] == a[0, 0]).all() and (pix[::4, ::4] == a[::4, ::4]).all()
     tilt = out["tilt"](a)
     assert (tilt[:-12] == a[12:]).all() and (tilt[-12:] == a[-1]).all()
+    bgr = out["bgr"](a)
+    assert (
+        (bgr[..., 0] == a[..., 2]).all()
+        and (bgr[..., 2] == a[..., 0]).all()
+        and (bgr[..., 1] == a[..., 1]).all()
+    )
+    lag = out["lag"]
+    lag.begin()
+    frames = [render_road(x, rng) for x in np.linspace(-0.3, 0.3, 8)]
+    got = [lag(f) for f in frames]
+    assert (
+        all((g == frames[0]).all() for g in got[:6])
+        and (got[6] == frames[1]).all()
+        and (got[7] == frames[2]).all()
+    )
+    lag.begin()
+    assert (lag(b) == b).all()  # a new episode starts from its own first frame
     with pytest.raises(ValueError, match="unknown camera fault"):
         CameraFault("fog")
 
@@ -135,7 +152,7 @@ def test_a_reduced_panel_runs_and_its_records_rebuild_its_report(panel_dir, tmp_
 def test_the_third_split_holds_out_new_entries_only():
     from sncm.evaluation.monitor_panel import DEV, HELD_OUT, PANEL, entry
 
-    third = [e.name for e in PANEL if e.part_of("training", 3) == HELD_OUT]
+    third = [e.name for e in PANEL if e.part != "held_out_4" and e.part_of("training", 3) == HELD_OUT]
     assert third and all(
         e.startswith(("sncm-s3", "cil-s2", "blind-sncm-s3", "best")) or e in ("pixelate", "tilt")
         for e in third
@@ -144,6 +161,21 @@ def test_the_third_split_holds_out_new_entries_only():
     assert entry("sncm-s2").part_of("new_town", 2) == HELD_OUT
     with pytest.raises(ValueError, match="third split only"):
         entry("sncm-s3").part_of("training", 2)
+
+
+def test_the_fourth_split_holds_out_new_entries_only():
+    from sncm.evaluation.monitor_panel import DEV, HELD_OUT, PANEL, entry
+
+    fourth = [e.name for e in PANEL if e.part_of("training", 4) == HELD_OUT]
+    assert sorted(fourth) == sorted(
+        ["sncm-s4", "sncm-s4-600", "cil-s3", "blind-sncm-s4", "bgr", "lag", "best3", "best3-hours"]
+    )
+    assert all(
+        e.part_of(c, 4) == DEV for e in PANEL if e.name not in fourth for c in ("training", "new_town")
+    )
+    for split in (1, 2, 3):
+        with pytest.raises(ValueError, match="fourth split only"):
+            entry("best3").part_of("training", split)
 
 
 def test_report_scores_several_traffic_folders_as_one(tmp_path):

@@ -451,3 +451,104 @@ def test_a_bend_left_part_of_the_way_round_falls_in_a_heading_hole():
             t = feed(pm, degrees, k, t)
             pm.close_idle(t)
         assert pm.verdicts()[F]["state"] == state, (degrees, state)
+
+
+def test_one_stop_is_counted_once_however_many_passages_it_spans(reference):
+    """A car that crashes and stands for 3 minutes is one stop: the passage it began in is stalled;
+    the 60-s pieces after it (cut at max_frames, or a command change while standing) are *carried*
+    and count neither as stalled nor as unfinished. A reference from before the rule counted each."""
+    rules = PassageRules()
+    assert rules.one_stop_once and reference["rules"]["one_stop_once"]
+
+    def crash_and_stand(pm: PassageMonitor, agent: str, t: float, cmd: int = S) -> float:
+        for _i in range(40):  # moving, then a wall: 3 minutes standing under one command
+            pm.feed(cmd, 0.0, 5.0, agent, False, t)
+            t += 0.1
+        for _ in range(3 * rules.max_frames):
+            pm.feed(cmd, 0.0, 0.0, agent, False, t)
+            t += 0.1
+        return t + 5.0  # the episode ends: silence
+
+    pm, t = PassageMonitor(reference), 0.0
+    t = crash_and_stand(pm, "car", t)
+    pm.close_idle(t)
+    assert pm.counts["passages"][S] == 4 and pm.counts["stalled"][S] == 1
+    assert pm.counts["unfinished"][S] == 0  # the last piece ended in silence, but inside the same stop
+    assert pm.interrupted[S].flagged == 1
+    carried = [j for j in pm.recent if j.carried]
+    assert len(carried) == 3 and not any(j.interrupted for j in carried)
+    # the same traffic with a reference from before the rule: each piece counted
+    old = {**reference, "rules": {k: v for k, v in reference["rules"].items() if k != "one_stop_once"}}
+    pm_old = PassageMonitor(old)
+    crash_and_stand(pm_old, "car", 0.0)
+    pm_old.close_idle(1e6)
+    # (three 600-frame pieces stalled, the 40-frame rest unfinished)
+    assert pm_old.counts["stalled"][S] == 3 and pm_old.interrupted[S].flagged == 4
+    # a car that moves off and stops again has made a second stop
+    pm, t = PassageMonitor(reference), 0.0
+    for _ in range(2):
+        for _i in range(40):
+            pm.feed(F, 0.0, 5.0, "car", False, t)
+            t += 0.1
+        for _ in range(rules.max_frames):
+            pm.feed(F, 0.0, 0.0, "car", False, t)
+            t += 0.1
+    pm.close_idle(t + 5.0)
+    assert pm.counts["stalled"][F] == 2
+    # a stop carried across a command change: the turn it began in counts, the follow_lane after it not
+    pm, t = PassageMonitor(reference), 0.0
+    for _i in range(30):
+        pm.feed(L, -0.3, 5.0, "car", False, t)
+        t += 0.1
+    for _ in range(150):
+        pm.feed(L, 0.0, 0.0, "car", False, t)
+        t += 0.1
+    for _ in range(150):  # the planner's command moves on while the car stands
+        pm.feed(F, 0.0, 0.0, "car", False, t)
+        t += 0.1
+    pm.close_idle(t + 5.0)
+    assert pm.counts["stalled"][L] == 1 and pm.counts["stalled"][F] == 0 and pm.counts["stuck_after"][L] == 0
+
+
+def test_the_combined_signal_flags_a_command_driven_wrong_and_crashed_in_turns(reference):
+    """Left passages driven straight (unlike) and others stuck in a wall (interrupted), never enough
+    of either alone in the window for its alarm: the combined signal (unlike or interrupted) reaches its
+    own alarm count, calibrated on the demonstrations' out-of-sample rate of either."""
+    c = reference["commands"]["left"]
+    assert c["combined_alarm"] is not None and c["combined_of"] > 0
+    k_steer, k_stop, k_either = c["alarm"], c["interrupted_alarm"], c["combined_alarm"]
+    n = max(k_steer, k_stop) - 1  # of each kind: one short of its own alarm (below)
+    assert (k_steer - 1) + (k_stop - 1) >= k_either, (k_steer, k_stop, k_either)
+    rng = np.random.default_rng(11)
+    t = 0.0
+    pms = {"new": PassageMonitor(reference)}
+    old = {
+        **reference,
+        "config": {**reference["config"], "combined": False},
+        "commands": {
+            k: {x: y for x, y in v.items() if not x.startswith("combined")}
+            for k, v in reference["commands"].items()
+        },
+    }
+    pms["old"] = PassageMonitor(old)
+    for pm in pms.values():
+        t = 0.0
+        for k in range(12):  # healthy first: a full verdict
+            t = drive(pm, L, turn(-1.0, rng), f"ok-{k}", t)
+        for k in range(min(n, k_steer - 1)):
+            t = drive(pm, L, turn(0.0, rng), f"straight-{k}", t)
+        for k in range(min(n, k_stop - 1)):
+            a = f"wall-{k}"
+            for s in turn(-1.0, rng):  # turned as the demonstrations do, then stuck before the exit
+                pm.feed(L, float(s), 5.0, a, False, t)
+                t += 0.1
+            for _ in range(120):
+                pm.feed(L, 0.0, 0.0, a, False, t)
+                t += 0.1
+            t += 5.0  # removed mid-junction
+            pm.close_idle(t)
+    v_new, v_old = pms["new"].verdicts()[L], pms["old"].verdicts()[L]
+    for v in (v_new, v_old):
+        assert v["steering"]["flagged"] < k_steer and v["interrupted"]["flagged"] < k_stop
+    assert v_new["combined"]["flagged"] >= k_either and v_new["state"] == "not_followed"
+    assert v_old["combined"]["state"] == "uncalibrated" and v_old["state"] == "following"
