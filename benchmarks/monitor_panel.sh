@@ -39,7 +39,8 @@ stage() { echo "=== $(date -u +%FT%TZ) $*"; }
 resume() { ls "$1"/checkpoints/step_*.pt >/dev/null 2>&1 && echo --resume || true; }  # $1 = run folder
 mkdir -p "$R"
 $PY -c "import json; from sncm import machine; print(json.dumps(machine.describe()))" > "$R/machine_$STAGE.json"
-git rev-parse HEAD > "$R/commit_$STAGE.txt" 2>/dev/null || true
+# the commit of the code that runs (a frozen install's COMMIT file, else the checkout's HEAD)
+$PY -c "from sncm import provenance; print(provenance.source_commit()[0] or 'unknown')" > "$R/commit_$STAGE.txt"
 
 only() { [ -z "${ONLY:-}" ] || [[ " $ONLY " =~ " $1 " ]]; }  # $1 = run or bundle name
 

@@ -43,11 +43,21 @@ def _git(*args: str) -> str | None:
     return out.stdout.strip()
 
 
+FROZEN_COMMIT_FILE = "COMMIT"  # beside the package in a frozen install: the commit it was installed from
+
+
 def source_commit() -> tuple[str | None, bool | None]:
-    """(commit, dirty) of the checkout the code runs from; (None, None) outside a git checkout."""
+    """(commit, dirty) of the checkout the code runs from; outside a git checkout, the commit a frozen
+    install names in its ``COMMIT`` file (``pip install --target DIR`` of a clean checkout of that
+    commit, for long background jobs: dirty is False), else (None, None)."""
     commit = _git("rev-parse", "HEAD")
     if not commit:
-        return None, None
+        frozen = SOURCE_ROOT / FROZEN_COMMIT_FILE
+        try:
+            named = frozen.read_text().split()[0] if frozen.is_file() else ""
+        except (OSError, IndexError):
+            named = ""
+        return (named, False) if named else (None, None)
     status = _git("status", "--porcelain", "--untracked-files=no")
     return commit, (bool(status) if status is not None else None)
 

@@ -53,3 +53,14 @@ def test_a_study_refuses_to_run_from_another_commit(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="fixed at commit 000000000000.*--allow-other-commit"):
         check_commit(tmp_path)
     assert check_commit(tmp_path, allow_other=True) == "0" * 40
+
+
+def test_a_frozen_install_names_the_commit_in_its_commit_file(tmp_path, monkeypatch):
+    """Outside a git checkout (``pip install --target``) the commit comes from the install's COMMIT file."""
+    from sncm import provenance
+
+    monkeypatch.setattr(provenance, "SOURCE_ROOT", tmp_path)  # not a git checkout
+    assert provenance.source_commit() == (None, None)
+    (tmp_path / "COMMIT").write_text("e1988fa0123\n")
+    assert provenance.source_commit() == ("e1988fa0123", False)
+    assert provenance.describe()["commit"] == "e1988fa0123"
