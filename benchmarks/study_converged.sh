@@ -26,7 +26,8 @@
 # bench/, nocrash/, done.json}, which `sncm study report` reads for the end point's Table 2 / 3.
 #
 # ONLY="cil-s1 sncm-s2": just these jobs (curve-only jobs are named e.g. cil-s3). COMMIT: the commit the
-# study is fixed at (default: this checkout's HEAD); a later run from other code is refused unless
+# study is fixed at (default: the code's own, sncm.provenance.source_commit: the checkout's HEAD, or a
+# frozen install's COMMIT file); a later run from other code is refused unless
 # ALLOW_OTHER_COMMIT=1. QUICK=1: the same stages at smoke size (tests/benchmarks); not a result.
 set -euo pipefail
 OUT=$(realpath -m "${OUT:-runs/study_converged}")
@@ -40,9 +41,8 @@ ARMS=${ARMS:-cil sncm}
 SEEDS=${SEEDS:-0 1 2}
 CURVE_SEEDS=${CURVE_SEEDS:-3 4}
 QUICK=${QUICK:-0}
-if [ -z "${COMMIT:-}" ]; then  # this checkout's code; else the caller names the code it runs (a frozen install)
-  COMMIT=$(git -C "$HERE" rev-parse HEAD 2>/dev/null || echo unknown)
-  DIRTY=$([ -n "$(git -C "$HERE" status --porcelain --untracked-files=no 2>/dev/null)" ] && echo true || echo false)
+if [ -z "${COMMIT:-}" ]; then  # the code that runs: its checkout's HEAD, or a frozen install's COMMIT file
+  read -r COMMIT DIRTY < <($PY -c "from sncm import provenance; c, d = provenance.source_commit(); print(c or 'unknown', 'true' if d else 'false')")
 fi
 DIRTY=${DIRTY:-false}
 export SNCM_BACKEND=onnxruntime SNCM_INT8=false

@@ -47,17 +47,20 @@ FROZEN_COMMIT_FILE = "COMMIT"  # beside the package in a frozen install: the com
 
 
 def source_commit() -> tuple[str | None, bool | None]:
-    """(commit, dirty) of the checkout the code runs from; outside a git checkout, the commit a frozen
-    install names in its ``COMMIT`` file (``pip install --target DIR`` of a clean checkout of that
-    commit, for long background jobs: dirty is False), else (None, None)."""
+    """(commit, dirty) of the code that runs: a frozen install (``benchmarks/freeze.sh``: ``pip install
+    --target DIR`` of a clean checkout) names its commit in ``DIR/COMMIT`` (dirty False), read first
+    because DIR may lie inside some other git checkout; else the git checkout the package runs from;
+    else (None, None)."""
+    frozen = SOURCE_ROOT / FROZEN_COMMIT_FILE
+    try:
+        named = frozen.read_text().split()[0] if frozen.is_file() else ""
+    except (OSError, IndexError):
+        named = ""
+    if named:
+        return named, False
     commit = _git("rev-parse", "HEAD")
     if not commit:
-        frozen = SOURCE_ROOT / FROZEN_COMMIT_FILE
-        try:
-            named = frozen.read_text().split()[0] if frozen.is_file() else ""
-        except (OSError, IndexError):
-            named = ""
-        return (named, False) if named else (None, None)
+        return None, None
     status = _git("status", "--porcelain", "--untracked-files=no")
     return commit, (bool(status) if status is not None else None)
 

@@ -33,7 +33,14 @@ QUICK: dict[str, tuple[list[str], str]] = {
         "RSS",
     ),
 }
-SHELL = ("dagger_recipe.sh", "monitor_panel.sh", "nocrash_recipe.sh", "nocrash_eval.sh", "study_converged.sh")
+SHELL = (  # each its own module: test_<name>_script.py
+    "dagger_recipe.sh",
+    "freeze.sh",
+    "monitor_panel.sh",
+    "nocrash_recipe.sh",
+    "nocrash_eval.sh",
+    "study_converged.sh",
+)
 
 
 def test_every_benchmark_script_has_a_smoke_run(bench) -> None:

@@ -64,3 +64,30 @@ def test_a_frozen_install_names_the_commit_in_its_commit_file(tmp_path, monkeypa
     (tmp_path / "COMMIT").write_text("e1988fa0123\n")
     assert provenance.source_commit() == ("e1988fa0123", False)
     assert provenance.describe()["commit"] == "e1988fa0123"
+    # inside another checkout (a frozen install under runs/), the COMMIT file still wins
+    import subprocess
+
+    repo = tmp_path / "checkout"
+    (repo / "frozen").mkdir(parents=True)
+    subprocess.run(["git", "init", "-q", str(repo)], check=True)
+    subprocess.run(
+        [
+            "git",
+            "-C",
+            str(repo),
+            "-c",
+            "user.name=t",
+            "-c",
+            "user.email=t@t",
+            "commit",
+            "-q",
+            "--allow-empty",
+            "-m",
+            "x",
+        ],
+        check=True,
+    )
+    monkeypatch.setattr(provenance, "SOURCE_ROOT", repo / "frozen")
+    assert provenance.source_commit()[0] not in (None, "abc123")  # the checkout's HEAD
+    (repo / "frozen" / "COMMIT").write_text("abc123\n")
+    assert provenance.source_commit() == ("abc123", False)
