@@ -41,7 +41,7 @@ the project's best policy now (NoCrash recipe version 3's final checkpoint, ``be
 every other panel bundle (its reference from the panel's recording, not from its recipe's 16
 validation episodes, so every held-out entry is judged against the reference the design was chosen
 with): its junction test in both towns and its CoRL stream (``best3``, so its training-condition
-hours have a truth), and its hours (``best3-hours``). ``SPLIT`` turns to 4 when they are driven.
+hours have a truth), and its hours (``best3-hours``). ``SPLIT`` is 4 since they were driven (2026-12-21).
 
 Bundles are made by ``benchmarks/monitor_panel.sh`` under ``runs/panel/bundles/<bundle>``.
 """
@@ -55,7 +55,8 @@ HELD_OUT_2 = "held_out_2"  # an entry's part in the second split's held-out part
 HELD_OUT_3 = "held_out_3"  # ... in the third split's (development in the second)
 HELD_OUT_4 = "held_out_4"  # ... in the fourth split's
 HELD_OUT_CONDITIONS = ("new_town",)  # held out for every entry in the first split
-SPLIT = 3  # the split reports use by default (1: the first panel's; 2: the heading redesign's; 3: the heading holes')
+SPLIT = 4  # the split reports use by default (1: the first panel's; 2: the heading redesign's; 3: the heading
+# holes'; 4: one stop once and the combined signal)
 
 
 @dataclass(frozen=True)

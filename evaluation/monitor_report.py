@@ -223,8 +223,10 @@ def cell_rows(
     warmup: list[tuple],
     rates: dict,
     reference: dict | None,
+    split: int = SPLIT,
 ) -> tuple[list[dict], list[dict]]:
-    """Per condition of one stream: replay (warm-up +) the condition's traffic; one row per command.
+    """Per condition of one stream: replay (warm-up +) the condition's traffic; one row per command
+    (its part: development or held out in ``split``).
 
     The monitor is fed all of the condition's traffic; a junction cell is scored on its probes'
     passages of the probe's command (not on the follow_lane tails of turn probes), a CoRL cell on
@@ -271,7 +273,7 @@ def cell_rows(
                 "stream": stream,
                 "condition": cond,
                 "command": cmd,
-                "part": entry.part_of(cond),
+                "part": entry.part_of(cond, split),
                 "follow": None if rate is None else round(rate, 4),
                 "followed": k,
                 "probes": total,
@@ -416,9 +418,11 @@ def entry_cells(
     reference: dict | None,
     bundle_rates: dict | None = None,
     served_reference: dict | None = None,
+    split: int = SPLIT,
 ) -> tuple[list[dict], list[dict], list[dict], list[dict]]:
     """(cells, passage records, hours summaries, live checks) of one driven entry. ``bundle_rates``:
-    the follow rates of every fault-free entry of the same bundle (an hours entry's truth)."""
+    the follow rates of every fault-free entry of the same bundle (an hours entry's truth); ``split``:
+    whose parts the cells are in."""
     meta = json.loads((cell_dir / "meta.json").read_text())
     rows = traffic_rows(cell_dir)
     probes = read_jsonl(cell_dir / "junctions.jsonl")
@@ -432,12 +436,12 @@ def entry_cells(
 
     warm_rows = within("warmup") if "warmup" in streams else []
     cells, records, hours, checks = [], [], [], []
-    c, r = cell_rows(entry, "junctions", within("junctions"), probes, warm_rows, rates, reference)
+    c, r = cell_rows(entry, "junctions", within("junctions"), probes, warm_rows, rates, reference, split)
     cells += c
     records += r
     if "corl" in streams:
         eps = read_jsonl(cell_dir / "corl.jsonl")
-        c, r = cell_rows(entry, "corl", within("corl"), eps, [], rates, reference)
+        c, r = cell_rows(entry, "corl", within("corl"), eps, [], rates, reference, split)
         cells += c
         records += r
     for name in streams:
@@ -528,10 +532,9 @@ def evaluate(out: Path | list[Path], panel_dir: Path, reference_fn=None, split: 
     for d, e in entries.items():
         served = served_reference(d, panel_dir, e.bundle)
         ref = reference_fn(e) if reference_fn else served
-        c, r, h, k = entry_cells(d, e, ref, follow_rates(by_bundle[e.bundle]), served)
-        if split is not None:
-            for cell in c:
-                cell["part"] = e.part_of(cell["condition"], split)
+        c, r, h, k = entry_cells(
+            d, e, ref, follow_rates(by_bundle[e.bundle]), served, SPLIT if split is None else split
+        )
         cells += c
         records += r
         hours += h

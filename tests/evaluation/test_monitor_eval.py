@@ -101,7 +101,7 @@ def test_a_reduced_panel_runs_and_its_records_rebuild_its_report(panel_dir, tmp_
     from sncm.evaluation.bench import main as bench
 
     panel = [
-        {"name": "tiny-blind", "bundle": "tiny-blind", "part": "held_out_3"},
+        {"name": "tiny-blind", "bundle": "tiny-blind", "part": "held_out_4"},
         {"name": "tiny-frozen", "bundle": "tiny", "part": "dev", "fault": "frozen", "corl": False},
     ]
     (tmp_path / "panel.json").write_text(json.dumps(panel))
@@ -124,7 +124,7 @@ def test_a_reduced_panel_runs_and_its_records_rebuild_its_report(panel_dir, tmp_
     assert {c["entry"] for c in cells} == {"tiny-blind", "tiny-frozen"}
     for c in cells:
         assert c["probes"] >= 1 and 0 <= c["follow"] <= 1 and c["truth"] in ("failing", "grey", "healthy")
-        # the third split (the default): held out = the held_out_3 entries in every condition
+        # the fourth split (the default): held out = the held_out_4 entries in every condition
         assert c["passages"] >= 1 and c["part"] == ("held_out" if c["entry"] == "tiny-blind" else "dev")
     frozen = [c for c in cells if c["entry"] == "tiny-frozen"]
     assert frozen and all(c["warmup_passages"] >= 0 for c in frozen)
