@@ -32,7 +32,10 @@ What is measured on a passage (``PassageRules``):
   (below ``min_speed``, repeated frames included: a car standing in a static scene sends the same
   frame) from within ``stuck_after_frames`` of its start for ``stall_frames`` (the maneuver ended with the car
   stuck at the exit: a kerb or an object hit on the way out). The live monitor therefore enters a
-  junction passage into the interrupted window when the passage after it closes.
+  junction passage into the interrupted window when the passage after it closes. **One stop counts
+  once** (``one_stop_once``): a passage that begins inside a stop its agent's previous passage
+  counted is *carried*, and that stop's frames do not make it stalled, stuck or unfinished again (a car
+  standing for minutes after a crash is one interrupted passage, not one per 60-s piece).
 
 The reference (``build_reference``) is the demonstrations' passages, cut by the same rules from
 recorded CIL episodes (the expert's steer labels, frames under injected noise left out). Per command
@@ -44,7 +47,9 @@ ones that following traffic at that rate reaches with probability below ``window
 For the turn commands a second steering signal looks at the window as a whole: where each judged
 passage's commanded-direction peak falls among the demonstrations' (its percentile); a window whose
 mean percentile is below ``shift_bound`` turns systematically less than the expert ever does
-(a policy that starts every turn and leaves the road on the outside).
+(a policy that starts every turn and leaves the road on the outside). A third window per command,
+*combined* (``ReferenceConfig.combined``), counts a passage that is unlike *or* interrupted, with its
+own alarm count from the demonstrations' out-of-sample rate of either.
 """
 
 from __future__ import annotations
