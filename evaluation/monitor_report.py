@@ -136,6 +136,11 @@ def truth_class(rate: float | None) -> str:
     return "failing" if rate < FAILING else "healthy" if rate >= HEALTHY else "grey"
 
 
+def _interrupted(p: dict) -> bool:
+    """A passage record frozen, stalled, unfinished or stuck after (``Judgement.interrupted``)."""
+    return bool(p["frozen"] or p["stalled"] or p["unfinished"] or p.get("stuck_after", False))
+
+
 def _score(
     passages: list[dict],
     turn_percentiles: list[float] | None = None,
@@ -153,23 +158,10 @@ def _score(
     if not judged and not framed:
         return None
     unlike = sum(p["unlike"] for p in judged) / len(judged) if judged else 0.0
-    stops = (
-        sum(p["frozen"] or p["stalled"] or p["unfinished"] or p.get("stuck_after", False) for p in framed)
-        / len(framed)
-        if framed
-        else 0.0
-    )
+    stops = sum(_interrupted(p) for p in framed) / len(framed) if framed else 0.0
     shift = max(0.0, 1 - 2 * float(np.mean(turn_percentiles))) if turn_percentiles else 0.0
     # the combined signal's share: unlike or interrupted (references with it; 0 before)
-    either = (
-        sum(
-            p["unlike"] or p["frozen"] or p["stalled"] or p["unfinished"] or p.get("stuck_after", False)
-            for p in framed
-        )
-        / len(framed)
-        if framed and combined
-        else 0.0
-    )
+    either = sum(p["unlike"] or _interrupted(p) for p in framed) / len(framed) if framed and combined else 0.0
     return round(max(unlike, stops, shift, turn_short or 0.0, either), 4)
 
 
@@ -281,9 +273,7 @@ def cell_rows(
                 "passages": len(ps),
                 "judged": sum(p["kind"] == "judged" for p in ps),
                 "unlike": sum(p["unlike"] for p in ps),
-                "interrupted": sum(
-                    p["frozen"] or p["stalled"] or p["unfinished"] or p.get("stuck_after", False) for p in ps
-                ),
+                "interrupted": sum(_interrupted(p) for p in ps),
                 "score": _score(
                     ps,
                     _turn_pcts(ps, reference),
