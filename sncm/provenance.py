@@ -21,6 +21,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import os
+import re
 import subprocess
 import sys
 import time
@@ -30,6 +31,11 @@ from pathlib import Path
 from sncm import machine
 
 PACKAGES = ("torch", "onnxruntime", "openvino", "numpy", "sncm")
+# a path into a home, temp or mount folder (not a URL, not a relative path that merely contains one):
+# what a committed record must not name (tests/test_results_files.py, ``sncm study pack``)
+MACHINE_PATH = re.compile(
+    r"(?<![\w.:/~-])/(?:root|home|tmp|mnt|media|work|Users|var/folders|private/var)/[^\s\"'`),;\]]+"
+)
 SOURCE_ROOT = Path(__file__).resolve().parent.parent  # the checkout (sncm/ is one of its folders)
 
 

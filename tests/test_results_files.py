@@ -10,14 +10,12 @@ from pathlib import Path
 
 import pytest
 
+from sncm.provenance import MACHINE_PATH
+
 ROOT = Path(__file__).resolve().parent.parent
 # Pre-registered before the records issue and kept byte for byte (issue 24): its paths stay.
 PATH_EXCEPTIONS = {"benchmarks/results/study/study.json"}
 TEXT_SUFFIXES = (".md", ".txt", ".json", ".jsonl", ".csv", ".gz", ".yaml", ".yml")
-# a path into a home, temp or mount folder (not a URL, not a relative path that merely contains one)
-MACHINE_PATH = re.compile(
-    r"(?<![\w.:/~-])/(?:root|home|tmp|mnt|media|work|Users|var/folders|private/var)/[^\s\"'`),;\]]+"
-)
 
 
 def _tracked() -> list[str]:

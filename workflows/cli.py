@@ -4,6 +4,7 @@ sncm demo --out runs/demo            # about 15 minutes on 2 cores
 sncm demo --quick --out runs/quick   # a smoke run of about 2 minutes
 sncm study --out runs/study          # SNCM against CIL (see sncm.workflows.study)
 sncm study report runs/study         # merge finished study runs into the report
+sncm study pack runs/study DEST      # the finished jobs' records (no data, no models), to commit
 """
 
 from __future__ import annotations
@@ -56,6 +57,10 @@ def main(argv: list[str] | None = None) -> int:
         from sncm.workflows.study_report import main as report
 
         return report(argv[2:])
+    if argv[:2] == ["study", "pack"]:
+        from sncm.workflows.study_pack import main as pack
+
+        return pack(argv[2:])
     args = build_parser().parse_args(argv)
     if args.command == "study":
         return _study(args)

@@ -48,9 +48,7 @@ def load_runs(dirs: list[Path]) -> dict[str, dict[int, dict]]:
                 else {},
                 "curve": _curve_probes(folder),
                 # NoCrash episodes (the converged study's end point; absent in the short study)
-                "nocrash": {r["id"]: r for r in read_results(folder / "nocrash" / "episodes.jsonl")}
-                if (folder / "nocrash" / "episodes.jsonl").exists()
-                else {},
+                "nocrash": {r["id"]: r for r in read_results(folder / "nocrash" / "episodes.jsonl")},
             }
     return runs
 
@@ -58,9 +56,9 @@ def load_runs(dirs: list[Path]) -> dict[str, dict[int, dict]]:
 def _curve_probes(folder: Path) -> dict[int, dict[str, dict]]:
     """step -> probe id -> record, of a run's learning-curve points (``curve/<step>/junctions/``)."""
     out = {}
-    for path in sorted(Path(folder).glob("curve/*/junctions/probes.jsonl")):
+    for path in sorted(Path(folder).glob("curve/*/junctions/probes.jsonl*")):  # plain or packed (.gz)
         step = path.parent.parent.name
-        if step.isdigit():
+        if step.isdigit() and path.name in ("probes.jsonl", "probes.jsonl.gz"):
             out[int(step)] = {r["id"]: r for r in read_results(path, ProbeRecord)}
     return out
 
@@ -78,29 +76,38 @@ def load_curve_only(dirs: list[Path]) -> dict[str, dict[int, dict]]:
     return out
 
 
+def _curve_points(runs: dict[str, dict[int, dict]], curve_only: dict[str, dict[int, dict]], arm: str) -> dict:
+    """step -> seed -> probe id -> record of one arm's learning curve: every curve point of its end-point
+    and curve-only runs, and each end-point run's final step on the curve's probes."""
+    got: dict[int, dict[int, dict]] = {}
+    for src in (curve_only.get(arm, {}), runs.get(arm, {})):
+        for seed, r in src.items():
+            for step, probes in r["curve"].items():
+                got.setdefault(step, {})[seed] = probes
+    curve_ids = set().union(*(set(p) for ps in got.values() for p in ps.values()))
+    for seed, r in runs.get(arm, {}).items():
+        final = r["done"].get("best_step")
+        if final and curve_ids and r.get("probes") and int(final) not in r["curve"]:
+            got.setdefault(int(final), {})[seed] = {i: p for i, p in r["probes"].items() if i in curve_ids}
+    return got
+
+
+def _turn_ids(ids: list[str], probes: dict) -> list[str]:
+    return [i for i in ids if probes[i]["command"] != "follow_lane"]
+
+
 def learning_curve(
     runs: dict[str, dict[int, dict]], curve_only: dict[str, dict[int, dict]], arms: list[str], rng
 ) -> dict:
     """Commands followed in the junction test (all four, and the turn commands alone) per arm and step,
     over every seed that has the step (the end point counts at its final step, on the curve's
     probes), with two-level intervals."""
-    points: dict[str, dict[int, list[dict]]] = {a: {} for a in arms}
-    for a in arms:
-        for r in [*curve_only.get(a, {}).values(), *runs.get(a, {}).values()]:
-            for step, probes in r["curve"].items():
-                points[a].setdefault(step, []).append(probes)
-        curve_ids = set().union(*(set(p) for ps in points[a].values() for p in ps))
-        for r in runs.get(a, {}).values():  # the end point, restricted to the curve's probes
-            final = r["done"].get("best_step")
-            if final and curve_ids and r.get("probes") and int(final) not in r["curve"]:
-                points[a].setdefault(int(final), []).append(
-                    {i: p for i, p in r["probes"].items() if i in curve_ids}
-                )
     out: dict = {}
     for a in arms:
-        for step, ps in sorted(points[a].items()):
+        for step, by_seed in sorted(_curve_points(runs, curve_only, a).items()):
+            ps = [by_seed[s] for s in sorted(by_seed)]
             ids = sorted(set.intersection(*(set(p) for p in ps)))
-            turn = [i for i in ids if ps[0][i]["command"] != "follow_lane"]
+            turn = _turn_ids(ids, ps[0])
             out.setdefault(a, {})[step] = {
                 "seeds": len(ps),
                 "probes": len(ids),
@@ -108,6 +115,66 @@ def learning_curve(
                 "follow": _boot([np.array([float(p[i]["followed"]) for i in ids]) for p in ps], rng),
                 "turn_follow": _boot([np.array([float(p[i]["followed"]) for i in turn]) for p in ps], rng),
             }
+    return out
+
+
+def learning_curve_paired(
+    runs: dict[str, dict[int, dict]], curve_only: dict[str, dict[int, dict]], arms: list[str], rng
+) -> dict:
+    """Each later arm minus the first, per step, on the seeds both arms have at that step (seed k with
+    seed k) and the probes both have: the gap in turn commands followed, and where it closes."""
+    out: dict = {}
+    if len(arms) < 2:
+        return out
+    base = _curve_points(runs, curve_only, arms[0])
+    for b in arms[1:]:
+        other = _curve_points(runs, curve_only, b)
+        for step in sorted(set(base) & set(other)):
+            seeds = sorted(set(base[step]) & set(other[step]))
+            if not seeds:
+                continue
+            ids = sorted(set.intersection(*(set(base[step][s]) & set(other[step][s]) for s in seeds)))
+            turn = _turn_ids(ids, base[step][seeds[0]])
+            a_vals, b_vals = (
+                [np.array([float(got[step][s][i]["followed"]) for i in turn]) for s in seeds]
+                for got in (base, other)
+            )
+            out.setdefault(f"{b} - {arms[0]}", {})[step] = {
+                "seeds": len(seeds),
+                "turn_probes": len(turn),
+                "turn_follow": _boot_paired(a_vals, b_vals, rng),
+            }
+    return out
+
+
+def validation_mse(runs: dict[str, dict[int, dict]], arms: list[str]) -> dict:
+    """Per arm: the validation action MSE of each seed's served checkpoint (its ``done.json``), and the mean."""
+    out = {}
+    for a in arms:
+        per = {s: runs[a][s]["done"].get("val_action") for s in sorted(runs[a])}
+        got = [v for v in per.values() if v is not None]
+        out[a] = {"per_seed": per, "mean": float(np.mean(got)) if got else None}
+    return out
+
+
+def _end_kind(r: dict) -> str:
+    """How a NoCrash episode ended: goal, time-out, or a collision named by what it hit (a vehicle
+    before a pedestrian before anything else, when an episode counts more than one)."""
+    if r.get("ended") != "collision":
+        return str(r.get("ended"))
+    hit = r.get("collisions") or {}
+    return "collision " + next((k for k in ("vehicle", "pedestrian", "other") if hit.get(k)), "other")
+
+
+def nocrash_endings(runs: dict[str, dict[int, dict]], arms: list[str]) -> dict:
+    """arm -> task -> ending -> episodes, pooled over seeds (NoCrash records only)."""
+    out: dict = {}
+    for a in arms:
+        for run in runs[a].values():
+            for r in run["nocrash"].values():
+                cell = out.setdefault(a, {}).setdefault(r["task"], {})
+                k = _end_kind(r)
+                cell[k] = cell.get(k, 0) + 1
     return out
 
 
@@ -427,6 +494,15 @@ def plot_summary(res: dict, path: Path) -> Path:
     return path
 
 
+def bundle_of(folder: Path) -> Path | None:
+    """The bundle a finished run served (``bundle/``, or the converged study's ``recipe/bundle/``), or
+    None where the folder holds records only (a packed, committed copy)."""
+    for b in (Path(folder) / "bundle", Path(folder) / "recipe" / "bundle"):
+        if (b / "manifest.json").exists():
+            return b
+    return None
+
+
 def fig6_cases(runs: dict[str, dict[int, dict]], a: str, b: str, limit: int = 3) -> list[tuple[str, int]]:
     """Probe ids (and a seed) where arm ``a`` took a wrong exit and ``b`` followed, most seeds first."""
     scores: dict[str, list[int]] = {}
@@ -505,7 +581,7 @@ def markdown(res: dict, settings: dict, figures: dict[str, str]) -> str:
             f"**{p['verdict']}**",
             "",
         ]
-    L += _md_nocrash(res) + _md_curve(res) + _md_paired(res) + _md_junction(res)
+    L += _md_nocrash(res) + _md_curve(res) + _md_paired(res) + _md_junction(res) + _md_validation(res)
     L += _md_corl_mismatch(res)
     L += _md_monitor(res)
     L += ["", "## Figures", ""] + [f"- {k}: ![{k}]({v})" for k, v in figures.items()]
@@ -515,12 +591,23 @@ def markdown(res: dict, settings: dict, figures: dict[str, str]) -> str:
 def _md_tables(res: dict, settings: dict) -> list[str]:
     """Title, settings, the Table 2 and Table 3 layouts."""
     arms, conds, tasks = res["arms"], res["conditions"], res["tasks"]
+    protocol = res.get("protocol") or {}
+    if protocol.get("recipe"):  # the converged study: a recipe, its final checkpoint, its serving
+        training = (
+            f"Training: {protocol['recipe']}, matching weight {protocol.get('matching_weight')}; the final "
+            f"checkpoint exported and served ({protocol.get('serving', '?')})."
+        )
+    else:
+        training = (
+            f"Training: preset `{settings.get('preset')}`, batch {settings.get('batch_size')}, at most "
+            f"{settings.get('steps')} steps or {settings.get('train_minutes')} minutes per run; best.pt (lowest "
+            "validation action MSE) exported and served."
+        )
     return [
         "# sncm study: SNCM against CIL",
         "",
-        f"Arms {', '.join(arms)}; seeds {res['seeds']}; the same data, budget, batch and seeds in every arm. Training: "
-        f"preset `{settings.get('preset')}`, batch {settings.get('batch_size')}, at most {settings.get('steps')} steps or "
-        f"{settings.get('train_minutes')} minutes per run; best.pt (lowest validation action MSE) exported and served. "
+        f"Arms {', '.join(arms)}; seeds {res['seeds']}; the same data, budget, batch and seeds in every arm. "
+        f"{training} "
         f"Evaluation over /act: the junction test ({res['probes']} probes per run) and CoRL2017 at "
         f"{settings.get('bench_episodes')} episodes per task and weather ({res['episodes']} episodes per run). "
         f"Settings fixed in study.json when the study started ({settings.get('created_at', '?')}).",
@@ -601,7 +688,44 @@ def _md_nocrash(res: dict) -> list[str]:
     ]
     for name, p in nc["paired"].items():
         L += [_verdict(p[t], f"NoCrash {t}, paired {name}") for t in tasks] + [""]
+    ends = res.get("nocrash_endings") or {}
+    kinds = sorted({k for a in ends.values() for cell in a.values() for k in cell})
+    if ends:
+        L += [
+            "How the episodes ended (all seeds pooled):",
+            "",
+            "| arm | task | " + " | ".join(kinds) + " |",
+            "|" + "---|" * (2 + len(kinds)),
+            *[
+                f"| {a} | {t} | " + " | ".join(str(ends[a][t].get(k, 0)) for k in kinds) + " |"
+                for a in arms
+                for t in tasks
+                if t in ends.get(a, {})
+            ],
+            "",
+        ]
     return L
+
+
+def _md_validation(res: dict) -> list[str]:
+    """The validation action MSE of each arm's served checkpoints."""
+    val = res.get("validation_mse") or {}
+    if not any(v["mean"] is not None for v in val.values()):
+        return []
+    fmt = lambda v: "–" if v is None else f"{v:.4f}"  # noqa: E731
+    return [
+        "## Validation action MSE of the served checkpoints (the expert's validation recordings)",
+        "",
+        "| arm | mean | per seed |",
+        "|---|---|---|",
+        *[
+            f"| {a} | {fmt(v['mean'])} | "
+            + ", ".join(f"s{s} {fmt(x)}" for s, x in v["per_seed"].items())
+            + " |"
+            for a, v in val.items()
+        ],
+        "",
+    ]
 
 
 def _md_curve(res: dict) -> list[str]:
@@ -623,6 +747,14 @@ def _md_curve(res: dict) -> list[str]:
                 for s in steps
             ]
             L.append(f"| {arm}, {what} | " + " | ".join(cells) + " |")
+    for name, pts in (res.get("learning_curve_paired") or {}).items():
+        cells = [
+            f"{_fmt(pts[s]['turn_follow'])} (n={pts[s]['seeds']})"
+            if s in pts and pts[s]["turn_follow"]
+            else "–"
+            for s in steps
+        ]
+        L.append(f"| **{name}**, turns (paired, points) | " + " | ".join(cells) + " |")
     return L + [""]
 
 
@@ -714,6 +846,8 @@ def _md_corl_mismatch(res: dict) -> list[str]:
 def _md_monitor(res: dict) -> list[str]:
     """The service's D_B per arm and command after each run's drive."""
     arms = res["arms"]
+    if all(v is None for a in arms for v in res["monitor_db"][a].values()):
+        return []  # no run was watched by the service's monitor (the converged study)
     L: list[str] = []
     L += [
         "",
@@ -748,7 +882,15 @@ def write_report(dirs: list[Path], out: Path, *, figures: bool = True) -> dict[s
     )
     res = analyse(runs, order)
     res["primary"] = primary_endpoint(dirs[0], res)
-    res["learning_curve"] = learning_curve(runs, load_curve_only(dirs), res["arms"], np.random.default_rng(1))
+    curve_only = load_curve_only(dirs)
+    res["learning_curve"] = learning_curve(runs, curve_only, res["arms"], np.random.default_rng(1))
+    res["learning_curve_paired"] = learning_curve_paired(
+        runs, curve_only, res["arms"], np.random.default_rng(2)
+    )
+    res["validation_mse"] = validation_mse(runs, res["arms"])
+    res["nocrash_endings"] = nocrash_endings(runs, res["arms"]) if res["nocrash"] else {}
+    protocol_path = dirs[0] / "protocol.json"
+    res["protocol"] = json.loads(protocol_path.read_text()) if protocol_path.exists() else None
     out.mkdir(parents=True, exist_ok=True)
     figs: dict[str, str] = {}
     if figures and any(len(p) > 1 for p in res["learning_curve"].values()):
@@ -783,12 +925,14 @@ def _case_figures(runs: dict, a: str, b: str, out: Path) -> dict[str, str]:
     from sncm.workflows.visualize import bundle_activations, heatmaps, plot_grid
 
     figs: dict[str, str] = {}
+    if any(bundle_of(r["folder"]) is None for arm in (a, b) for r in runs[arm].values()):
+        return figs  # records without their bundles: nothing to re-drive
     frames_for_fig7 = []
     for first, second, name in ((a, b, "fig6_cases.png"), (b, a, "fig6_reverse.png")):
         cases = []
         for pid, seed in fig6_cases(runs, first, second):
             strips = {
-                f"{arm} s{seed}": record_probe_frames(runs[arm][seed]["folder"] / "bundle", pid)
+                f"{arm} s{seed}": record_probe_frames(bundle_of(runs[arm][seed]["folder"]), pid)
                 for arm in (first, second)
             }
             cases.append({"title": f"{pid}: {first} mismatched, {second} followed", "strips": strips})
@@ -798,7 +942,7 @@ def _case_figures(runs: dict, a: str, b: str, out: Path) -> dict[str, str]:
     if frames_for_fig7:
         frames = np.stack(frames_for_fig7[:6])
         maps = {
-            arm: heatmaps(bundle_activations(runs[arm][min(runs[arm])]["folder"] / "bundle", frames))
+            arm: heatmaps(bundle_activations(bundle_of(runs[arm][min(runs[arm])]["folder"]), frames))
             for arm in (a, b)
         }
         figs["Fig. 7 style first-layer heatmaps"] = plot_grid(frames, maps, out / "fig7_heatmaps.png").name

@@ -1,0 +1,165 @@
+"""``sncm study pack SRC DEST``: the records of a study's finished jobs, ready to commit.
+
+A study's run folders hold what a job needs to run (recordings, checkpoints, bundles, TensorBoard
+events: gigabytes) beside what its figures come from (per-episode and per-probe rows, training and
+validation curves, settings, machine, commit: a few megabytes). ``pack`` copies the second kind of
+every finished job (``runs/*/done.json``, ``curve_runs/*/done.json``) into DEST with the same layout,
+so ``sncm study report DEST --no-figures`` rebuilds the report's tables from DEST alone:
+
+- JSON Lines records are written gzip-compressed (``.jsonl.gz``, no timestamp in the header, so an
+  unchanged job packs to the same bytes and commits nothing new);
+- folders of data and models are left out: recordings (``data/``, ``val/``), ``checkpoints/``,
+  ``tb/``, every bundle (a folder with a ``manifest.json``), ``.h5`` / ``.pt`` / ``.onnx`` files,
+  the servers' logs; a symlinked run (an adopted recipe run) is packed as its target's records;
+- absolute paths under the checkout become relative to it (``runs/...``); a text that still names a
+  path of the machine (``/tmp/...``, a home folder) is refused, naming the file.
+
+``study.json`` and ``protocol.json`` are copied too, and refused if DEST already holds other ones.
+Jobs not finished are not packed (listed in the output); a job packed earlier is packed again.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gzip
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+from sncm.provenance import MACHINE_PATH
+from sncm.workflows.study import DONE_FILE, SETTINGS_FILE
+
+SKIP_DIRS = {"data", "val", "checkpoints", "tb", "__pycache__"}
+SKIP_SUFFIXES = {".h5", ".pt", ".onnx", ".npz", ".npy", ".tmp", ".lock"}
+SKIP_NAMES = {"serve.log", "export.log", "server.log"}
+TEXT_SUFFIXES = {".json", ".jsonl", ".csv", ".md", ".txt", ".log", ".yaml"}
+MAX_PNG_BYTES = 1_500_000
+PROTOCOL_FILE = "protocol.json"
+
+
+class PackError(ValueError):
+    pass
+
+
+def checkout_root(path: Path) -> Path:
+    """The git checkout ``path`` lies in (absolute paths under it are written relative to it), else
+    the folder above the study's ``runs/`` (or above the study folder)."""
+    try:
+        out = subprocess.run(
+            ["git", "-C", str(path), "rev-parse", "--show-toplevel"],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        return Path(out.stdout.strip()).resolve()
+    except (OSError, subprocess.CalledProcessError):
+        here = path.resolve()
+        return here.parent.parent if here.parent.name == "runs" else here.parent
+
+
+def _relative_text(text: str, roots: list[Path], where: Path) -> str:
+    for root in roots:
+        text = text.replace(f"{root}/", "").replace(str(root), ".")
+    left = sorted({m.group(0) for m in MACHINE_PATH.finditer(text)})
+    if left:
+        raise PackError(f"{where}: names a path of this machine outside the checkout ({', '.join(left[:3])})")
+    return text
+
+
+def _wanted(rel: Path, path: Path) -> bool:
+    if any(part in SKIP_DIRS for part in rel.parts[:-1]):
+        return False
+    if path.suffix in SKIP_SUFFIXES or path.name in SKIP_NAMES:
+        return False
+    if path.suffix == ".png" and path.stat().st_size > MAX_PNG_BYTES:
+        return False
+    return path.suffix in TEXT_SUFFIXES or path.suffix in {".png", ".gz"}
+
+
+def _walk(folder: Path):
+    """Files under ``folder`` (following a symlinked run), leaving out bundles and data folders."""
+    for child in sorted(folder.iterdir()):
+        if child.is_dir():
+            if child.name in SKIP_DIRS or (child / "manifest.json").exists():
+                continue
+            yield from _walk(child)
+        elif child.is_file():
+            yield child
+
+
+def pack_file(src: Path, dest: Path, roots: list[Path]) -> Path:
+    """One file into ``dest`` (a ``.jsonl`` one as ``.jsonl.gz``), its paths made relative."""
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    if src.suffix in TEXT_SUFFIXES:
+        text = _relative_text(src.read_text(errors="replace"), roots, src)
+        if src.suffix == ".jsonl":
+            dest = dest.with_name(dest.name + ".gz")
+            with open(dest, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", mtime=0, filename="") as gz:
+                gz.write(text.encode())
+        else:
+            dest.write_text(text)
+    elif src.suffix == ".gz" and src.name.endswith(".jsonl.gz"):
+        text = _relative_text(gzip.decompress(src.read_bytes()).decode(), roots, src)
+        with open(dest, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", mtime=0, filename="") as gz:
+            gz.write(text.encode())
+    else:
+        shutil.copyfile(src, dest)
+    return dest
+
+
+def pack(src: Path, dest: Path) -> dict:
+    """Pack every finished job of study folder ``src`` into ``dest``; returns what was packed and left."""
+    src, dest = Path(src), Path(dest)
+    if not (src / SETTINGS_FILE).exists():
+        raise PackError(f"{src}: not a study folder (no {SETTINGS_FILE})")
+    roots = [checkout_root(src)]
+    dest.mkdir(parents=True, exist_ok=True)
+    for name in (SETTINGS_FILE, PROTOCOL_FILE):
+        if not (src / name).exists():
+            continue
+        here = json.loads(_relative_text((src / name).read_text(), roots, src / name))
+        there = dest / name
+        if there.exists() and json.loads(there.read_text()) != here:
+            raise PackError(f"{there} holds another study's settings: pack into another folder")
+        if not there.exists():
+            pack_file(src / name, there, roots)
+    packed, unfinished, files = [], [], 0
+    for group in ("runs", "curve_runs"):
+        for job in sorted(p for p in (src / group).glob("*") if p.is_dir()):
+            if not (job / DONE_FILE).exists():
+                unfinished.append(f"{group}/{job.name}")
+                continue
+            target = dest / group / job.name
+            if target.exists():
+                shutil.rmtree(target)  # packed again whole: nothing stale from an earlier pack
+            for f in _walk(job):
+                rel = f.relative_to(job)
+                if _wanted(rel, f):
+                    pack_file(f, target / rel, roots)
+                    files += 1
+            packed.append(f"{group}/{job.name}")
+    return {"packed": packed, "unfinished": unfinished, "files": files}
+
+
+def main(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(
+        prog="sncm study pack",
+        description="Copy the records of a study's finished jobs (no data, checkpoints or bundles) into a "
+        "folder to commit; `sncm study report DEST --no-figures` rebuilds the tables from it.",
+    )
+    p.add_argument("src", type=Path, help="the study folder the jobs run in")
+    p.add_argument("dest", type=Path, help="where the records go (e.g. benchmarks/results/study_converged)")
+    a = p.parse_args(argv)
+    try:
+        got = pack(a.src, a.dest)
+    except (PackError, OSError) as exc:
+        print(f"sncm study pack: error: {exc}", file=sys.stderr)
+        return 2
+    print(
+        f"packed {len(got['packed'])} finished jobs ({got['files']} files) into {a.dest}: {', '.join(got['packed'])}"
+    )
+    if got["unfinished"]:
+        print(f"not finished, not packed: {', '.join(got['unfinished'])}")
+    return 0
