@@ -68,9 +68,7 @@ def _relative_text(text: str, roots: list[Path], where: Path) -> str:
     return text
 
 
-def _wanted(rel: Path, path: Path) -> bool:
-    if any(part in SKIP_DIRS for part in rel.parts[:-1]):
-        return False
+def _wanted(path: Path) -> bool:
     if path.suffix in SKIP_SUFFIXES or path.name in SKIP_NAMES:
         return False
     if path.suffix == ".png" and path.stat().st_size > MAX_PNG_BYTES:
@@ -89,6 +87,12 @@ def _walk(folder: Path):
             yield child
 
 
+def _write_gz(dest: Path, text: str) -> None:
+    """gzip without a timestamp or name in its header: the same text packs to the same bytes."""
+    with open(dest, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", mtime=0, filename="") as gz:
+        gz.write(text.encode())
+
+
 def pack_file(src: Path, dest: Path, roots: list[Path]) -> Path:
     """One file into ``dest`` (a ``.jsonl`` one as ``.jsonl.gz``), its paths made relative."""
     dest.parent.mkdir(parents=True, exist_ok=True)
@@ -96,14 +100,11 @@ def pack_file(src: Path, dest: Path, roots: list[Path]) -> Path:
         text = _relative_text(src.read_text(errors="replace"), roots, src)
         if src.suffix == ".jsonl":
             dest = dest.with_name(dest.name + ".gz")
-            with open(dest, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", mtime=0, filename="") as gz:
-                gz.write(text.encode())
+            _write_gz(dest, text)
         else:
             dest.write_text(text)
-    elif src.suffix == ".gz" and src.name.endswith(".jsonl.gz"):
-        text = _relative_text(gzip.decompress(src.read_bytes()).decode(), roots, src)
-        with open(dest, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", mtime=0, filename="") as gz:
-            gz.write(text.encode())
+    elif src.name.endswith(".jsonl.gz"):
+        _write_gz(dest, _relative_text(gzip.decompress(src.read_bytes()).decode(), roots, src))
     else:
         shutil.copyfile(src, dest)
     return dest
@@ -136,7 +137,7 @@ def pack(src: Path, dest: Path) -> dict:
                 shutil.rmtree(target)  # packed again whole: nothing stale from an earlier pack
             for f in _walk(job):
                 rel = f.relative_to(job)
-                if _wanted(rel, f):
+                if _wanted(f):
                     pack_file(f, target / rel, roots)
                     files += 1
             packed.append(f"{group}/{job.name}")
