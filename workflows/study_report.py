@@ -257,18 +257,41 @@ def _fmt(ci: tuple[float, float, float] | None, scale: float = 100.0, digits: in
     return f"{m:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
 
 
-def _verdict(ci: tuple[float, float, float] | None, what: str, unit: str = "points") -> str:
+def _fixed_at(settings: dict) -> str:
+    """The commit (and time, where recorded) study.json fixed; "dirty" said where it was."""
+    commit = settings.get("commit")
+    parts = [f"commit {commit[:7]}" + (", dirty" if settings.get("dirty") else "")] if commit else []
+    if settings.get("created_at"):
+        parts.append(str(settings["created_at"]))
+    return "; ".join(parts) or "no commit recorded"
+
+
+def _nocrash_sentence(res: dict) -> str:
+    nc = res.get("nocrash") or {}
+    if not nc:
+        return ""
+    return f"NoCrash {' and '.join(nc['tasks'])} on the test routes ({nc['episodes']} episodes per run). "
+
+
+def _verdict(
+    ci: tuple[float, float, float] | None,
+    what: str,
+    pair: str = "B - A",
+    lower_is_better: bool = False,
+    unit: str = "points",
+) -> str:
+    """One sentence on a paired difference `pair` ("b - a"), naming the arm that is ahead.
+
+    For a rate where lower is better (a mismatch rate) a negative difference puts b ahead."""
     if ci is None:
         return f"{what}: not measured."
+    b, a = (pair.split(" - ", 1) + ["A"])[:2]
     m, lo, hi = (100 * v for v in ci)
-    if lo > 0:
-        return f"{what}: B is ahead by {m:.1f} {unit} (95 % interval {lo:.1f} to {hi:.1f}, excludes zero)."
-    if hi < 0:
-        return f"{what}: B is behind by {-m:.1f} {unit} (95 % interval {lo:.1f} to {hi:.1f}, excludes zero)."
-    return (
-        f"{what}: no measurable difference (B - A = {m:.1f} {unit}, 95 % interval {lo:.1f} to {hi:.1f} "
-        "includes zero)."
-    )
+    span = f"{b} - {a} = {m:+.1f} {unit}, 95 % interval {lo:.1f} to {hi:.1f}"
+    if lo > 0 or hi < 0:
+        b_ahead = (hi < 0) if lower_is_better else (lo > 0)
+        return f"{what}: {b if b_ahead else a} is ahead by {abs(m):.1f} {unit} ({span}, excludes zero)."
+    return f"{what}: no measurable difference ({span}, includes zero)."
 
 
 def analyse(runs: dict[str, dict[int, dict]], arm_order: list[str], seed: int = 0) -> dict:
@@ -610,7 +633,8 @@ def _md_tables(res: dict, settings: dict) -> list[str]:
         f"{training} "
         f"Evaluation over /act: the junction test ({res['probes']} probes per run) and CoRL2017 at "
         f"{settings.get('bench_episodes')} episodes per task and weather ({res['episodes']} episodes per run). "
-        f"Settings fixed in study.json when the study started ({settings.get('created_at', '?')}).",
+        f"{_nocrash_sentence(res)}Settings fixed in study.json when the study started "
+        f"({_fixed_at(settings)}).",
         "",
         "Figures are means over seeds with a 95 % two-level bootstrap interval (seeds, then episodes or probes).",
         "",
@@ -687,7 +711,7 @@ def _md_nocrash(res: dict) -> list[str]:
         "",
     ]
     for name, p in nc["paired"].items():
-        L += [_verdict(p[t], f"NoCrash {t}, paired {name}") for t in tasks] + [""]
+        L += [_verdict(p[t], f"NoCrash {t}, paired {name}", name) for t in tasks] + [""]
     ends = res.get("nocrash_endings") or {}
     kinds = sorted({k for a in ends.values() for cell in a.values() for k in cell})
     if ends:
@@ -764,16 +788,18 @@ def _md_paired(res: dict) -> list[str]:
     L: list[str] = []
     for name, p in res["paired"].items():
         L += [
-            f"## Paired difference {name} (B - A)",
+            f"## Paired difference {name}",
             "",
-            _verdict(p.get("success/cells"), "Average CoRL success over cells (Table 2)"),
-            _verdict(p["success/all"], "Average CoRL success over pooled episodes"),
+            _verdict(p.get("success/cells"), "Average CoRL success over cells (Table 2)", name),
+            _verdict(p["success/all"], "Average CoRL success over pooled episodes", name),
             _verdict(
                 p["junction_turn_mismatch"],
-                "Junction-test mismatch rate (turn commands; negative = B mismatches less)",
+                "Junction-test mismatch rate (turn commands; lower is better)",
+                name,
+                lower_is_better=True,
             ),
             "",
-            "| cell | B - A success [points, 95 %] |",
+            f"| cell | {name} success [points, 95 %] |",
             "|---|---|",
         ]
         L += [

@@ -96,9 +96,14 @@ def test_bootstrap_intervals():
     a = [rng.random(200) < 0.5 for _ in range(3)]
     b = [rng.random(200) < 0.9 for _ in range(3)]
     d = _boot_paired(a, b, rng)
-    assert 0.3 < d[0] < 0.5 and d[1] > 0 and "ahead" in _verdict(d, "x")
+    assert 0.3 < d[0] < 0.5 and d[1] > 0 and "x: sncm is ahead by" in _verdict(d, "x", "sncm - cil")
+    # a rate where lower is better (mismatch): the same positive difference puts the other arm ahead
+    assert "x: cil is ahead by" in _verdict(d, "x", "sncm - cil", lower_is_better=True)
+    neg = tuple(-v for v in reversed(d))
+    assert "x: sncm is ahead by" in _verdict(neg, "x", "sncm - cil", lower_is_better=True)
+    assert "x: cil is ahead by" in _verdict(neg, "x", "sncm - cil")
     same = _boot_paired(a, a, rng)
-    assert same == (0.0, 0.0, 0.0) and "no measurable difference" in _verdict(same, "x")
+    assert same == (0.0, 0.0, 0.0) and "no measurable difference" in _verdict(same, "x", "sncm - cil")
 
 
 def test_nocrash_rows_pair_the_same_episodes_and_say_who_is_ahead():
@@ -120,7 +125,7 @@ def test_nocrash_rows_pair_the_same_episodes_and_say_who_is_ahead():
     reg, dense = nc["paired"]["sncm - cil"]["regular"], nc["paired"]["sncm - cil"]["dense"]
     assert reg[1] > 0 and dense[1] < 0 < dense[2]  # ahead on regular; dense alike (both 20 %)
     text = "\n".join(_md_nocrash({"arms": ["cil", "sncm"], "nocrash": nc}))
-    assert "NoCrash regular, paired sncm - cil: B is ahead" in text and "NoCrash dense" in text
+    assert "NoCrash regular, paired sncm - cil: sncm is ahead" in text and "NoCrash dense" in text
     runs["cil"][0]["nocrash"] = {}  # a run without NoCrash records: no NoCrash section at all
     assert _nocrash(runs, ["cil", "sncm"], rng) == {}
 
@@ -195,7 +200,7 @@ def test_study_end_to_end_killed_and_resumed(tmp_path, tiny_data_dir, tiny_val_d
     assert "sncm - cil" in res["paired"]
     md = (out / "report.md").read_text()
     assert "## Table 2 layout" in md and "| Method | New town & weather T1 |" in md
-    assert "## Paired difference sncm - cil (B - A)" in md and "95 % interval" in md
+    assert "## Paired difference sncm - cil" in md and "95 % interval" in md
     assert (out / "training_curves.png").stat().st_size > 10_000 and (out / "summary.png").exists()
     # the report merges run folders: the same folder again gives the same tables
     assert sncm_main(["study", "report", str(out), "--out", str(tmp_path / "merged"), "--no-figures"]) == 0
