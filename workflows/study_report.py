@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -403,10 +404,23 @@ def _nocrash(runs: dict[str, dict[int, dict]], arms: list[str], rng: np.random.G
         for b in arms[1:]:
             shared = sorted(set(runs[arms[0]]) & set(runs[b]))
             ra, rb = {k: runs[arms[0]][k] for k in shared}, {k: runs[b][k] for k in shared}
-            out["paired"].setdefault(f"{b} - {arms[0]}", {})[t] = _boot_paired(
-                _aligned(ra, "nocrash", tid, success), _aligned(rb, "nocrash", tid, success), rng
-            )
+            xa, xb = _aligned(ra, "nocrash", tid, success), _aligned(rb, "nocrash", tid, success)
+            out["paired"].setdefault(f"{b} - {arms[0]}", {})[t] = _boot_paired(xa, xb, rng)
+            out.setdefault("per_seed", {}).setdefault(f"{b} - {arms[0]}", {})[t] = {
+                k: float(y.mean() - x.mean()) for k, x, y in zip(shared, xa, xb, strict=True) if len(x)
+            }
     return out
+
+
+def _per_seed_sentence(per_seed: dict[int, float] | None, pair: str) -> str:
+    """The paired difference seed by seed, and how many seeds agree in sign: with three seeds the
+    bootstrap's seed level has only ten distinct draws, so the reader also gets the seeds themselves."""
+    if not per_seed:
+        return ""
+    pos, neg = sum(v > 0 for v in per_seed.values()), sum(v < 0 for v in per_seed.values())
+    each = ", ".join(f"s{k} {100 * v:+.1f}" for k, v in sorted(per_seed.items()))
+    b = pair.split(" - ", 1)[0]
+    return f"Per seed ({pair}): {each} points ({b} ahead on {pos} of {len(per_seed)} seeds, behind on {neg})."
 
 
 def _mean(xs) -> float | None:
@@ -604,6 +618,16 @@ def markdown(res: dict, settings: dict, figures: dict[str, str]) -> str:
             f"**{p['verdict']}**",
             "",
         ]
+        a, b = res["arms"][0], res["arms"][1] if len(res["arms"]) > 1 else None
+        seeds = _per_seed_sentence(p.get("per_seed"), f"{b} - {a}") if b else ""
+        if seeds:
+            n = len(p["per_seed"])
+            L += [
+                seeds + f" With {n} seed{'s' * (n != 1)} the bootstrap's seed level has only "
+                f"{math.comb(2 * n - 1, n)} distinct draws, so the interval can understate the spread "
+                "from one seed to the next; the seeds themselves are given for that.",
+                "",
+            ]
     L += _md_nocrash(res) + _md_curve(res) + _md_paired(res) + _md_junction(res) + _md_validation(res)
     L += _md_corl_mismatch(res)
     L += _md_monitor(res)
@@ -688,10 +712,12 @@ def primary_endpoint(folder: Path, res: dict) -> dict | None:
             verdict = f"At convergence {b} is behind {a} by {-m:.1f} points [{lo:.1f}, {hi:.1f}]"
         else:
             verdict = (
-                f"At convergence {b} is not measurably ahead of {a}: {m:+.1f} points [{lo:.1f}, {hi:.1f}]"
+                f"At convergence {b} is neither measurably ahead of nor behind {a}: {m:+.1f} points "
+                f"[{lo:.1f}, {hi:.1f}]"
             )
         verdict += " of NoCrash-regular success (paired, 95 % two-level bootstrap over seeds and episodes)."
-    return {"endpoint": named, "paired": ci, "verdict": verdict}
+    per_seed = (nc.get("per_seed", {}).get(f"{b} - {a}") or {}).get("regular")
+    return {"endpoint": named, "paired": ci, "per_seed": per_seed, "verdict": verdict}
 
 
 def _md_nocrash(res: dict) -> list[str]:
@@ -711,7 +737,10 @@ def _md_nocrash(res: dict) -> list[str]:
         "",
     ]
     for name, p in nc["paired"].items():
-        L += [_verdict(p[t], f"NoCrash {t}, paired {name}", name) for t in tasks] + [""]
+        for t in tasks:
+            L += [_verdict(p[t], f"NoCrash {t}, paired {name}", name)]
+            L += [x for x in [_per_seed_sentence(nc.get("per_seed", {}).get(name, {}).get(t), name)] if x]
+        L += [""]
     ends = res.get("nocrash_endings") or {}
     kinds = sorted({k for a in ends.values() for cell in a.values() for k in cell})
     if ends:

@@ -126,6 +126,15 @@ def test_nocrash_rows_pair_the_same_episodes_and_say_who_is_ahead():
     assert reg[1] > 0 and dense[1] < 0 < dense[2]  # ahead on regular; dense alike (both 20 %)
     text = "\n".join(_md_nocrash({"arms": ["cil", "sncm"], "nocrash": nc}))
     assert "NoCrash regular, paired sncm - cil: sncm is ahead" in text and "NoCrash dense" in text
+    # seed by seed: each seed's own paired difference (the seeds a three-seed bootstrap hides)
+    per = nc["per_seed"]["sncm - cil"]["regular"]
+
+    def rate(arm, s):
+        return np.mean([e["success"] for e in runs[arm][s]["nocrash"].values() if e["task"] == "regular"])
+
+    assert sorted(per) == [0, 1, 2]
+    assert all(abs(per[s] - (rate("sncm", s) - rate("cil", s))) < 1e-12 for s in per)
+    assert "sncm ahead on 3 of 3 seeds, behind on 0" in text
     runs["cil"][0]["nocrash"] = {}  # a run without NoCrash records: no NoCrash section at all
     assert _nocrash(runs, ["cil", "sncm"], rng) == {}
 
@@ -135,7 +144,7 @@ def test_the_primary_endpoint_named_in_protocol_json_gets_its_sentence(tmp_path)
     (tmp_path / "protocol.json").write_text(json.dumps({"primary_endpoint": "NoCrash regular success, test"}))
     for ci, words in (
         ((0.12, 0.05, 0.2), "sncm is ahead of cil by 12.0 points [5.0, 20.0]"),
-        ((0.02, -0.04, 0.09), "sncm is not measurably ahead of cil: +2.0 points [-4.0, 9.0]"),
+        ((0.02, -0.04, 0.09), "sncm is neither measurably ahead of nor behind cil: +2.0 points [-4.0, 9.0]"),
         ((-0.1, -0.2, -0.01), "sncm is behind cil by 10.0 points"),
     ):
         res = {"arms": ["cil", "sncm"], "nocrash": {"paired": {"sncm - cil": {"regular": ci}}}}
