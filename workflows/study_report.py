@@ -274,10 +274,17 @@ def _nocrash_sentence(res: dict) -> str:
     return f"NoCrash {' and '.join(nc['tasks'])} on the test routes ({nc['episodes']} episodes per run). "
 
 
+def _lead(ci: tuple[float, float, float], lower_is_better: bool = False) -> int:
+    """+1 where b (of a paired b - a) is measurably ahead, -1 where a is, 0 where the interval holds 0."""
+    _, lo, hi = ci
+    sign = 1 if lo > 0 else -1 if hi < 0 else 0
+    return -sign if lower_is_better else sign
+
+
 def _verdict(
     ci: tuple[float, float, float] | None,
     what: str,
-    pair: str = "B - A",
+    pair: str,
     lower_is_better: bool = False,
     unit: str = "points",
 ) -> str:
@@ -286,12 +293,12 @@ def _verdict(
     For a rate where lower is better (a mismatch rate) a negative difference puts b ahead."""
     if ci is None:
         return f"{what}: not measured."
-    b, a = (pair.split(" - ", 1) + ["A"])[:2]
+    b, a = pair.split(" - ", 1)
     m, lo, hi = (100 * v for v in ci)
     span = f"{b} - {a} = {m:+.1f} {unit}, 95 % interval {lo:.1f} to {hi:.1f}"
-    if lo > 0 or hi < 0:
-        b_ahead = (hi < 0) if lower_is_better else (lo > 0)
-        return f"{what}: {b if b_ahead else a} is ahead by {abs(m):.1f} {unit} ({span}, excludes zero)."
+    lead = _lead(ci, lower_is_better)
+    if lead:
+        return f"{what}: {b if lead > 0 else a} is ahead by {abs(m):.1f} {unit} ({span}, excludes zero)."
     return f"{what}: no measurable difference ({span}, includes zero)."
 
 
@@ -706,9 +713,10 @@ def primary_endpoint(folder: Path, res: dict) -> dict | None:
         verdict = f"No NoCrash regular records for both {a} and {b} yet: no verdict."
     else:
         m, lo, hi = (100 * v for v in ci)
-        if lo > 0:
+        lead = _lead(ci)
+        if lead > 0:
             verdict = f"At convergence {b} is ahead of {a} by {m:.1f} points [{lo:.1f}, {hi:.1f}]"
-        elif hi < 0:
+        elif lead < 0:
             verdict = f"At convergence {b} is behind {a} by {-m:.1f} points [{lo:.1f}, {hi:.1f}]"
         else:
             verdict = (
