@@ -185,7 +185,7 @@ def plot_learning_curve(curve: dict, path: Path) -> Path:
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.8), sharey=True)
     for ax, key, title in ((axes[0], "turn_follow", "turn commands"), (axes[1], "follow", "all commands")):
-        for arm, pts in curve.items():
+        for i, (arm, pts) in enumerate(curve.items()):
             steps = [s for s in sorted(pts) if pts[s][key]]
             if not steps:
                 continue
@@ -193,15 +193,19 @@ def plot_learning_curve(curve: dict, path: Path) -> Path:
             lo, hi = [100 * pts[s][key][1] for s in steps], [100 * pts[s][key][2] for s in steps]
             (line,) = ax.plot(steps, m, "o-", label=arm)
             ax.fill_between(steps, lo, hi, color=line.get_color(), alpha=0.2)
-            for s, y in zip(steps, m, strict=True):
-                ax.annotate(
-                    f"n={pts[s]['seeds']}", (s, y), fontsize=7, textcoords="offset points", xytext=(3, -10)
-                )
+            for s in steps:
+                # seeds per point in a row of its own along the bottom, one row per arm in its
+                # colour: beside the points, the two arms' labels print over each other where
+                # their points coincide
+                ax.text(s, 3 + 6 * i, f"n={pts[s]['seeds']}", fontsize=7, color=line.get_color(), ha="center")
         ax.set(xlabel="training steps", ylim=(0, 100), title=f"junction test, {title} followed [%]")
         ax.grid(alpha=0.3)
         if ax.get_legend_handles_labels()[0]:
             ax.legend()
-    fig.suptitle("Mean over seeds, 95 % two-level bootstrap interval (the curve's probes)", fontsize=9)
+    fig.suptitle(
+        "Mean over seeds, 95 % two-level bootstrap interval (the curve's probes); n = seeds at each point",
+        fontsize=9,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
