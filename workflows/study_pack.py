@@ -16,6 +16,11 @@ so ``sncm study report DEST --no-figures`` rebuilds the report's tables from DES
 
 ``study.json`` and ``protocol.json`` are copied too, and refused if DEST already holds other ones.
 Jobs not finished are not packed (listed in the output); a job packed earlier is packed again.
+
+``--bundles``: each finished end-point job's served bundle (``bundle/`` or ``recipe/bundle/``, ~14 MB)
+goes with its records, as ``DEST/runs/<job>/bundle/``, so the report's Fig. 6 strips (which re-drive
+probes) can be drawn from DEST even after the machine that trained the job is gone. A bundle packed
+earlier is kept when a job is packed again, with or without ``--bundles``.
 """
 
 from __future__ import annotations
@@ -110,8 +115,32 @@ def pack_file(src: Path, dest: Path, roots: list[Path]) -> Path:
     return dest
 
 
-def pack(src: Path, dest: Path) -> dict:
-    """Pack every finished job of study folder ``src`` into ``dest``; returns what was packed and left."""
+def _served_bundle(job: Path) -> Path | None:
+    for b in (job / "bundle", job / "recipe" / "bundle"):
+        if (b / "manifest.json").exists():
+            return b
+    return None
+
+
+def pack_bundle(bundle: Path, dest: Path, roots: list[Path]) -> int:
+    """A served bundle's files into ``dest`` (its manifest's paths made relative); returns the count."""
+    if dest.exists():
+        shutil.rmtree(dest)
+    n = 0
+    for f in sorted(bundle.iterdir()):
+        if f.is_file():
+            dest.mkdir(parents=True, exist_ok=True)
+            if f.suffix in TEXT_SUFFIXES:
+                (dest / f.name).write_text(_relative_text(f.read_text(errors="replace"), roots, f))
+            else:
+                shutil.copyfile(f, dest / f.name)
+            n += 1
+    return n
+
+
+def pack(src: Path, dest: Path, bundles: bool = False) -> dict:
+    """Pack every finished job of study folder ``src`` into ``dest``; returns what was packed and left.
+    ``bundles``: end-point jobs' served bundles too (``runs/<job>/bundle/``)."""
     src, dest = Path(src), Path(dest)
     if not (src / SETTINGS_FILE).exists():
         raise PackError(f"{src}: not a study folder (no {SETTINGS_FILE})")
@@ -133,6 +162,11 @@ def pack(src: Path, dest: Path) -> dict:
                 unfinished.append(f"{group}/{job.name}")
                 continue
             target = dest / group / job.name
+            kept = None
+            if (target / "bundle" / "manifest.json").exists() and target.resolve() != job.resolve():
+                kept = dest / f".{job.name}.bundle"  # a bundle packed earlier outlives the repack
+                shutil.rmtree(kept, ignore_errors=True)
+                (target / "bundle").rename(kept)
             if target.exists():
                 shutil.rmtree(target)  # packed again whole: nothing stale from an earlier pack
             for f in _walk(job):
@@ -140,6 +174,14 @@ def pack(src: Path, dest: Path) -> dict:
                 if _wanted(f):
                     pack_file(f, target / rel, roots)
                     files += 1
+            served = _served_bundle(job) if bundles and group == "runs" else None
+            if served is not None:
+                files += pack_bundle(served, target / "bundle", roots)
+                if kept is not None:
+                    shutil.rmtree(kept)
+            elif kept is not None:
+                target.mkdir(parents=True, exist_ok=True)
+                kept.rename(target / "bundle")
             packed.append(f"{group}/{job.name}")
     return {"packed": packed, "unfinished": unfinished, "files": files}
 
@@ -147,14 +189,19 @@ def pack(src: Path, dest: Path) -> dict:
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(
         prog="sncm study pack",
-        description="Copy the records of a study's finished jobs (no data, checkpoints or bundles) into a "
+        description="Copy the records of a study's finished jobs (no data or checkpoints; bundles with --bundles) into a "
         "folder to commit; `sncm study report DEST --no-figures` rebuilds the tables from it.",
     )
     p.add_argument("src", type=Path, help="the study folder the jobs run in")
     p.add_argument("dest", type=Path, help="where the records go (e.g. benchmarks/results/study_converged)")
+    p.add_argument(
+        "--bundles",
+        action="store_true",
+        help="the end-point jobs' served bundles too (~14 MB each), for the report's re-driven Fig. 6 strips",
+    )
     a = p.parse_args(argv)
     try:
-        got = pack(a.src, a.dest)
+        got = pack(a.src, a.dest, bundles=a.bundles)
     except (PackError, OSError) as exc:
         print(f"sncm study pack: error: {exc}", file=sys.stderr)
         return 2

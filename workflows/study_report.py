@@ -551,10 +551,13 @@ def bundle_of(folder: Path) -> Path | None:
     return None
 
 
-def fig6_cases(runs: dict[str, dict[int, dict]], a: str, b: str, limit: int = 3) -> list[tuple[str, int]]:
-    """Probe ids (and a seed) where arm ``a`` took a wrong exit and ``b`` followed, most seeds first."""
+def fig6_cases(
+    runs: dict[str, dict[int, dict]], a: str, b: str, limit: int = 3, seeds: list[int] | None = None
+) -> list[tuple[str, int]]:
+    """Probe ids (and a seed) where arm ``a`` took a wrong exit and ``b`` followed, most seeds first;
+    ``seeds``: only these seeds (those whose bundles are here to re-drive)."""
     scores: dict[str, list[int]] = {}
-    for s in sorted(set(runs[a]) & set(runs[b])):
+    for s in sorted(set(runs[a]) & set(runs[b]) & set(runs[a] if seeds is None else seeds)):
         for pid, r in runs[a][s]["probes"].items():
             rb = runs[b][s]["probes"].get(pid)
             if rb is not None and r["command"] != "follow_lane" and not r["followed"] and rb["followed"]:
@@ -992,12 +995,20 @@ def _case_figures(runs: dict, a: str, b: str, out: Path) -> dict[str, str]:
     from sncm.workflows.visualize import bundle_activations, heatmaps, plot_grid
 
     figs: dict[str, str] = {}
-    if any(bundle_of(r["folder"]) is None for arm in (a, b) for r in runs[arm].values()):
+    # the seeds whose bundles both arms still have (a packed copy keeps a job's bundle only where it
+    # was committed with it); the strips and heatmaps come from those seeds, and their label says so
+    seeds = [
+        s
+        for s in sorted(set(runs[a]) & set(runs[b]))
+        if all(bundle_of(runs[arm][s]["folder"]) is not None for arm in (a, b))
+    ]
+    if not seeds:
         return figs  # records without their bundles: nothing to re-drive
+    of = "" if len(seeds) == len(set(runs[a]) & set(runs[b])) else f"; seed {', '.join(map(str, seeds))} only"
     frames_for_fig7 = []
     for first, second, name in ((a, b, "fig6_cases.png"), (b, a, "fig6_reverse.png")):
         cases = []
-        for pid, seed in fig6_cases(runs, first, second):
+        for pid, seed in fig6_cases(runs, first, second, seeds=seeds):
             strips = {
                 f"{arm} s{seed}": record_probe_frames(bundle_of(runs[arm][seed]["folder"]), pid)
                 for arm in (first, second)
@@ -1005,14 +1016,16 @@ def _case_figures(runs: dict, a: str, b: str, out: Path) -> dict[str, str]:
             cases.append({"title": f"{pid}: {first} mismatched, {second} followed", "strips": strips})
             frames_for_fig7 += [f for f, _ in strips[f"{first} s{seed}"][2:6:2]]
         if cases:
-            figs[f"Fig. 6 style ({first} wrong, {second} right)"] = plot_fig6(cases, out / name).name
+            figs[f"Fig. 6 style ({first} wrong, {second} right{of})"] = plot_fig6(cases, out / name).name
     if frames_for_fig7:
         frames = np.stack(frames_for_fig7[:6])
         maps = {
-            arm: heatmaps(bundle_activations(bundle_of(runs[arm][min(runs[arm])]["folder"]), frames))
+            arm: heatmaps(bundle_activations(bundle_of(runs[arm][seeds[0]]["folder"]), frames))
             for arm in (a, b)
         }
-        figs["Fig. 7 style first-layer heatmaps"] = plot_grid(frames, maps, out / "fig7_heatmaps.png").name
+        figs[f"Fig. 7 style first-layer heatmaps (seed {seeds[0]})"] = plot_grid(
+            frames, maps, out / "fig7_heatmaps.png"
+        ).name
     return figs
 
 

@@ -22,6 +22,7 @@ from sncm.workflows.study_report import (
     _md_nocrash,
     _nocrash,
     _verdict,
+    fig6_cases,
     learning_curve,
     primary_endpoint,
 )
@@ -181,6 +182,22 @@ def test_learning_curve_counts_every_seed_at_its_steps_and_the_end_on_the_curves
 
 
 @pytest.mark.slow
+def test_fig6_cases_rank_probes_by_seeds_and_keep_to_the_seeds_with_bundles():
+    def probes(wrong):  # two turn probes and a follow-lane one; ``wrong``: the ones not followed
+        cmds = {"p/a": "left", "p/b": "right", "p/c": "follow_lane"}
+        return {pid: {"command": c, "followed": pid not in wrong} for pid, c in cmds.items()}
+
+    runs = {
+        "cil": {0: {"probes": probes({"p/a", "p/c"})}, 1: {"probes": probes({"p/a", "p/b"})}},
+        "sncm": {0: {"probes": probes(set())}, 1: {"probes": probes({"p/b"})}},
+    }
+    # p/a: cil wrong and sncm right at both seeds, first; p/c is lane following, never a case
+    assert fig6_cases(runs, "cil", "sncm") == [("p/a", 0)]
+    assert fig6_cases(runs, "sncm", "cil") == []
+    assert fig6_cases(runs, "cil", "sncm", seeds=[1]) == [("p/a", 1)]  # only the seed with bundles
+    assert fig6_cases(runs, "cil", "sncm", seeds=[]) == []
+
+
 def test_study_end_to_end_killed_and_resumed(tmp_path, tiny_data_dir, tiny_val_dir):
     out = tmp_path / "study"
     cmd = [sys.executable, "-m", "sncm.workflows.cli", *_study_args(out, tiny_data_dir, tiny_val_dir)]

@@ -7,6 +7,7 @@ from __future__ import annotations
 import gzip
 import json
 import random
+import shutil
 from pathlib import Path
 
 import pytest
@@ -113,6 +114,25 @@ def test_pack_keeps_the_records_and_leaves_data_models_and_host_paths_out(study,
     before = {p: p.read_bytes() for p in dest.rglob("*") if p.is_file()}
     pack(study, dest)  # packed again: the same bytes (gzip without a timestamp)
     assert {p: p.read_bytes() for p in dest.rglob("*") if p.is_file()} == before
+
+
+def test_bundles_go_with_the_end_point_jobs_and_outlive_a_repack_without_them(study, tmp_path):
+    served = study / "runs" / "cil-s0" / "recipe" / "bundle"
+    (served / "manifest.json").write_text(json.dumps({"training": {"data": f"{study}/runs/cil-s0/data"}}))
+    (served / "perception.onnx").write_bytes(b"\x08onnx" * 100)
+    dest = tmp_path / "packed"
+    assert sncm_main(["study", "pack", str(study), str(dest), "--bundles"]) == 0
+    b = dest / "runs" / "cil-s0" / "bundle"
+    assert (b / "perception.onnx").read_bytes() == (served / "perception.onnx").read_bytes()
+    assert str(study) not in (b / "manifest.json").read_text()  # its paths made relative
+    assert json.loads((b / "manifest.json").read_text())["training"]["data"] == "runs/study/runs/cil-s0/data"
+    assert not list((dest / "curve_runs").rglob("manifest.json"))  # curve-only jobs: records only
+    assert not list((dest / "runs" / "cil-s0" / "curve").rglob("manifest.json"))  # curve points' bundles not
+    # the machine is gone: the job's bundle is not there to pack again, and the committed one stays
+    shutil.rmtree(served)
+    pack(study, dest)
+    assert (b / "perception.onnx").exists() and (dest / "runs" / "cil-s0" / "done.json").exists()
+    assert not list(dest.glob(".*"))  # nothing left over beside the jobs
 
 
 def test_pack_refuses_host_paths_outside_the_checkout_and_another_studys_folder(study, tmp_path):
