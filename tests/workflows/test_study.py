@@ -18,6 +18,7 @@ from sncm.workflows.study import Arm, StudySettings, init_study, parse_only
 from sncm.workflows.study_report import (
     _boot,
     _boot_paired,
+    _case_figures,
     _md_curve,
     _md_nocrash,
     _nocrash,
@@ -196,6 +197,28 @@ def test_fig6_cases_rank_probes_by_seeds_and_keep_to_the_seeds_with_bundles():
     assert fig6_cases(runs, "sncm", "cil") == []
     assert fig6_cases(runs, "cil", "sncm", seeds=[1]) == [("p/a", 1)]  # only the seed with bundles
     assert fig6_cases(runs, "cil", "sncm", seeds=[]) == []
+
+
+def test_case_figures_come_from_the_seeds_whose_two_bundles_are_there(tmp_path, tiny_bundle):
+    pid = "training/town01/w01/A1/from_east/left"
+    runs = {arm: {} for arm in ("cil", "sncm")}
+    for arm in runs:
+        for seed in (0, 1):
+            folder = tmp_path / f"{arm}-s{seed}"
+            folder.mkdir()
+            if seed == 1:  # seed 0's bundles are gone (a packed copy); seed 1 keeps both arms'
+                (folder / "bundle").symlink_to(tiny_bundle)
+            probes = {pid: {"command": "left", "followed": arm == "sncm"}}
+            runs[arm][seed] = {"folder": folder, "probes": probes}
+    figs = _case_figures(runs, "cil", "sncm", tmp_path)
+    assert figs["Fig. 6 style (cil wrong, sncm right; seed 1 only)"] == "fig6_cases.png"
+    # Fig. 7 takes frames 2 and 4 of the strips; the tiny policy's probe may end before them
+    assert set(figs) - {"Fig. 6 style (cil wrong, sncm right; seed 1 only)"} <= {
+        "Fig. 7 style first-layer heatmaps (seed 1)"
+    }
+    assert (tmp_path / "fig6_cases.png").stat().st_size > 10_000
+    (runs["sncm"][1]["folder"] / "bundle").unlink()  # no seed with both: nothing to re-drive
+    assert _case_figures(runs, "cil", "sncm", tmp_path / "none") == {}
 
 
 def test_study_end_to_end_killed_and_resumed(tmp_path, tiny_data_dir, tiny_val_dir):
