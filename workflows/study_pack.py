@@ -35,6 +35,7 @@ from pathlib import Path
 
 from sncm.provenance import MACHINE_PATH
 from sncm.workflows.study import DONE_FILE, SETTINGS_FILE
+from sncm.workflows.study_report import bundle_of
 
 SKIP_DIRS = {"data", "val", "checkpoints", "tb", "__pycache__"}
 SKIP_SUFFIXES = {".h5", ".pt", ".onnx", ".npz", ".npy", ".tmp", ".lock"}
@@ -115,13 +116,6 @@ def pack_file(src: Path, dest: Path, roots: list[Path]) -> Path:
     return dest
 
 
-def _served_bundle(job: Path) -> Path | None:
-    for b in (job / "bundle", job / "recipe" / "bundle"):
-        if (b / "manifest.json").exists():
-            return b
-    return None
-
-
 def pack_bundle(bundle: Path, dest: Path, roots: list[Path]) -> int:
     """A served bundle's files into ``dest`` (its manifest's paths made relative); returns the count."""
     if dest.exists():
@@ -174,7 +168,7 @@ def pack(src: Path, dest: Path, bundles: bool = False) -> dict:
                 if _wanted(f):
                     pack_file(f, target / rel, roots)
                     files += 1
-            served = _served_bundle(job) if bundles and group == "runs" else None
+            served = bundle_of(job) if bundles and group == "runs" else None
             if served is not None:
                 files += pack_bundle(served, target / "bundle", roots)
                 if kept is not None:
