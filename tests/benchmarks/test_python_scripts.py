@@ -40,6 +40,7 @@ SHELL = (  # each its own module: test_<name>_script.py
     "nocrash_recipe.sh",
     "nocrash_eval.sh",
     "study_converged.sh",
+    "study_converged_restore.sh",
 )
 
 
