@@ -35,10 +35,12 @@ system-deps:
 # --no-loadscope-reorder keeps tests/conftest.py's order (the minute-long single-test modules first):
 # xdist >= 3.6 otherwise sorts modules by their number of tests, which sent those modules last, onto
 # whichever worker was free, after everything else.
+# --durations=15: the slowest tests are named at the end of every run (CI's included), where the
+# suite's ~10-minute budget is watched.
 TEST_JOBS ?= 2
 PYTEST_ARGS ?=
 test: install lint system-deps
-	$(PY) -m pytest -q -n $(TEST_JOBS) --dist loadfile --no-loadscope-reorder $(PYTEST_ARGS)
+	$(PY) -m pytest -q -n $(TEST_JOBS) --dist loadfile --no-loadscope-reorder --durations=15 $(PYTEST_ARGS)
 
 # The suite without the tests marked slow (end-to-end runs): for a developer's edit-test loop.
 test-fast: install lint
