@@ -5,6 +5,12 @@ episodes (or junction probes) of each drawn seed with replacement. A paired diff
 resamples the same seeds and the same episode ids for both arms (seed k of one arm is paired with
 seed k of the other: the same initial weights and data order), so it carries the pairing. With 3
 seeds the seed level dominates: the intervals are honest about how few trainings there are.
+NoCrash's paired differences are also given with the routes as the second level (a route's
+episodes share start, goal and traffic seed across weathers), as a sensitivity figure.
+
+The report says what it stands on (:func:`completeness`): jobs not finished, runs without a kind of
+records or with fewer rows than the others (every table keeps to the rows all runs share), missing
+learning-curve points; the primary endpoint's verdict sentence is given only when there is no gap.
 """
 
 from __future__ import annotations
@@ -91,6 +97,87 @@ def _curve_points(runs: dict[str, dict[int, dict]], curve_only: dict[str, dict[i
         if final and curve_ids and r.get("probes") and int(final) not in r["curve"]:
             got.setdefault(int(final), {})[seed] = {i: p for i, p in r["probes"].items() if i in curve_ids}
     return got
+
+
+def completeness(
+    runs: dict[str, dict[int, dict]],
+    curve_only: dict[str, dict[int, dict]],
+    arms: list[str],
+    n_seeds: int,
+    protocol: dict | None,
+) -> dict:
+    """What the report stands on, against what the study set out to have: the jobs not finished, the
+    finished runs without a kind of records (or with fewer rows than the other runs: every table keeps
+    to the rows all runs share), and the learning-curve points missing. ``gaps`` is empty only when
+    nothing is; the primary verdict is given only then."""
+    protocol = protocol or {}
+    seeds = [int(s) for s in protocol.get("seeds", range(n_seeds))]
+    missing_jobs = [f"{a}-s{s}" for a in arms for s in seeds if s not in runs.get(a, {})]
+    missing_jobs += [
+        f"{a}-s{s} (curve only)"
+        for a in arms
+        for s in protocol.get("curve_only_seeds", [])
+        if s not in curve_only.get(a, {})
+    ]
+    doubled = [f"{a}-s{s}" for a in arms for s in set(runs.get(a, {})) & set(curve_only.get(a, {}))]
+    kinds = [("episodes", "CoRL2017 episodes"), ("probes", "junction probes")]
+    if any(r["nocrash"] for a in runs.values() for r in a.values()) or "NoCrash" in str(
+        protocol.get("primary_endpoint", "")
+    ):
+        kinds.append(("nocrash", "NoCrash episodes"))
+    short: list[str] = []
+    counts: dict[str, dict[str, int]] = {}
+    for key, what in kinds:
+        n = {f"{a}-s{s}": len(r[key]) for a in arms for s, r in sorted(runs.get(a, {}).items())}
+        counts[key] = n
+        most = max(n.values(), default=0)
+        short += [
+            f"{job}: {got} {what} of the {most} other runs have" for job, got in n.items() if got < most
+        ]
+        if most == 0 and n:
+            short.append(f"no run has {what}")
+    steps = [int(s) for s in protocol.get("curve_steps", [])]
+    missing_curve = []
+    for group, src in (("", runs), (" (curve only)", curve_only)):
+        for a in arms:
+            for s, r in sorted(src.get(a, {}).items()):
+                final = int(r["done"].get("best_step") or 0)
+                have = set(r["curve"]) | ({final} if group == "" and r.get("probes") else set())
+                missing_curve += [f"{a}-s{s}{group} step {t}" for t in steps if t <= final and t not in have]
+    gaps = (
+        [f"not finished: {', '.join(missing_jobs)}"] * bool(missing_jobs)
+        + [f"in both runs/ and curve_runs/: {', '.join(doubled)}"] * bool(doubled)
+        + short
+        + [f"learning-curve point missing: {', '.join(missing_curve)}"] * bool(missing_curve)
+    )
+    return {
+        "expected_seeds": seeds,
+        "curve_only_seeds": [int(s) for s in protocol.get("curve_only_seeds", [])],
+        "missing_jobs": missing_jobs,
+        "doubled": doubled,
+        "counts": counts,
+        "missing_curve": missing_curve,
+        "gaps": gaps,
+    }
+
+
+def _md_completeness(res: dict) -> list[str]:
+    c = res.get("completeness")
+    if not c:
+        return []
+    if not c["gaps"]:
+        n = {k: max(v.values(), default=0) for k, v in c["counts"].items()}
+        rows = ", ".join(f"{v} {k}" for k, v in n.items())
+        curve = f", seeds {c['curve_only_seeds']} to the curve's first point" if c["curve_only_seeds"] else ""
+        return [
+            "## Completeness",
+            "",
+            f"Every job the study set out to run has finished (seeds {c['expected_seeds']} per arm to the end "
+            f"point{curve}); every end-point run has the same rows ({rows}); no learning-curve point is "
+            "missing.",
+            "",
+        ]
+    return ["## Completeness: the study is not complete", "", *[f"- {g}" for g in c["gaps"]], ""]
 
 
 def _turn_ids(ids: list[str], probes: dict) -> list[str]:
@@ -360,7 +447,8 @@ def analyse(runs: dict[str, dict[int, dict]], arm_order: list[str], seed: int = 
             ids = [i for i in pr_ids if probes[i]["kind"] == k]
             j[f"follow/{k}"] = _boot(_aligned(runs[a], "probes", ids, followed), rng)
         out["junction"][a] = j
-    out["nocrash"] = _nocrash(runs, arms, rng)
+    # its own stream: the primary endpoint's interval does not move when another table's cells change
+    out["nocrash"] = _nocrash(runs, arms, np.random.default_rng([seed, 3]))
     out["confusion"] = {a: _confusion(runs[a]) for a in arms}
     out["corl_mismatch"] = {a: _corl_mismatch(runs[a]) for a in arms}
     out["monitor_db"] = {
@@ -389,6 +477,13 @@ def analyse(runs: dict[str, dict[int, dict]], arm_order: list[str], seed: int = 
                     rng,
                 ),
             }
+            for key, ids in [
+                *((c, [i for i in pr_ids if probes[i]["command"] == c]) for c in PROBE_COMMANDS),
+                *((k, [i for i in pr_ids if probes[i]["kind"] == k]) for k in KINDS),
+            ]:
+                p[f"junction_follow/{key}"] = _boot_paired(
+                    _aligned(ra, "probes", ids, followed), _aligned(rb, "probes", ids, followed), rng
+                )
             for c in conds:
                 for t in tasks:
                     ids = [i for i in ep_ids if episodes[i]["condition"] == c and episodes[i]["task"] == t]
@@ -401,14 +496,27 @@ def analyse(runs: dict[str, dict[int, dict]], arm_order: list[str], seed: int = 
 
 def _nocrash(runs: dict[str, dict[int, dict]], arms: list[str], rng: np.random.Generator) -> dict:
     """NoCrash success per task and arm, and each later arm's paired difference to the first, on the
-    episodes every run has (an empty dict when no run has NoCrash records)."""
-    if not all(run["nocrash"] for a in arms for run in runs[a].values()):
+    episodes every run with NoCrash records has (runs without any are left out here and named by
+    :func:`completeness`; an empty dict when an arm has none).
+
+    ``paired_routes``: the same paired difference with the routes as the second level (each route
+    with its weathers resampled together): the episodes of one route share start, goal and traffic
+    seed across the weathers, so they are not independent draws. A sensitivity figure beside the
+    protocol's interval (seeds, then episodes), not a replacement for it."""
+    runs = {a: {s: r for s, r in runs[a].items() if r["nocrash"]} for a in arms}
+    if not all(runs[a] for a in arms):
         return {}
     ids = _common_ids(runs, "nocrash", lambda r: True)
     some = next(iter(runs[arms[0]].values()))["nocrash"]
     tasks = [t for t in ("empty", "regular", "dense") if any(some[i]["task"] == t for i in ids)]
     success = lambda r: float(r["success"])  # noqa: E731
-    out: dict = {"episodes": len(ids), "tasks": tasks, "success": {}, "paired": {}}
+    out: dict = {
+        "episodes": len(ids),
+        "routes": len({_route_of(i) for i in ids}),
+        "tasks": tasks,
+        "success": {},
+        "paired": {},
+    }
     for t in tasks:
         tid = [i for i in ids if some[i]["task"] == t]
         out["success"][t] = {a: _boot(_aligned(runs[a], "nocrash", tid, success), rng) for a in arms}
@@ -417,10 +525,46 @@ def _nocrash(runs: dict[str, dict[int, dict]], arms: list[str], rng: np.random.G
             ra, rb = {k: runs[arms[0]][k] for k in shared}, {k: runs[b][k] for k in shared}
             xa, xb = _aligned(ra, "nocrash", tid, success), _aligned(rb, "nocrash", tid, success)
             out["paired"].setdefault(f"{b} - {arms[0]}", {})[t] = _boot_paired(xa, xb, rng)
+            routes = [_route_of(i) for i in tid]
+            diff = [y - x for x, y in zip(xa, xb, strict=True)]
+            out.setdefault("paired_routes", {}).setdefault(f"{b} - {arms[0]}", {})[t] = _boot_clusters(
+                diff, routes, rng
+            )
             out.setdefault("per_seed", {}).setdefault(f"{b} - {arms[0]}", {})[t] = {
                 k: float(y.mean() - x.mean()) for k, x, y in zip(shared, xa, xb, strict=True) if len(x)
             }
     return out
+
+
+def _route_of(episode_id: str) -> str:
+    """A NoCrash episode's route (its id without the weather: ``test/r0/training/regular/e007``)."""
+    return "/".join(p for p in episode_id.split("/") if not (p[:1] == "w" and p[1:].isdigit()))
+
+
+def _boot_clusters(
+    values: list[np.ndarray], clusters: list[str], rng: np.random.Generator
+) -> tuple[float, float, float] | None:
+    """As :func:`_boot`, the second level drawing clusters (items ``clusters[i]`` names, the same in
+    every seed) with replacement instead of items."""
+    values = [np.asarray(v, float) for v in values if len(v)]
+    if not values:
+        return None
+    names = list(dict.fromkeys(clusters))  # in the items' order
+    members = [np.array([i for i, c in enumerate(clusters) if c == n]) for n in names]
+    mean = float(np.mean([v.mean() for v in values]))
+    stats = np.empty(N_BOOT)
+    for b in range(N_BOOT):
+        picks = rng.integers(len(values), size=len(values))
+        stats[b] = np.mean(
+            [
+                values[k][
+                    np.concatenate([members[j] for j in rng.integers(len(members), size=len(members))])
+                ].mean()
+                for k in picks
+            ]
+        )
+    lo, hi = np.percentile(stats, [2.5, 97.5])
+    return mean, float(lo), float(hi)
 
 
 def _per_seed_sentence(per_seed: dict[int, float] | None, pair: str) -> str:
@@ -621,7 +765,7 @@ def plot_fig6(cases: list[dict], path: Path) -> Path:
 def markdown(res: dict, settings: dict, figures: dict[str, str]) -> str:
     """The report: one function a section (settings and Tables 2/3, paired differences, the junction
     test, CoRL mismatch, the monitor's D_B), then the figures."""
-    L = _md_tables(res, settings)
+    L = _md_tables(res, settings) + _md_completeness(res)
     if res.get("primary"):
         p = res["primary"]
         L += [
@@ -632,6 +776,14 @@ def markdown(res: dict, settings: dict, figures: dict[str, str]) -> str:
             f"**{p['verdict']}**",
             "",
         ]
+        if p.get("paired_routes") and p.get("paired"):
+            n = (res.get("nocrash") or {}).get("routes")
+            L += [
+                f"Sensitivity (not the protocol's interval): with the routes as the second level ({n} "
+                "routes, each with its weathers drawn together, since a route's episodes share start, goal "
+                f"and traffic seed) the same paired difference is {_fmt(p['paired_routes'])} points.",
+                "",
+            ]
         a, b = res["arms"][0], res["arms"][1] if len(res["arms"]) > 1 else None
         seeds = _per_seed_sentence(p.get("per_seed"), f"{b} - {a}") if b else ""
         if seeds:
@@ -716,7 +868,10 @@ def primary_endpoint(folder: Path, res: dict) -> dict | None:
         return {"endpoint": named, "verdict": "Only one arm has finished runs: no paired verdict yet."}
     a, b = res["arms"][0], res["arms"][1]
     ci = (nc.get("paired", {}).get(f"{b} - {a}") or {}).get("regular")
-    if ci is None:
+    gaps = (res.get("completeness") or {}).get("gaps", [])
+    if gaps:
+        verdict = f"No verdict: the study is not complete ({'; '.join(gaps)})."
+    elif ci is None:
         verdict = f"No NoCrash regular records for both {a} and {b} yet: no verdict."
     else:
         m, lo, hi = (100 * v for v in ci)
@@ -724,7 +879,10 @@ def primary_endpoint(folder: Path, res: dict) -> dict | None:
         if lead > 0:
             verdict = f"At convergence {b} is ahead of {a} by {m:.1f} points [{lo:.1f}, {hi:.1f}]"
         elif lead < 0:
-            verdict = f"At convergence {b} is behind {a} by {-m:.1f} points [{lo:.1f}, {hi:.1f}]"
+            verdict = (
+                f"At convergence {b} is behind {a} by {-m:.1f} points ({b} - {a} = {m:+.1f} "
+                f"[{lo:.1f}, {hi:.1f}])"
+            )
         else:
             verdict = (
                 f"At convergence {b} is neither measurably ahead of nor behind {a}: {m:+.1f} points "
@@ -732,7 +890,14 @@ def primary_endpoint(folder: Path, res: dict) -> dict | None:
             )
         verdict += " of NoCrash-regular success (paired, 95 % two-level bootstrap over seeds and episodes)."
     per_seed = (nc.get("per_seed", {}).get(f"{b} - {a}") or {}).get("regular")
-    return {"endpoint": named, "paired": ci, "per_seed": per_seed, "verdict": verdict}
+    routes = (nc.get("paired_routes", {}).get(f"{b} - {a}") or {}).get("regular")
+    return {
+        "endpoint": named,
+        "paired": ci,
+        "paired_routes": routes,
+        "per_seed": per_seed,
+        "verdict": verdict,
+    }
 
 
 def _md_nocrash(res: dict) -> list[str]:
@@ -878,6 +1043,14 @@ def _md_junction(res: dict) -> list[str]:
             + " | ".join(_fmt(j[f"follow/{k}"], digits=0) for k in KINDS)
             + f" | {_fmt(j['turn_mismatch'])} |"
         )
+    for name, p in res.get("paired", {}).items():  # the paired difference per cell, in points
+        L.append(
+            f"| **{name}** (paired, points) | "
+            + " | ".join(_fmt(p.get(f"junction_follow/{c}"), digits=0) for c in PROBE_COMMANDS)
+            + " | "
+            + " | ".join(_fmt(p.get(f"junction_follow/{k}"), digits=0) for k in KINDS)
+            + f" | {_fmt(p.get('junction_turn_mismatch'))} |"
+        )
     L += ["", "### Command x exit, all seeds and probes", ""]
     for a in arms:
         conf = res["confusion"][a]
@@ -951,16 +1124,17 @@ def write_report(dirs: list[Path], out: Path, *, figures: bool = True) -> dict[s
         a for a in runs if a not in {Arm.parse(x).name for x in st.arms}
     )
     res = analyse(runs, order)
-    res["primary"] = primary_endpoint(dirs[0], res)
     curve_only = load_curve_only(dirs)
+    protocol_path = dirs[0] / "protocol.json"
+    res["protocol"] = json.loads(protocol_path.read_text()) if protocol_path.exists() else None
+    res["completeness"] = completeness(runs, curve_only, res["arms"], st.seeds, res["protocol"])
+    res["primary"] = primary_endpoint(dirs[0], res)
     res["learning_curve"] = learning_curve(runs, curve_only, res["arms"], np.random.default_rng(1))
     res["learning_curve_paired"] = learning_curve_paired(
         runs, curve_only, res["arms"], np.random.default_rng(2)
     )
     res["validation_mse"] = validation_mse(runs, res["arms"])
     res["nocrash_endings"] = nocrash_endings(runs, res["arms"]) if res["nocrash"] else {}
-    protocol_path = dirs[0] / "protocol.json"
-    res["protocol"] = json.loads(protocol_path.read_text()) if protocol_path.exists() else None
     out.mkdir(parents=True, exist_ok=True)
     figs: dict[str, str] = {}
     if figures and any(len(p) > 1 for p in res["learning_curve"].values()):

@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,18 +18,24 @@ from sncm.workflows.cli import main as sncm_main
 from sncm.workflows.study import Arm, StudySettings, init_study, parse_only
 from sncm.workflows.study_report import (
     _boot,
+    _boot_clusters,
     _boot_paired,
     _case_figures,
+    _md_completeness,
     _md_curve,
     _md_nocrash,
     _nocrash,
+    _route_of,
     _verdict,
+    completeness,
     fig6_cases,
     learning_curve,
     primary_endpoint,
 )
 from sncm.workflows.visualize import heatmaps, load_frames
 from sncm.workflows.visualize import main as visualize
+
+STUDY = Path(__file__).resolve().parents[2] / "benchmarks" / "results" / "study_converged"
 
 
 def _study_args(out, data, val):
@@ -137,8 +144,86 @@ def test_nocrash_rows_pair_the_same_episodes_and_say_who_is_ahead():
     assert sorted(per) == [0, 1, 2]
     assert all(abs(per[s] - (rate("sncm", s) - rate("cil", s))) < 1e-12 for s in per)
     assert "sncm ahead on 3 of 3 seeds, behind on 0" in text
-    runs["cil"][0]["nocrash"] = {}  # a run without NoCrash records: no NoCrash section at all
-    assert _nocrash(runs, ["cil", "sncm"], rng) == {}
+    # a run without NoCrash records: left out of the rows (completeness names it), its pair with it
+    runs["cil"][0]["nocrash"] = {}
+    part = _nocrash(runs, ["cil", "sncm"], rng)
+    assert sorted(part["per_seed"]["sncm - cil"]["regular"]) == [1, 2]
+    bare = {"done": {}, "episodes": {}, "probes": {}, "curve": {}}
+    gaps = completeness(
+        {a: {s: {**bare, **r} for s, r in runs[a].items()} for a in runs}, {}, list(runs), 3, None
+    )
+    assert "cil-s0: 0 NoCrash episodes of the 200 other runs have" in gaps["gaps"]
+    for s in range(3):
+        runs["cil"][s]["nocrash"] = {}
+    assert _nocrash(runs, ["cil", "sncm"], rng) == {}  # an arm without any: no NoCrash section
+
+
+def _full_runs(n_nocrash=100):
+    def run(seed):
+        return {
+            "done": {"best_step": 11438},
+            "episodes": {"e1": {}},
+            "probes": {"p1": {}},
+            "nocrash": {f"n{i}": {} for i in range(n_nocrash)},
+            "curve": {1800: {}, 3600: {}, 7200: {}},
+        }
+
+    curve_only = {
+        a: {s: {"done": {"best_step": 1800}, "curve": {1800: {}}} for s in (3, 4)} for a in ("cil", "sncm")
+    }
+    return {a: {s: run(s) for s in range(3)} for a in ("cil", "sncm")}, curve_only
+
+
+def test_completeness_names_every_gap_and_the_primary_verdict_waits_for_none(tmp_path):
+    protocol = json.loads((STUDY / "protocol.json").read_text())  # the converged study's own
+    runs, curve_only = _full_runs()
+    full = completeness(runs, curve_only, ["cil", "sncm"], 3, protocol)
+    assert full["gaps"] == [] and full["counts"]["nocrash"]["sncm-s2"] == 100
+    assert "Every job the study set out to run has finished" in "\n".join(
+        _md_completeness({"completeness": full})
+    )
+    del runs["sncm"][2]
+    del curve_only["cil"][4]
+    runs["cil"][1]["nocrash"] = {f"n{i}": {} for i in range(40)}  # cut short
+    del runs["cil"][0]["curve"][3600]
+    curve_only["sncm"][3]["curve"] = {}
+    runs["sncm"][4] = runs["sncm"][0]  # a seed in both runs/ and curve_runs/
+    gaps = completeness(runs, curve_only, ["cil", "sncm"], 3, protocol)["gaps"]
+    assert gaps == [
+        "not finished: sncm-s2, cil-s4 (curve only)",
+        "in both runs/ and curve_runs/: sncm-s4",
+        "cil-s1: 40 NoCrash episodes of the 100 other runs have",
+        "learning-curve point missing: cil-s0 step 3600, sncm-s3 (curve only) step 1800",
+    ]
+    (tmp_path / "protocol.json").write_text(json.dumps(protocol))
+    res = {
+        "arms": ["cil", "sncm"],
+        "nocrash": {"paired": {"sncm - cil": {"regular": (0.2, 0.1, 0.3)}}},
+        "completeness": {"gaps": gaps},
+    }
+    verdict = primary_endpoint(tmp_path, res)["verdict"]
+    assert (
+        verdict.startswith("No verdict: the study is not complete (not finished: sncm-s2")
+        and "ahead" not in verdict
+    )
+    res["completeness"] = full
+    assert "At convergence sncm is ahead of cil by 20.0 points" in primary_endpoint(tmp_path, res)["verdict"]
+
+
+def test_route_clusters_widen_the_interval_where_a_routes_weathers_agree():
+    rng = np.random.default_rng(0)
+    routes = [f"test/r0/training/regular/e{i:03d}" for i in range(25) for _ in range(4)]
+    ids = [f"test/r0/training/regular/w{w:02d}/e{i:03d}" for i in range(25) for w in (1, 3, 6, 8)]
+    assert [_route_of(i) for i in ids] == routes
+    # each route's four weathers end alike: 25 independent outcomes, not 100 (one seed, so the
+    # interval is all the second level's: about twice as wide with routes drawn, sqrt(4))
+    values = [np.repeat((rng.random(25) < 0.5).astype(float), 4)]
+    episodes = _boot(values, np.random.default_rng(1))
+    clusters = _boot_clusters(values, routes, np.random.default_rng(1))
+    assert clusters[0] == episodes[0]
+    assert (clusters[2] - clusters[1]) > 1.6 * (episodes[2] - episodes[1])
+    # routes of one episode each: the same draws as items, the same interval
+    assert _boot_clusters(values, ids, np.random.default_rng(1)) == _boot(values, np.random.default_rng(1))
 
 
 def test_the_primary_endpoint_named_in_protocol_json_gets_its_sentence(tmp_path):

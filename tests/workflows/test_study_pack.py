@@ -179,7 +179,15 @@ def test_the_report_rebuilds_from_the_packed_records_with_the_converged_parts(st
     ends = a["nocrash_endings"]["cil"]
     assert sum(sum(cell.values()) for cell in ends.values()) == 2 * 80
     md = (tmp_path / "b" / "report.md").read_text()
-    assert "## Primary endpoint (named before the first result)" in md and "NoCrash-regular success" in md
+    assert "## Primary endpoint (named before the first result)" in md
+    # three of the protocol's seeds and two curve-only ones, one of them unfinished: no verdict, and why
+    assert (
+        "## Completeness: the study is not complete" in md and "No verdict: the study is not complete" in md
+    )
+    gaps = a["completeness"]["gaps"]
+    assert gaps == ["not finished: cil-s2, sncm-s1, sncm-s2, cil-s4 (curve only), sncm-s4 (curve only)"], gaps
+    assert a["primary"]["paired"] is not None  # the figure is there; the sentence waits for the jobs
+    assert "| **sncm - cil** (paired, points) |" in md  # the junction table's paired row
     assert "| **sncm - cil**, turns (paired, points) |" in md and "## Validation action MSE" in md
     assert "How the episodes ended" in md and "the final checkpoint exported and served" in md
     assert "D_B of the served steering" not in md  # no run was watched by the monitor
