@@ -299,18 +299,32 @@ def plot_learning_curve(curve: dict, path: Path) -> Path:
     return path
 
 
-def _boot(values: list[np.ndarray], rng: np.random.Generator) -> tuple[float, float, float] | None:
-    """Mean over seeds of the per-seed means, and its two-level bootstrap 95 % interval."""
+def _boot(
+    values: list[np.ndarray], rng: np.random.Generator, clusters: list[str] | None = None
+) -> tuple[float, float, float] | None:
+    """Mean over seeds of the per-seed means, and its two-level bootstrap 95 % interval.
+
+    The first level draws seeds, the second items within a drawn seed. With ``clusters`` (one name
+    per item, the same in every seed) the second level draws whole clusters instead of items; with
+    one item per cluster the two are the same draw and give the same numbers."""
     values = [np.asarray(v, float) for v in values if len(v)]
     if not values:
         return None
+    members = None
+    if clusters is not None:
+        names = list(dict.fromkeys(clusters))  # in the items' order
+        members = [np.array([i for i, c in enumerate(clusters) if c == n]) for n in names]
+
+    def second_level(v: np.ndarray) -> np.ndarray:
+        if members is None:
+            return v[rng.integers(len(v), size=len(v))]
+        return v[np.concatenate([members[j] for j in rng.integers(len(members), size=len(members))])]
+
     mean = float(np.mean([v.mean() for v in values]))
     stats = np.empty(N_BOOT)
     for b in range(N_BOOT):
         picks = rng.integers(len(values), size=len(values))
-        stats[b] = np.mean(
-            [values[k][rng.integers(len(values[k]), size=len(values[k]))].mean() for k in picks]
-        )
+        stats[b] = np.mean([second_level(values[k]).mean() for k in picks])
     lo, hi = np.percentile(stats, [2.5, 97.5])
     return mean, float(lo), float(hi)
 
@@ -527,8 +541,8 @@ def _nocrash(runs: dict[str, dict[int, dict]], arms: list[str], rng: np.random.G
             out["paired"].setdefault(f"{b} - {arms[0]}", {})[t] = _boot_paired(xa, xb, rng)
             routes = [_route_of(i) for i in tid]
             diff = [y - x for x, y in zip(xa, xb, strict=True)]
-            out.setdefault("paired_routes", {}).setdefault(f"{b} - {arms[0]}", {})[t] = _boot_clusters(
-                diff, routes, rng
+            out.setdefault("paired_routes", {}).setdefault(f"{b} - {arms[0]}", {})[t] = _boot(
+                diff, rng, clusters=routes
             )
             out.setdefault("per_seed", {}).setdefault(f"{b} - {arms[0]}", {})[t] = {
                 k: float(y.mean() - x.mean()) for k, x, y in zip(shared, xa, xb, strict=True) if len(x)
@@ -539,32 +553,6 @@ def _nocrash(runs: dict[str, dict[int, dict]], arms: list[str], rng: np.random.G
 def _route_of(episode_id: str) -> str:
     """A NoCrash episode's route (its id without the weather: ``test/r0/training/regular/e007``)."""
     return "/".join(p for p in episode_id.split("/") if not (p[:1] == "w" and p[1:].isdigit()))
-
-
-def _boot_clusters(
-    values: list[np.ndarray], clusters: list[str], rng: np.random.Generator
-) -> tuple[float, float, float] | None:
-    """As :func:`_boot`, the second level drawing clusters (items ``clusters[i]`` names, the same in
-    every seed) with replacement instead of items."""
-    values = [np.asarray(v, float) for v in values if len(v)]
-    if not values:
-        return None
-    names = list(dict.fromkeys(clusters))  # in the items' order
-    members = [np.array([i for i, c in enumerate(clusters) if c == n]) for n in names]
-    mean = float(np.mean([v.mean() for v in values]))
-    stats = np.empty(N_BOOT)
-    for b in range(N_BOOT):
-        picks = rng.integers(len(values), size=len(values))
-        stats[b] = np.mean(
-            [
-                values[k][
-                    np.concatenate([members[j] for j in rng.integers(len(members), size=len(members))])
-                ].mean()
-                for k in picks
-            ]
-        )
-    lo, hi = np.percentile(stats, [2.5, 97.5])
-    return mean, float(lo), float(hi)
 
 
 def _per_seed_sentence(per_seed: dict[int, float] | None, pair: str) -> str:

@@ -18,7 +18,6 @@ from sncm.workflows.cli import main as sncm_main
 from sncm.workflows.study import Arm, StudySettings, init_study, parse_only
 from sncm.workflows.study_report import (
     _boot,
-    _boot_clusters,
     _boot_paired,
     _case_figures,
     _md_completeness,
@@ -219,11 +218,11 @@ def test_route_clusters_widen_the_interval_where_a_routes_weathers_agree():
     # interval is all the second level's: about twice as wide with routes drawn, sqrt(4))
     values = [np.repeat((rng.random(25) < 0.5).astype(float), 4)]
     episodes = _boot(values, np.random.default_rng(1))
-    clusters = _boot_clusters(values, routes, np.random.default_rng(1))
+    clusters = _boot(values, np.random.default_rng(1), clusters=routes)
     assert clusters[0] == episodes[0]
     assert (clusters[2] - clusters[1]) > 1.6 * (episodes[2] - episodes[1])
     # routes of one episode each: the same draws as items, the same interval
-    assert _boot_clusters(values, ids, np.random.default_rng(1)) == _boot(values, np.random.default_rng(1))
+    assert _boot(values, np.random.default_rng(1), clusters=ids) == _boot(values, np.random.default_rng(1))
 
 
 def test_the_primary_endpoint_named_in_protocol_json_gets_its_sentence(tmp_path):
