@@ -526,13 +526,14 @@ def _nocrash(runs: dict[str, dict[int, dict]], arms: list[str], rng: np.random.G
     success = lambda r: float(r["success"])  # noqa: E731
     out: dict = {
         "episodes": len(ids),
-        "routes": len({_route_of(i) for i in ids}),
         "tasks": tasks,
+        "routes": {},  # per task: the regular task's routes are not the dense task's
         "success": {},
         "paired": {},
     }
     for t in tasks:
         tid = [i for i in ids if some[i]["task"] == t]
+        out["routes"][t] = len({_route_of(i) for i in tid})
         out["success"][t] = {a: _boot(_aligned(runs[a], "nocrash", tid, success), rng) for a in arms}
         for b in arms[1:]:
             shared = sorted(set(runs[arms[0]]) & set(runs[b]))
@@ -667,7 +668,7 @@ def plot_summary(res: dict, path: Path) -> Path:
             capsize=5,
             color=["tab:gray", "tab:blue", "tab:orange", "tab:green"][: len(arms)],
         )
-        ax.set_title(title + " — mean over seeds, 95 % bootstrap interval", fontsize=9)
+        ax.set_title(title + "\nmean over seeds, 95 % bootstrap interval", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -765,7 +766,7 @@ def markdown(res: dict, settings: dict, figures: dict[str, str]) -> str:
             "",
         ]
         if p.get("paired_routes") and p.get("paired"):
-            n = (res.get("nocrash") or {}).get("routes")
+            n = ((res.get("nocrash") or {}).get("routes") or {}).get("regular")
             L += [
                 f"Sensitivity (not the protocol's interval): with the routes as the second level ({n} "
                 "routes, each with its weathers drawn together, since a route's episodes share start, goal "

@@ -129,6 +129,7 @@ def test_nocrash_rows_pair_the_same_episodes_and_say_who_is_ahead():
     runs = {"cil": {s: run(0.4, s) for s in range(3)}, "sncm": {s: run(0.9, 10 + s) for s in range(3)}}
     nc = _nocrash(runs, ["cil", "sncm"], rng)
     assert nc["episodes"] == 200 and nc["tasks"] == ["regular", "dense"]
+    assert nc["routes"] == {"regular": 100, "dense": 100}  # per task (no weathers in these ids)
     assert 0.3 < nc["success"]["regular"]["cil"][0] < 0.5 and nc["success"]["regular"]["sncm"][0] > 0.8
     reg, dense = nc["paired"]["sncm - cil"]["regular"], nc["paired"]["sncm - cil"]["dense"]
     assert reg[1] > 0 and dense[1] < 0 < dense[2]  # ahead on regular; dense alike (both 20 %)
