@@ -40,7 +40,7 @@ train_to() {  # $1 = total minutes (QUICK: 2 more steps)
   local budget="--steps 100000 --max-minutes $1" every="--val-every 1000 --ckpt-every 500"
   if [ "$QUICK" = 1 ]; then
     local at; at=$(basename "$(latest)" .pt); at=$((10#${at#step_}))
-    budget="--steps $((at + 2)) --max-minutes 0 --config tiny"; every="--val-every 1 --ckpt-every 1"
+    budget="--steps $((at + 2)) --max-minutes 0 --config tiny"; every="--val-every 1000 --ckpt-every 1"
   fi
   $PY $B/sncm-train --data $R/data --val $VAL --out $R/train --resume $budget --workers 1 --threads 2 $every --no-progress
 }

@@ -78,7 +78,7 @@ QUICK=${QUICK:-0}
 stage() { echo "=== $(date -u +%FT%TZ) $*"; }
 if [ "$QUICK" = 1 ]; then
   DEMOS="2 --max-frames 150"; VALEP="8 --max-frames 300"; ROUND="1 --max-frames 150"; S1=2; S2=3; S3=4
-  EXTRA="--config tiny --val-every 1 --ckpt-every 1"; VALNC="--routes-per-town 1 --tasks regular --weathers 1"
+  EXTRA="--config tiny --val-every 1000 --ckpt-every 1"; VALNC="--routes-per-town 1 --tasks regular --weathers 1"
   CURVE=${CURVE:-2,3}
 else
   DEMOS=100; VALEP=16; ROUND=100; S1=1800; S2=6667; S3=11438

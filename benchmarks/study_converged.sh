@@ -121,13 +121,31 @@ junctions() {  # $1 = bundle, $2 = out, rest: options
   local b=$1 o=$2; shift 2
   $PY $B/sncm-bench junctions --bundle "$b" --out "$o" --workers 2 --no-progress "$@" | tail -1
 }
+same_export() {  # $1 = checkpoint, $2 = recipe run: a round's bundle exported from that checkpoint, if any
+  $PY - "$1" "$2" <<'EOF'
+import json, sys
+from pathlib import Path
+from sncm.manifest import sha256_file
+want = sha256_file(Path(sys.argv[1]))
+for m in sorted(Path(sys.argv[2]).glob("bundle_r*/manifest.json")):
+    if json.loads(m.read_text()).get("source_checkpoint_sha256") == want:
+        print(m.parent)
+        break
+EOF
+}
 curve_point() {  # $1 = job folder, $2 = recipe run, $3 = step
   local c=$1/curve/$3 ck; ck=$(step_ck "$2" "$3")
   [ -e "$c/junctions/done" ] && return 0
   [ -e "$ck" ] || { echo "$ck: missing (the recipe keeps CURVE=$CURVE)" >&2; exit 2; }
   stage "$(basename "$1") step $3: export, junction test ($CURVE_W)"
   if [ ! -e "$c/bundle/manifest.json" ]; then
-    mkdir -p "$c" && rm -rf "$c/bundle" && $PY $B/sncm-export "$ck" --out "$c/bundle" --val "$2/val" > "$c/export.log" 2>&1
+    mkdir -p "$c" && rm -rf "$c/bundle"
+    local same; same=$(same_export "$ck" "$2")
+    if [ -n "$same" ]; then  # a DAgger round exported this very checkpoint, with the same command
+      cp -r "$same" "$c/bundle" && echo "copied $same: the recipe's export of $ck (the same sha256)" > "$c/export.log"
+    else
+      $PY $B/sncm-export "$ck" --out "$c/bundle" --val "$2/val" > "$c/export.log" 2>&1
+    fi
   fi
   junctions "$c/bundle" "$c/junctions" $CURVE_W
   touch "$c/junctions/done"

@@ -32,6 +32,14 @@ def test_nocrash_recipe_and_the_converged_study_on_it_run_quick(run_script, benc
     for part in ("curve/2/junctions", "curve/3/junctions", "junctions", "bench", "nocrash"):
         assert (job / part / "done").exists(), part
     assert '"split": "test"' in (job / "nocrash" / "results.json").read_text()  # the end point: test routes
+    # the curve's checkpoints 2 and 3 are the ones DAgger rounds 1 and 2 exported: copied, not exported again
+    for step, rnd in ((2, 1), (3, 2)):
+        log = (job / "curve" / str(step) / "export.log").read_text()
+        assert log.startswith("copied ") and f"/bundle_r{rnd}: the recipe's export" in log, log
+        assert (job / "curve" / str(step) / "bundle" / "manifest.json").read_bytes() == (
+            r / f"bundle_r{rnd}" / "manifest.json"
+        ).read_bytes()
+    assert "copied" not in (study / "curve_runs" / "sncm-s1" / "curve" / "2" / "export.log").read_text()
     done = json.loads((job / "done.json").read_text())
     assert (done["arm"], done["seed"], done["kind"], done["best_step"]) == ("sncm", 0, "end", 4)
     curve = json.loads((study / "curve_runs" / "sncm-s1" / "done.json").read_text())
