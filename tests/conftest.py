@@ -1,6 +1,9 @@
 """Shared test settings. Fixtures of one part live in that part's tests/<part>/conftest.py."""
 
+import json
 import os
+import shutil
+from pathlib import Path
 
 import pytest
 
@@ -41,6 +44,33 @@ def pytest_collection_modifyitems(session, config, items):
 
 TINY_TRAIN_STEPS = 100
 TINY_MEMORY_CAPACITY = 200
+
+
+def _built_once(tmp_path_factory, name: str, build):
+    """``build(folder)`` once per pytest run, shared by every xdist worker: the first worker to ask
+    builds under a file lock in the run's common temp folder, the others wait and reuse what it wrote
+    (``make test``'s two workers used to build each fixture twice: ~1.5 minutes of CPU). Without xdist
+    it is a plain ``mktemp``. ``build`` returns a path inside ``folder`` or a dict of such paths;
+    what it wrote is read-only for the tests, as each fixture's docstring says."""
+    from filelock import FileLock
+
+    if os.environ.get("PYTEST_XDIST_WORKER") is None:
+        return build(tmp_path_factory.mktemp(name))
+    folder = tmp_path_factory.getbasetemp().parent / f"shared-{name}"
+    done = folder.with_name(folder.name + ".json")
+    with FileLock(str(folder) + ".lock"):
+        if not done.exists():
+            shutil.rmtree(folder, ignore_errors=True)
+            folder.mkdir()
+            made = build(folder)
+            rel = (
+                {k: str(Path(v).relative_to(folder)) for k, v in made.items()}
+                if isinstance(made, dict)
+                else str(Path(made).relative_to(folder))
+            )
+            done.write_text(json.dumps(rel))
+    rel = json.loads(done.read_text())
+    return {k: folder / v for k, v in rel.items()} if isinstance(rel, dict) else folder / rel
 
 
 def _tiny_dataset(path, seed):
@@ -106,18 +136,22 @@ def _train_tiny_policy(data_dir, steps=TINY_TRAIN_STEPS, seed=0):
 @pytest.fixture(scope="session")
 def tiny_data_dir(tmp_path_factory):
     """CIL folder (2 x 200 synthetic frames, seed 0) the tiny checkpoint is trained on."""
-    return _tiny_dataset(tmp_path_factory.mktemp("tiny_data"), seed=0)
+    return _built_once(tmp_path_factory, "tiny_data", lambda d: _tiny_dataset(d, seed=0))
 
 
 @pytest.fixture(scope="session")
 def tiny_val_dir(tmp_path_factory):
     """CIL folder (2 x 200 synthetic frames, seed 1): validation frames for export and drift tests."""
-    return _tiny_dataset(tmp_path_factory.mktemp("tiny_val"), seed=1)
+    return _built_once(tmp_path_factory, "tiny_val", lambda d: _tiny_dataset(d, seed=1))
 
 
 @pytest.fixture(scope="session")
 def tiny_checkpoint(tmp_path_factory, tiny_data_dir):
     """Path of a briefly trained SNCMPolicy checkpoint (see the block comment above)."""
+    return _built_once(tmp_path_factory, "tiny_ckpt", lambda d: _write_tiny_checkpoint(d, tiny_data_dir))
+
+
+def _write_tiny_checkpoint(folder, tiny_data_dir):
     import torch
 
     from sncm.training.checkpoint import Checkpoint, save_checkpoint
@@ -130,7 +164,7 @@ def tiny_checkpoint(tmp_path_factory, tiny_data_dir):
         model, priors, loss = _train_tiny_policy(tiny_data_dir)
     finally:
         torch.set_num_threads(threads)
-    path = tmp_path_factory.mktemp("tiny_ckpt") / "tiny.pt"
+    path = folder / "tiny.pt"
     config = TrainConfig(
         data=DataConfig(train_dir=tiny_data_dir),
         out_dir=path.parent,
@@ -157,10 +191,12 @@ def tiny_bundle(tmp_path_factory, tiny_checkpoint, tiny_val_dir):
     """Path of the bundle exported from ``tiny_checkpoint`` with ``val_dir=tiny_val_dir`` (fp32)."""
     from sncm.export import ExportConfig, export_bundle
 
-    return export_bundle(
-        tiny_checkpoint,
-        tmp_path_factory.mktemp("tiny_bundle") / "bundle",
-        ExportConfig(val_dir=tiny_val_dir, version="tiny"),
+    return _built_once(
+        tmp_path_factory,
+        "tiny_bundle",
+        lambda d: export_bundle(
+            tiny_checkpoint, d / "bundle", ExportConfig(val_dir=tiny_val_dir, version="tiny")
+        ),
     )
 
 
@@ -169,10 +205,9 @@ def tiny_int8_bundle(tmp_path_factory, tiny_checkpoint, tiny_val_dir):
     """Like ``tiny_bundle`` but also with int8 graphs (``int8=True``)."""
     from sncm.export import ExportConfig, export_bundle
 
-    return export_bundle(
-        tiny_checkpoint,
-        tmp_path_factory.mktemp("tiny_int8") / "bundle",
-        ExportConfig(val_dir=tiny_val_dir, version="tiny-int8", int8=True),
+    cfg = ExportConfig(val_dir=tiny_val_dir, version="tiny-int8", int8=True)
+    return _built_once(
+        tmp_path_factory, "tiny_int8", lambda d: export_bundle(tiny_checkpoint, d / "bundle", cfg)
     )
 
 
@@ -210,16 +245,18 @@ def tiny_monitor_bundles(tmp_path_factory, tiny_checkpoint, tiny_val_dir):
     from sncm.passages import ReferenceConfig
     from sncm.training.synthetic import write_passage_episodes
 
-    root = tmp_path_factory.mktemp("monitor_bundles")
-    write_passage_episodes(root / "demos", episodes=150, render=False)
-    out = {}
-    for name, blind in (("healthy", False), ("blind", True)):
-        cfg = ExportConfig(
-            val_dir=tiny_val_dir,
-            reference_dir=root / "demos",
-            version=name,
-            command_blind=blind,
-            reference=ReferenceConfig(),
-        )
-        out[name] = export_bundle(tiny_checkpoint, root / "bundles" / name, cfg)
-    return out
+    def build(root):
+        write_passage_episodes(root / "demos", episodes=150, render=False)
+        out = {}
+        for name, blind in (("healthy", False), ("blind", True)):
+            cfg = ExportConfig(
+                val_dir=tiny_val_dir,
+                reference_dir=root / "demos",
+                version=name,
+                command_blind=blind,
+                reference=ReferenceConfig(),
+            )
+            out[name] = export_bundle(tiny_checkpoint, root / "bundles" / name, cfg)
+        return out
+
+    return _built_once(tmp_path_factory, "monitor_bundles", build)
