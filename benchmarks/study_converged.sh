@@ -128,7 +128,11 @@ from pathlib import Path
 from sncm.manifest import sha256_file
 want = sha256_file(Path(sys.argv[1]))
 for m in sorted(Path(sys.argv[2]).glob("bundle_r*/manifest.json")):
-    if json.loads(m.read_text()).get("source_checkpoint_sha256") == want:
+    try:
+        same = json.loads(m.read_text()).get("source_checkpoint_sha256") == want
+    except (OSError, ValueError):  # an unreadable round manifest: export afresh instead of copying it
+        continue
+    if same:
         print(m.parent)
         break
 EOF
