@@ -92,6 +92,8 @@ REFERENCE_TRAFFIC = {
     "town02": {"empty": (0, 0), "regular": (15, 50), "dense": (70, 150)},
 }
 CARLA_ROAD_KM = {"town01": 2.9, "town02": 1.4}
+for _town in ("curves01", "curves02"):  # the network towns: Town01's reference density per km of road
+    REFERENCE_TRAFFIC[_town], CARLA_ROAD_KM[_town] = REFERENCE_TRAFFIC["town01"], CARLA_ROAD_KM["town01"]
 
 ROUTES = 25  # per town
 REPETITIONS = 3
@@ -105,14 +107,14 @@ def road_km(town: str) -> float:
     """Road centre-line length of an embedded town [km] (each two-way road counted once, as CARLA's
     "km of drivable road")."""
     layout = load_town(town).layout
-    return sum(float(np.linalg.norm(layout.nodes[b] - layout.nodes[a])) for a, b in layout.roads) / 1000.0
+    return sum(layout.road_length(r) for r in range(len(layout.roads))) / 1000.0
 
 
 def nocrash_traffic(town: str, task: str) -> tuple[int, int]:
     """(vehicles, pedestrians) of ``task`` in ``town``: the reference's count for that town at its
     density per km of road."""
     if town not in REFERENCE_TRAFFIC:
-        raise ValueError(f"NoCrash is defined on town01 and town02, not {town!r}")
+        raise ValueError(f"NoCrash is defined on {', '.join(REFERENCE_TRAFFIC)}, not {town!r}")
     if task not in TASKS:
         raise ValueError(f"unknown NoCrash task {task!r}: expected one of {', '.join(TASKS)}")
     scale = road_km(town) / CARLA_ROAD_KM[town]

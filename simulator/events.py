@@ -212,7 +212,7 @@ class JunctionTracker:
         return JunctionEvent(n, self.layout.node_names[n], self._kind(n), cmd, Turn.NO_EXIT, t0, t)
 
     def _kind(self, n: int) -> str:
-        return {2: "corner", 3: "T", 4: "X"}[self.layout.degree(n)]
+        return self.layout.node_kind(n)
 
     def _event(
         self, n: int, entry: np.ndarray, exit_: np.ndarray, cmd: Command, t0: float, t1: float
@@ -224,8 +224,30 @@ class JunctionTracker:
         a_in = max(arms, key=lambda a: float((entry - c) @ a))
         a_out = max(arms, key=lambda a: float((exit_ - c) @ a))
         on_road = int(self.roadmap.label_at(np.array([exit_[0]]), np.array([exit_[1]]))[0]) > SIDEWALK
-        turn = turn_between(-a_in, a_out) if on_road else Turn.OFF_ROAD
+        if not on_road:
+            turn = Turn.OFF_ROAD
+        elif getattr(self.layout, "paths", None):  # a network town: CARLA's angle rule
+            turn = exit_turn(self.layout, n, a_in, a_out)
+        else:
+            turn = turn_between(-a_in, a_out)
         return JunctionEvent(n, self.layout.node_names[n], self._kind(n), cmd, turn, t0, t1)
+
+
+def exit_turn(layout, node: int, a_in: np.ndarray, a_out: np.ndarray) -> Turn:
+    """The exit of a network junction from arm ``a_in`` to arm ``a_out`` (unit directions from the
+    node), by the angle rule the commands use; back out by the arm it came in by is a U-turn, except
+    at a roundabout, where going round (180 degrees) is the left its command says."""
+    from sncm.simulator.network import turn_of_angle
+
+    same = float(a_in @ a_out) > 0.999
+    if same and node not in layout.roundabouts:
+        return Turn.U_TURN
+    angle = (
+        180.0
+        if same
+        else math.degrees(math.atan2(-a_in[0] * a_out[1] + a_in[1] * a_out[0], float(-a_in @ a_out)))
+    )
+    return Turn(turn_of_angle(angle))
 
 
 class Infractions:

@@ -81,8 +81,14 @@ def speed_profile(route: Route, cfg: ExpertConfig) -> np.ndarray:
     """(N,) the fastest speed [m/s] at each route point that still allows braking at
     ``comfort_brake`` for every later turn and to a stop at the goal."""
     limit = np.full(len(route.s), cfg.cruise_speed)
+    pieces = route.graph.pieces
+    for p in sorted(set(route.pieces)):  # curved roads (none in the grid towns)
+        kappa = abs(pieces[p].curvature)
+        if not pieces[p].is_connector and kappa > 1e-6:
+            sel = route.piece == p
+            limit[sel] = np.minimum(limit[sel], math.sqrt(cfg.lateral_accel / kappa))
     for j in route.junctions:
-        kappa = abs(route.graph.pieces[j.piece].curvature)
+        kappa = max(abs(pieces[q].curvature) for q in (j.pieces or (j.piece,)))
         sel = (route.s >= j.s_begin) & (route.s <= j.s_end)
         if kappa > 1e-6:
             limit[sel] = min(cfg.cruise_speed, math.sqrt(cfg.lateral_accel / kappa))

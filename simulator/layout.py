@@ -94,6 +94,15 @@ class Layout:
     def degree(self, node: int) -> int:
         return sum(node in road for road in self.roads)
 
+    def road_length(self, road: int) -> float:
+        """Centre-line length [m] of a road, node to node."""
+        a, b = self.roads[road]
+        return float(np.linalg.norm(self.nodes[b] - self.nodes[a]))
+
+    def node_kind(self, node: int) -> str:
+        """``corner``, ``T`` or ``X`` (network towns add ``Y``, ``5-way`` and ``roundabout``)."""
+        return {2: "corner", 3: "T", 4: "X"}[self.degree(node)]
+
     def bounds(self, margin: float = 0.0) -> tuple[float, float, float, float]:
         """(x_min, y_min, x_max, y_max) [m] of the node centres, widened by ``margin``."""
         lo = self.nodes.min(axis=0) - margin
@@ -256,6 +265,10 @@ def layout_from_dict(raw: object, where: str = "layout") -> Layout:
     """Build and validate a ``Layout`` from the JSON object of a town file."""
     if not isinstance(raw, dict):
         raise _fail(where, "a town file holds one JSON object")
+    if raw.get("kind") == "network":  # roads beyond the grid (sncm.simulator.network)
+        from sncm.simulator.network import network_from_dict
+
+        return network_from_dict(raw, where)
     name = raw.get("name")
     if not isinstance(name, str) or not name:
         raise _fail(where, "name must be a non-empty string")

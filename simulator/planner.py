@@ -9,6 +9,7 @@ no choice and keep ``follow_lane``, as CARLA's planner does.
 from __future__ import annotations
 
 import heapq
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,6 +17,7 @@ import numpy as np
 from sncm.commands import Command
 from sncm.errors import InvalidInputError
 from sncm.simulator.lanes import SAMPLE_STEP, LaneGraph, LanePose, Turn
+from sncm.simulator.network import signed_angle, turn_of_angle
 
 COMMAND_DISTANCE = 20.0  # [m] before a junction's connector where its turn command starts
 
@@ -34,6 +36,8 @@ class RouteJunction:
     at_junction: bool  # False for a corner
     s_begin: float  # [m] along the route
     s_end: float  # [m]
+    pieces: tuple[int, ...] = ()  # every connector piece of the passage (several at a roundabout)
+    angle: float = 0.0  # [deg] heading change from the entry lane to the exit lane, > 0 = left
 
 
 class Route:
@@ -68,9 +72,7 @@ class Route:
             ss.append(offset + s_local[first:] - a)
             pc.append(np.full(n - first, p))
             if piece.is_connector:
-                self.junctions.append(
-                    RouteJunction(piece.from_node, p, piece.turn, piece.at_junction, offset, offset + (b - a))
-                )
+                self._add_connector(k, piece, offset, offset + (b - a))
             offset += b - a
         self.xy = np.concatenate(xy)
         self.heading = np.concatenate(hd)
@@ -78,6 +80,30 @@ class Route:
         self.piece = np.concatenate(pc)
         self.length = float(offset)
         self.command = self._commands(command_distance)
+
+    def _add_connector(self, k: int, piece, s0: float, s1: float) -> None:
+        """A connector piece: a passage of its own, or the next piece of the one before (a roundabout's
+        entry arc, ring pieces and exit arc are one passage, its turn by the angle rule from entry to exit)."""
+        last = self.junctions[-1] if self.junctions else None
+        if (
+            last is not None
+            and k > 0
+            and self.pieces[k - 1] == last.pieces[-1]
+            and last.node == piece.from_node
+        ):
+            pieces = (*last.pieces, piece.index)
+            angle = _passage_angle(self.graph, self.pieces, k - len(last.pieces), k)
+            turn = Turn(turn_of_angle(angle))
+            self.junctions[-1] = RouteJunction(
+                last.node, last.piece, turn, last.at_junction, last.s_begin, s1, pieces, angle
+            )
+            return
+        angle = math.degrees(piece.curvature * piece.length)
+        self.junctions.append(
+            RouteJunction(
+                piece.from_node, piece.index, piece.turn, piece.at_junction, s0, s1, (piece.index,), angle
+            )
+        )
 
     def _commands(self, lead: float) -> np.ndarray:
         cmd = np.full(len(self.s), int(Command.FOLLOW_LANE), dtype=np.int8)
@@ -124,6 +150,16 @@ class Route:
         d = np.hypot(self.xy[lo:hi, 0] - x, self.xy[lo:hi, 1] - y)
         k = int(np.argmin(d))
         return lo + k, float(d[k])
+
+
+def _passage_angle(graph: LaneGraph, pieces: list[int], first: int, last: int) -> float:
+    """Heading change [deg] from the lane before connector ``pieces[first]`` to the lane after
+    ``pieces[last]`` (the connectors' own ends where the route starts or stops inside them)."""
+    before = graph.pieces[pieces[first - 1]] if first > 0 else graph.pieces[pieces[first]]
+    h0 = before.heading + before.curvature * before.length if first > 0 else before.heading
+    after = graph.pieces[pieces[last + 1]] if last + 1 < len(pieces) else graph.pieces[pieces[last]]
+    h1 = after.heading if last + 1 < len(pieces) else after.heading + after.curvature * after.length
+    return signed_angle(h0, h1)
 
 
 def _route_pieces(graph: LaneGraph, start: LanePose, goal: LanePose) -> list[int]:

@@ -22,6 +22,7 @@ LANE_DIRECTION = {  # label -> unit travel direction
     LANE_N: (0.0, 1.0),
     LANE_S: (0.0, -1.0),
 }
+LANE_DIR0, N_LANE_DIRECTIONS = 7, 32  # network towns: label LANE_DIR0 + k is a lane heading k * 360/32 deg
 MAP_RESOLUTION = 0.25  # [m/px] of the map the core queries
 MAP_MARGIN = 40.0  # [m] of grass around the outermost roads
 
@@ -124,9 +125,11 @@ def _paint_fillet(lab: np.ndarray, grid: Grid, layout: Layout, centre: np.ndarra
     lab[rows, cols] = block
 
 
-_DIRECTIONS = np.zeros((7, 2))  # label -> travel direction (zero for non-lanes)
+_DIRECTIONS = np.zeros((LANE_DIR0 + N_LANE_DIRECTIONS, 2))  # label -> travel direction (zero for non-lanes)
 for _label, _d in LANE_DIRECTION.items():
     _DIRECTIONS[_label] = _d
+_k = np.arange(N_LANE_DIRECTIONS) * (2 * np.pi / N_LANE_DIRECTIONS)
+_DIRECTIONS[LANE_DIR0:] = np.stack([np.cos(_k), np.sin(_k)], axis=1)
 
 
 class RoadMap:

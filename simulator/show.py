@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from sncm.simulator.kinematics import Control
-from sncm.simulator.roadmap import GRASS, JUNCTION, LANE_E, LANE_N, LANE_S, LANE_W, SIDEWALK
+from sncm.simulator.roadmap import _DIRECTIONS, GRASS, JUNCTION, LANE_E, LANE_N, LANE_S, LANE_W, SIDEWALK
 
 MAP_COLOURS = {
     GRASS: (0.36, 0.5, 0.27),
@@ -125,7 +125,7 @@ def save_map(town, route, log: EpisodeLog | None, path: str | Path, title: str =
     import matplotlib.pyplot as plt
 
     rm = town.roadmap
-    lut = np.array([MAP_COLOURS.get(k, (0, 0, 0)) for k in range(7)])
+    lut = np.array([MAP_COLOURS.get(k, MAP_COLOURS[LANE_E]) for k in range(len(_DIRECTIONS))])
     g = rm.grid
     extent = (g.x0, g.x0 + g.width * g.res, g.y0, g.y0 + g.height * g.res)
     fig, ax = plt.subplots(figsize=(10, 10 * (extent[3] - extent[2]) / (extent[1] - extent[0]) + 0.6))

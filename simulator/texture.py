@@ -129,10 +129,19 @@ def paint_town(layout: Layout) -> PaintedTown:
     """Paint the town at ``TEXEL`` m/px (deterministic: the noise comes from ``layout.decor.seed``)."""
     grid = Grid.around(layout, TEXEL, TEXTURE_MARGIN)
     rng = np.random.default_rng(layout.decor.seed + 7)
-    lab = rasterize_labels(layout, grid)
+    if getattr(layout, "paths", None):  # a network town (sncm.simulator.network_surface)
+        from sncm.simulator.network_lanes import NetworkLaneGraph
+        from sncm.simulator.network_surface import network_labels, network_markings
+
+        lanes = NetworkLaneGraph(layout)
+        lab = network_labels(layout, lanes, grid)
+        paint = np.zeros(lab.shape, dtype=bool)
+        network_markings(paint, layout, lanes, grid)
+    else:
+        lab = rasterize_labels(layout, grid)
+        paint = np.zeros(lab.shape, dtype=bool)
+        _paint_markings(paint, layout, grid)
     shape = lab.shape
-    paint = np.zeros(shape, dtype=bool)
-    _paint_markings(paint, layout, grid)
     tarmac = lab >= JUNCTION
     paint &= tarmac
     i = np.arange(shape[0])[:, None]

@@ -35,6 +35,13 @@ class Town:
 
 
 def _assemble(layout: Layout) -> Town:
+    if getattr(layout, "paths", None):  # a network town (sncm.simulator.network)
+        from sncm.simulator.network_lanes import NetworkLaneGraph
+        from sncm.simulator.network_surface import NetworkRoadMap, network_decor, network_walk
+
+        lanes = NetworkLaneGraph(layout)
+        roadmap = NetworkRoadMap(layout, lanes)
+        return Town(layout, lanes, roadmap, network_walk(layout, lanes), network_decor(layout, roadmap))
     roadmap = RoadMap(layout)
     return Town(layout, LaneGraph(layout), roadmap, WalkGraph(layout), build_decor(layout, roadmap))
 

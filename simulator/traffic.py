@@ -62,6 +62,7 @@ class EgoClaim:
     node: int
     piece: int | None  # the connector it will use; None blocks every connector of the node
     granted: bool = False
+    pieces: tuple[int, ...] = ()  # every connector of its passage when several (a roundabout), else empty
 
 
 class Traffic:
@@ -145,6 +146,8 @@ class Traffic:
             if other != who and conflicts[conn, connector]:
                 return False
         if who != EGO and claim is not None and claim.node == node:
+            if claim.pieces:
+                return not any(conflicts[p, connector] for p in claim.pieces)
             return not (claim.piece is None or conflicts[claim.piece, connector])
         return True
 
