@@ -15,6 +15,7 @@ from pathlib import Path
 from sncm.errors import SNCMError
 from sncm.simulator.collect import TakeoverConfig
 from sncm.simulator.expert import EXPERT_PRESETS, NoiseConfig
+from sncm.simulator.kinematics import VEHICLES
 
 
 def _collect(args: argparse.Namespace) -> int:
@@ -42,6 +43,9 @@ def _collect(args: argparse.Namespace) -> int:
         ),
         avoid_stopping=not args.no_avoid_stopping,
         expert=args.expert,
+        vehicle=args.vehicle,
+        dt=args.dt,
+        dt_jitter=args.jitter,
     )
     s = collect(cfg, args.out, progress=not args.quiet)
     driven = ""
@@ -114,6 +118,19 @@ def build_parser() -> argparse.ArgumentParser:
     )
     c.add_argument("--min-route-length", type=float, default=150.0, help="[m]")
     c.add_argument("--max-frames", type=int, default=3000, help="per episode")
+    c.add_argument(
+        "--vehicle",
+        choices=sorted(VEHICLES),
+        default="car",
+        help="the ego vehicle (van: 3.3 m wheelbase, 30 deg steering lock)",
+    )
+    c.add_argument("--dt", type=float, default=0.1, help="[s] control period: 0.1 = 10 Hz, 0.05 = 20 Hz")
+    c.add_argument(
+        "--jitter",
+        type=float,
+        default=0.0,
+        help="each step lasts dt * (1 + u), |u| <= this (uneven frame intervals)",
+    )
     c.add_argument("--quiet", action="store_true")
     d = c.add_argument_group("DAgger (the policy drives, the expert labels every frame)")
     d.add_argument("--policy", type=Path, default=None, help="bundle folder whose policy drives")

@@ -29,15 +29,16 @@ from sncm.corl import TRAIN_WEATHERS
 from sncm.errors import InvalidInputError
 from sncm.progress import bar as progress_bar
 from sncm.simulator.expert import EXPERT_PRESETS, NoiseConfig, SteerNoise
-from sncm.simulator.kinematics import Control
-from sncm.simulator.recorder import CILWriter, targets_row
+from sncm.simulator.kinematics import Control, vehicle_params
+from sncm.simulator.recorder import CILWriter, recording_attrs, targets_row
 from sncm.simulator.routes import time_budget
 from sncm.simulator.simulator import Simulator
 from sncm.simulator.weather import get_weather
 from sncm.simulator.world import WorldConfig
 
-# CoRL2017's traffic: 20 cars and 50 pedestrians in Town01, 15 and 50 in Town02.
-DEFAULT_TRAFFIC = {"town01": (20, 50), "town02": (15, 50)}
+# CoRL2017's traffic: 20 cars and 50 pedestrians in Town01, 15 and 50 in Town02; the network towns
+# get town01's density per km of road (20 and 50 on its 1.88 km): 1.82 km and 2.00 km of road.
+DEFAULT_TRAFFIC = {"town01": (20, 50), "town02": (15, 50), "curves01": (19, 48), "curves02": (21, 53)}
 
 
 @dataclass(frozen=True)
@@ -86,6 +87,9 @@ class CollectConfig:
     takeover: TakeoverConfig = field(default_factory=TakeoverConfig)
     avoid_stopping: bool = True  # the policy's post-processing, as sncm-bench applies it
     expert: str = "default"  # the demonstrator and labeller (sncm.simulator.expert.EXPERT_PRESETS)
+    vehicle: str = "car"  # the ego vehicle (sncm.simulator.kinematics.VEHICLES)
+    dt: float = 0.1  # [s] control period: 0.1 is 10 Hz, 0.05 20 Hz
+    dt_jitter: float = 0.0  # each step lasts dt * (1 +- up to this) (WorldConfig.dt_jitter)
 
     def __post_init__(self) -> None:
         if self.episodes <= 0:
@@ -98,6 +102,11 @@ class CollectConfig:
                 raise InvalidInputError(
                     "not a bundle folder (no manifest.json)", where=f"policy {self.policy.name}"
                 )
+        vehicle_params(self.vehicle)  # raises on an unknown name
+        if not 0.0 < self.dt <= 0.5:
+            raise InvalidInputError(f"must be in (0, 0.5] s, got {self.dt}", where="dt")
+        if not 0.0 <= self.dt_jitter < 1.0:
+            raise InvalidInputError(f"must be in [0, 1), got {self.dt_jitter}", where="dt_jitter")
         if self.expert not in EXPERT_PRESETS:
             raise InvalidInputError(
                 f"unknown preset {self.expert!r}; presets: {', '.join(EXPERT_PRESETS)}", where="expert"
@@ -134,7 +143,7 @@ class EpisodeResult:
     takeovers: int = 0  # times the expert took the wheel
 
 
-_SIM: dict[str, Simulator] = {}  # one simulator per town in each worker
+_SIM: dict[tuple, Simulator] = {}  # one simulator per town and world settings in each worker
 _POLICY: dict[Path, object] = {}  # one loaded bundle per worker
 
 
@@ -216,11 +225,10 @@ def run_episode(config: CollectConfig, index: int, policy=None) -> EpisodeResult
     """Drive episode ``index`` (the noisy expert, or the policy with expert labels when
     ``config.policy`` is set) and return what the camera saw. ``policy``: a callable
     ``Observation -> Control`` to drive instead of ``config.policy``'s bundle."""
-    sim = _SIM.get(config.town)
+    key = (config.town, config.min_route_length, config.vehicle, config.dt, config.dt_jitter)
+    sim = _SIM.get(key)
     if sim is None:
-        sim = _SIM[config.town] = Simulator(
-            config.town, world=WorldConfig(min_route_length=config.min_route_length)
-        )
+        sim = _SIM[key] = Simulator(config.town, world=world_config(config))
     weather = config.weathers[index % len(config.weathers)]
     cars, peds = config.traffic()
     obs = sim.reset(seed=config.seed + index, n_vehicles=cars, n_pedestrians=peds, weather=weather)
@@ -263,6 +271,16 @@ def run_episode(config: CollectConfig, index: int, policy=None) -> EpisodeResult
     )
 
 
+def world_config(config: CollectConfig) -> WorldConfig:
+    """The simulation settings a collection drives with."""
+    return WorldConfig(
+        min_route_length=config.min_route_length,
+        vehicle=config.vehicle,
+        dt=config.dt,
+        dt_jitter=config.dt_jitter,
+    )
+
+
 def _deviation(world) -> float:
     """Distance [m] from the ego to its route's centre line."""
     return float(world.route.project(world.ego.x, world.ego.y, world.route_index)[1])
@@ -287,7 +305,7 @@ class CollectSummary:
 def collect(config: CollectConfig, out_dir: str | Path, progress: bool = True) -> CollectSummary:
     """Record ``config.episodes`` episodes into ``out_dir`` (``data_00000.h5``, ...)."""
 
-    writer = CILWriter(out_dir)
+    writer = CILWriter(out_dir, attrs=recording_attrs(world_config(config)))
     jobs = [(config, i) for i in range(config.episodes)]
     bar = progress_bar(
         total=config.episodes, unit="episode", disable=not progress, desc=f"collect {config.town}"

@@ -108,6 +108,28 @@ class VehicleParams:
             raise ValueError("VehicleParams.rolling and .drag must be >= 0")
 
 
+# The ego vehicles one can choose (``WorldConfig(vehicle="van")``, ``sncm-sim collect --vehicle van``).
+# The van has a longer wheelbase and a smaller steering lock (tightest circle of its centre 6.0 m
+# against the car's 4.1 m) and pulls away slower; its body is drawn and collides as the car's
+# 4.5 m x 1.9 m box (``CAR_LENGTH``, ``CAR_WIDTH``), so only how it steers and accelerates differs.
+VEHICLES: dict[str, VehicleParams] = {
+    "car": VehicleParams(),
+    "van": VehicleParams(wheelbase=3.3, max_steer_angle=math.radians(30.0), max_accel=2.8),
+}
+
+
+def vehicle_params(vehicle: str | VehicleParams) -> VehicleParams:
+    """``VehicleParams`` for a name in ``VEHICLES`` (or the params themselves)."""
+    if isinstance(vehicle, VehicleParams):
+        return vehicle
+    try:
+        return VEHICLES[str(vehicle)]
+    except KeyError:
+        raise InvalidInputError(
+            f"unknown vehicle {vehicle!r}; vehicles: {', '.join(VEHICLES)}", where="vehicle"
+        ) from None
+
+
 @dataclass
 class VehicleState:
     """Pose of the car's centre and its speed: x, y [m], heading [rad], speed [m/s] (never negative)."""

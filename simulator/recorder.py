@@ -50,12 +50,31 @@ def targets_row(
     return t
 
 
+def recording_attrs(world_config) -> dict:
+    """The file attributes that say what drove: the vehicle's wheelbase [m] and steering lock [deg]
+    and the control period [s] (read by the monitor side; the names are a contract), plus the
+    period's jitter and the vehicle's name when it is a preset."""
+    from sncm.simulator.kinematics import VEHICLES
+
+    v = world_config.vehicle
+    name = next((k for k, p in VEHICLES.items() if p == v), "custom")
+    return {
+        "vehicle_wheelbase_m": float(v.wheelbase),
+        "vehicle_max_steer_deg": float(np.degrees(v.max_steer_angle)),
+        "control_period_s": float(world_config.dt),
+        "control_period_jitter": float(world_config.dt_jitter),
+        "vehicle": name,
+    }
+
+
 class CILWriter:
     """Buffers frames and writes ``data_XXXXX.h5`` files of exactly 200 frames as they fill;
     ``close`` writes what is left as one shorter file."""
 
-    def __init__(self, out_dir: str | Path, first_index: int = 0) -> None:
+    def __init__(self, out_dir: str | Path, first_index: int = 0, attrs: dict | None = None) -> None:
+        """``attrs``: HDF5 file attributes written into every file (``recording_attrs``)."""
         self.out_dir = Path(out_dir)
+        self.attrs = dict(attrs or {})
         self.index = first_index
         self._rgb: list[np.ndarray] = []
         self._targets: list[np.ndarray] = []
@@ -81,6 +100,11 @@ class CILWriter:
             k = min(n, len(rgb))
             path = self.out_dir / cil.file_name(self.index)
             self.paths.append(cil.write_cil_file(path, rgb[:k], tg[:k], allow_short=k < n))
+            if self.attrs:
+                import h5py
+
+                with h5py.File(self.paths[-1], "a") as f:
+                    f.attrs.update(self.attrs)
             self.index += 1
             rgb, tg = rgb[k:], tg[k:]
         self._rgb, self._targets = ([rgb], [tg]) if len(rgb) else ([], [])

@@ -20,6 +20,7 @@ import numpy as np
 from sncm.commands import Command
 from sncm.simulator.camera import CameraRig
 from sncm.simulator.expert import Expert, ExpertConfig
+from sncm.simulator.kinematics import VehicleParams, vehicle_params
 from sncm.simulator.renderer import Renderer
 from sncm.simulator.town import Town, load_town
 from sncm.simulator.weather import Weather, get_weather
@@ -60,8 +61,17 @@ class Simulator:
         render: bool = True,
         rig: CameraRig | None = None,
         world: WorldConfig | None = None,
+        vehicle: str | VehicleParams | None = None,
+        dt: float | None = None,
     ) -> None:
+        """``vehicle`` (a name in ``kinematics.VEHICLES`` or ``VehicleParams``) and ``dt`` (the
+        control period [s], e.g. 0.05 for 20 Hz) override those of ``world``."""
         self.town = load_town(town)
+        world = world or WorldConfig()
+        if vehicle is not None:
+            world = dataclasses.replace(world, vehicle=vehicle_params(vehicle))
+        if dt is not None:
+            world = dataclasses.replace(world, dt=float(dt))
         self.world = World(self.town, world)
         self.rig = rig or CameraRig()
         self.weather = get_weather(weather)
@@ -91,7 +101,7 @@ class Simulator:
         return self._observe(info)
 
     def step(self, control: object) -> Observation:
-        """Apply a control (``Control``, dict or [steer, throttle, brake]) for 0.1 s."""
+        """Apply a control (``Control``, dict or [steer, throttle, brake]) for one step (``WorldConfig.dt``)."""
         return self._observe(self.world.step(control))
 
     def _observe(self, info: StepInfo) -> Observation:

@@ -34,6 +34,7 @@ from sncm.simulator.kinematics import (
     footprint,
     footprint_offsets,
     step_vehicle,
+    vehicle_params,
 )
 from sncm.simulator.lanes import LanePose
 from sncm.simulator.pedestrians import PEDESTRIAN_RADIUS, PedestrianConfig, Pedestrians
@@ -42,8 +43,16 @@ from sncm.simulator.town import Town, load_town
 from sncm.simulator.traffic import EGO, EgoClaim, Traffic, TrafficConfig
 
 GOAL_RADIUS = GOAL_RADIUS_M  # [m] CoRL2017: an episode succeeds within 2 m of the goal (sncm.corl)
-STREAMS = ("episode", "traffic", "pedestrians", "noise", "render")
+STREAMS = (
+    "episode",
+    "traffic",
+    "pedestrians",
+    "noise",
+    "render",
+    "timing",
+)  # appended streams leave the others as they were
 PEDESTRIAN_LOOKAHEAD = 1.5  # [s] how far ahead drivers extrapolate a walking pedestrian
+RING_RECHECK_UNTIL = 3.0  # [m] before a roundabout's entry arc, the ego's grant is final
 
 
 @dataclass(frozen=True)
@@ -82,6 +91,12 @@ class StepInfo:
         """A plain dict of the fields (Gymnasium's ``info``)."""
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
+    def __getitem__(self, name: str):
+        """``info["time"]``: the fields read as a dict's items too."""
+        if name not in self.__dataclass_fields__:
+            raise KeyError(name)
+        return getattr(self, name)
+
 
 @dataclass(frozen=True)
 class WorldConfig:
@@ -94,14 +109,20 @@ class WorldConfig:
     off_route_distance: float = 3.0  # further than this from the route: plan again from here
     min_route_length: float = 60.0  # for a goal drawn at random
     contact_memory: float = 1.0  # a contact with the same thing within this time is the same collision
-    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    vehicle: VehicleParams | str = field(default_factory=VehicleParams)  # or a name in VEHICLES
     traffic: TrafficConfig = field(default_factory=TrafficConfig)
     pedestrians: PedestrianConfig = field(default_factory=PedestrianConfig)
+    # each step lasts dt * (1 + u), u uniform in [-dt_jitter, dt_jitter] from the seed's "timing"
+    # stream: frames whose intervals vary, as a client's real clock would give them (0: fixed dt)
+    dt_jitter: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("dt", "command_distance", "goal_radius", "claim_distance", "off_route_distance"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"WorldConfig.{name} must be > 0, got {getattr(self, name)}")
+        if not 0.0 <= self.dt_jitter < 1.0:
+            raise ValueError(f"WorldConfig.dt_jitter must be in [0, 1), got {self.dt_jitter}")
+        object.__setattr__(self, "vehicle", vehicle_params(self.vehicle))
 
 
 PoseLike = LanePose | int | tuple[float, float, float] | None
@@ -163,6 +184,7 @@ class World:
         self.junctions = JunctionTracker(self.town.layout, self.town.roadmap)
         self.infractions = Infractions()
         self.route_index, self.time, self.steps, self.replans, self.distance = 0, 0.0, 0, 0, 0.0
+        self.last_dt = self.cfg.dt  # [s] the last step's length (varies with dt_jitter)
         self.claim: EgoClaim | None = None
         self._velocity = np.zeros(2)
         self.acceleration = np.zeros(2)
@@ -214,6 +236,9 @@ class World:
             raise InvalidInputError("call reset() before step()", where="world")
         control = Control.of(control)
         dt = self.cfg.dt
+        if self.cfg.dt_jitter > 0:
+            dt *= 1.0 + float(self.rngs["timing"].uniform(-self.cfg.dt_jitter, self.cfg.dt_jitter))
+        self.last_dt = dt
         prev = self.ego
         self.ego = step_vehicle(prev, control, self.params, dt)
         self.last_control = control
@@ -301,12 +326,19 @@ class World:
         j = self.next_route_junction()
         s = self.route.s[self.route_index]
         if node >= 0 and self.town.roadmap.node_degree[node] >= 3:
-            piece = j.piece if j is not None and j.node == node else None
-            self.claim = EgoClaim(node, piece, granted=True)  # it is there, whatever traffic wants
+            mine = j is not None and j.node == node
+            piece = j.piece if mine else None
+            pieces = j.pieces if mine and len(j.pieces) > 1 else ()
+            self.claim = EgoClaim(
+                node, piece, granted=True, pieces=pieces
+            )  # it is there, whatever traffic wants
         elif j is not None and j.s_begin - s <= self.cfg.claim_distance and not self._queued(j, s):
             if self.claim is None or (self.claim.node, self.claim.piece) != (j.node, j.piece):
-                self.claim = EgoClaim(j.node, j.piece)
-            if not self.claim.granted:
+                self.claim = EgoClaim(j.node, j.piece, pieces=j.pieces if len(j.pieces) > 1 else ())
+            # a roundabout's grant is looked at again until just before the entry: ring traffic
+            # never asks, so a car that came round since the grant takes it back
+            recheck = len(j.pieces) > 1 and j.s_begin - s > RING_RECHECK_UNTIL
+            if not self.claim.granted or recheck:
                 self.claim.granted = self.traffic.can_enter(j.node, j.piece, EGO, None)
         else:
             self.claim = None
