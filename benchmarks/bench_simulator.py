@@ -108,7 +108,11 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=3000, help="timed steps per setting")
     p.add_argument("--routes", type=int, default=25, help="navigation routes per town and traffic setting")
     p.add_argument("--quick", action="store_true", help="600 steps, 5 routes")
+    p.add_argument(
+        "--towns", default="town01,town02", help="comma separated (curves01,curves02: the network towns)"
+    )
     args = p.parse_args()
+    towns = args.towns.split(",")
     print(f"machine: {machine.one_line()}", flush=True)
     steps, routes = (600, 5) if args.quick else (args.steps, args.routes)
     print(f"load average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores (numpy on one thread)")
@@ -117,20 +121,20 @@ def main() -> None:
         "(wall clock in brackets); CPU ms per step by part"
     )
     print(
-        f"{'town':7} {'traffic':>8} {'weather':>7} {'with frames':>17} {'without frames':>17} {'frame':>7} "
+        f"{'town':8} {'traffic':>8} {'weather':>7} {'with frames':>17} {'without frames':>17} {'frame':>7} "
         f"{'world':>7} {'expert':>7}"
     )
-    for town in ("town01", "town02"):
+    for town in towns:
         for traffic in ((0, 0), DEFAULT_TRAFFIC[town]):
             for weather in (1, 6):
                 r = throughput(town, traffic, weather, steps)
                 ms = r["ms"]
                 print(
-                    f"{town:7} {traffic[0]:>3}/{traffic[1]:<4} {weather:>7} {r['cpu']:>7.0f} ({r['wall']:>6.0f}) "
+                    f"{town:8} {traffic[0]:>3}/{traffic[1]:<4} {weather:>7} {r['cpu']:>7.0f} ({r['wall']:>6.0f}) "
                     f"{r['cpu_core']:>8.0f} ({r['wall_core']:>6.0f}) {ms[2]:>7.3f} {ms[1]:>7.3f} {ms[0]:>7.3f}"
                 )
     print(f"\nexpert route completion, {routes} navigation routes per row (clear weather, no frames)")
-    for town in ("town01", "town02"):
+    for town in towns:
         for traffic in ((0, 0), DEFAULT_TRAFFIC[town]):
             c = completion(town, traffic, routes, seed=1000)
             rate = c["goal_without_collision"] / c["routes"]

@@ -90,10 +90,20 @@ def _towns(_args: argparse.Namespace) -> int:
 
     for name in available_towns():
         t = load_town(name)
-        kinds = [t.layout.degree(n) for n in range(len(t.layout.nodes))]
-        x0, y0, x1, y1 = t.layout.bounds()
+        lay = t.layout
+        x0, y0, x1, y1 = lay.bounds()
+        if getattr(lay, "paths", None):  # a network town: every kind of node it has
+            kinds = [lay.node_kind(n) for n in range(len(lay.nodes))]
+            counts = ", ".join(f"{kinds.count(k)} {k}" for k in sorted(set(kinds)))
+            km = sum(lay.road_length(r) for r in range(len(lay.roads))) / 1000
+            print(
+                f"{name}: {x1 - x0:.0f} m x {y1 - y0:.0f} m, {len(lay.roads)} roads ({km:.2f} km), {counts}, "
+                f"{len(t.spawn_points())} spawn points"
+            )
+            continue
+        kinds = [lay.degree(n) for n in range(len(lay.nodes))]
         print(
-            f"{name}: {x1 - x0:.0f} m x {y1 - y0:.0f} m, {len(t.layout.roads)} roads, {kinds.count(4)} X, "
+            f"{name}: {x1 - x0:.0f} m x {y1 - y0:.0f} m, {len(lay.roads)} roads, {kinds.count(4)} X, "
             f"{kinds.count(3)} T, {kinds.count(2)} corners, {len(t.spawn_points())} spawn points"
         )
     for w in PRESETS.values():

@@ -196,3 +196,25 @@ def test_opposite_lane_detected_on_a_curve():
     side = np.array([float(x) + 5.5 * math.sin(float(h))]), np.array([float(y) - 5.5 * math.cos(float(h))])
     assert town.roadmap.surface_fractions(*side, float(h))[1] == 1.0  # the sidewalk right of the lane
     assert Turn.LEFT.command is Command.LEFT
+
+
+def test_junction_approaches_for_grid_and_network_towns():
+    from sncm.evaluation.junctions import approaches
+    from sncm.simulator.approaches import junction_approaches
+
+    for name in ("town02",):  # the grid: the rows the junction test builds today
+        mine = [
+            (a["node"], a["lane"], a["connector"], a["exit_lane"], a["turn"])
+            for a in junction_approaches(name)
+        ]
+        theirs = [
+            (a["node"], a["lane"], a["connector"], a["exit_lane"], a["turn"])
+            for a in approaches(load_town(name))
+        ]
+        assert mine == theirs
+    town = load_town("curves01")
+    rows = junction_approaches(town)
+    ring = [r for r in rows if r["kind"] == "roundabout"]
+    assert len(ring) == 4 * 4  # four arms, four ways out each (the fourth back the way it came)
+    assert all(not town.lanes.pieces[r["exit_lane"]].is_connector and len(r["pieces"]) >= 3 for r in ring)
+    assert all(r["turn"].value == turn_of_angle(r["angle_deg"]) for r in rows)
