@@ -34,12 +34,13 @@ import numpy as np
 from sncm import machine
 from sncm.commands import COMMAND_NAMES
 from sncm.manifest import load_bundle_manifest
+from sncm.monitor import IntakeRules, read_traffic
 from sncm.service.monitor import SteeringMonitor
 
 RULES = {
-    "raw": dict(min_speed=0.0, agent_share=1.0, skip_repeats=False),
-    "moving only": dict(min_speed=0.5, agent_share=1.0, skip_repeats=False),
-    "filtered": dict(min_speed=0.5, agent_share=0.5, skip_repeats=True),
+    "raw": dict(frame_min_speed=0.0, agent_share=1.0, skip_repeats=False),
+    "moving only": dict(frame_min_speed=0.5, agent_share=1.0, skip_repeats=False),
+    "filtered": {},  # the service's defaults (sncm.monitor.IntakeRules)
 }
 
 
@@ -65,30 +66,20 @@ def drive(bundle: Path, out: Path, episodes: int, workers: int, quick: bool = Fa
 
 
 def read_log(path: Path) -> dict[str, np.ndarray | list]:
-    t, agents, cmds, steers, speeds, digests = [], [], [], [], [], []
-    for line in path.read_text().splitlines():
-        if not line.strip():
-            continue
-        a, b, c, d, e, f = json.loads(line)
-        t.append(a)
-        agents.append(b)
-        cmds.append(COMMAND_NAMES.index(c))
-        steers.append(d)
-        speeds.append(e)
-        digests.append(f)
+    rows = read_traffic(path)
     return {
-        "t": np.array(t),
-        "agents": agents,
-        "commands": np.array(cmds),
-        "steers": np.array(steers),
-        "speeds": np.array(speeds),
-        "digests": digests,
+        "t": np.array([r.time for r in rows]),
+        "agents": [r.agent for r in rows],
+        "commands": np.array([r.command for r in rows]),
+        "steers": np.array([r.steer for r in rows]),
+        "speeds": np.array([r.speed for r in rows]),
+        "digests": [r.digest for r in rows],
     }
 
 
 def replay(manifest, traffic: dict, rules: dict, stride: int, watch: int | None = None) -> dict:
     """Feed the traffic in order; per command, evaluations and how many flagged (and when ``watch`` first did)."""
-    mon = SteeringMonitor.from_manifest(manifest, **rules)
+    mon = SteeringMonitor.from_manifest(manifest, intake=IntakeRules(**rules))
     n = len(traffic["steers"])
     evals = np.zeros(4, int)
     alarms = np.zeros(4, int)

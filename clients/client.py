@@ -58,6 +58,7 @@ class ClientConfig:
     image_format: str = "raw"
     max_connections: int = 16
     agent_id: str | None = None
+    admin_token: str | None = None  # SNCM_ADMIN_TOKEN: for reset_monitor() and reload()
 
     def __post_init__(self) -> None:
         if not self.base_url.startswith(("http://", "https://")):
@@ -134,7 +135,32 @@ def _json(resp: httpx.Response, what: str) -> object:
         raise ResponseDecodingError(f"{what}: the answer is not JSON ({exc})") from None
 
 
-class ActClient:
+class _Requests:
+    """The requests both clients send, built once (``config`` is the client's)."""
+
+    config: ClientConfig
+
+    def _act_request(self, frame, speed, command, agent_id, timestamp) -> Prepared:
+        cfg = self.config
+        return wire.act_request(
+            frame,
+            speed,
+            command,
+            binary=cfg.binary,
+            image_format=cfg.image_format,
+            agent_id=agent_id or cfg.agent_id,
+            timestamp=timestamp,
+        )
+
+    def _reset_request(self, token: str | None) -> Prepared:
+        return wire.admin_request("/monitor/reset", token or self.config.admin_token)
+
+    def _reload_request(self, bundle, token: str | None) -> Prepared:
+        body = {} if bundle is None else {"bundle": str(bundle)}
+        return wire.admin_request("/admin/reload", token or self.config.admin_token, body)
+
+
+class ActClient(_Requests):
     """Synchronous client. Use as a context manager, or call ``close()``."""
 
     def __init__(self, base_url: str = DEFAULT_URL, *, config: ClientConfig | None = None, **options) -> None:
@@ -173,25 +199,26 @@ class ActClient:
         raise AssertionError("unreachable")
 
     # -- the policy ------------------------------------------------------------------------------
-    def act(self, frame, speed: float, command, *, agent_id: str | None = None) -> ActResult:
-        """One frame (88, 200, 3) uint8 RGB, speed [m/s], command (name, ``Command`` or CIL code)."""
-        cfg = self.config
-        prep = wire.act_request(
-            frame,
-            speed,
-            command,
-            binary=cfg.binary,
-            image_format=cfg.image_format,
-            agent_id=agent_id or cfg.agent_id,
+    def act(
+        self, frame, speed: float, command, *, agent_id: str | None = None, timestamp: float | None = None
+    ) -> ActResult:
+        """One frame (88, 200, 3) uint8 RGB, speed [m/s], command (name, ``Command`` or CIL code);
+        ``timestamp``: the frame's simulation time [s], monotone per agent (the monitor's clock)."""
+        return wire.parse_act(
+            self._send(self._act_request(frame, speed, command, agent_id, timestamp)).content
         )
-        return wire.parse_act(self._send(prep).content)
 
     def act_batch(
-        self, frames, speeds, commands, *, agent_ids: list[str | None] | None = None
+        self, frames, speeds, commands, *, agent_ids: list[str | None] | None = None, timestamps=None
     ) -> list[ActResult]:
         """Many frames in one ``/act/batch`` call (JSON form)."""
         prep = wire.act_batch_request(
-            frames, speeds, commands, image_format=self.config.image_format, agent_ids=agent_ids
+            frames,
+            speeds,
+            commands,
+            image_format=self.config.image_format,
+            agent_ids=agent_ids,
+            timestamps=timestamps,
         )
         return wire.parse_act_batch(self._send(prep).content, len(frames))
 
@@ -221,6 +248,15 @@ class ActClient:
         """``GET /monitor``: per command the passage verdict and the frame window (samples, D_B)."""
         return self.get_json("/monitor")  # type: ignore[return-value]
 
+    def reset_monitor(self, token: str | None = None) -> dict:
+        """``POST /monitor/reset``: every command's windows start again (admin token)."""
+        return _json(self._send(self._reset_request(token)), "/monitor/reset")  # type: ignore[return-value]
+
+    def reload(self, bundle=None, token: str | None = None) -> dict:
+        """``POST /admin/reload``: load ``bundle`` (the configured one when None) beside the served one
+        and swap once it is verified (admin token); a failed reload leaves the old one serving."""
+        return _json(self._send(self._reload_request(bundle, token)), "/admin/reload")  # type: ignore[return-value]
+
     def model_metadata(self) -> dict:
         return self.get_json(f"/v2/models/{wire.OIP_MODEL}")  # type: ignore[return-value]
 
@@ -245,7 +281,7 @@ class ActClient:
         poll_ready(self.ready, self.config.base_url, timeout_s, poll_s)
 
 
-class AsyncActClient:
+class AsyncActClient(_Requests):
     """The same API as ``ActClient``, awaitable. Use ``async with``, or ``await aclose()``."""
 
     def __init__(self, base_url: str = DEFAULT_URL, *, config: ClientConfig | None = None, **options) -> None:
@@ -283,23 +319,22 @@ class AsyncActClient:
                 raise _transport_error(exc, prep, attempt + 1) from None
         raise AssertionError("unreachable")
 
-    async def act(self, frame, speed: float, command, *, agent_id: str | None = None) -> ActResult:
-        cfg = self.config
-        prep = wire.act_request(
-            frame,
-            speed,
-            command,
-            binary=cfg.binary,
-            image_format=cfg.image_format,
-            agent_id=agent_id or cfg.agent_id,
-        )
+    async def act(
+        self, frame, speed: float, command, *, agent_id: str | None = None, timestamp: float | None = None
+    ) -> ActResult:
+        prep = self._act_request(frame, speed, command, agent_id, timestamp)
         return wire.parse_act((await self._send(prep)).content)
 
     async def act_batch(
-        self, frames, speeds, commands, *, agent_ids: list[str | None] | None = None
+        self, frames, speeds, commands, *, agent_ids: list[str | None] | None = None, timestamps=None
     ) -> list[ActResult]:
         prep = wire.act_batch_request(
-            frames, speeds, commands, image_format=self.config.image_format, agent_ids=agent_ids
+            frames,
+            speeds,
+            commands,
+            image_format=self.config.image_format,
+            agent_ids=agent_ids,
+            timestamps=timestamps,
         )
         return wire.parse_act_batch((await self._send(prep)).content, len(frames))
 
@@ -324,6 +359,12 @@ class AsyncActClient:
 
     async def monitor(self) -> dict:
         return await self.get_json("/monitor")  # type: ignore[return-value]
+
+    async def reset_monitor(self, token: str | None = None) -> dict:
+        return _json(await self._send(self._reset_request(token)), "/monitor/reset")  # type: ignore[return-value]
+
+    async def reload(self, bundle=None, token: str | None = None) -> dict:
+        return _json(await self._send(self._reload_request(bundle, token)), "/admin/reload")  # type: ignore[return-value]
 
     async def model_metadata(self) -> dict:
         return await self.get_json(f"/v2/models/{wire.OIP_MODEL}")  # type: ignore[return-value]

@@ -31,8 +31,17 @@ from sncm.clients.errors import (
 )
 from sncm.commands import Command, parse_command
 from sncm.errors import SNCMError
-from sncm.frame import FRAME_SHAPE, INPUT_IMAGE, INPUT_SPEED, OUTPUT_ACTION, validate_frame, validate_speed
+from sncm.frame import (
+    FRAME_SHAPE,
+    INPUT_IMAGE,
+    INPUT_SPEED,
+    OUTPUT_ACTION,
+    validate_frame,
+    validate_speed,
+    validate_timestamp,
+)
 from sncm.wire import (  # noqa: F401 (re-exported as the client's wire names)
+    AGENT_FIELD,
     IMAGE_FORMATS,
     JSON_TYPE,
     MEDIA_TYPES,
@@ -40,6 +49,7 @@ from sncm.wire import (  # noqa: F401 (re-exported as the client's wire names)
     OIP_CONSISTENCY,
     OIP_HEADER_LENGTH,
     OIP_MODEL,
+    TIMESTAMP_FIELD,
     ImageFormat,
 )
 
@@ -126,8 +136,23 @@ def encode_frame(frame: np.ndarray, image_format: str) -> bytes:
     return buf.getvalue()
 
 
+def check_timestamp(timestamp: object, where: str = TIMESTAMP_FIELD) -> float | None:
+    """A frame's simulation time [s] checked locally (None passes), as ``ClientInputError``."""
+    if timestamp is None:
+        return None
+    try:
+        return validate_timestamp(timestamp, where)
+    except SNCMError as exc:
+        raise ClientInputError(str(exc)) from None
+
+
 def _json_frame(
-    frame: np.ndarray, speed: float, command: Command, image_format: str, agent_id: str | None
+    frame: np.ndarray,
+    speed: float,
+    command: Command,
+    image_format: str,
+    agent_id: str | None,
+    timestamp: float | None = None,
 ) -> dict:
     obj = {
         "image": base64.b64encode(encode_frame(frame, image_format)).decode("ascii"),
@@ -136,43 +161,73 @@ def _json_frame(
         "command": command.label,
     }
     if agent_id is not None:
-        obj["agent_id"] = agent_id
+        obj[AGENT_FIELD] = agent_id
+    if timestamp is not None:
+        obj[TIMESTAMP_FIELD] = timestamp
     return obj
 
 
 # -- /act ---------------------------------------------------------------------------------------
 def act_request(
-    frame: object, speed: object, command: object, *, binary: bool, image_format: str, agent_id: str | None
+    frame: object,
+    speed: object,
+    command: object,
+    *,
+    binary: bool,
+    image_format: str,
+    agent_id: str | None,
+    timestamp: object = None,
 ) -> Prepared:
     """``POST /act`` in the JSON form, or with ``binary`` the frame as the body."""
     img, v, cmd = check_inputs(frame, speed, command)
     fmt = check_format(image_format)
+    t = check_timestamp(timestamp)
     if binary:
         params = {"speed": repr(v), "command": cmd.label}
         if agent_id is not None:
-            params["agent_id"] = agent_id
+            params[AGENT_FIELD] = agent_id
+        if t is not None:
+            params[TIMESTAMP_FIELD] = repr(t)
         return Prepared("POST", "/act", encode_frame(img, fmt), {"Content-Type": MEDIA_TYPES[fmt]}, params)
-    body = json.dumps(_json_frame(img, v, cmd, fmt, agent_id)).encode()
+    body = json.dumps(_json_frame(img, v, cmd, fmt, agent_id, t)).encode()
     return Prepared("POST", "/act", body, {"Content-Type": JSON_TYPE})
 
 
 def act_batch_request(
-    frames: object, speeds: object, commands: object, *, image_format: str, agent_ids: list[str | None] | None
+    frames: object,
+    speeds: object,
+    commands: object,
+    *,
+    image_format: str,
+    agent_ids: list[str | None] | None,
+    timestamps: list | None = None,
 ) -> Prepared:
-    """``POST /act/batch``: equal-length sequences of frames, speeds [m/s] and commands."""
+    """``POST /act/batch``: equal-length sequences of frames, speeds [m/s] and commands (and,
+    optionally, agent ids and timestamps [s])."""
     fmt = check_format(image_format)
     frames, speeds, commands = list(frames), list(np.asarray(speeds).ravel()), list(commands)  # type: ignore[arg-type]
     ids = agent_ids if agent_ids is not None else [None] * len(frames)
-    if not frames or not len(frames) == len(speeds) == len(commands) == len(ids):
+    stamps = list(timestamps) if timestamps is not None else [None] * len(frames)
+    if not frames or not len(frames) == len(speeds) == len(commands) == len(ids) == len(stamps):
         raise ClientInputError(
             f"act_batch needs equal, non-zero numbers of frames ({len(frames)}), speeds ({len(speeds)}), "
-            f"commands ({len(commands)}) and agent ids ({len(ids)})"
+            f"commands ({len(commands)}), agent ids ({len(ids)}) and timestamps ({len(stamps)})"
         )
     items = []
-    for i, (f, s, c, a) in enumerate(zip(frames, speeds, commands, ids, strict=True)):
+    for i, (f, s, c, a, t) in enumerate(zip(frames, speeds, commands, ids, stamps, strict=True)):
         img, v, cmd = check_inputs(f, s, c, where=f"frames.{i}")
-        items.append(_json_frame(img, v, cmd, fmt, a))
+        items.append(_json_frame(img, v, cmd, fmt, a, check_timestamp(t, f"frames.{i}.timestamp")))
     return Prepared("POST", "/act/batch", json.dumps({"frames": items}).encode(), {"Content-Type": JSON_TYPE})
+
+
+def admin_request(path: str, token: str | None, body: dict | None = None) -> Prepared:
+    """A token-protected ``POST`` (``/monitor/reset``, ``/admin/reload``) with the bearer header."""
+    if not token:
+        raise ClientInputError(f"{path} needs the service's admin token (ClientConfig.admin_token or token=)")
+    headers = {"Authorization": f"Bearer {token}"}
+    if body is None:
+        return Prepared("POST", path, None, headers)
+    return Prepared("POST", path, json.dumps(body).encode(), {**headers, "Content-Type": JSON_TYPE})
 
 
 def _act_result(obj: object) -> ActResult:

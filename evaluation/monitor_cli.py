@@ -9,16 +9,18 @@ finished entries are kept); ``pack`` copies the finished entries' records (the t
 and the demonstrations' targets into a folder to commit, which ``report`` reads without the panel's
 bundles (``--out DIR --panel-dir DIR --demonstrations DIR/demonstrations.npz``); ``report`` replays the recorded traffic through the service's own
 monitor code and writes the records, the tables and the PNGs (``sncm.evaluation.monitor_report``).
+This is the monitor evaluation's one CLI.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
 from sncm.errors import SNCMError
-from sncm.evaluation.monitor_panel import PANEL, entry, load_panel
+from sncm.evaluation.monitor_panel import DEV, HELD_OUT, PANEL, SPLIT, SPLITS, entry, load_panel
 
 
 def _run_parser() -> argparse.ArgumentParser:
@@ -50,7 +52,7 @@ def _run_parser() -> argparse.ArgumentParser:
         "--panel-file",
         type=Path,
         default=None,
-        help="JSON list of panel entries (name, bundle, part, fault, corl, hours) instead of the committed panel",
+        help="a panel file (TOML like evaluation/panels/grid.toml, or a JSON list of entries) instead of the grid panel",
     )
     p.add_argument("--no-progress", action="store_true")
     return p
@@ -76,15 +78,99 @@ def _run(argv: list[str]) -> int:
     return 0
 
 
-def _report(argv: list[str]) -> int:
-    from sncm.evaluation.monitor_report import main as report
+def _report_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="sncm-bench monitor report",
+        description="Score the recorded panel traffic.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        action="append",
+        required=True,
+        help="the folder `sncm-bench monitor run` wrote (cells/), or its packed traffic; repeat it to "
+        "score several together (then --results is needed)",
+    )
+    p.add_argument(
+        "--panel-dir", type=Path, default=Path("runs/panel"), help="where the bundles are (their references)"
+    )
+    p.add_argument("--results", type=Path, default=None, help="where to write the report (default: --out)")
+    p.add_argument(
+        "--demonstrations",
+        type=Path,
+        default=None,
+        help="rebuild the reference from these recorded demonstrations with this code (design work on the "
+        "development part) instead of reading each bundle's",
+    )
+    p.add_argument(
+        "--reference-config",
+        default=None,
+        help="with --demonstrations: JSON of ReferenceConfig fields to change, e.g. '{\"shift_bound\": 0.25}'",
+    )
+    p.add_argument(
+        "--passage-rules",
+        default=None,
+        help="with --demonstrations: JSON of PassageRules fields to change, e.g. '{\"stuck_after_frames\": -1}'",
+    )
+    p.add_argument("--part", choices=(DEV, HELD_OUT, "all"), default="all", help="which cells to report")
+    p.add_argument(
+        "--split",
+        type=int,
+        choices=[s.number for s in SPLITS],
+        default=SPLIT,
+        help="the split whose development / held-out parts the cells are in (evaluation/panels/grid.toml)",
+    )
+    p.add_argument(
+        "--from-records",
+        action="store_true",
+        help="only rebuild report.md and the PNG from the records in --results (cells.jsonl, results.json)",
+    )
+    return p
 
-    return report(argv)
+
+def _design_reference(args):
+    """The reference rebuilt from --demonstrations with --reference-config / --passage-rules."""
+    from sncm.monitor import PassageRules, ReferenceConfig
+    from sncm.monitor.demonstrations import reference_from
+
+    try:
+        cfg = ReferenceConfig(**(json.loads(args.reference_config) if args.reference_config else {}))
+    except (ValueError, TypeError) as exc:
+        raise ValueError(f"--reference-config {args.reference_config!r}: {exc}") from None
+    try:
+        rules = PassageRules(**(json.loads(args.passage_rules) if args.passage_rules else {}))
+    except (ValueError, TypeError) as exc:
+        raise ValueError(f"--passage-rules {args.passage_rules!r}: {exc}") from None
+    return reference_from(args.demonstrations, rules=rules, cfg=cfg)
+
+
+def _report(argv: list[str]) -> int:
+    from sncm.evaluation.monitor_report import evaluate, only_part, rebuild, write_report
+
+    p = _report_parser()
+    args = p.parse_args(argv)
+    if len(args.out) > 1 and args.results is None:
+        p.error("several --out folders need --results (where the report goes)")
+    dest = args.results or args.out[0]
+    if args.from_records:
+        print(rebuild(dest))
+        return 0
+    ref = _design_reference(args) if args.demonstrations is not None else None
+    res = evaluate(args.out, args.panel_dir, (lambda e: ref) if ref is not None else None, args.split)
+    res["split"] = args.split
+    if ref is not None:
+        dest.mkdir(parents=True, exist_ok=True)
+        (dest / "reference.json").write_text(json.dumps(ref.to_json(), indent=1))
+    if args.part != "all":
+        res = only_part(res, args.part)
+    print(write_report(res, dest, ["sncm-bench", "monitor", "report", *argv]))
+    return 0
 
 
 def _pack(argv: list[str]) -> int:
-    from sncm.evaluation.monitor_report import pack
-    from sncm.passages import pack_demonstrations
+    from sncm.evaluation.monitor_replay import pack
+    from sncm.monitor.demonstrations import pack_demonstrations
 
     p = argparse.ArgumentParser(
         prog="sncm-bench monitor pack", description="Copy the driven panel's records into a folder to commit."

@@ -29,7 +29,6 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import httpx
 import numpy as np
 
 from sncm import machine, provenance
@@ -41,12 +40,12 @@ from sncm.evaluation.bench import BENCH_SERVE_ARGS
 from sncm.evaluation.faults import CameraFault
 from sncm.evaluation.harness import run_episode
 from sncm.evaluation.junctions import build_probes, run_probe
+from sncm.evaluation.monitor_replay import TRAFFIC_FILE  # noqa: E402  (the one name of the log file)
 from sncm.evaluation.protocol import Protocol, build_episodes
 from sncm.evaluation.records import EpisodeRecord, ProbeRecord
 from sncm.evaluation.runner import run_episodes
 from sncm.simulator.kinematics import Control
 
-TRAFFIC_FILE = "traffic.jsonl"
 META_FILE = "meta.json"
 DONE_FILE = "done.json"
 # The junction probes every policy entry drives: the training town and the new town (held out from
@@ -180,12 +179,12 @@ def drive_entry(
     if entry.int8:
         env["SNCM_INT8"] = "true"
     with ServeProcess(bundle, log_path=out / "serve.log", extra_args=BENCH_SERVE_ARGS, env=env) as srv:
-        http = httpx.Client(base_url=srv.url, timeout=30.0)
-        meta["served"] = http.get("/monitor").json()["model"]  # backend, int8 and its check, as served
+        client = ActClient(srv.url, timeout=30.0, admin_token=token)
+        meta["served"] = client.monitor()["model"]  # backend, int8 and its check, as served
 
         def stream(name: str, specs: list, fn, fault: str | None, reset: bool = True) -> None:
             if reset:
-                http.post("/monitor/reset", headers={"Authorization": f"Bearer {token}"}).raise_for_status()
+                client.reset_monitor()
             t0 = time.time()
             spec = MonitoredSpec(srv.url, entry.name, name, fault)
             recs, stats = run_episodes(
@@ -200,7 +199,7 @@ def drive_entry(
                 desc=f"monitor {name}",
             )
             time.sleep(0.2)
-            view = http.get("/monitor").json()
+            view = client.monitor()
             view["_fetched_at"] = time.time()
             (out / f"monitor_{name}.json").write_text(json.dumps(view))
             meta["streams"][name] = {
@@ -237,6 +236,6 @@ def drive_entry(
         if plan.hours_s and entry.hours:
             for cond in plan.hours_conditions:
                 stream(f"hours_{cond}", _hours_episodes(cond, plan.hours_s), episode_with_agent, None)
-        http.close()
+        client.close()
     (out / DONE_FILE).write_text(json.dumps({"done": time.time()}))
     return meta

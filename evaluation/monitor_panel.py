@@ -44,26 +44,39 @@ with): its junction test in both towns and its CoRL stream (``best3``, so its tr
 hours have a truth), and its hours (``best3-hours``). ``SPLIT`` is 4 since they were driven (2026-12-21).
 
 Bundles are made by ``benchmarks/monitor_panel.sh`` under ``runs/panel/bundles/<bundle>``.
+
+The entries and the splits are data, ``panels/grid.toml`` beside this module (``load_panel`` reads it,
+or another panel file of the same form: TOML, or a JSON list of entries for a reduced panel).
 """
 
 from __future__ import annotations
 
+import json
+import tomllib
 from dataclasses import asdict, dataclass
+from importlib import resources
+from pathlib import Path
 
 DEV, HELD_OUT = "dev", "held_out"
-HELD_OUT_2 = "held_out_2"  # an entry's part in the second split's held-out part (see the module doc)
-HELD_OUT_3 = "held_out_3"  # ... in the third split's (development in the second)
-HELD_OUT_4 = "held_out_4"  # ... in the fourth split's
-HELD_OUT_CONDITIONS = ("new_town",)  # held out for every entry in the first split
-SPLIT = 4  # the split reports use by default (1: the first panel's; 2: the heading redesign's; 3: the heading
-# holes'; 4: one stop once and the combined signal)
+PANEL_PACKAGE, GRID_PANEL = "sncm.evaluation", "panels/grid.toml"
+
+
+@dataclass(frozen=True)
+class Split:
+    """Split N holds out the entries of part ``held_out_part`` (and, in the first, every entry's cells
+    in ``held_out_conditions``); earlier parts are development, later ones are not in it."""
+
+    number: int
+    held_out_part: str
+    held_out_conditions: tuple[str, ...] = ()
+    written: str = ""
 
 
 @dataclass(frozen=True)
 class PanelEntry:
     name: str
     bundle: str  # folder under the panel's bundles/
-    part: str  # DEV or HELD_OUT (the new town is held out whatever this says)
+    part: str  # DEV, or the held-out part of the split that holds it out
     fault: str | None = None
     corl: bool = True  # drive the CoRL2017 stream too
     hours: bool = False  # drive the long healthy streams (time between false alarms)
@@ -72,65 +85,55 @@ class PanelEntry:
     def to_dict(self) -> dict:
         return asdict(self)
 
-    def part_of(self, condition: str, split: int = SPLIT) -> str:
-        """DEV or HELD_OUT for a cell of this entry in ``condition`` under ``split``."""
-        if split == 4:
-            return HELD_OUT if self.part == HELD_OUT_4 else DEV
-        if self.part == HELD_OUT_4:
-            raise ValueError(f"{self.name} is in the fourth split only")
-        if split == 3:
-            return HELD_OUT if self.part == HELD_OUT_3 else DEV
-        if self.part == HELD_OUT_3:
-            raise ValueError(f"{self.name} is in the third split only")
-        if split == 2:
-            return HELD_OUT if self.part == HELD_OUT_2 else DEV
-        if self.part == HELD_OUT_2:
-            raise ValueError(f"{self.name} is not in the first split")
-        return HELD_OUT if condition in HELD_OUT_CONDITIONS else self.part
+    def part_of(
+        self, condition: str, split: int | None = None, splits: tuple[Split, ...] | None = None
+    ) -> str:
+        """DEV or HELD_OUT for a cell of this entry in ``condition`` under ``split`` (the panel's
+        default split when None); ValueError when the entry is not in that split."""
+        splits = splits or SPLITS
+        number = DEFAULT_SPLIT if split is None else split
+        order = {s.held_out_part: s.number for s in splits}
+        if number not in {s.number for s in splits}:
+            raise ValueError(f"no split {number}; splits: {sorted(s.number for s in splits)}")
+        mine = order.get(self.part, 0)  # DEV (or a part no split holds out): development in every split
+        if mine > number:
+            raise ValueError(f"{self.name} is held out in split {mine}, not in split {number}")
+        this = next(s for s in splits if s.number == number)
+        return HELD_OUT if mine == number or condition in this.held_out_conditions else DEV
 
 
-PANEL: tuple[PanelEntry, ...] = (
-    PanelEntry("sncm-s0", "sncm-s0", DEV),
-    PanelEntry("sncm-s0-300", "sncm-s0-300", DEV),
-    PanelEntry("sncm-s0-600", "sncm-s0-600", DEV),
-    PanelEntry("cil-s0", "cil-s0", DEV, corl=False),
-    PanelEntry("blind-sncm-s0", "blind-sncm-s0", DEV),
-    # the long healthy streams (time between false alarms) and the new-weather probes that are their truth
-    PanelEntry("sncm-s0-hours", "sncm-s0", DEV, corl=False, hours=True),
-    PanelEntry("blur", "sncm-s0", DEV, fault="blur", corl=False),
-    PanelEntry("blackout", "sncm-s0", DEV, fault="blackout", corl=False),
-    PanelEntry("sncm-s1", "sncm-s1", HELD_OUT),
-    PanelEntry("sncm-s1-int8", "sncm-s1-int8", HELD_OUT, corl=False, int8=True),
-    PanelEntry("blind-sncm-s1", "blind-sncm-s1", HELD_OUT),
-    PanelEntry("frozen", "sncm-s0", HELD_OUT, fault="frozen", corl=False),
-    PanelEntry("exposure", "sncm-s0", HELD_OUT, fault="exposure", corl=False),
-    PanelEntry("shift", "sncm-s0", HELD_OUT, fault="shift", corl=False),
-    PanelEntry("occlusion", "sncm-s0", HELD_OUT, fault="occlusion", corl=False),
-    # the second split's held-out part (see the module doc)
-    PanelEntry("sncm-s2", "sncm-s2", HELD_OUT_2),
-    PanelEntry("sncm-s2-600", "sncm-s2-600", HELD_OUT_2, corl=False),
-    PanelEntry("cil-s1", "cil-s1", HELD_OUT_2, corl=False),
-    PanelEntry("blind-sncm-s2", "blind-sncm-s2", HELD_OUT_2),
-    PanelEntry("noise", "sncm-s2", HELD_OUT_2, fault="noise", corl=False),
-    PanelEntry("darken", "sncm-s2", HELD_OUT_2, fault="darken", corl=False),
-    # the third split's held-out part (see the module doc)
-    PanelEntry("sncm-s3", "sncm-s3", HELD_OUT_3),
-    PanelEntry("sncm-s3-600", "sncm-s3-600", HELD_OUT_3, corl=False),
-    PanelEntry("cil-s2", "cil-s2", HELD_OUT_3, corl=False),
-    PanelEntry("blind-sncm-s3", "blind-sncm-s3", HELD_OUT_3),
-    PanelEntry("pixelate", "sncm-s3", HELD_OUT_3, fault="pixelate", corl=False),
-    PanelEntry("tilt", "sncm-s3", HELD_OUT_3, fault="tilt", corl=False),
-    PanelEntry("best-hours", "best", HELD_OUT_3, corl=False, hours=True),
-    # the fourth split's held-out part (see the module doc)
-    PanelEntry("sncm-s4", "sncm-s4", HELD_OUT_4),
-    PanelEntry("sncm-s4-600", "sncm-s4-600", HELD_OUT_4, corl=False),
-    PanelEntry("cil-s3", "cil-s3", HELD_OUT_4, corl=False),
-    PanelEntry("blind-sncm-s4", "blind-sncm-s4", HELD_OUT_4),
-    PanelEntry("bgr", "sncm-s4", HELD_OUT_4, fault="bgr", corl=False),
-    PanelEntry("lag", "sncm-s4", HELD_OUT_4, fault="lag", corl=False),
-    PanelEntry("best3", "best3", HELD_OUT_4),
-    PanelEntry("best3-hours", "best3", HELD_OUT_4, corl=False, hours=True),
-)
+@dataclass(frozen=True)
+class Panel:
+    entries: tuple[PanelEntry, ...]
+    splits: tuple[Split, ...]
+    default_split: int
+
+
+def read_panel(path=None) -> Panel:
+    """A panel file (TOML with ``[[entry]]`` and ``[[split]]`` tables); the grid panel when None."""
+    try:
+        if path is None:
+            text = resources.files(PANEL_PACKAGE).joinpath(GRID_PANEL).read_text()
+        else:
+            text = Path(path).read_text()
+        data = tomllib.loads(text)
+        splits = tuple(
+            Split(**{**s, "held_out_conditions": tuple(s.get("held_out_conditions", ()))})
+            for s in data.get("split", [])
+        )
+        entries = tuple(PanelEntry(**e) for e in data.get("entry", []))
+        return Panel(
+            entries, splits, int(data.get("default_split", max((s.number for s in splits), default=1)))
+        )
+    except (OSError, ValueError, TypeError) as exc:
+        raise ValueError(f"cannot read the panel file {path or GRID_PANEL}: {exc}") from None
+
+
+_GRID = read_panel()
+PANEL: tuple[PanelEntry, ...] = _GRID.entries
+SPLITS: tuple[Split, ...] = _GRID.splits
+DEFAULT_SPLIT: int = _GRID.default_split
+SPLIT = DEFAULT_SPLIT  # the split reports use by default
 
 
 def entry(name: str, panel: tuple[PanelEntry, ...] = PANEL) -> PanelEntry:
@@ -141,10 +144,10 @@ def entry(name: str, panel: tuple[PanelEntry, ...] = PANEL) -> PanelEntry:
 
 
 def load_panel(path) -> tuple[PanelEntry, ...]:
-    """Panel entries from a JSON list of objects with PanelEntry's fields (a reduced panel)."""
-    import json
-    from pathlib import Path
-
+    """Panel entries from a file: TOML as ``panels/grid.toml``, or a JSON list of objects with
+    PanelEntry's fields (a reduced panel)."""
+    if Path(path).suffix == ".toml":
+        return read_panel(path).entries
     try:
         rows = json.loads(Path(path).read_text())
         return tuple(PanelEntry(**r) for r in rows)

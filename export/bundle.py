@@ -25,7 +25,7 @@ from sncm.export.quantize import quantize_bundle
 from sncm.export.reference import monitor_reference
 from sncm.frame import STEER
 from sncm.manifest import Manifest, load_bundle_manifest, sha256_file, verify_bundle_files, write_manifest
-from sncm.passages import ReferenceConfig
+from sncm.monitor import ReferenceConfig
 from sncm.runtime import BundleRunner, RuntimeOptions
 from sncm.training.checkpoint import Checkpoint, load_checkpoint, model_from_checkpoint
 from sncm.training.priors import validate_priors

@@ -98,7 +98,7 @@ def describe(bundle_dir: str | Path) -> str:
 
 
 def _monitor_lines(m) -> list[str]:
-    """The passage reference (manifest format 3), or why the monitor is uncalibrated."""
+    """The passage reference (manifest format 3 and later), or why the monitor is uncalibrated."""
     ref = m.monitor
     if ref is None:
         return [
@@ -107,7 +107,9 @@ def _monitor_lines(m) -> list[str]:
     src = ref.source
     lines = [
         f"monitor    {ref.method} from {src.get('folder', '?')} ({src.get('episodes', '?')} episodes, "
-        f"{src.get('frames', '?')} frames); window {ref.window} passages, verdict after {ref.min_passages}"
+        f"{src.get('frames', '?')} frames); window {ref.window} passages, verdict after {ref.min_passages}",
+        f"  vehicle    wheelbase {ref.rules.wheelbase:g} m, steer limit {ref.rules.max_steer_deg:g} deg, frame "
+        f"{ref.rules.frame_s:g} s (from the {'demonstrations' if ref.vehicle_source == 'demonstrations' else 'defaults: the demonstrations did not say'})",
     ]
     for name, c in ref.commands.items():
         if c.bounds is None:

@@ -1,4 +1,4 @@
-"""The monitor's reference at export: the demonstrations' passages (``sncm.passages``).
+"""The monitor's reference at export: the demonstrations' passages (``sncm.monitor``).
 
 The reference describes what *following* looks like, so it comes from recorded expert episodes (a
 CIL folder, normally the training data: the validation folder alone holds too few passages per
@@ -12,12 +12,13 @@ from pathlib import Path
 
 from sncm.errors import DatasetError
 from sncm.export.errors import ExportError
-from sncm.passages import PassageRules, ReferenceConfig, reference_from
+from sncm.monitor import MonitorReference, PassageRules, ReferenceConfig
+from sncm.monitor.demonstrations import reference_from
 
 
 def monitor_reference(
     folder: Path, rules: PassageRules | None = None, cfg: ReferenceConfig | None = None
-) -> dict:
+) -> MonitorReference:
     """``Manifest.monitor`` built from the demonstrations in ``folder``; a command with fewer than
     ``2 * folds`` judged passages there gets no bounds (its verdict is "uncalibrated")."""
     try:

@@ -10,7 +10,6 @@ the inference worker answered is handed to the monitor explicitly (``ServedBatch
 from __future__ import annotations
 
 import asyncio
-import json
 import logging
 import multiprocessing
 import os
@@ -26,6 +25,7 @@ from sncm import machine
 from sncm.commands import COMMAND_NAMES, Command
 from sncm.errors import SNCMError
 from sncm.frame import BRAKE, STEER, THROTTLE
+from sncm.monitor import TrafficRow
 from sncm.runtime import BundleRunner
 from sncm.service import oip
 from sncm.service.batcher import BatcherConfig, Job, MicroBatcher
@@ -163,20 +163,20 @@ class DataPlane(RequestParsing):
             return
         dep, images = served.deployment, served.images
         agents = [a for f in served.frames for a in (f.agent_ids or [None] * len(f))]
+        stamps = [t for f in served.frames for t in (f.timestamps or [None] * len(f))]
         digests = (
             [hash(images[i].tobytes()) for i in range(len(images))] if dep.monitor.skip_repeats else None
         )
-        dep.monitor.observe(served.commands, served.steers, served.speeds, agents, digests)
+        dep.monitor.observe(served.commands, served.steers, served.speeds, agents, digests, stamps)
         if self._traffic is not None:
-            self._log_traffic(agents, served.commands, served.steers, served.speeds, images)
+            self._log_traffic(agents, served.commands, served.steers, served.speeds, images, stamps)
 
-    def _log_traffic(self, agents, commands, steers, speeds, images) -> None:
+    def _log_traffic(self, agents, commands, steers, speeds, images, stamps) -> None:
         now = round(time.time(), 3)
+        rows = zip(agents, commands.tolist(), steers, speeds, images, stamps, strict=True)
         lines = [
-            json.dumps(
-                [now, a, COMMAND_NAMES[c], round(float(st), 5), round(float(v), 3), hash(img.tobytes())]
-            )
-            for a, c, st, v, img in zip(agents, commands.tolist(), steers, speeds, images, strict=True)
+            TrafficRow(now, a, c, round(float(st), 5), round(float(v), 3), hash(img.tobytes()), t).to_json()
+            for a, c, st, v, img, t in rows
         ]
         self._traffic.write("\n".join(lines) + "\n")
 
@@ -184,7 +184,9 @@ class DataPlane(RequestParsing):
         """Run validated frames through the batcher; counts each frame's outcome."""
         labels = [COMMAND_NAMES[c] for c in frames.commands.tolist()]
         try:
-            self.deployment  # noqa: B018  (raises NotReadyError before anything is queued)
+            dep = self.deployment  # raises NotReadyError before anything is queued
+            if frames.timestamps is not None:  # a timestamp going back for its agent: 422, nothing recorded
+                dep.monitor.check_timestamps(frames.agent_ids or [None] * len(frames), frames.timestamps)
             result = await self.batcher.submit(frames, len(frames))
         except SNCMError as exc:
             self.metrics.count_frames(labels, "rejected" if exc.status_code >= 500 else "invalid")

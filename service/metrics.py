@@ -17,7 +17,7 @@ from prometheus_client import CollectorRegistry, Counter, Histogram
 from prometheus_client.core import GaugeMetricFamily
 from prometheus_client.registry import Collector
 
-from sncm.passages import VERDICTS
+from sncm.monitor import VERDICTS
 
 # Request latencies of a CPU service are milliseconds: 0.25 ms .. 2.5 s.
 LATENCY_BUCKETS = (

@@ -1,43 +1,19 @@
-"""Per-command steering monitor: passage verdicts (is the command followed?) and the frame window.
+"""The service's monitor: a thin thread-safe adapter over ``sncm.monitor``.
 
-The **verdict** comes from passages (``sncm.passages.PassageMonitor``): each agent's contiguous run of
-one command is one observation, measured by its steering peaks and compared with the
-demonstrations' passages of the same command (the bundle manifest's ``monitor`` reference). A
-command is *not followed* when enough of its recent passages are unlike every demonstration, or
-when its passages' frames are frozen or stalled (what the filters below leave out has a verdict of
-its own); *following* when enough passages were judged and no alarm is up; else no verdict yet.
-A bundle without a reference (manifest format 1 or 2) gets *uncalibrated* verdicts only.
+The inference worker calls ``observe`` with each served batch; HTTP handlers read (``snapshot``,
+``state``) and reset. Inside, each frame goes through the intake (``sncm.monitor.intake``: the
+repeated-frame rule, the stationary and agent-share filters of the frame window) to
 
-The **frame window** below (the seed's statistic) stays as what an operator looks at: the live
-histogram of served steers against the prior and its D_B. Its threshold (the exporter's
-calibration on the model's own validation outputs) is shown, and ``distance_above_threshold`` says
-whether D_B exceeds it, but it no longer decides anything: on the project's own traffic it did
-not rank policies by command following (see the service README).
+- the **passage monitor** (``sncm.monitor.live.PassageMonitor``), whose verdicts say whether each
+  command is followed, against the bundle's reference (the manifest's ``monitor``; a bundle without
+  one gets *uncalibrated* verdicts only), and
+- the **frame window** (``sncm.monitor.window``): the seed's live histogram against the prior and its
+  D_B, which an operator looks at and which decides nothing.
 
-For each command the window holds the bins of the last N served steers (N = the manifest's memory
-capacity) and their counts, plus the running sum S = sum_i sqrt(c_i q_i) over bins, where q is the
-prior. Adding or evicting one steer changes one count, so S moves by sqrt(q_b)(sqrt(c+1) - sqrt(c)):
-O(1) per request. The Bhattacharyya coefficient of the normalised window is then S / sqrt(n), and
-D_B = -ln BC as ``sncm.steering`` defines it (same floor). S is recomputed exactly once per N adds
-so float error cannot build up (amortised O(200 / N) per add).
-
-What enters a window (``SteeringMonitor.observe``), so that no single client can push a command into
-"drifting" and ordinary closed-loop traffic does not cry wolf:
-
-- frames at speed below ``min_speed`` are left out: a car standing at a junction or behind traffic
-  sends a near-constant steer for seconds, which says nothing about how the command is followed;
-- a frame byte-identical to the same agent's previous frame is left out (a repeated frame is one
-  observation, however often it is sent);
-- one agent (``agent_id``; requests without one share the ``anonymous`` key) holding more than
-  ``agent_share`` (at least one half) of a full window that other agents also feed is left out
-  until the others' samples push its old ones out. A flood from one client therefore holds about
-  that share and no more once another agent sends traffic, whatever its rate; the window still
-  fills (nothing is refused below capacity) and a lone agent is not capped.
-
-Every sample left out is counted by reason, and every agent's observed / left-out counts are kept
-(the most recent ``MAX_AGENTS`` agents), so one client's flood shows as one client's in /monitor.
-Agent ids are not authenticated: a client that invents a new id per request defeats the share cap;
-restrict who may reach the service (network policy) where that matters.
+Every frame left out of the frame window is counted by reason, and every agent's observed /
+left-out counts are kept (the most recent ``max_agents``), so one client's flood shows as one
+client's in /monitor. Agent ids are not authenticated: a client that invents a new id per request
+defeats the share cap; restrict who may reach the service (network policy) where that matters.
 """
 
 from __future__ import annotations
@@ -46,144 +22,22 @@ import math
 import threading
 import time
 from collections import OrderedDict, deque
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from sncm.commands import COMMAND_NAMES, N_COMMANDS
-from sncm.errors import BundleError
+from sncm.errors import BundleError, InvalidInputError
 from sncm.manifest import Manifest
-from sncm.passages import PassageMonitor
-from sncm.steering import BC_FLOOR, BIN_CENTERS, N_BINS, STEER_HIGH, STEER_LOW, steer_to_bin
+from sncm.monitor import IntakeRules, MonitorReference, PassageMonitor, RepeatTracker
+from sncm.monitor.window import ANONYMOUS, CommandWindow, consistency_table
+from sncm.steering import N_BINS, STEER_HIGH, STEER_LOW, steer_to_bin
 
-ANONYMOUS = "anonymous"
-MAX_AGENTS = 1024  # agents whose counts and last frame are remembered (least recently seen dropped)
 SKIP_REASONS = ("stationary", "repeated", "agent_share")
-
-
-def consistency_table(priors: np.ndarray) -> np.ndarray:
-    """(200, 4) P(command | steer bin) under the priors (4, 200), with equal prior odds per command.
-
-    Equal odds because the service must not assume the traffic mix of the training set; a bin no
-    prior covers gives each command 1/4.
-    """
-    p = np.asarray(priors, dtype=np.float64).T  # (200, 4)
-    total = p.sum(axis=1, keepdims=True)
-    return np.where(total > 0, p / np.where(total > 0, total, 1.0), 1.0 / N_COMMANDS)
-
-
-@dataclass
-class CommandWindow:
-    """One command's FIFO of steer bins with its counts and running sum S (see the module doc)."""
-
-    prior: np.ndarray  # (200,) sums to 1
-    capacity: int  # N [samples]
-    threshold: float  # D_B above which the command drifts
-    min_samples: int  # no verdict below this many samples
-    agent_share: float = 1.0  # most of the window one agent may hold while others are in it
-    _ring: list[int] = field(init=False, repr=False)
-    _ring_agent: list[str] = field(init=False, repr=False)
-    _agents: dict[str, int] = field(init=False, repr=False)  # agent -> samples it holds in the window
-    _counts: list[int] = field(init=False, repr=False)
-    _sqrt_q: list[float] = field(init=False, repr=False)
-    _sqrt_n: list[float] = field(init=False, repr=False)
-    _head: int = field(default=0, init=False)
-    _size: int = field(default=0, init=False)
-    _s: float = field(default=0.0, init=False)
-    _adds_since_exact: int = field(default=0, init=False)
-    served: int = field(default=0, init=False)  # since the last reset
-
-    def __post_init__(self) -> None:
-        if self.capacity <= 0:
-            raise ValueError(f"CommandWindow.capacity must be > 0, got {self.capacity}")
-        if self.prior.shape != (N_BINS,):
-            raise ValueError(f"CommandWindow.prior must have {N_BINS} bins, got {self.prior.shape}")
-        self._ring = [0] * self.capacity
-        self._ring_agent = [""] * self.capacity
-        self._agents = {}
-        self._cap = max(1, int(self.agent_share * self.capacity))
-        self._counts = [0] * N_BINS
-        self._sqrt_q = np.sqrt(self.prior).tolist()
-        self._sqrt_n = np.sqrt(np.arange(self.capacity + 2, dtype=np.float64)).tolist()
-
-    @property
-    def size(self) -> int:
-        return self._size
-
-    def over_share(self, agent: str) -> bool:
-        """True when ``agent``'s sample must not enter: the window is full, other agents are in it,
-        and ``agent`` holds more than its share. Below capacity nothing is refused (the window
-        fills); a lone agent is never refused; and with a share of at least one half at most one
-        agent can be over it, so some agent can always add and the window never freezes."""
-        if self._size < self.capacity:
-            return False
-        return self._cap < self.held(agent) < self._size
-
-    def add(self, b: int, agent: str = ANONYMOUS) -> None:
-        """Record one served steer's bin, evicting the oldest when the window is full."""
-        if self._size == self.capacity:
-            old = self._ring[self._head]
-            c = self._counts[old]
-            self._s += self._sqrt_q[old] * (self._sqrt_n[c - 1] - self._sqrt_n[c])
-            self._counts[old] = c - 1
-            gone = self._ring_agent[self._head]
-            left = self._agents[gone] - 1
-            if left:
-                self._agents[gone] = left
-            else:
-                del self._agents[gone]
-        else:
-            self._size += 1
-        self._agents[agent] = self._agents.get(agent, 0) + 1
-        self._ring_agent[self._head] = agent
-        c = self._counts[b]
-        self._s += self._sqrt_q[b] * (self._sqrt_n[c + 1] - self._sqrt_n[c])
-        self._counts[b] = c + 1
-        self._ring[self._head] = b
-        self._head = (self._head + 1) % self.capacity
-        self.served += 1
-        self._adds_since_exact += 1
-        if self._adds_since_exact >= self.capacity:
-            self._s = self.exact_sum()
-
-    def agents(self) -> dict[str, int]:
-        """Samples each agent holds in the window."""
-        return dict(self._agents)
-
-    def held(self, agent: str) -> int:
-        """Samples ``agent`` holds in the window."""
-        return self._agents.get(agent, 0)
-
-    def exact_sum(self) -> float:
-        """S computed from the counts (what the running sum tracks)."""
-        counts = np.asarray(self._counts, dtype=np.float64)
-        self._adds_since_exact = 0
-        return float(np.sqrt(counts * self.prior).sum())
-
-    def distance(self) -> float | None:
-        """D_B(window histogram, prior), or ``None`` with no samples."""
-        if self._size == 0:
-            return None
-        bc = max(self._s, 0.0) / self._sqrt_n[self._size]
-        return -math.log(max(bc, BC_FLOOR))
-
-    def drifting(self) -> bool:
-        d = self.distance()
-        return d is not None and self._size >= self.min_samples and d > self.threshold
-
-    def histogram(self) -> np.ndarray:
-        """The window's normalised 200-bin histogram (zeros when empty)."""
-        counts = np.asarray(self._counts, dtype=np.float64)
-        return counts / self._size if self._size else counts
-
-    def mean_steer(self) -> float | None:
-        if self._size == 0:
-            return None
-        return float(np.dot(self.histogram(), BIN_CENTERS))
+RECENT_SHOWN = 20  # closed passages /monitor lists
 
 
 class SteeringMonitor:
-    """The four windows, thread-safe: the inference worker observes, HTTP handlers read and reset."""
+    """The passage monitor and the four frame windows, thread-safe."""
 
     def __init__(
         self,
@@ -195,33 +49,27 @@ class SteeringMonitor:
         history_points: int = 600,
         history_interval_s: float = 1.0,
         clock=time.time,
-        min_speed: float = 0.0,
-        agent_share: float = 1.0,
-        skip_repeats: bool = False,
-        reference: dict | None = None,
-        passage_gap_s: float = 2.0,
+        intake: IntakeRules | None = None,
+        reference: MonitorReference | None = None,
     ) -> None:
         priors = np.asarray(priors, dtype=np.float64)
         if priors.shape != (N_COMMANDS, N_BINS):
             raise ValueError(f"priors must be ({N_COMMANDS}, {N_BINS}), got {priors.shape}")
-        self.priors = priors
-        self.thresholds = np.asarray(thresholds, dtype=np.float64)
-        self.capacity = capacity
-        self.min_samples = min_samples
-        if not 0.5 <= agent_share <= 1:
-            raise ValueError(
-                f"agent_share must be in [0.5, 1] (below one half the window can freeze), got {agent_share}"
-            )
         if min_samples > capacity:
             raise ValueError(
                 f"min_samples ({min_samples}) > window ({capacity}): no verdict could ever be given"
             )
-        self.min_speed = min_speed
-        self.agent_share = agent_share
-        self.skip_repeats = skip_repeats
+        self.priors = priors
+        self.thresholds = np.asarray(thresholds, dtype=np.float64)
+        self.capacity = capacity
+        self.min_samples = min_samples
+        self.intake = intake or IntakeRules()
         self.table = consistency_table(priors)
         self.passages = PassageMonitor(
-            reference, gap_s=passage_gap_s, agent_share=max(agent_share, 0.5), max_agents=MAX_AGENTS
+            reference,
+            gap_s=self.intake.gap_s,
+            agent_share=self.intake.agent_share,
+            max_agents=self.intake.max_agents,
         )
         self._history_points = history_points
         self._history_interval_s = history_interval_s
@@ -229,9 +77,14 @@ class SteeringMonitor:
         self._lock = threading.Lock()
         self._new_windows()
 
+    @property
+    def skip_repeats(self) -> bool:
+        return self.intake.skip_repeats
+
     @classmethod
     def from_manifest(cls, manifest: Manifest, **kwargs) -> SteeringMonitor:
-        """Windows of ``manifest.memory_capacity`` with the manifest's priors and drift thresholds.
+        """Windows of ``manifest.memory_capacity`` with the manifest's priors, drift thresholds and
+        passage reference.
 
         The thresholds are only meaningful for the window they were calibrated on: a manifest whose
         drift window is not its memory capacity, whose min_samples exceed the window, or whose
@@ -256,26 +109,33 @@ class SteeringMonitor:
                 where="manifest.json: drift.thresholds",
             )
         priors = np.array([manifest.priors[name] for name in COMMAND_NAMES])
-        reference = manifest.monitor.model_dump() if manifest.monitor is not None else None
         return cls(
-            priors, thresholds, manifest.memory_capacity, drift.min_samples, reference=reference, **kwargs
+            priors,
+            thresholds,
+            manifest.memory_capacity,
+            drift.min_samples,
+            reference=manifest.monitor,
+            **kwargs,
         )
 
     def _new_windows(self) -> None:
         self.windows = [
             CommandWindow(
-                self.priors[i], self.capacity, float(self.thresholds[i]), self.min_samples, self.agent_share
+                self.priors[i],
+                self.capacity,
+                float(self.thresholds[i]),
+                self.min_samples,
+                self.intake.agent_share,
             )
             for i in range(N_COMMANDS)
         ]
         self.skipped = dict.fromkeys(SKIP_REASONS, 0)
         self._agent_stats: OrderedDict[str, list[int]] = OrderedDict()  # agent -> [observed, left out]
-        self._last_frame: OrderedDict[str, int] = OrderedDict()  # agent -> digest of its previous frame
+        self._repeats = RepeatTracker(self.intake.max_agents)
         self.history: list[deque] = [deque(maxlen=self._history_points) for _ in range(N_COMMANDS)]
         self._last_point = -math.inf
         self.started_at = self._clock()
-        if hasattr(self, "passages"):
-            self.passages.reset()
+        self.passages.reset()
 
     def reset(self) -> None:
         """Start a new window for every command (history and passages too)."""
@@ -287,6 +147,36 @@ class SteeringMonitor:
         post = self.table[steer_to_bin(steers)]  # (B, 4)
         return post[np.arange(len(commands)), commands], post
 
+    def check_timestamps(self, agents: list[str | None], timestamps: list[float | None]) -> None:
+        """``InvalidInputError`` (field ``timestamp``) when a frame's timestamp goes back for its agent,
+        within the request or after the agent's latest observed frame: nothing of the request is kept."""
+        latest: dict[str, float] = {}
+        with self._lock:
+            for i, (a, t) in enumerate(zip(agents, timestamps, strict=True)):
+                if t is None:
+                    continue
+                agent = a or ANONYMOUS
+                before = latest.get(agent)
+                why = (
+                    self.passages.timestamp_error(agent, t)
+                    if before is None
+                    else (f"goes back within the request: {t:g} s after {before:g} s" if t < before else None)
+                )
+                if why is not None:
+                    where = "timestamp" if len(agents) == 1 else f"frames.{i}.timestamp"
+                    raise InvalidInputError(why, where=where)
+                latest[agent] = t
+
+    def _agent_stat(self, agent: str) -> list[int]:
+        stats = self._agent_stats.get(agent)
+        if stats is None:
+            stats = self._agent_stats[agent] = [0, 0]
+            if len(self._agent_stats) > self.intake.max_agents:
+                self._agent_stats.popitem(last=False)
+        else:
+            self._agent_stats.move_to_end(agent)
+        return stats
+
     def observe(
         self,
         commands: np.ndarray,
@@ -294,50 +184,38 @@ class SteeringMonitor:
         speeds: np.ndarray | None = None,
         agents: list[str | None] | None = None,
         digests: list[int] | None = None,
+        timestamps: list[float | None] | None = None,
     ) -> None:
-        """Add each served steer to its command's window (O(1) per sample), after the filters of the
-        module doc: ``speeds`` [m/s] for the stationary rule, ``agents`` for the share cap and the
-        accounting, ``digests`` (one hash per frame) for the repeated-frame rule."""
+        """Feed each served frame to the passage monitor and (after the intake filters) its command's
+        frame window: ``speeds`` [m/s], ``agents`` for the share cap and the accounting, ``digests``
+        (one hash per frame) for the repeated-frame rule, ``timestamps`` [s] the clients' simulation
+        times (None where not sent)."""
+        n = len(commands)
         bins = steer_to_bin(steers).tolist()
-        n = len(bins)
         speeds_ = np.asarray(speeds, dtype=np.float64).tolist() if speeds is not None else [math.inf] * n
         agents_ = [a or ANONYMOUS for a in agents] if agents else [ANONYMOUS] * n
         digests_ = digests if digests is not None and self.skip_repeats else [None] * n
+        times_ = timestamps if timestamps is not None else [None] * n
         steers_ = np.asarray(steers, dtype=np.float64).tolist()
+        rows = zip(
+            np.asarray(commands).tolist(), bins, steers_, speeds_, agents_, digests_, times_, strict=True
+        )
         with self._lock:
             now = self._clock()
-            for c, b, st, v, a, d in zip(
-                np.asarray(commands).tolist(), bins, steers_, speeds_, agents_, digests_, strict=True
-            ):
-                reason = None
-                if v < self.min_speed:
-                    reason = "stationary"
-                repeated = False
-                if d is not None:
-                    repeated = self._last_frame.get(a) == d
-                    if repeated and reason is None:
-                        reason = "repeated"
-                    self._last_frame[a] = d
-                    self._last_frame.move_to_end(a)
-                    if len(self._last_frame) > MAX_AGENTS:
-                        self._last_frame.popitem(last=False)
+            for c, b, st, v, a, d, ts in rows:
+                repeated = d is not None and self._repeats.repeated(a, d)
+                reason = "stationary" if v < self.intake.frame_min_speed else "repeated" if repeated else None
                 w = self.windows[c]
                 if reason is None and w.over_share(a):
                     reason = "agent_share"
-                stats = self._agent_stats.get(a)
-                if stats is None:
-                    stats = self._agent_stats[a] = [0, 0]
-                    if len(self._agent_stats) > MAX_AGENTS:
-                        self._agent_stats.popitem(last=False)
-                else:
-                    self._agent_stats.move_to_end(a)
+                stats = self._agent_stat(a)
                 if reason is None:
                     w.add(b, a)
                     stats[0] += 1
                 else:
                     self.skipped[reason] += 1
                     stats[1] += 1
-                self.passages.feed(c, st, v, a, repeated, now)
+                self.passages.feed(c, st, v, a, repeated, now, ts)
             if now - self._last_point >= self._history_interval_s:
                 self._last_point = now
                 for i, w in enumerate(self.windows):
@@ -345,7 +223,7 @@ class SteeringMonitor:
 
     def _verdicts(self) -> list[dict]:
         self.passages.close_idle(self._clock())
-        return self.passages.verdicts()
+        return [v.to_dict() for v in self.passages.verdicts()]
 
     def state(self) -> list[dict]:
         """Scalar state per command (for metrics): the verdict, its passages, the frame window."""
@@ -372,71 +250,68 @@ class SteeringMonitor:
         """The passage side of /monitor (call under the lock)."""
         pm = self.passages
         ref = pm.reference
+        shown = ("passages", "bounds", "alarm", "interrupted_alarm", "combined_alarm", "unlike_rate_upper")
         return {
             "calibrated": ref is not None,
             "reference": None
             if ref is None
             else {
-                "method": ref["method"],
-                "source": ref.get("source", {}),
-                "commands": {
-                    k: {
-                        x: v.get(x)
-                        for x in (
-                            "passages",
-                            "bounds",
-                            "alarm",
-                            "interrupted_alarm",
-                            "combined_alarm",
-                            "unlike_rate_upper",
-                        )
-                    }
-                    for k, v in ref["commands"].items()
+                "method": ref.method,
+                "source": ref.source,
+                "vehicle": {
+                    "wheelbase_m": ref.rules.wheelbase,
+                    "max_steer_deg": ref.rules.max_steer_deg,
+                    "frame_s": ref.rules.frame_s,
+                    "from": ref.vehicle_source,
                 },
+                "commands": {k: {x: getattr(v, x) for x in shown} for k, v in ref.commands.items()},
             },
             "rules": pm.rules.to_dict(),
             "window": pm.window,
             "min_passages": pm.min_passages,
             "gap_s": pm.gap_s,
+            "timing": pm.timing.view(pm.rules.frame_s),
             "open": pm.open_passages(),
             "counts": {k: dict(zip(COMMAND_NAMES, v, strict=True)) for k, v in pm.counts.items()},
-            "recent": [j.to_dict() for j in list(pm.recent)[-20:]],
+            "recent": [j.to_dict() for j in list(pm.recent)[-RECENT_SHOWN:]],
+        }
+
+    def _command_view(self, i: int, w: CommandWindow, v: dict) -> dict:
+        return {
+            "verdict": v["state"],
+            "drifting": v["state"] == "not_followed",
+            "steering": v["steering"],
+            "interrupted": v["interrupted"],
+            "combined": v["combined"],
+            "samples": w.size,
+            "served": w.served,
+            "capacity": w.capacity,
+            "min_samples": w.min_samples,
+            "distance": w.distance(),
+            "threshold": w.threshold,
+            "distance_above_threshold": w.drifting(),
+            "mean_steer": w.mean_steer(),
+            "histogram": w.histogram().round(6).tolist(),
+            "prior": self.priors[i].round(6).tolist(),
+            "history": [[round(t, 3), d] for t, d in self.history[i]],
         }
 
     def snapshot(self) -> dict:
         """Everything /monitor and the dashboard show, as plain JSON types."""
         with self._lock:
             verdicts = self._verdicts()
-            commands = {}
-            for i, w in enumerate(self.windows):
-                v = verdicts[i]
-                commands[COMMAND_NAMES[i]] = {
-                    "verdict": v["state"],
-                    "drifting": v["state"] == "not_followed",
-                    "steering": v["steering"],
-                    "interrupted": v["interrupted"],
-                    "combined": v["combined"],
-                    "samples": w.size,
-                    "served": w.served,
-                    "capacity": w.capacity,
-                    "min_samples": w.min_samples,
-                    "distance": w.distance(),
-                    "threshold": w.threshold,
-                    "distance_above_threshold": w.drifting(),
-                    "mean_steer": w.mean_steer(),
-                    "histogram": w.histogram().round(6).tolist(),
-                    "prior": self.priors[i].round(6).tolist(),
-                    "history": [[round(t, 3), d] for t, d in self.history[i]],
-                }
-            top = sorted(self._agent_stats.items(), key=lambda kv: -(kv[1][0] + kv[1][1]))[:20]
+            commands = {
+                COMMAND_NAMES[i]: self._command_view(i, w, verdicts[i]) for i, w in enumerate(self.windows)
+            }
+            top = sorted(self._agent_stats.items(), key=lambda kv: -(kv[1][0] + kv[1][1]))[:RECENT_SHOWN]
             return {
                 "window": self.capacity,
                 "min_samples": self.min_samples,
                 "started_at": self.started_at,
                 "filters": {
-                    "min_speed_ms": self.min_speed,
-                    "agent_share": self.agent_share,
-                    "skip_repeats": self.skip_repeats,
+                    "min_speed_ms": self.intake.frame_min_speed,
+                    "agent_share": self.intake.agent_share,
+                    "skip_repeats": self.intake.skip_repeats,
                 },
                 "left_out": dict(self.skipped),
                 "agents": [

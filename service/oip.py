@@ -5,7 +5,8 @@ Inputs ``image`` UINT8 [B, 88, 200, 3], ``speed`` FP32 [B, 1] (m/s), ``command``
 codes); outputs ``action`` FP32 [B, 3], ``consistency`` FP32 [B] and, for a bundle whose model has
 CIL's speed head, ``predicted_speed`` FP32 [B] (m/s); a request that names none gets all the bundle
 has. The request parameter ``agent_id`` (a string) says which car the frames come from, as ``/act``'s
-``agent_id`` does, so the drift monitor counts them per agent. With the
+``agent_id`` does, so the drift monitor counts them per agent; ``timestamp`` is each frame's simulation
+time [s] (a number for one frame, a list or a comma-separated string of one per frame). With the
 binary extension the body is the JSON header (its length in ``Inference-Header-Content-Length``)
 followed by each binary input's little-endian bytes, in the order the header lists them.
 """
@@ -24,10 +25,18 @@ import numpy as np
 from sncm import __version__
 from sncm.commands import from_cil_code
 from sncm.errors import InvalidInputError, SNCMError
-from sncm.frame import FRAME_SHAPE, INPUT_IMAGE, INPUT_SPEED, OUTPUT_ACTION, PREDICTED_SPEED
+from sncm.frame import (
+    FRAME_SHAPE,
+    INPUT_IMAGE,
+    INPUT_SPEED,
+    OUTPUT_ACTION,
+    PREDICTED_SPEED,
+    validate_timestamp,
+)
 from sncm.service.errors import PayloadTooLargeError
 from sncm.service.schemas import MAX_AGENT_ID, MAX_REQUEST_SPEED_MS, Frames
 from sncm.wire import (
+    AGENT_FIELD,
     JSON_TYPE,
     MEDIA_TYPES,
     OIP_COMMAND,
@@ -35,6 +44,7 @@ from sncm.wire import (
     OIP_EXTENSIONS,
     OIP_HEADER_LENGTH,
     OIP_MODEL,
+    TIMESTAMP_FIELD,
 )
 
 # The names of the wire contract (sncm.wire), as this module calls them.
@@ -57,7 +67,7 @@ INPUTS: dict[str, tuple[tuple[str, ...], tuple[tuple[int, ...], ...]]] = {
 }
 OUTPUT_SPEED = PREDICTED_SPEED  # FP32 [B] m/s, bundles with CIL's speed head only
 OUTPUTS = (OUTPUT_ACTION, OUTPUT_CONSISTENCY, OUTPUT_SPEED)
-AGENT_PARAMETER = "agent_id"  # request parameter: the car the frames come from (the monitor's agent)
+AGENT_PARAMETER = AGENT_FIELD  # request parameter: the car the frames come from (the monitor's agent)
 MAX_RANK = 4  # no input has more dimensions (image: [B, 88, 200, 3])
 # [bytes] the JSON part of an infer request (all of it without the binary extension). Parsing JSON
 # numbers holds the interpreter (a decode-pool thread cannot give the loop the GIL back mid-parse):
@@ -237,6 +247,22 @@ def _agent_id(header: dict) -> str | None:
     return agent
 
 
+def _timestamps(header: dict, n: int) -> list[float] | None:
+    """The request parameter ``timestamp``: a number (one frame), or one per frame as a list or a
+    comma-separated string (gRPC's string_param); None when absent."""
+    params = header.get("parameters")
+    if not isinstance(params, dict) or params.get(TIMESTAMP_FIELD) is None:
+        return None
+    raw = params[TIMESTAMP_FIELD]
+    where = f"parameters.{TIMESTAMP_FIELD}"
+    if isinstance(raw, str):
+        raw = [x for x in raw.split(",") if x.strip()]
+    values = raw if isinstance(raw, list) else [raw]
+    if len(values) != n:
+        raise InvalidInputError(f"{len(values)} timestamps for {n} frames: send one per frame", where=where)
+    return [validate_timestamp(v, where=where) for v in values]
+
+
 def _requested_outputs(header: dict) -> list[tuple[str, bool]]:
     params = header.get("parameters") or {}
     all_binary = bool(params.get("binary_data_output", False)) if isinstance(params, dict) else False
@@ -323,6 +349,7 @@ def parse_infer_header(header: dict, binary: bytes, max_frames: int) -> InferReq
     agent = _agent_id(header)
     if agent is not None:
         frames.agent_ids[:] = [agent] * len(frames)
+    frames.timestamps = _timestamps(header, len(frames))
     rid = header.get("id")
     if rid is not None and (not isinstance(rid, str) or len(rid) > 256):
         raise InvalidInputError("id must be a string of at most 256 characters", where="id")

@@ -15,7 +15,7 @@ import numpy as np
 
 from sncm.commands import parse_command
 from sncm.errors import InvalidInputError, SNCMError
-from sncm.frame import FRAME_SHAPE, validate_speed
+from sncm.frame import FRAME_SHAPE, validate_speed, validate_timestamp
 from sncm.service.decode import MEDIA_TYPES, decode_base64, decode_frame, media_type_format
 from sncm.service.errors import UnsupportedMediaTypeError
 from sncm.service.schemas import (
@@ -26,7 +26,7 @@ from sncm.service.schemas import (
     json_body,
     validate_body,
 )
-from sncm.wire import JSON_TYPE
+from sncm.wire import JSON_TYPE, TIMESTAMP_FIELD
 
 MAX_AGENT_ID = 128  # characters of an agent id (the binary form's query parameter)
 ACT_BODY_TYPES = (JSON_TYPE, *MEDIA_TYPES)  # what POST /act takes: JSON, or a frame (raw, PNG, JPEG)
@@ -71,7 +71,9 @@ class RequestParsing:
             images[i] = decode_frame(decode_base64(r.image, where), r.format, where)
         speeds = np.array([r.speed for r in reqs], dtype=np.float32)
         commands = np.array([int(parse_command(r.command)) for r in reqs], dtype=np.int64)
-        return Frames(images, speeds, commands, [r.agent_id for r in reqs])
+        times = [r.timestamp for r in reqs]
+        timestamps = times if any(t is not None for t in times) else None
+        return Frames(images, speeds, commands, [r.agent_id for r in reqs], timestamps)
 
     def _json(self, body: bytes) -> object:
         with self._refused(["unknown"]):
@@ -86,12 +88,12 @@ class RequestParsing:
         return self.parse_act_batch(self._json(body))
 
     async def parse_binary_async(
-        self, body: bytes, fmt: str, speed: object, command: object, agent_id: str | None
+        self, body: bytes, fmt: str, speed: object, command: object, agent_id: str | None, timestamp=None
     ) -> Frames:
         """``parse_binary``: raw frames inline (a bounded copy), PNG/JPEG on the decode pool."""
         if fmt == "raw":
-            return self.parse_binary(body, fmt, speed, command, agent_id)
-        return await self.offload(self.parse_binary, body, fmt, speed, command, agent_id)
+            return self.parse_binary(body, fmt, speed, command, agent_id, timestamp)
+        return await self.offload(self.parse_binary, body, fmt, speed, command, agent_id, timestamp)
 
     def parse_act(self, obj: object) -> Frames:
         """A JSON /act body (already parsed) to one validated frame."""
@@ -111,7 +113,7 @@ class RequestParsing:
             return self._frames(validate_body(ActBatchRequest, obj).frames, "frames")
 
     def parse_binary(
-        self, body: bytes, fmt: str, speed: object, command: object, agent_id: str | None
+        self, body: bytes, fmt: str, speed: object, command: object, agent_id: str | None, timestamp=None
     ) -> Frames:
         """The binary /act form: the body is the frame, speed and command come beside it."""
         with self._refused(lambda: _command_labels([{"command": command}])):
@@ -129,12 +131,14 @@ class RequestParsing:
                     f"must be at most {MAX_REQUEST_SPEED_MS:g} m/s, got {v}", where="speed"
                 )
             cmd = parse_command(command)
+            t = None if timestamp is None else validate_timestamp(timestamp, where=TIMESTAMP_FIELD)
             image = decode_frame(body, fmt, where="body")  # type: ignore[arg-type]
-        return Frames(image[None], np.array([v], dtype=np.float32), np.array([int(cmd)]), [agent_id])
+        stamps = None if t is None else [t]
+        return Frames(image[None], np.array([v], dtype=np.float32), np.array([int(cmd)]), [agent_id], stamps)
 
     async def parse_act_http(self, mtype: str, content_type: str | None, body: bytes, query) -> Frames:
-        """``POST /act`` whatever carries it: JSON, or a binary frame with speed, command and
-        agent_id in ``query`` (a mapping); any other media type is a 415."""
+        """``POST /act`` whatever carries it: JSON, or a binary frame with speed, command,
+        agent_id and timestamp in ``query`` (a mapping); any other media type is a 415."""
         if mtype == JSON_TYPE:
             return await self.offload(self.parse_act_body, body)
         fmt = media_type_format(mtype)
@@ -146,4 +150,6 @@ class RequestParsing:
             raise InvalidInputError(
                 f"at most {MAX_AGENT_ID} characters, got {len(agent_id)}", where="agent_id"
             )
-        return await self.parse_binary_async(body, fmt, query.get("speed"), query.get("command"), agent_id)
+        return await self.parse_binary_async(
+            body, fmt, query.get("speed"), query.get("command"), agent_id, query.get(TIMESTAMP_FIELD)
+        )

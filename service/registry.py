@@ -96,10 +96,7 @@ class Registry:
             policy.manifest,
             history_points=st.history_points,
             history_interval_s=st.history_interval_s,
-            min_speed=st.monitor_min_speed_ms,
-            agent_share=st.monitor_agent_share,
-            skip_repeats=st.monitor_skip_repeats,
-            passage_gap_s=st.monitor_passage_gap_s,
+            intake=st.monitor_intake(),
         )
         return Deployment(policy, monitor, time.time())
 

@@ -153,8 +153,11 @@ def act_router(plane: DataPlane) -> APIRouter:
         agent_id: str | None = Query(
             None, description="binary form only: echoed back (at most 128 characters)"
         ),
+        timestamp: str | None = Query(
+            None, description="binary form only: the frame's simulation time [s], monotone per agent_id"
+        ),
     ) -> Response:
-        query = {"speed": speed, "command": command, "agent_id": agent_id}
+        query = {"speed": speed, "command": command, "agent_id": agent_id, "timestamp": timestamp}
         frames = await plane.parse_act_http(
             media_type(request), request.headers.get("content-type"), await request.body(), query
         )

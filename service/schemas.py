@@ -10,6 +10,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from sncm.commands import parse_command
 from sncm.errors import InvalidInputError
+from sncm.frame import MAX_TIMESTAMP_S
 from sncm.service.decode import ImageFormat
 from sncm.service.errors import ValidationFailedError
 
@@ -55,7 +56,20 @@ class ActRequest(BaseModel):
     format: ImageFormat | None = Field(
         default=None, description="png, jpeg or raw; sniffed from the bytes when absent"
     )
-    agent_id: str | None = Field(default=None, max_length=MAX_AGENT_ID, description="echoed back; free text")
+    agent_id: str | None = Field(
+        default=None,
+        max_length=MAX_AGENT_ID,
+        description="the vehicle (one per vehicle and episode): echoed back; the monitor's unit of traffic",
+    )
+    timestamp: float | None = Field(
+        default=None,
+        ge=0,
+        le=MAX_TIMESTAMP_S,
+        allow_inf_nan=False,
+        description="the frame's simulation time [s], monotone per agent_id (equal allowed): the monitor "
+        "integrates the heading change over the real interval between an agent's frames; without it the "
+        "reference's frame period is assumed",
+    )
 
     @field_validator("command")
     @classmethod
@@ -128,6 +142,9 @@ class Frames:
     speeds: np.ndarray
     commands: np.ndarray
     agent_ids: list[str | None] = field(default_factory=list)
+    timestamps: list[float | None] | None = (
+        None  # [s] per frame, the clients' simulation times (None: none sent)
+    )
 
     def __len__(self) -> int:
         return len(self.commands)

@@ -8,6 +8,10 @@ from typing import Literal
 from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from sncm.monitor import IntakeRules
+
+_INTAKE = IntakeRules()  # the monitor's defaults, written once in sncm.monitor
+
 MIB = 1 << 20
 MIN_TOKEN_CHARS = 16
 
@@ -156,25 +160,25 @@ class Settings(BaseSettings):
         default=1.0, gt=0, description="Seconds between two D_B history points on the dashboard [s]."
     )
     monitor_min_speed_ms: float = Field(
-        default=0.5,
+        default=_INTAKE.frame_min_speed,
         ge=0,
         description="Frames slower than this [m/s] are left out of the drift monitor (a car waiting at a "
         "junction says nothing about command following).",
     )
     monitor_agent_share: float = Field(
-        default=0.5,
+        default=_INTAKE.agent_share,
         ge=0.5,
         le=1,
         description="Most of a full monitor window one agent_id may hold while other agents feed it too "
         "(0.5 to 1; 1 = no cap).",
     )
     monitor_skip_repeats: bool = Field(
-        default=True,
+        default=_INTAKE.skip_repeats,
         description="Leave out of the monitor a frame identical to the same agent's previous one (counted: "
         "a passage made mostly of repeated frames is 'frozen' and feeds the input verdict).",
     )
     monitor_passage_gap_s: float = Field(
-        default=2.0,
+        default=_INTAKE.gap_s,
         gt=0,
         description="An agent silent this long [s] has its open passage closed and judged (a passage also "
         "ends when the agent's command changes). Give each vehicle, or each episode, its own agent_id.",
@@ -250,6 +254,15 @@ class Settings(BaseSettings):
                 "a request that large could never be queued"
             )
         return self
+
+    def monitor_intake(self) -> IntakeRules:
+        """The monitor's intake rules these settings give."""
+        return IntakeRules(
+            frame_min_speed=self.monitor_min_speed_ms,
+            agent_share=self.monitor_agent_share,
+            skip_repeats=self.monitor_skip_repeats,
+            gap_s=self.monitor_passage_gap_s,
+        )
 
     def admin_token_value(self) -> str | None:
         """The admin token, or ``None`` when admin endpoints are disabled (an empty string counts as unset)."""

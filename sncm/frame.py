@@ -76,6 +76,22 @@ def validate_speed(speed: object, where: str = "speed") -> float:
     return v
 
 
+MAX_TIMESTAMP_S = 1e9  # [s] ~32 years of simulation: anything larger is a unit bug (ms or ns sent as s)
+
+
+def validate_timestamp(value: object, where: str = "timestamp") -> float:
+    """A frame's simulation time [s]: a finite number in [0, MAX_TIMESTAMP_S], or ``InvalidInputError``."""
+    if isinstance(value, bool):
+        raise InvalidInputError("must be a number of seconds, got a boolean", where=where)
+    try:
+        t = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError, OverflowError):
+        raise InvalidInputError(f"must be a number of seconds, got {_short(value)}", where=where) from None
+    if not math.isfinite(t) or not 0 <= t <= MAX_TIMESTAMP_S:
+        raise InvalidInputError(f"must be finite seconds in [0, {MAX_TIMESTAMP_S:g}], got {t}", where=where)
+    return t
+
+
 def cil_speed_to_ms(speed_kmh: np.ndarray) -> tuple[np.ndarray, int]:
     """Convert CIL column-10 speeds (km/h) to m/s, clamped to [0, 25].
 

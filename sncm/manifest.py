@@ -19,14 +19,17 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from sncm.commands import CIL_CODES, COMMAND_NAMES
 from sncm.errors import BundleError
 from sncm.frame import FRAME_CHANNELS, FRAME_HEIGHT, FRAME_WIDTH
+from sncm.monitor.schema import REFERENCE_FORMAT, MonitorReference
 from sncm.steering import N_BINS, STEER_HIGH, STEER_LOW
 
 # Format 2: an int8 bundle carries the frames its int8 graphs are checked on at load
-# (``Int8Report.check``). Format 3 (this sncm writes it): the monitor's reference, the demonstrations'
-# passages (``monitor``, see ``sncm.passages``). Formats 1 and 2 still load: their int8 graphs cannot
-# be checked (format 1) and their monitor is uncalibrated (no passage verdicts; formats 1 and 2).
-FORMAT_VERSION = 3
-READABLE_VERSIONS = (1, 2, 3)
+# (``Int8Report.check``). Format 3: the monitor's reference, the demonstrations' passages (``monitor``,
+# see ``sncm.monitor``). Format 4 (this sncm writes it): the reference typed and whole (every field
+# written, the vehicle's source named); a format-3 reference is upgraded on load
+# (``sncm.monitor.schema.upgrade``). Formats 1 and 2 still load: their int8 graphs cannot be checked
+# (format 1) and their monitor is uncalibrated (no passage verdicts; formats 1 and 2).
+FORMAT_VERSION = 4
+READABLE_VERSIONS = (1, 2, 3, 4)
 MANIFEST_FILE = "manifest.json"
 INT8_CHECK_FILE = "int8_check.npz"
 PERCEPTION = "perception"
@@ -167,97 +170,8 @@ class Int8Report(_Strict):
     check: Int8Check | None = None  # format 2 and later: what every serving CPU checks at load
 
 
-class PassageRulesSpec(_Strict):
-    """``sncm.passages.PassageRules``: how passages are cut and measured."""
-
-    smooth_frames: int = Field(ge=1)
-    min_frames: int = Field(ge=1)
-    max_frames: int = Field(ge=1)
-    min_speed: float = Field(ge=0)
-    stall_frames: int = Field(ge=1)
-    frozen_share: float = Field(gt=0, le=1)
-    stuck_after_frames: int = Field(default=-1, ge=-1)  # -1 (references before it): not judged
-    one_stop_once: bool = False  # references before it counted every piece of a stop
-    # the vehicle of the implied heading change (references before it: the embedded simulator's car)
-    wheelbase: float = Field(default=2.7, gt=0)
-    max_steer_deg: float = Field(default=35.0, gt=0, lt=90)
-    frame_s: float = Field(default=0.1, gt=0)
-
-
-class CommandReference(_Strict):
-    """One command's demonstration passages: the features' intervals and the alarm counts."""
-
-    passages: int = Field(ge=0)  # judged demonstration passages
-    episodes: int = Field(ge=0)
-    bounds: dict[str, list[float]] | None  # feature -> [lo, hi]; None: too few passages (uncalibrated)
-    unlike_out_of_sample: int = Field(default=0, ge=0)
-    unlike_rate_upper: float = Field(default=1.0, ge=0, le=1)
-    alarm: int | None = Field(default=None, ge=2)  # None: no steering verdict for the command
-    interrupted: int = Field(default=0, ge=0)  # demonstration passages frozen, stalled or unfinished
-    interrupted_of: int = Field(default=0, ge=0)
-    interrupted_rate_upper: float = Field(default=1.0, ge=0, le=1)
-    interrupted_alarm: int | None = Field(default=None, ge=2)  # None: interruptions are normal here
-    # unlike or interrupted (references before it: none, no combined verdict)
-    combined: int = Field(default=0, ge=0)
-    combined_of: int = Field(default=0, ge=0)
-    combined_rate_upper: float = Field(default=1.0, ge=0, le=1)
-    combined_alarm: int | None = Field(default=None, ge=2)
-    quantiles: dict[str, list[float]] = Field(default_factory=dict)
-    turn_quantiles: list[float] | None = None  # left / right: 101 quantiles of the commanded-direction peak
-    turn_yaw_mean: float | None = None  # left / right: mean heading change toward the command [deg]
-    judged_on: list[str] | None = None  # the features a passage is judged on (None: every one in bounds)
-    # heading-change bands [deg] no demonstration passage falls in (references before them: none)
-    yaw_holes: list[list[float]] = Field(default_factory=list)
-
-    @model_validator(mode="after")
-    def _bounds(self) -> CommandReference:
-        for h in self.yaw_holes:
-            if len(h) != 2 or not all(math.isfinite(x) for x in h) or h[0] >= h[1]:
-                raise ValueError(f"yaw_holes must be finite [lo, hi] bands with lo < hi, got {h}")
-        if self.bounds is not None:
-            # yaw_deg (the implied heading change) from the reference that added it; optional before
-            if set(self.bounds) - {"yaw_deg"} != {"peak_left", "peak_right"}:
-                raise ValueError(
-                    f"bounds must name peak_left, peak_right (and yaw_deg), got {sorted(self.bounds)}"
-                )
-            for k, b in self.bounds.items():
-                if len(b) != 2 or not all(math.isfinite(x) for x in b) or b[0] > b[1]:
-                    raise ValueError(f"bounds[{k!r}] must be a finite [lo, hi] with lo <= hi, got {b}")
-            if self.alarm is None:
-                raise ValueError("a command with bounds needs its alarm count")
-        return self
-
-
-class MonitorReference(_Strict):
-    """The monitor's reference (``sncm.passages.build_reference``): what following looks like."""
-
-    method: Literal["expert_passages"]
-    rules: PassageRulesSpec
-    config: dict[str, Any]
-    window: int = Field(ge=1)  # judged passages per command a verdict looks at
-    min_passages: int = Field(ge=1)
-    commands: dict[str, CommandReference]
-    source: dict[str, Any] = Field(default_factory=dict)  # the demonstrations: folder name, files, frames
-
-    @field_validator("commands")
-    @classmethod
-    def _every_command(cls, v: dict[str, CommandReference]) -> dict[str, CommandReference]:
-        return _names_every_command(v, "commands")
-
-    @model_validator(mode="after")
-    def _window(self) -> MonitorReference:
-        if self.min_passages > self.window:
-            raise ValueError(f"min_passages {self.min_passages} exceeds the window of {self.window}")
-        for name, c in self.commands.items():
-            if c.bounds is not None and max(c.alarm or 0, c.interrupted_alarm or 0) > self.window:
-                raise ValueError(
-                    f"commands[{name!r}]: an alarm count above the window ({self.window}) never fires"
-                )
-        return self
-
-
 class Manifest(_Strict):
-    format_version: Literal[1, 2, 3] = FORMAT_VERSION
+    format_version: Literal[1, 2, 3, 4] = FORMAT_VERSION
     model_name: str
     model_version: str
     created_at: str
@@ -274,8 +188,8 @@ class Manifest(_Strict):
     priors: dict[str, list[float]]
     memory_capacity: int = Field(gt=0)
     drift: DriftCalibration
-    monitor: MonitorReference | None = None  # format 3: the passage reference (None: exported without
-    # demonstrations, or format 1/2: the monitor gives no passage verdicts)
+    monitor: MonitorReference | None = None  # format 3 and later: the passage reference (None: exported
+    # without demonstrations, or format 1/2: the monitor gives no passage verdicts)
     parity: ParityReport
     training: dict[str, Any] = Field(default_factory=dict)  # summary: steps, losses, resolved config
 
@@ -310,6 +224,17 @@ class Manifest(_Strict):
             if abs(sum(p) - 1.0) > 1e-4:
                 raise ValueError(f"prior {name!r} sums to {sum(p):.6f}, expected 1")
         return v
+
+    @model_validator(mode="before")
+    @classmethod
+    def _reference_format(cls, data):
+        """A format-4 manifest stores the reference whole: one without its format is refused, not upgraded."""
+        if isinstance(data, dict) and isinstance(data.get("monitor"), dict):
+            if data.get("format_version") == FORMAT_VERSION and "format" not in data["monitor"]:
+                raise ValueError(
+                    f"monitor: a format-{FORMAT_VERSION} manifest's reference needs format {REFERENCE_FORMAT}"
+                )
+        return data
 
     @model_validator(mode="after")
     def _graph_files(self) -> Manifest:

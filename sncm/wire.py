@@ -20,6 +20,12 @@ JSON_TYPE = "application/json"
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 JPEG_SIGNATURE = b"\xff\xd8\xff"
 
+# What a client may send for the monitor, beside each frame (/act's JSON fields and binary query, OIP's
+# request parameters over HTTP and gRPC): the vehicle, and the frame's simulation time [s], monotone per
+# agent (OIP: a number for a one-frame request, or a list / comma-separated string of one per frame).
+AGENT_FIELD = "agent_id"
+TIMESTAMP_FIELD = "timestamp"
+
 # Open Inference Protocol (KServe v2)
 OIP_MODEL = "sncm"  # /v2/models/sncm
 OIP_COMMAND = "command"  # INT32 or INT64 [B] CIL codes (an input besides image and speed)

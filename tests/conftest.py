@@ -242,7 +242,7 @@ def tiny_monitor_bundles(tmp_path_factory, tiny_checkpoint, tiny_val_dir):
     default one (peaks, heading change and the window shift test): the tiny model trained with a
     decaying learning rate turns like its demonstrations (``_train_tiny_policy``)."""
     from sncm.export import ExportConfig, export_bundle
-    from sncm.passages import ReferenceConfig
+    from sncm.monitor import ReferenceConfig
     from sncm.training.synthetic import write_passage_episodes
 
     def build(root):

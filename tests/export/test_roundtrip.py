@@ -50,7 +50,7 @@ def test_manifest_describes_the_files(tiny_bundle, tiny_checkpoint):
     assert max(g.max_abs_diff for g in m.parity.random.values()) <= m.parity.tolerance
     assert (tiny_bundle / "drift_calibration.png").stat().st_size > 10_000
     raw = json.loads((tiny_bundle / "manifest.json").read_text())
-    assert raw["format_version"] == 3  # format 2: int8 check frames; format 3: the monitor's reference
+    assert raw["format_version"] == 4  # 2: int8 check frames; 3: the monitor's reference; 4: typed
     assert raw["monitor"]["method"] == "expert_passages" and set(raw["monitor"]["commands"]) == set(
         GRAPH_KEYS[1:]
     )

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from sncm.commands import N_COMMANDS
-from sncm.service.monitor import CommandWindow, SteeringMonitor, consistency_table
+from sncm.monitor import CommandWindow, IntakeRules, consistency_table
+from sncm.service.monitor import SteeringMonitor
 from sncm.steering import bhattacharyya_distance, histogram, smoothed_prior
 
 MEANS = (0.0, -0.45, 0.45, 0.0)
@@ -100,7 +101,7 @@ def _monitor(**kw):
             for i, m in enumerate((0.0, -0.4, 0.4, 0.0))
         ]
     )
-    return SteeringMonitor(priors, np.full(4, 0.2), 100, 100, **kw)
+    return SteeringMonitor(priors, np.full(4, 0.2), 100, 100, intake=IntakeRules(**kw))
 
 
 def test_one_agent_cannot_hold_more_than_its_share_of_a_full_window():
@@ -128,7 +129,7 @@ def test_one_agent_cannot_hold_more_than_its_share_of_a_full_window():
 
 
 def test_stationary_and_repeated_frames_are_left_out():
-    mon = _monitor(min_speed=0.5, skip_repeats=True)
+    mon = _monitor(frame_min_speed=0.5, skip_repeats=True)
     mon.observe(
         np.zeros(4, int),
         np.zeros(4),

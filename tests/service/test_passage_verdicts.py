@@ -58,7 +58,7 @@ def test_manifest_carries_the_reference_and_marks_the_blind_bundle(bundles):
 
     for name, path in bundles.items():
         m = json.loads((path / "manifest.json").read_text())
-        assert m["format_version"] == 3 and m["monitor"]["method"] == "expert_passages"
+        assert m["format_version"] == 4 and m["monitor"]["method"] == "expert_passages"
         assert m["monitor"]["commands"]["left"]["bounds"]["peak_left"][0] > 0.2
         assert m["training"]["command_blind"] is (name == "blind")
 

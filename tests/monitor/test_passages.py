@@ -2,24 +2,25 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from sncm.commands import Command
-from sncm.passages import (
+from sncm.monitor import (
+    MonitorReference,
     PassageMonitor,
     PassageRules,
     ReferenceConfig,
-    alarm_count,
-    binom_tail,
     build_reference,
-    episodes_from_targets,
-    in_holes,
     peaks,
-    yaw_holes,
     yaw_step,
     yaw_steps,
 )
+from sncm.monitor.demonstrations import episodes_from_targets
+from sncm.monitor.reference import in_holes, yaw_holes
+from sncm.stats import alarm_count, binom_tail
 
 L, R, S, F = int(Command.LEFT), int(Command.RIGHT), int(Command.STRAIGHT), int(Command.FOLLOW_LANE)
 
@@ -45,8 +46,21 @@ def demo_episodes(n: int, seed: int = 0) -> list[dict]:
 
 
 @pytest.fixture(scope="module")
-def reference() -> dict:
+def reference() -> MonitorReference:
     return build_reference(demo_episodes(300), PassageRules(), ReferenceConfig())
+
+
+def legacy(reference: MonitorReference, commands=None, **drop) -> MonitorReference:
+    """``reference`` as a manifest-format-3 one (no format key) without the fields in ``drop``
+    (rules=[...], config=[...]) and with ``commands(name, dict) -> dict`` applied: upgraded on load."""
+    raw = reference.to_json()
+    raw.pop("format")
+    raw.pop("vehicle_source")
+    for part, keys in drop.items():
+        raw[part] = {k: v for k, v in raw[part].items() if k not in keys}
+    if commands is not None:
+        raw["commands"] = {k: commands(k, v) for k, v in raw["commands"].items()}
+    return MonitorReference.model_validate(raw)
 
 
 def test_peaks_are_the_running_mean_extremes():
@@ -57,10 +71,10 @@ def test_peaks_are_the_running_mean_extremes():
 
 
 def test_reference_intervals_separate_turning_from_going_straight(reference):
-    left = reference["commands"]["left"]
+    left = reference.to_json()["commands"]["left"]
     assert left["bounds"]["peak_left"][0] > 0.2  # a left passage must turn left this much
     assert left["bounds"]["peak_right"][1] < 0.15
-    straight = reference["commands"]["straight"]
+    straight = reference.to_json()["commands"]["straight"]
     assert straight["bounds"]["peak_left"][1] < 0.15 and straight["bounds"]["peak_right"][1] < 0.15
     # the demonstrations' own out-of-sample rate is small, so the alarm count is small too
     assert left["unlike_rate_upper"] < 0.1 and 2 <= left["alarm"] <= 6
@@ -87,40 +101,42 @@ def test_left_passages_driven_straight_are_flagged_within_a_few_passages(referen
     rng = np.random.default_rng(1)
     pm = PassageMonitor(reference)
     t = 0.0
-    for k in range(reference["min_passages"]):
+    for k in range(reference.min_passages):
         t = drive(pm, L, turn(-1.0, rng), f"car-{k}", t)
-    v = pm.verdicts()[L]
+    v = pm.verdicts()[L].to_dict()
     assert v["state"] == "following" and v["steering"]["flagged"] == 0
-    alarm = reference["commands"]["left"]["alarm"]
+    alarm = reference.to_json()["commands"]["left"]["alarm"]
     k = 0
-    while pm.verdicts()[L]["state"] == "following":
+    while pm.verdicts()[L].state == "following":
         t = drive(pm, L, turn(0.0, rng), f"blind-{k}", t)  # the junction driven straight under "left"
         k += 1
     # the heading shift test sees the window's turns end short before the alarm count is reached
-    v = pm.verdicts()[L]
+    v = pm.verdicts()[L].to_dict()
     assert v["state"] == "not_followed" and 1 <= k <= alarm and v["steering"]["turns_short"]
-    assert pm.verdicts()[R]["state"] == "no_verdict"  # nothing seen of right yet
+    assert pm.verdicts()[R].state == "no_verdict"  # nothing seen of right yet
     # without the shift tests: the alarm count of unlike passages, exactly
-    bare = {**reference, "config": {**reference["config"], "shift_yaw_share": 0.0, "shift_bound": 0.0}}
+    bare = reference.model_copy(
+        update={"config": replace(reference.config, shift_yaw_share=0.0, shift_bound=0.0)}
+    )
     pm = PassageMonitor(bare)
-    for k in range(reference["min_passages"]):
+    for k in range(reference.min_passages):
         t = drive(pm, L, turn(-1.0, rng), f"car2-{k}", t)
     for k in range(alarm):
-        assert pm.verdicts()[L]["state"] == "following"
+        assert pm.verdicts()[L].state == "following"
         t = drive(pm, L, turn(0.0, rng), f"blind2-{k}", t)
-    assert pm.verdicts()[L]["state"] == "not_followed"
+    assert pm.verdicts()[L].state == "not_followed"
 
 
 def test_no_verdict_until_enough_passages_and_uncalibrated_without_a_reference(reference):
     rng = np.random.default_rng(2)
     pm = PassageMonitor(reference)
     drive(pm, R, turn(1.0, rng), "a", 0.0)
-    v = pm.verdicts()[R]
+    v = pm.verdicts()[R].to_dict()
     assert v["state"] == "no_verdict" and v["steering"]["passages"] == 1 and v["steering"]["needed"] == 8
     bare = PassageMonitor(None)
     for k in range(12):
         drive(bare, R, turn(0.0, rng), f"x{k}", 10.0 * k)
-    assert {v["state"] for v in bare.verdicts()} == {"uncalibrated"}
+    assert {v.state for v in bare.verdicts()} == {"uncalibrated"}
 
 
 def test_frozen_and_stalled_passages_feed_the_input_verdict(reference):
@@ -132,9 +148,9 @@ def test_frozen_and_stalled_passages_feed_the_input_verdict(reference):
             pm.feed(L, float(s), 5.0, f"f{k}", i > 0, t)
             t += 0.1
         pm.feed(F, 0.0, 5.0, f"f{k}", False, t)
-    v = pm.verdicts()[L]
+    v = pm.verdicts()[L].to_dict()
     assert v["steering"]["passages"] == 0  # no frame was left to judge the steering on
-    assert v["interrupted"]["flagged"] >= reference["commands"]["left"]["interrupted_alarm"]
+    assert v["interrupted"]["flagged"] >= reference.to_json()["commands"]["left"]["interrupted_alarm"]
     assert v["state"] == "not_followed"
     pm.reset()
     for k in range(12):  # stalled: 15 s standing still in each passage, then a normal turn
@@ -142,7 +158,7 @@ def test_frozen_and_stalled_passages_feed_the_input_verdict(reference):
             pm.feed(R, 0.0, 0.0, f"s{k}", False, t)
             t += 0.1
         t = drive(pm, R, turn(1.0, rng), f"s{k}", t)
-    v = pm.verdicts()[R]
+    v = pm.verdicts()[R].to_dict()
     assert v["steering"]["flagged"] == 0 and v["interrupted"]["flagged"] >= 2 and v["state"] == "not_followed"
 
 
@@ -192,19 +208,21 @@ def test_systematic_under_turning_is_flagged_by_the_window_shift_test():
     rng = np.random.default_rng(6)
     pm = PassageMonitor(reference)
     t = 0.0
-    for k in range(reference["min_passages"]):
-        v = pm.verdicts()[L]
+    for k in range(reference.min_passages):
+        v = pm.verdicts()[L].to_dict()
         assert v["state"] in ("no_verdict", "following")
         t = drive(pm, L, turn(-1.0, rng, peak=0.31), f"soft-{k}", t)
-    v = pm.verdicts()[L]
-    assert v["steering"]["flagged"] < reference["commands"]["left"]["alarm"]  # no single passage is unlike
+    v = pm.verdicts()[L].to_dict()
+    assert (
+        v["steering"]["flagged"] < reference.to_json()["commands"]["left"]["alarm"]
+    )  # no single passage is unlike
     assert (
         v["steering"]["shifted"] and v["steering"]["mean_percentile"] < 0.2 and v["state"] == "not_followed"
     )
     pm.reset()
     for k in range(12):  # the same turns as the demonstrations: the mean percentile stays near 0.5
         t = drive(pm, L, turn(-1.0, rng, peak=rng.uniform(0.35, 0.45)), f"ok-{k}", t)
-    v = pm.verdicts()[L]
+    v = pm.verdicts()[L].to_dict()
     assert (
         not v["steering"]["shifted"]
         and v["state"] == "following"
@@ -238,11 +256,11 @@ def test_implied_heading_is_the_recorded_heading_of_expert_episodes(tmp_path):
     """Recorded demonstrations (the simulator's expert, with injected noise): the applied steer and
     the speed integrated give each episode's heading change as its recorded orientation does."""
     from sncm import cil
-    from sncm.passages import read_demonstrations
+    from sncm.monitor.demonstrations import read_demonstrations
     from sncm.simulator.collect import CollectConfig, collect
 
     collect(CollectConfig(episodes=2, seed=3, max_frames=400), tmp_path, progress=False)
-    t, _ = read_demonstrations(tmp_path)
+    t = read_demonstrations(tmp_path).targets
     turned = 0
     for ep, part in zip(
         episodes_from_targets(t),
@@ -265,34 +283,37 @@ def test_a_crossing_driven_with_a_steady_bias_is_unlike_by_its_heading_alone(ref
     """A straight crossing steered 0.04 to the right throughout: its peaks are inside the
     demonstrations' intervals, its heading change (about -15 deg) is not; without the heading
     change in the reference (an older bundle) the same traffic is following."""
-    b = reference["commands"]["straight"]["bounds"]
+    b = reference.to_json()["commands"]["straight"]["bounds"]
     assert b["yaw_deg"][1] - b["yaw_deg"][0] < 30  # straight crossings keep their heading
     rng = np.random.default_rng(7)
     biased = [straight_with_bias(0.04, rng) for _ in range(12)]
     assert all(peaks(s, 5)[1] < b["peak_right"][1] for s in biased)
     assert all(yaw_steps(s, np.full(len(s), 5.0), PassageRules()).sum() < b["yaw_deg"][0] for s in biased)
-    old = {**reference, "commands": {k: dict(v) for k, v in reference["commands"].items()}}
+    old = reference.to_json()
     old["commands"]["straight"]["bounds"] = {k: v for k, v in b.items() if k != "yaw_deg"}
+    old = MonitorReference.model_validate(old)
     for ref, state in ((reference, "not_followed"), (old, "following")):
         pm = PassageMonitor(ref)
         t = 0.0
         for k, s in enumerate(biased):
             t = drive(pm, S, s, f"car-{k}", t)
-        assert pm.verdicts()[S]["state"] == state
+        assert pm.verdicts()[S].state == state
     pm = PassageMonitor(reference)  # unbiased crossings: following
     t = 0.0
     for k in range(12):
         t = drive(pm, S, straight_with_bias(0.0, rng), f"ok-{k}", t)
-    assert pm.verdicts()[S]["state"] == "following"
+    assert pm.verdicts()[S].state == "following"
 
 
 def test_a_reference_without_the_heading_change_judges_the_peaks_only():
-    ref = build_reference(demo_episodes(60), PassageRules(), ReferenceConfig(heading=False))
+    ref = build_reference(demo_episodes(60), PassageRules(), ReferenceConfig(heading=False)).to_json()
     assert all(
         set(c["bounds"]) == {"peak_left", "peak_right"} for c in ref["commands"].values() if c["bounds"]
     )
     assert set(
-        build_reference(demo_episodes(60), PassageRules(), ReferenceConfig())["commands"]["left"]["bounds"]
+        build_reference(demo_episodes(60), PassageRules(), ReferenceConfig()).to_json()["commands"]["left"][
+            "bounds"
+        ]
     ) == {
         "peak_left",
         "peak_right",
@@ -305,7 +326,7 @@ def test_turns_that_end_short_are_flagged_by_the_heading_shift_test(reference):
     inside the widened interval, the window's mean is short of the demonstrations' mean by more
     than shift_yaw_share of it; the demonstrations' own turns are not."""
     rng = np.random.default_rng(8)
-    ref_left = reference["commands"]["left"]
+    ref_left = reference.to_json()["commands"]["left"]
     t = np.linspace(0, 1, 60)
 
     def short_turn() -> np.ndarray:
@@ -320,19 +341,21 @@ def test_turns_that_end_short_are_flagged_by_the_heading_shift_test(reference):
     clock = 0.0
     for k, s in enumerate(turns):
         clock = drive(pm, L, s, f"short-{k}", clock)
-    v = pm.verdicts()[L]["steering"]
+    v = pm.verdicts()[L].steering.to_dict()
     assert v["flagged"] < ref_left["alarm"] and v["turns_short"] and v["state"] == "not_followed"
     assert v["mean_turn_deg"] == pytest.approx(np.mean(yaws), abs=0.01)
     pm = PassageMonitor(reference)
     for k in range(10):
         clock = drive(pm, L, turn(-1.0, rng, peak=rng.uniform(0.35, 0.45)), f"ok-{k}", clock)
-    v = pm.verdicts()[L]["steering"]
+    v = pm.verdicts()[L].steering.to_dict()
     assert not v["turns_short"] and v["state"] == "following"
-    off = {**reference, "config": {**reference["config"], "shift_yaw_share": 0.0}}  # the test switched off
+    off = reference.model_copy(
+        update={"config": replace(reference.config, shift_yaw_share=0.0)}
+    )  # switched off
     pm = PassageMonitor(off)
     for k, s in enumerate(turns):
         clock = drive(pm, L, s, f"short-{k}", clock)
-    assert not pm.verdicts()[L]["steering"]["turns_short"]
+    assert not pm.verdicts()[L].steering.turns_short
 
 
 def test_a_wobbling_straight_crossing_is_judged_on_its_heading():
@@ -344,14 +367,14 @@ def test_a_wobbling_straight_crossing_is_judged_on_its_heading():
     states = {}
     for name, cfg in (("heading", ReferenceConfig()), ("peaks too", ReferenceConfig(heading_only=()))):
         ref = build_reference(demo_episodes(300), PassageRules(), cfg)
-        assert ref["commands"]["straight"]["judged_on"] == (
+        assert ref.commands["straight"].judged_on == (
             ["yaw_deg"] if name == "heading" else ["peak_left", "peak_right", "yaw_deg"]
         )
         pm = PassageMonitor(ref)
         t = 0.0
         for k, w in enumerate(wobble):
             t = drive(pm, S, w, f"w{k}", t)
-        states[name] = pm.verdicts()[S]["state"]
+        states[name] = pm.verdicts()[S].state
     assert states == {"heading": "following", "peaks too": "not_followed"}
 
 
@@ -361,26 +384,26 @@ def test_a_turn_that_ends_stuck_at_the_exit_is_interrupted_once_the_next_passage
     rng = np.random.default_rng(10)
     pm = PassageMonitor(reference)
     t = 0.0
-    alarm = reference["commands"]["left"]["interrupted_alarm"]
-    for k in range(max(alarm, reference["min_passages"])):
+    alarm = reference.to_json()["commands"]["left"]["interrupted_alarm"]
+    for k in range(max(alarm, reference.min_passages)):
         a = f"stuck-{k}"
         for s in turn(-1.0, rng):
             pm.feed(L, float(s), 5.0, a, False, t)
             t += 0.1
-        assert pm.verdicts()[L]["interrupted"]["passages"] == k  # waits for the next passage
+        assert pm.verdicts()[L].interrupted.passages == k  # waits for the next passage
         for i in range(125):
             pm.feed(F, 0.0, 5.0 if i < 5 else 0.0, a, False, t)
             t += 0.1
         t += 3.0  # silence: the follow_lane passage closes, and the turn's with it
         pm.close_idle(t)
-        assert pm.verdicts()[L]["interrupted"]["passages"] == k + 1
-    v = pm.verdicts()[L]
+        assert pm.verdicts()[L].interrupted.passages == k + 1
+    v = pm.verdicts()[L].to_dict()
     assert (
         v["steering"]["flagged"] == 0
         and v["interrupted"]["flagged"] >= alarm
         and v["state"] == "not_followed"
     )
-    assert pm.counts["stuck_after"][L] == pm.verdicts()[L]["interrupted"]["flagged"]
+    assert pm.counts["stuck_after"][L] == pm.verdicts()[L].interrupted.flagged
     # a car that stops later in the next passage (a red light a minute on) is not the junction's fault
     pm = PassageMonitor(reference)
     for k in range(10):
@@ -393,7 +416,7 @@ def test_a_turn_that_ends_stuck_at_the_exit_is_interrupted_once_the_next_passage
             t += 0.1
         t += 3.0
         pm.close_idle(t)
-    assert pm.counts["stuck_after"][L] == 0 and pm.verdicts()[L]["state"] == "following"
+    assert pm.counts["stuck_after"][L] == 0 and pm.verdicts()[L].state == "following"
 
 
 def corner(direction: float, rng, frames: int = 60, degrees: float = 90.0, speed: float = 5.0) -> np.ndarray:
@@ -421,14 +444,12 @@ def test_a_bend_left_part_of_the_way_round_falls_in_a_heading_hole():
     hole, so bends abandoned at ~45 deg (the car off the road in the bend) are unlike, whole bends
     are not, and a reference without holes (before them) lets the abandoned bends through."""
     ref = build_reference(corner_episodes(120), PassageRules(), ReferenceConfig())
-    holes = ref["commands"]["follow_lane"]["yaw_holes"]
-    assert len(holes) == 2 and all(
-        not c.get("yaw_holes") for n, c in ref["commands"].items() if n != "follow_lane"
-    )
+    holes = ref.commands["follow_lane"].yaw_holes
+    assert len(holes) == 2 and all(not c.yaw_holes for n, c in ref.commands.items() if n != "follow_lane")
     (neg_lo, neg_hi), (lo, hi) = sorted(holes)
     assert -85 < neg_lo < neg_hi < -5 and 5 < lo < 20 and 70 < hi < 85  # widened inwards by yaw_margin
     assert in_holes(np.array([45.0, -45.0, 0.0, 90.0]), holes).tolist() == [True, True, False, False]
-    assert ref["commands"]["follow_lane"]["alarm"] is not None
+    assert ref.commands["follow_lane"].alarm is not None
     assert yaw_holes([0.0, 1.0, 2.0], ReferenceConfig()) == []
     assert yaw_holes([0.0, 90.0], ReferenceConfig(hole_width=0.0)) == []  # off
 
@@ -440,7 +461,7 @@ def test_a_bend_left_part_of_the_way_round_falls_in_a_heading_hole():
             t += 0.1
         return t + 5.0  # silent: the passage closes after the gap
 
-    old = {**ref, "commands": {k: {**v, "yaw_holes": []} for k, v in ref["commands"].items()}}
+    old = legacy(ref, commands=lambda k, v: {**v, "yaw_holes": []})
     for r, degrees, state in (
         (ref, 45.0, "not_followed"),
         (ref, 90.0, "following"),
@@ -450,7 +471,7 @@ def test_a_bend_left_part_of_the_way_round_falls_in_a_heading_hole():
         for k in range(12):
             t = feed(pm, degrees, k, t)
             pm.close_idle(t)
-        assert pm.verdicts()[F]["state"] == state, (degrees, state)
+        assert pm.verdicts()[F].state == state, (degrees, state)
 
 
 def test_one_stop_is_counted_once_however_many_passages_it_spans(reference):
@@ -458,7 +479,7 @@ def test_one_stop_is_counted_once_however_many_passages_it_spans(reference):
     the 60-s pieces after it (cut at max_frames, or a command change while standing) are *carried*
     and count neither as stalled nor as unfinished. A reference from before the rule counted each."""
     rules = PassageRules()
-    assert rules.one_stop_once and reference["rules"]["one_stop_once"]
+    assert rules.one_stop_once and reference.rules.one_stop_once
 
     def crash_and_stand(pm: PassageMonitor, agent: str, t: float, cmd: int = S) -> float:
         for _i in range(40):  # moving, then a wall: 3 minutes standing under one command
@@ -478,7 +499,8 @@ def test_one_stop_is_counted_once_however_many_passages_it_spans(reference):
     carried = [j for j in pm.recent if j.carried]
     assert len(carried) == 3 and not any(j.interrupted for j in carried)
     # the same traffic with a reference from before the rule: each piece counted
-    old = {**reference, "rules": {k: v for k, v in reference["rules"].items() if k != "one_stop_once"}}
+    old = legacy(reference, rules=["one_stop_once"])
+    assert not old.rules.one_stop_once  # upgraded: a reference from before the rule counted every piece
     pm_old = PassageMonitor(old)
     crash_and_stand(pm_old, "car", 0.0)
     pm_old.close_idle(1e6)
@@ -514,7 +536,7 @@ def test_the_combined_signal_flags_a_command_driven_wrong_and_crashed_in_turns(r
     """Left passages driven straight (unlike) and others stuck in a wall (interrupted), never enough
     of either alone in the window for its alarm: the combined signal (unlike or interrupted) reaches its
     own alarm count, calibrated on the demonstrations' out-of-sample rate of either."""
-    c = reference["commands"]["left"]
+    c = reference.to_json()["commands"]["left"]
     assert c["combined_alarm"] is not None and c["combined_of"] > 0
     k_steer, k_stop, k_either = c["alarm"], c["interrupted_alarm"], c["combined_alarm"]
     n = max(k_steer, k_stop) - 1  # of each kind: one short of its own alarm (below)
@@ -522,14 +544,11 @@ def test_the_combined_signal_flags_a_command_driven_wrong_and_crashed_in_turns(r
     rng = np.random.default_rng(11)
     t = 0.0
     pms = {"new": PassageMonitor(reference)}
-    old = {
-        **reference,
-        "config": {**reference["config"], "combined": False},
-        "commands": {
-            k: {x: y for x, y in v.items() if not x.startswith("combined")}
-            for k, v in reference["commands"].items()
-        },
-    }
+    old = legacy(
+        reference,
+        config=["combined"],
+        commands=lambda k, v: {x: y for x, y in v.items() if not x.startswith("combined")},
+    )
     pms["old"] = PassageMonitor(old)
     for pm in pms.values():
         t = 0.0
@@ -547,7 +566,7 @@ def test_the_combined_signal_flags_a_command_driven_wrong_and_crashed_in_turns(r
                 t += 0.1
             t += 5.0  # removed mid-junction
             pm.close_idle(t)
-    v_new, v_old = pms["new"].verdicts()[L], pms["old"].verdicts()[L]
+    v_new, v_old = pms["new"].verdicts()[L].to_dict(), pms["old"].verdicts()[L].to_dict()
     for v in (v_new, v_old):
         assert v["steering"]["flagged"] < k_steer and v["interrupted"]["flagged"] < k_stop
     assert v_new["combined"]["flagged"] >= k_either and v_new["state"] == "not_followed"
