@@ -31,6 +31,7 @@ from sncm.errors import SNCMError
 from sncm.evaluation import records as record_files
 from sncm.evaluation.metrics import summarise
 from sncm.evaluation.protocol import CONDITION_NAMES, DEFAULT_EPISODES, TASKS, Protocol, build_episodes
+from sncm.evaluation.ray_runner import ON_ERROR, RayOptions
 from sncm.evaluation.report import compare, markdown_report, plot_confusion, plot_success
 from sncm.evaluation.runner import DriverSpec, RunStats, read_results, run_episodes
 
@@ -88,7 +89,7 @@ def run_parser() -> argparse.ArgumentParser:
         help=f"comma list of {', '.join(CONDITION_NAMES)}",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the episode sets (fixed per town and seed)")
-    p.add_argument("--workers", type=int, default=2, help="episode worker processes (default 2)")
+    add_workers_args(p)
     p.add_argument("--restart", action="store_true", help="discard the episodes already in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_agent_args(p.add_argument_group("the agent (served policies)"))
@@ -118,6 +119,40 @@ def report_command(prog: str, rebuild, write, markdown, folder: Path, out: Path 
     print(markdown(doc))
     print("written: " + ", ".join(str(v) for v in paths.values()))
     return 0
+
+
+def add_workers_args(p, what: str = "episode") -> None:
+    """Where the episodes run: ``--workers N`` local processes, or ``--ray [ADDRESS]`` Ray tasks."""
+    p.add_argument("--workers", type=int, default=2, help=f"{what} worker processes (default 2)")
+    p.add_argument(
+        "--ray",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="ADDRESS",
+        help=f"run each {what} as a Ray task instead (the ray extra): without ADDRESS a local Ray, with one "
+        "(host:port, or auto) an existing cluster; records are kept here and the same command resumes",
+    )
+    p.add_argument(
+        "--ray-on-error",
+        choices=ON_ERROR,
+        default="stop",
+        help=f"with --ray: a task that raises is reported with its {what} id, then the run stops or goes on",
+    )
+
+
+def workers_from(args) -> int | RayOptions:
+    """``--workers`` (checked) or the ``RayOptions`` of ``--ray``."""
+    if getattr(args, "ray", None) is not None:
+        return RayOptions(address=args.ray or None, on_error=args.ray_on_error)
+    if args.workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {args.workers}")
+    return args.workers
+
+
+def workers_label(workers: int | RayOptions) -> int | str:
+    """What a result document records of where its episodes ran."""
+    return workers.describe() if isinstance(workers, RayOptions) else workers
 
 
 def add_agent_args(g) -> None:
@@ -206,7 +241,7 @@ def build_result(
         "episodes_total": total,
         "finished": len(records),
         "resumed": stats.resumed,
-        "workers": workers,
+        "workers": workers_label(workers),
         "wall_s": stats.wall_s,
         "episodes_per_s": stats.episodes_per_s,
         "steps_per_s": stats.steps_per_s,
@@ -369,10 +404,8 @@ def _run(argv: list[str]) -> int:
             episodes=args.episodes,
             seed=args.seed,
         )
-        if args.workers < 1:
-            raise ValueError(f"--workers must be >= 1, got {args.workers}")
         common = {
-            "workers": args.workers,
+            "workers": workers_from(args),
             "restart": args.restart,
             "progress": not args.no_progress,
             "command": ["sncm-bench", *argv],
@@ -519,7 +552,7 @@ def main(argv: list[str] | None = None) -> int:
 
             return junctions(rest)
         if cmd == "nocrash":
-            from sncm.evaluation.nocrash import main as nocrash
+            from sncm.evaluation.nocrash_cli import main as nocrash
 
             return nocrash(rest)
         if cmd == "monitor":

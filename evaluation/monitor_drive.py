@@ -158,6 +158,31 @@ def _hours_episodes(condition: str, seconds: float) -> list:
     return out
 
 
+def _drive_streams(entry, plan: StreamPlan, stream) -> None:
+    """The entry's streams in order: a fault's warm-up, the junction probes, CoRL, the hours."""
+    fault = entry.fault
+    if fault:
+        limit = min(WARMUP_PROBES, plan.max_probes or WARMUP_PROBES)
+        stream("warmup", _probes(plan.warmup, limit), probe_with_agent, None)
+    probes, limit = plan.junctions, plan.max_probes
+    if fault:
+        probes, limit = FAULT_JUNCTIONS, min(FAULT_PROBES, plan.max_probes or FAULT_PROBES)
+    elif entry.hours:  # its truth: the new weather (the training town's is the same bundle's entry)
+        probes = HOURS_JUNCTIONS
+    stream("junctions", _probes(probes, limit), probe_with_agent, fault, reset=not fault)
+    if plan.corl_episodes and entry.corl:
+        proto = Protocol(
+            tasks=("navigation_dynamic",),
+            conditions=plan.corl_conditions,
+            episodes=plan.corl_episodes,
+            seed=3,
+        )
+        stream("corl", build_episodes(proto), episode_with_agent, fault, reset=not fault)
+    if plan.hours_s and entry.hours:
+        for cond in plan.hours_conditions:
+            stream(f"hours_{cond}", _hours_episodes(cond, plan.hours_s), episode_with_agent, None)
+
+
 def drive_entry(
     entry, bundle: Path, out: Path, plan: StreamPlan, *, workers: int = 2, progress: bool = True
 ) -> dict:
@@ -175,9 +200,11 @@ def drive_entry(
         "streams": {},
         "service_settings": "defaults, plus SNCM_TRAFFIC_LOG and SNCM_ADMIN_TOKEN; --max-wait-ms 0",
     }
-    env = {"SNCM_TRAFFIC_LOG": str(out / TRAFFIC_FILE), "SNCM_ADMIN_TOKEN": token}
-    if entry.int8:
-        env["SNCM_INT8"] = "true"
+    env = {
+        "SNCM_TRAFFIC_LOG": str(out / TRAFFIC_FILE),
+        "SNCM_ADMIN_TOKEN": token,
+        **({"SNCM_INT8": "true"} if entry.int8 else {}),
+    }
     with ServeProcess(bundle, log_path=out / "serve.log", extra_args=BENCH_SERVE_ARGS, env=env) as srv:
         client = ActClient(srv.url, timeout=30.0, admin_token=token)
         meta["served"] = client.monitor()["model"]  # backend, int8 and its check, as served
@@ -213,29 +240,7 @@ def drive_entry(
             }
             (out / META_FILE).write_text(json.dumps(meta, indent=1))
 
-        fault = entry.fault
-        if fault:
-            limit = min(WARMUP_PROBES, plan.max_probes or WARMUP_PROBES)
-            stream("warmup", _probes(plan.warmup, limit), probe_with_agent, None)
-        probes = plan.junctions
-        limit = plan.max_probes
-        if fault:
-            probes = FAULT_JUNCTIONS
-            limit = min(FAULT_PROBES, plan.max_probes or FAULT_PROBES)
-        elif entry.hours:  # its truth: the new weather (the training town's is the same bundle's entry)
-            probes = HOURS_JUNCTIONS
-        stream("junctions", _probes(probes, limit), probe_with_agent, fault, reset=not fault)
-        if plan.corl_episodes and entry.corl:
-            proto = Protocol(
-                tasks=("navigation_dynamic",),
-                conditions=plan.corl_conditions,
-                episodes=plan.corl_episodes,
-                seed=3,
-            )
-            stream("corl", build_episodes(proto), episode_with_agent, fault, reset=not fault)
-        if plan.hours_s and entry.hours:
-            for cond in plan.hours_conditions:
-                stream(f"hours_{cond}", _hours_episodes(cond, plan.hours_s), episode_with_agent, None)
+        _drive_streams(entry, plan, stream)
         client.close()
     (out / DONE_FILE).write_text(json.dumps({"done": time.time()}))
     return meta

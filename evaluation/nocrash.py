@@ -42,10 +42,8 @@ names it): later recipe changes do not move it.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
-import sys
 import time
 import zlib
 from dataclasses import asdict, dataclass
@@ -54,15 +52,12 @@ from pathlib import Path
 import numpy as np
 
 from sncm import machine, provenance
-from sncm.clients.errors import ActClientError
 from sncm.corl import KMH_PER_MS, TEST_TOWN, TRAIN_TOWN, TRAIN_WEATHERS, Condition
-from sncm.errors import SNCMError
 from sncm.evaluation import records as record_files
-from sncm.evaluation.bench import _csv, add_agent_args, add_source_args, drive_source, report_command, run_key
+from sncm.evaluation.bench import run_key, workers_label
 from sncm.evaluation.harness import run_episode
 from sncm.evaluation.protocol import EpisodeSpec
 from sncm.evaluation.runner import DriverSpec, read_results, run_episodes
-from sncm.evaluation.scripted import SCRIPTED
 from sncm.simulator.routes import EpisodeRoute, episode_routes
 from sncm.simulator.town import load_town
 
@@ -519,7 +514,7 @@ def nocrash(
         "episodes_total": len(specs),
         "finished": len(rows),
         "resumed": stats.resumed,
-        "workers": workers,
+        "workers": workers_label(workers),
         "wall_s": round(stats.wall_s, 2),
         "summary": summarise(rows, protocol),
     }
@@ -540,124 +535,6 @@ def rebuild_result(folder: Path, expert_dir: Path | None = None) -> dict:
     doc = {**doc, "finished": len(picked), "summary": summarise(picked, protocol)}
     doc["rebuilt_from_records"] = record_files.resolve(folder / EPISODES_FILE).name
     return _with_expert(doc, expert_dir or None)
-
-
-def _ints(text: str) -> tuple[int, ...]:
-    try:
-        return tuple(int(t) for t in text.split(",") if t.strip())
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: a comma list of weather ids") from None
-
-
-def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="sncm-bench nocrash",
-        description="NoCrash on the embedded towns: empty / regular / dense traffic, a collision fails the "
-        "episode, mean ± sd over repetitions. 'sncm-bench nocrash report DIR' rebuilds a report from its records.",
-    )
-    add_source_args(
-        p,
-        ("expert", *SCRIPTED),
-        "the expert (the ceiling) or a scripted reference driver (blind: the expert that ignores traffic)",
-    )
-    p.add_argument(
-        "--out",
-        type=Path,
-        required=True,
-        help="output folder (episodes.jsonl, results.json, report.md, success.png)",
-    )
-    p.add_argument("--name", default=None, help="policy name in the report")
-    p.add_argument(
-        "--routes", choices=tuple(ROUTE_SEEDS), default="test", dest="split", help="route set (default test)"
-    )
-    p.add_argument(
-        "--routes-per-town", type=int, default=ROUTES, help=f"a prefix of the {ROUTES} routes (default all)"
-    )
-    p.add_argument(
-        "--repetitions",
-        type=int,
-        default=REPETITIONS,
-        help=f"traffic seeds per episode (default {REPETITIONS})",
-    )
-    p.add_argument("--tasks", type=_csv(TASKS), default=TASKS, help=f"comma list of {', '.join(TASKS)}")
-    p.add_argument(
-        "--conditions",
-        type=_csv(CONDITION_NAMES),
-        default=CONDITION_NAMES,
-        help=f"comma list of {', '.join(CONDITION_NAMES)}",
-    )
-    p.add_argument("--weathers", type=_ints, default=None, help="keep only these weather ids (a reduced run)")
-    p.add_argument(
-        "--expert",
-        type=Path,
-        default=None,
-        help="the expert's NoCrash result on the same episodes (shares of its success)",
-    )
-    p.add_argument("--workers", type=int, default=2, help="episode worker processes (default 2)")
-    p.add_argument("--restart", action="store_true", help="discard the episodes already in --out")
-    p.add_argument("--no-progress", action="store_true")
-    add_agent_args(p.add_argument_group("the agent (served policies)"))
-    return p
-
-
-def report_main(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(
-        prog="sncm-bench nocrash report", description="Rebuild a NoCrash report from its records."
-    )
-    p.add_argument("folder", type=Path, help="the result's folder (episodes.jsonl[.gz] and results.json)")
-    p.add_argument(
-        "--expert", type=Path, default=None, help="the expert's NoCrash result (shares of its success)"
-    )
-    p.add_argument("--out", type=Path, default=None, help="folder to write to (default: the result's folder)")
-    args = p.parse_args(argv)
-    return report_command(
-        "sncm-bench nocrash report",
-        rebuild_result,
-        write_outputs,
-        markdown,
-        args.folder,
-        args.out,
-        expert_dir=args.expert,
-    )
-
-
-def main(argv: list[str]) -> int:
-    if argv and argv[0] == "report":
-        return report_main(argv[1:])
-    args = parser().parse_args(argv)
-    try:
-        if args.workers < 1:
-            raise ValueError(f"--workers must be >= 1, got {args.workers}")
-        protocol = NoCrashProtocol(
-            tasks=args.tasks,
-            conditions=args.conditions,
-            routes=args.routes_per_town,
-            repetitions=args.repetitions,
-            split=args.split,
-            weathers=args.weathers,
-        )
-        common = {
-            "workers": args.workers,
-            "restart": args.restart,
-            "progress": not args.no_progress,
-            "command": ["sncm-bench", "nocrash", *argv],
-            "expert_dir": args.expert,
-        }
-        if args.expert is not None:
-            check_same_episodes({"protocol": protocol.to_dict()}, _load(args.expert))
-        result = drive_source(args, lambda spec, **kw: nocrash(protocol, spec, args.out, **kw, **common))
-    except (SNCMError, ActClientError, ValueError, RuntimeError) as exc:
-        print(f"sncm-bench nocrash: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(
-            f"sncm-bench nocrash: interrupted; finished episodes are in {args.out / EPISODES_FILE} (run again to resume)",
-            file=sys.stderr,
-        )
-        return 130
-    print(markdown(result))
-    print(f"written: {args.out / RESULT_FILE}, {args.out / REPORT_FILE}, {args.out / SUCCESS_PNG}")
-    return 0
 
 
 __all__ = [

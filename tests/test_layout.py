@@ -28,6 +28,7 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 PARTS = {
     "sncm": "sncm",
+    "monitor": "sncm.monitor",
     "training": "sncm.training",
     "export": "sncm.export",
     "service": "sncm.service",
@@ -45,6 +46,17 @@ NEVER = {
         "openvino",
         "sncm.training",
         "sncm.service",
+        "sncm.clients",
+        *ABOVE_CLIENTS,
+    ),
+    "monitor": (
+        "torch",
+        "fastapi",
+        "onnxruntime",
+        "sncm.training",
+        "sncm.export",
+        "sncm.service",
+        "sncm.simulator",
         "sncm.clients",
         *ABOVE_CLIENTS,
     ),
@@ -180,3 +192,22 @@ def test_extras_follow_the_imports(extra, folder, never):
     assert not (installs & never), f"{extra} installs {sorted(installs & never)}"
     missing = _third_party_imports(folder, eager_only=True) - installs
     assert not missing, f"{folder}/ imports {sorted(missing)} at module level, not in .[{extra}]"
+
+
+MAX_MODULE_LINES, MAX_FUNCTION_LINES = 600, 80
+
+
+@pytest.mark.parametrize("folder", ["monitor", "evaluation"])
+def test_modules_and_functions_stay_small(folder):
+    """The monitor's room and the evaluation: no module over ~600 lines, no function over 80."""
+    big = []
+    for path in sorted((ROOT / folder).rglob("*.py")):
+        src = path.read_text()
+        if len(src.splitlines()) > MAX_MODULE_LINES:
+            big.append(f"{path.name}: {len(src.splitlines())} lines")
+        for node in ast.walk(ast.parse(src)):
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                n = node.end_lineno - node.lineno + 1
+                if n > MAX_FUNCTION_LINES:
+                    big.append(f"{path.name}: {node.name}() {n} lines")
+    assert not big, big

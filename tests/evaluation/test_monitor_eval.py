@@ -159,7 +159,7 @@ def test_the_third_split_holds_out_new_entries_only():
     )
     assert entry("sncm-s2").part_of("new_town", 3) == DEV  # the second held-out part is development now
     assert entry("sncm-s2").part_of("new_town", 2) == HELD_OUT
-    with pytest.raises(ValueError, match="third split only"):
+    with pytest.raises(ValueError, match="held out in split 3, not in split 2"):
         entry("sncm-s3").part_of("training", 2)
 
 
@@ -174,7 +174,7 @@ def test_the_fourth_split_holds_out_new_entries_only():
         e.part_of(c, 4) == DEV for e in PANEL if e.name not in fourth for c in ("training", "new_town")
     )
     for split in (1, 2, 3):
-        with pytest.raises(ValueError, match="fourth split only"):
+        with pytest.raises(ValueError, match="held out in split 4, not in split"):
             entry("best3").part_of("training", split)
 
 
@@ -197,3 +197,26 @@ def test_report_scores_several_traffic_folders_as_one(tmp_path):
     assert whole["cells"] and split["cells"] == whole["cells"] and split["parts"] == whole["parts"]
     with pytest.raises(ValueError, match="more than one"):
         evaluate([a.parent, both.parent], nowhere)
+
+
+def test_the_panel_is_data_and_a_changed_split_file_changes_the_parts(tmp_path):
+    """The grid panel is read from evaluation/panels/grid.toml; a panel file of the same form gives
+    its own entries and splits (an entry held out in a later split is refused in an earlier one)."""
+    from sncm.evaluation.monitor_panel import DEFAULT_SPLIT, PANEL, SPLITS, read_panel
+
+    assert len(PANEL) == 36 and [s.number for s in SPLITS] == [1, 2, 3, 4] and DEFAULT_SPLIT == 4
+    path = tmp_path / "mine.toml"
+    path.write_text(
+        'default_split = 1\n[[split]]\nnumber = 1\nheld_out_part = "ho"\n'
+        '[[entry]]\nname = "a"\nbundle = "a"\npart = "dev"\n[[entry]]\nname = "b"\nbundle = "b"\npart = "ho"\n'
+    )
+    panel = read_panel(path)
+    a, b = panel.entries
+    assert panel.default_split == 1
+    assert (
+        a.part_of("training", 1, panel.splits) == "dev"
+        and b.part_of("training", 1, panel.splits) == "held_out"
+    )
+    path.write_text("[[entry]]\nname = 3\n")
+    with pytest.raises(ValueError, match="cannot read the panel file"):
+        read_panel(path)

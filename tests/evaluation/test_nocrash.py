@@ -10,6 +10,7 @@ from types import SimpleNamespace
 import pytest
 
 from sncm.evaluation import nocrash as nc
+from sncm.evaluation import nocrash_cli as cli
 from sncm.evaluation.harness import collision_impact
 from sncm.evaluation.runner import DriverSpec
 from sncm.simulator.collect import Takeover, TakeoverConfig
@@ -72,7 +73,7 @@ def test_protocol_rejects_bad_settings():
         nc.NoCrashProtocol(routes=26)
     with pytest.raises(ValueError, match="none of the weathers"):
         nc.NoCrashProtocol(conditions=("training",), weathers=(14,))
-    assert nc.main(["--policy", "expert", "--out", "/nonexistent/x", "--repetitions", "0"]) == 2
+    assert cli.main(["--policy", "expert", "--out", "/nonexistent/x", "--repetitions", "0"]) == 2
 
 
 def _obs(intensity: dict, collided: bool, speed: float = 0.0):

@@ -8,6 +8,7 @@ import json
 import pytest
 
 from sncm.evaluation import nocrash as nc
+from sncm.evaluation import nocrash_cli as cli
 
 pytestmark = pytest.mark.slow
 
@@ -30,9 +31,9 @@ REDUCED = [
 
 def test_reduced_nocrash_over_act(tmp_path, tiny_bundle):
     expert, served = tmp_path / "expert", tmp_path / "served"
-    assert nc.main(["--policy", "expert", "--out", str(expert), *REDUCED]) == 0
+    assert cli.main(["--policy", "expert", "--out", str(expert), *REDUCED]) == 0
     assert (
-        nc.main(["--bundle", str(tiny_bundle), "--out", str(served), "--expert", str(expert), *REDUCED]) == 0
+        cli.main(["--bundle", str(tiny_bundle), "--out", str(served), "--expert", str(expert), *REDUCED]) == 0
     )
     rows = [json.loads(x) for x in (served / "episodes.jsonl").read_text().splitlines()]
     assert sorted(r["repetition"] for r in rows) == [0, 1]
@@ -46,11 +47,11 @@ def test_reduced_nocrash_over_act(tmp_path, tiny_bundle):
     assert doc["expert"]["source"] and doc["ratio_to_expert"]["regular"]["new_town"] is not None
     assert (served / "success.png").stat().st_size > 1000
     # run again: everything resumes, nothing is driven twice
-    assert nc.main(["--bundle", str(tiny_bundle), "--out", str(served), *REDUCED]) == 0
+    assert cli.main(["--bundle", str(tiny_bundle), "--out", str(served), *REDUCED]) == 0
     assert len((served / "episodes.jsonl").read_text().splitlines()) == 2
-    assert nc.report_main([str(served), "--expert", str(expert)]) == 0
+    assert cli.report_main([str(served), "--expert", str(expert)]) == 0
     assert json.loads((served / "results.json").read_text())["summary"] == doc["summary"]
     # an expert result on other episodes is refused, not silently compared
     other = tmp_path / "expert_val"
-    assert nc.main(["--policy", "expert", "--out", str(other), "--routes", "validation", *REDUCED]) == 0
-    assert nc.report_main([str(served), "--expert", str(other)]) == 2
+    assert cli.main(["--policy", "expert", "--out", str(other), "--routes", "validation", *REDUCED]) == 0
+    assert cli.report_main([str(served), "--expert", str(other)]) == 2

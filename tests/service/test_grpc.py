@@ -303,3 +303,28 @@ def test_any_infer_message_is_parsed_or_refused_as_invalid_argument(tensors, as_
         assert 400 <= exc.status_code < 500, exc
         assert grpc_status(exc) in (grpc.StatusCode.INVALID_ARGUMENT, grpc.StatusCode.RESOURCE_EXHAUSTED)
     assert time.perf_counter() - t0 < 1.0
+
+
+def test_timestamps_travel_in_the_request_parameters(triton, served):
+    """gRPC's parameters map carries agent_id and timestamp as OIP's JSON does: a number for one
+    frame, a comma-separated string for several; a wrong count is INVALID_ARGUMENT naming the field."""
+    images, speeds, codes = _frames(2)
+    before = httpx.get(served.url + "/monitor").json()["passages"]["timing"]["timestamped"]
+    triton.infer(
+        "sncm", _inputs(images[:1], speeds[:1], codes[:1]), parameters={"agent_id": "g-car", "timestamp": 4.0}
+    )
+    triton.infer(
+        "sncm", _inputs(images, speeds, codes), parameters={"agent_id": "g-car", "timestamp": "4.05,4.1"}
+    )
+    after = httpx.get(served.url + "/monitor").json()["passages"]["timing"]["timestamped"]
+    assert after == before + 3
+    with pytest.raises(InferenceServerException, match="parameters.timestamp"):
+        triton.infer(
+            "sncm", _inputs(images, speeds, codes), parameters={"agent_id": "g-car", "timestamp": 5.0}
+        )
+    with pytest.raises(InferenceServerException, match="goes back"):
+        triton.infer(
+            "sncm",
+            _inputs(images[:1], speeds[:1], codes[:1]),
+            parameters={"agent_id": "g-car", "timestamp": 1.0},
+        )
