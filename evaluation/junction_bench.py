@@ -23,7 +23,17 @@ from sncm import machine, provenance
 from sncm.clients.errors import ActClientError
 from sncm.errors import SNCMError
 from sncm.evaluation import records as record_files
-from sncm.evaluation.bench import _csv, add_agent_args, add_source_args, drive_source, report_command, run_key
+from sncm.evaluation.bench import (
+    _csv,
+    add_agent_args,
+    add_source_args,
+    add_workers_args,
+    drive_source,
+    report_command,
+    run_key,
+    workers_from,
+    workers_label,
+)
 from sncm.evaluation.junctions import (
     DEFAULT_CONDITIONS,
     EXIT_COLUMNS,
@@ -114,7 +124,7 @@ def junction_test(
         "probes_total": len(probes),
         "finished": len(records),
         "resumed": stats.resumed,
-        "workers": workers,
+        "workers": workers_label(workers),
         "wall_s": round(time.perf_counter() - t0, 2),
         "summary": summarise_probes(records),
     }
@@ -288,7 +298,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--max-probes", type=int, default=None, help="only the first N probes (a smoke run, not a result)"
     )
-    p.add_argument("--workers", type=int, default=2, help="probe worker processes (default 2)")
+    add_workers_args(p, "probe")
     p.add_argument("--restart", action="store_true", help="discard the probes already in --out")
     p.add_argument("--no-progress", action="store_true")
     add_agent_args(p.add_argument_group("the agent (served policies)"))
@@ -354,12 +364,10 @@ def main(argv: list[str]) -> int:
         return report_main(argv[1:])
     args = parser().parse_args(argv)
     try:
-        if args.workers < 1:
-            raise ValueError(f"--workers must be >= 1, got {args.workers}")
         common = {
             "conditions": args.conditions,
             "weathers": args.weathers or None,
-            "workers": args.workers,
+            "workers": workers_from(args),
             "restart": args.restart,
             "progress": not args.no_progress,
             "command": ["sncm-bench", "junctions", *argv],

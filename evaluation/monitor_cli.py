@@ -20,6 +20,7 @@ import sys
 from pathlib import Path
 
 from sncm.errors import SNCMError
+from sncm.evaluation.bench import add_workers_args, workers_from
 from sncm.evaluation.monitor_panel import DEV, HELD_OUT, PANEL, SPLIT, SPLITS, entry, load_panel
 
 
@@ -34,7 +35,7 @@ def _run_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--only", default=None, help="comma list of entry names (default: every entry with a bundle)"
     )
-    p.add_argument("--workers", type=int, default=2, help="simulator worker processes (default 2)")
+    add_workers_args(p)
     p.add_argument(
         "--hours-s",
         type=float,
@@ -73,7 +74,12 @@ def _run(argv: list[str]) -> int:
             continue
         print(f"=== {name} ({e.part}{', fault ' + e.fault if e.fault else ''})", flush=True)
         drive_entry(
-            e, bundle, args.out / "cells" / name, plan, workers=args.workers, progress=not args.no_progress
+            e,
+            bundle,
+            args.out / "cells" / name,
+            plan,
+            workers=workers_from(args),
+            progress=not args.no_progress,
         )
     return 0
 

@@ -1,4 +1,4 @@
-"""Run many episodes in worker processes, with a progress bar and a resumable results file.
+"""Run many episodes in worker processes (or as Ray tasks), with a progress bar and a resumable results file.
 
 The results file is JSON Lines, one finished episode per line, keyed by episode id, written and
 flushed as each episode ends. Running the same benchmark again skips the episodes already there;
@@ -19,6 +19,7 @@ from sncm.clients.agent import DrivingAgent, PostProcessConfig, ServedPolicy
 from sncm.errors import InvalidInputError
 from sncm.evaluation import records
 from sncm.evaluation.harness import AgentDriver, Driver, ExpertDriver, Scene, run_episode
+from sncm.evaluation.ray_runner import RayOptions, ray_episodes
 from sncm.evaluation.records import EpisodeRecord
 from sncm.progress import bar as progress_bar
 
@@ -142,10 +143,13 @@ def _run_one(spec):
 def _episodes(
     todo: list,
     factory: Callable[[], Driver],
-    workers: int,
+    workers: int | RayOptions,
     nocrash: bool,
     episode_fn: EpisodeFn = run_episode,
 ) -> Iterable:
+    if isinstance(workers, RayOptions):
+        yield from ray_episodes(todo, factory, nocrash, episode_fn, workers)
+        return
     if workers <= 1:
         driver, scene = factory(), Scene()
         for spec in todo:
@@ -180,7 +184,7 @@ def run_episodes(
     *,
     policy: str,
     results_path: Path,
-    workers: int = 1,
+    workers: int | RayOptions = 1,
     nocrash: bool = False,
     progress: bool = True,
     run_key: str | None = None,
@@ -194,7 +198,9 @@ def run_episodes(
     anything with ``id``, ``fingerprint()`` and ``time_budget_s``; ``kind`` the record class
     ``episode_fn`` returns (``EpisodeRecord``, ``ProbeRecord``). Returns the records' rows. ``run_key``: a digest of every
     setting that changes outcomes besides the spec (post-processing, nocrash, the served bundle);
-    a record with another key is refused, so a changed setting never reuses old results."""
+    a record with another key is refused, so a changed setting never reuses old results.
+    ``workers``: local processes (an int), or ``RayOptions`` (episodes as Ray tasks,
+    ``sncm.evaluation.ray_runner``); either way this process appends each record once, by id."""
     results_path.parent.mkdir(parents=True, exist_ok=True)
     done = resume_state(results_path, specs, policy, run_key, kind)
     repair_tail(results_path)
@@ -220,8 +226,10 @@ def run_episodes(
                 )
             if run_key is not None:
                 record = record.with_run_key(run_key)
-            records.append(fh, record)
             rec = record.to_row()
+            if rec["id"] in done:  # a result delivered twice (a retried task): written once
+                continue
+            records.append(fh, record)
             done[rec["id"]] = rec
             stats.ran += 1
             stats.steps += int(rec["steps"])

@@ -1,0 +1,83 @@
+"""Run inside a loopback-only network namespace by tests/evaluation/test_ray.py (not collected):
+a real two-node Ray cluster (``ray.cluster_utils.Cluster``: a head and a worker node, one CPU each)
+drives a reduced CoRL2017 evaluation with the expert; the worker node is killed mid-run. Prints one
+JSON line with what the test checks."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import ray
+from ray.cluster_utils import Cluster
+
+from sncm.evaluation.protocol import Protocol, build_episodes
+from sncm.evaluation.ray_runner import RayOptions
+from sncm.evaluation.runner import DriverSpec, run_episodes
+
+out = Path(sys.argv[1])
+specs = build_episodes(Protocol(tasks=("straight", "one_turn"), conditions=("training",), episodes=2, seed=5))
+expert = DriverSpec("expert", "expert")
+node_ip = "127.0.0.1"
+cluster = Cluster(
+    initialize_head=True,
+    head_node_args={"num_cpus": 1, "include_dashboard": False, "node_ip_address": node_ip},
+)
+worker = cluster.add_node(num_cpus=1, node_ip_address=node_ip)
+cluster.wait_for_nodes()
+ray.init(address=cluster.address, log_to_driver=False)
+results = out / "ray.jsonl"
+killed = {}
+
+
+def kill_worker_once_a_record_is_in() -> None:
+    deadline = time.time() + 600
+    while time.time() < deadline:
+        if results.exists() and results.read_text().count("\n") >= 1:
+            cluster.remove_node(worker, allow_graceful=False)
+            killed["after"] = results.read_text().count("\n")
+            return
+        time.sleep(0.2)
+
+
+threading.Thread(target=kill_worker_once_a_record_is_in, daemon=True).start()
+rows, stats = run_episodes(
+    specs,
+    expert,
+    policy="expert",
+    results_path=results,
+    workers=RayOptions(address=cluster.address),
+    progress=False,
+)
+listening = subprocess.run(["ss", "-Htan"], capture_output=True, text=True).stdout.split("\n")
+ray.shutdown()
+cluster.shutdown()
+local, _ = run_episodes(
+    specs, expert, policy="expert", results_path=out / "local.jsonl", workers=1, progress=False
+)
+ids = [json.loads(line)["id"] for line in results.read_text().splitlines()]
+
+
+def strip(r: dict) -> dict:
+    return {k: v for k, v in r.items() if k != "wall_s"}
+
+
+addresses = sorted(
+    {part.rsplit(":", 1)[0] for line in listening if line.strip() for part in line.split()[3:5]}
+)
+print(
+    json.dumps(
+        {
+            "episodes": len(specs),
+            "ids": ids,
+            "unique": len(set(ids)),
+            "killed_after": killed.get("after"),
+            "same_as_local": [strip(a) for a in rows] == [strip(b) for b in local],
+            "addresses": addresses,
+        }
+    )
+)

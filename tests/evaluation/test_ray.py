@@ -1,0 +1,39 @@
+"""Evaluations on Ray: a real two-node cluster inside a loopback-only network namespace (``unshare
+-n``, only ``lo`` up: on these machines Ray's address detection must not see another interface)
+drives a reduced evaluation; the worker node is killed mid-run and every episode still comes back
+exactly once, equal to a local run of the same episodes (the simulator is deterministic), and
+nothing of the cluster talks to an address but loopback."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ray = pytest.importorskip("ray", reason="the ray extra (make install brings it)")
+SCRIPT = Path(__file__).with_name("ray_cluster_check.py")
+
+
+def _namespace_works() -> bool:
+    if shutil.which("unshare") is None or shutil.which("ip") is None:
+        return False
+    return subprocess.run(["unshare", "-n", "true"], capture_output=True).returncode == 0
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not _namespace_works(), reason="needs unshare -n (root or user namespaces) and ip")
+def test_a_worker_node_killed_mid_run_loses_and_duplicates_no_episode(tmp_path):
+    cmd = f"ip link set lo up && exec {sys.executable} {SCRIPT} {tmp_path}"
+    r = subprocess.run(["unshare", "-n", "sh", "-c", cmd], capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    got = json.loads(r.stdout.strip().splitlines()[-1])
+    assert got["killed_after"] is not None and got["killed_after"] < got["episodes"]  # killed mid-run
+    assert len(got["ids"]) == got["unique"] == got["episodes"]  # every episode once
+    assert got["same_as_local"]
+    assert set(got["addresses"]) <= {"127.0.0.1", "[::ffff:127.0.0.1]", "*", "0.0.0.0", "[::]", "[::1]"}, got[
+        "addresses"
+    ]
