@@ -63,7 +63,7 @@ def _show(args: argparse.Namespace) -> int:
     from sncm.simulator.show import drive, save_gif, save_map, save_strip
     from sncm.simulator.simulator import Simulator
 
-    sim = Simulator(args.town, weather=args.weather)
+    sim = Simulator(args.town, weather=args.weather, vehicle=args.vehicle, dt=args.dt)
     kwargs = {"seed": args.seed, "n_vehicles": args.vehicles, "n_pedestrians": args.pedestrians}
     if args.task:
         ep = episode_routes(sim.town, args.task, 1, seed=args.seed)[0]
@@ -111,6 +111,16 @@ def _towns(_args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_vehicle_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--vehicle",
+        choices=sorted(VEHICLES),
+        default="car",
+        help="the ego vehicle (van: 3.3 m wheelbase, 30 deg steering lock)",
+    )
+    p.add_argument("--dt", type=float, default=0.1, help="[s] control period: 0.1 = 10 Hz, 0.05 = 20 Hz")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="sncm-sim", description="The embedded driving simulator.")
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -128,13 +138,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     c.add_argument("--min-route-length", type=float, default=150.0, help="[m]")
     c.add_argument("--max-frames", type=int, default=3000, help="per episode")
-    c.add_argument(
-        "--vehicle",
-        choices=sorted(VEHICLES),
-        default="car",
-        help="the ego vehicle (van: 3.3 m wheelbase, 30 deg steering lock)",
-    )
-    c.add_argument("--dt", type=float, default=0.1, help="[s] control period: 0.1 = 10 Hz, 0.05 = 20 Hz")
+    _add_vehicle_args(c)
     c.add_argument(
         "--jitter",
         type=float,
@@ -188,6 +192,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--task", choices=["straight", "one_turn", "navigation"], default=None)
     s.add_argument("--vehicles", type=int, default=0)
     s.add_argument("--pedestrians", type=int, default=0)
+    _add_vehicle_args(s)
     s.add_argument("--every", type=int, default=10, help="strip: one frame in this many")
     s.add_argument("--gif", action="store_true", help="also write an animated GIF")
     s.add_argument("--out", default="runs/show")

@@ -118,7 +118,7 @@ def _fill_junction(lab: np.ndarray, grid: Grid, lanes, centre: np.ndarray, reach
     """Tarmac over what lies inside the kerbs of a junction (the outer edges of its corner
     connectors, arm to arm): the gaps between connectors' bands."""
     ring = [
-        sample_path(offset_path([piece_seg(lanes, c)], CONNECTOR_HALF), 0.5)[1]
+        sample_path(offset_path([piece_seg(lanes, c)], CONNECTOR_HALF), 1.0)[1]
         for chain in chains
         for c in chain
     ]

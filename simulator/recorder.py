@@ -60,7 +60,7 @@ def recording_attrs(world_config) -> dict:
     name = next((k for k, p in VEHICLES.items() if p == v), "custom")
     return {
         "vehicle_wheelbase_m": float(v.wheelbase),
-        "vehicle_max_steer_deg": float(np.degrees(v.max_steer_angle)),
+        "vehicle_max_steer_deg": round(float(np.degrees(v.max_steer_angle)), 9),
         "control_period_s": float(world_config.dt),
         "control_period_jitter": float(world_config.dt_jitter),
         "vehicle": name,

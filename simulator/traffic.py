@@ -125,6 +125,42 @@ class Traffic:
             ]
         )
         self._asks_from = ~g.is_connector  # a car on a lane (not a connector) asks for the junction ahead
+        self._ring_merges()
+
+    def _ring_merges(self) -> None:
+        """Roundabouts: ``_merge[p]`` is the entry arc that joins ring piece ``p`` (-1 for none), and
+        ``_yields[p]`` says a car on ring piece ``p`` must let a car already on (or granted) that
+        entry in first. None when the town has no roundabout (the grid towns)."""
+        g = self.graph
+        merge = np.full(len(g.pieces), -1, dtype=np.int64)
+        for p in g.pieces:
+            entering = p.is_connector and any(not g.pieces[q].is_connector for q in self._preds(p.index))
+            if entering:
+                for q in g.successors[p.index]:
+                    if g.pieces[q].is_connector:
+                        merge[q] = p.index
+        if not np.any(merge >= 0):
+            self._merge = None
+            return
+        self._merge = merge
+        self._yields = np.array(
+            [p.is_connector and any(merge[q] >= 0 for q in g.successors[p.index]) for p in g.pieces]
+        )
+
+    def _preds(self, piece: int) -> list[int]:
+        if not hasattr(self, "_pred_lists"):
+            self._pred_lists: dict[int, list[int]] = {}
+            for p, succ in enumerate(self.graph.successors):
+                for q in succ:
+                    self._pred_lists.setdefault(q, []).append(p)
+        return self._pred_lists.get(piece, [])
+
+    def _entry_taken(self, i: int, entry: int, claim: EgoClaim | None) -> bool:
+        """Whether another car holds roundabout entry arc ``entry``, or the ego's granted passage uses it."""
+        node = self.graph.pieces[entry].from_node
+        if any(v != i and c == entry for v, c in self.reservations.get(node, {}).items()):
+            return True
+        return claim is not None and claim.granted and claim.node == node and entry in claim.pieces
 
     def _poses(self, rows: np.ndarray, small: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``constant_curvature_pose`` of the vehicles from their gathered rows: x, y, h."""
@@ -202,6 +238,11 @@ class Traffic:
             first = gap[i] > to_end[i] - STOP_LINE_OFFSET
             if not (first and self._reserve(int(i), claim)):
                 gap[i] = min(gap[i], to_end[i] - STOP_LINE_OFFSET)
+        if self._merge is not None:  # on a roundabout's ring: a car already entering goes first
+            for i in (self._yields[self.piece] & (to_end < cfg.reserve_distance)).nonzero()[0]:
+                entry = int(self._merge[self.next_piece[i]])
+                if entry >= 0 and self._entry_taken(int(i), entry, claim):
+                    gap[i] = min(gap[i], to_end[i] - STOP_LINE_OFFSET)
         stop = np.sqrt(2 * cfg.brake * np.maximum(gap - cfg.min_gap, 0.0))
         return np.minimum(v, stop)
 

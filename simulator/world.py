@@ -329,6 +329,9 @@ class World:
             mine = j is not None and j.node == node
             piece = j.piece if mine else None
             pieces = j.pieces if mine and len(j.pieces) > 1 else ()
+            here = int(self.route.piece[self.route_index])
+            if here in pieces:  # what is left of the passage: traffic may go in behind it
+                pieces = pieces[pieces.index(here) :]
             self.claim = EgoClaim(
                 node, piece, granted=True, pieces=pieces
             )  # it is there, whatever traffic wants

@@ -218,3 +218,29 @@ def test_junction_approaches_for_grid_and_network_towns():
     assert len(ring) == 4 * 4  # four arms, four ways out each (the fourth back the way it came)
     assert all(not town.lanes.pieces[r["exit_lane"]].is_connector and len(r["pieces"]) >= 3 for r in ring)
     assert all(r["turn"].value == turn_of_angle(r["angle_deg"]) for r in rows)
+
+
+def test_ring_traffic_lets_a_car_already_entering_go_first():
+    from sncm.simulator.traffic import STOP_LINE_OFFSET, Traffic
+
+    town = town_from_dict(star("ring", [0.0, 90.0, 180.0, 270.0], roundabout=14.0))
+    g = town.lanes
+    t = Traffic(g, np.random.default_rng(0), 2)
+    merge = t._merge
+    ring_piece = int(np.flatnonzero(merge >= 0)[0])  # the ring piece an entry arc joins
+    entry = int(merge[ring_piece])
+    passing = next(p for p in range(len(g.pieces)) if ring_piece in g.successors[p] and p != entry)
+    node = g.pieces[entry].from_node
+    t.piece[:] = [entry, passing]
+    t.s[:] = [0.5, 0.0]
+    t.v[:] = [2.0, 5.0]
+    t.next_piece[:] = [ring_piece, ring_piece]
+    t.reservations = {node: {0: entry, 1: passing}}
+    t.x, t.y, t.h = g.poses(t.piece, t.s)
+    for _ in range(30):
+        t.step(0.1, np.zeros((0, 2)), np.zeros(0), np.zeros(0), None)
+        if (
+            t.piece[0] == entry
+        ):  # while the other car is on its entry arc, the ring car waits short of the join
+            assert t.piece[1] == passing and t.s[1] < g.length[passing] - STOP_LINE_OFFSET + 1.0
+    assert t.piece[0] != entry  # the entering car went first

@@ -88,3 +88,16 @@ def test_recorder_writes_the_vehicle_and_the_control_period(tmp_path):
         game_ms = f[cil.TARGETS_KEY][:, cil.GAME_TIME]
     step = np.diff(game_ms)
     assert len(step) == 29 and np.all(step > 40 - 1e-3) and np.all(step < 60 + 1e-3) and step.std() > 1.0
+
+
+def test_cli_takes_the_vehicle_and_lists_the_network_towns(capsys):
+    from sncm.simulator.cli import build_parser, main
+
+    args = build_parser().parse_args(
+        ["collect", "--out", "x", "--vehicle", "van", "--dt", "0.05", "--jitter", "0.1"]
+    )
+    assert (args.vehicle, args.dt, args.jitter) == ("van", 0.05, 0.1)
+    assert build_parser().parse_args(["show", "--vehicle", "van"]).vehicle == "van"
+    assert main(["towns"]) == 0
+    out = capsys.readouterr().out
+    assert "curves01:" in out and "1 roundabout" in out and "1 5-way" in out
