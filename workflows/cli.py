@@ -5,6 +5,7 @@ sncm demo --quick --out runs/quick   # a smoke run of about 2 minutes
 sncm study --out runs/study          # SNCM against CIL (see sncm.workflows.study)
 sncm study report runs/study         # merge finished study runs into the report
 sncm study pack runs/study DEST      # the finished jobs' records (no data, no models), to commit
+sncm experiment run experiments/F.toml [--quick] [--ray [ADDRESS]]   # stages keyed by their inputs
 """
 
 from __future__ import annotations
@@ -48,11 +49,20 @@ def build_parser() -> argparse.ArgumentParser:
     from sncm.workflows.study import add_parser
 
     add_parser(sub)
+    sub.add_parser(
+        "experiment",
+        help="run an experiment file's stages: sncm experiment run FILE [--quick] [--set K=V] [--ray [ADDRESS]]",
+        add_help=False,
+    )
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:2] == ["experiment", "run"]:
+        from sncm.workflows.experiment import main as experiment
+
+        return experiment(argv[2:])
     if argv[:2] == ["study", "report"]:
         from sncm.workflows.study_report import main as report
 

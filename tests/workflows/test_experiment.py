@@ -1,0 +1,123 @@
+"""Experiments declared as data (``sncm experiment run``): stage keys follow their inputs, a changed
+setting redoes only what depends on it, a frozen experiment refuses changed settings after its first
+result, and the default recipe's QUICK variant runs end to end, killed and resumed."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from sncm.workflows import experiment as ex
+
+ROOT = Path(__file__).resolve().parents[2]
+RECIPE = ROOT / "experiments" / "default_recipe.toml"
+
+
+def keys(exp: ex.Experiment) -> dict[str, str]:
+    """Every stage's key as the runner computes it, with a made-up digest per finished stage."""
+    done: dict[str, dict] = {}
+    for s in exp.stages:
+        k = ex.stage_key(s, exp.settings, done)
+        done[s.name] = {"key": k, "digest": "d-" + s.name}
+    return {n: v["key"] for n, v in done.items()}
+
+
+def test_a_changed_setting_changes_only_the_keys_that_depend_on_it():
+    base = keys(ex.load(RECIPE, quick=True))
+    steps = keys(ex.load(RECIPE, quick=True, changes={"steps": "5"}))
+    assert {n for n in base if base[n] != steps[n]} == {"train", "bundle", "junctions", "corl"}
+    town = keys(ex.load(RECIPE, quick=True, changes={"town": "curves01"}))
+    assert all(base[n] != town[n] for n in base)  # every stage records or drives in the town
+    assert keys(ex.load(RECIPE, quick=True)) == base  # the same file, the same keys
+    with pytest.raises(ex.ExperimentError, match="no such setting"):
+        ex.load(RECIPE, changes={"stpes": "5"})
+    with pytest.raises(ex.ExperimentError, match="not a int"):
+        ex.load(RECIPE, changes={"steps": "many"})
+
+
+def test_bad_files_are_refused_with_the_reason(tmp_path):
+    cases = {
+        'name = "x"\n[[stage]]\nname = "a"\nrun = "rm -rf /"\n': "one of",
+        'name = "x"\n[[stage]]\nname = "a"\nneeds = ["b"]\nrun = "sncm-sim collect --out {out}"\n': "not a stage listed before",
+        'name = "x"\n[[stage]]\nname = "a"\nrun = "sncm-sim collect --out {out} --episodes {n}"\n': "neither out",
+        'name = "x"\n[[stage]]\nname = "a"\nrun = "sncm-sim"\nbogus = 1\n': "unknown or missing field",
+    }
+    for text, why in cases.items():
+        f = tmp_path / "e.toml"
+        f.write_text(text)
+        with pytest.raises(ex.ExperimentError, match=why):
+            ex.load(f)
+
+
+def test_a_frozen_experiments_settings_cannot_change_after_its_first_result(tmp_path):
+    f = tmp_path / "study.toml"
+    f.write_text(
+        'name = "s"\nfrozen = true\n[settings]\nseed = 1\n[[stage]]\nname = "a"\nrun = "sncm-sim collect --seed {seed} --out {out}"\nresult = true\n'
+    )
+    exp = ex.load(f)
+    out = tmp_path / "run" / "a"
+    out.mkdir(parents=True)
+    ex._record(
+        exp, tmp_path / "run", exp.stages[0], out, "k", {"command": ["sncm-sim"], "wall_s": 0, "digest": "d"}
+    )
+    ex._check_frozen(exp, tmp_path / "run")  # the same settings: fine
+    with pytest.raises(ex.ExperimentError, match="changed after its first result"):
+        ex._check_frozen(ex.load(f, changes={"seed": "2"}), tmp_path / "run")
+
+
+@pytest.mark.slow
+def test_the_quick_recipe_runs_end_to_end_killed_and_resumed(tmp_path):
+    out = tmp_path / "run"
+    cmd = [
+        sys.executable,
+        "-m",
+        "sncm.workflows.cli",
+        "experiment",
+        "run",
+        str(RECIPE),
+        "--quick",
+        "--out",
+        str(out),
+    ]
+    first = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
+    deadline = time.time() + 600
+    while not list(out.glob("train-*/stage.log")) and time.time() < deadline:
+        time.sleep(0.5)
+    os.killpg(first.pid, signal.SIGKILL)  # killed while it trains
+    first.wait()
+    recorded = {p.parent.name for p in out.glob("*/done.json")}
+    assert {n.split("-")[0] for n in recorded} == {"demonstrations", "validation"}
+    second = subprocess.run(cmd, capture_output=True, text=True, timeout=1200)
+    assert second.returncode == 0, second.stdout[-2000:] + second.stderr[-2000:]
+    assert "[demonstrations] done before" in second.stdout and "[validation] done before" in second.stdout
+    done = {p.parent.name.split("-")[0]: json.loads(p.read_text()) for p in out.glob("*/done.json")}
+    assert set(done) == {"demonstrations", "validation", "train", "bundle", "junctions", "corl"}
+    assert all(len(d["digest"]) == 64 and d["commit"] for d in done.values())
+    # the junction test's report rebuilds from its records alone, as it was written
+    junctions = next(out.glob("junctions-*"))
+    rebuilt = tmp_path / "rebuilt"
+    rc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "sncm.evaluation.bench",
+            "junctions",
+            "report",
+            str(junctions),
+            "--out",
+            str(rebuilt),
+        ],
+        capture_output=True,
+    ).returncode
+    assert rc == 0
+    summary = lambda d: json.loads((d / "junctions.json").read_text())["summary"]  # noqa: E731
+    assert summary(rebuilt) == summary(junctions)
+    third = subprocess.run(cmd, capture_output=True, text=True, timeout=300)  # everything done: nothing runs
+    assert third.returncode == 0 and third.stdout.count("done before") == 6

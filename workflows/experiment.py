@@ -1,0 +1,417 @@
+"""Experiments declared as data: ``sncm experiment run FILE [--quick] [--ray [ADDRESS]]``.
+
+An experiment file (TOML, under ``experiments/``) names its settings and its stages; each stage runs
+one of the project's commands (``sncm-sim``, ``sncm-train``, ``sncm-export``, ``sncm-bench``, ``sncm``)
+with arguments filled from the settings and from the output folders of the stages it needs:
+
+    name = "dagger_recipe"
+    [settings]                      # {episodes} in a stage's run
+    episodes = 100
+    [quick]                         # --quick: settings replaced for a smoke run of every stage
+    episodes = 1
+    [[stage]]
+    name = "expert"
+    run = "sncm-sim collect --episodes {episodes} --seed 0 --out {out}"
+    [[stage]]
+    name = "train"
+    needs = ["expert"]
+    run = "sncm-train --data {expert} --out {out} --steps {steps}"
+    cpus = 2
+
+In ``run``: ``{out}`` is the stage's own output folder, ``{<stage>}`` a needed stage's folder,
+``{last:<stage>:<glob>}`` the last file (name order) matching ``glob`` in it, ``{<setting>}`` a setting,
+``{if_out:<glob>:<text>}`` the text when the stage's own folder already holds a match (``--resume`` for a
+training stage that was killed midway).
+
+**Outputs are keyed by their inputs.** A stage's key is the sha256 of its command template, the
+settings it uses and the keys and output digests of the stages it needs; its folder is
+``<root>/<stage>-<key[:12]>``. A stage whose folder holds its ``done.json`` is skipped, so a rerun does
+only what is not done and a changed setting redoes only what depends on it. A stage killed midway runs
+again in the same folder, where the project's commands resume (training from its checkpoints,
+evaluations from their records). ``done.json`` keeps the command, the key, the digest of the outputs
+(sha256 over every file's path, size and sha256), the commit, the machine and the time taken.
+
+**A study's settings are fixed by its file**: with ``frozen = true`` the first finished stage that is an
+evaluation (``result = true``) writes ``settings.lock.json``; a later run whose settings differ is refused.
+
+**On Ray** (``--ray``: a local Ray; ``--ray ADDRESS``: a cluster), stages whose inputs are ready run as
+Ray tasks at once, each with its ``cpus``; the code they run is fixed by the commit's wheel, built once
+per run and handed to Ray's runtime environment (``py_modules``), not by the installed tree. Without
+``--ray`` the stages run one after another in this process's environment.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import shlex
+import subprocess
+import sys
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from sncm import machine, provenance
+
+COMMANDS = {
+    "sncm-sim": "sncm.simulator.cli",
+    "sncm-train": "sncm.training.cli",
+    "sncm-export": "sncm.export.cli",
+    "sncm-bench": "sncm.evaluation.bench",
+    "sncm": "sncm.workflows.cli",
+}
+DONE, LOG, LOCK = "done.json", "stage.log", "settings.lock.json"
+_FIELD = re.compile(r"\{([^{}]+)\}")
+
+
+class ExperimentError(ValueError):
+    """An experiment file that cannot run: unknown stage, cycle, missing setting, changed settings."""
+
+
+@dataclass(frozen=True)
+class Stage:
+    name: str
+    run: str
+    needs: tuple[str, ...] = ()
+    cpus: float = 1.0
+    result: bool = False  # an evaluation: its first finish fixes a frozen experiment's settings
+
+
+@dataclass
+class Experiment:
+    name: str
+    settings: dict
+    stages: list[Stage]
+    frozen: bool = False
+    description: str = ""
+    path: Path | None = None
+    keys: dict[str, str] = field(default_factory=dict)
+
+
+def _override(settings: dict, changes: dict[str, str]) -> dict:
+    """``--set key=value`` changes, each parsed as the setting's own type."""
+    out = dict(settings)
+    for k, v in changes.items():
+        if k not in settings:
+            raise ExperimentError(f"--set {k}: no such setting; settings: {sorted(settings)}")
+        kind = type(settings[k])
+        try:
+            out[k] = v if kind is str else (v.lower() in ("1", "true", "yes")) if kind is bool else kind(v)
+        except ValueError:
+            raise ExperimentError(f"--set {k}={v}: not a {kind.__name__}") from None
+    return out
+
+
+def load(path: Path, quick: bool = False, changes: dict[str, str] | None = None) -> Experiment:
+    """An experiment file, checked: known stages, no cycle, every field of every ``run`` defined."""
+    try:
+        data = tomllib.loads(Path(path).read_text())
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise ExperimentError(f"cannot read the experiment {path}: {exc}") from None
+    settings = _override(
+        {**data.get("settings", {}), **(data.get("quick", {}) if quick else {})}, changes or {}
+    )
+    try:
+        stages = [Stage(**{**s, "needs": tuple(s.get("needs", ()))}) for s in data.get("stage", [])]
+    except TypeError as exc:
+        raise ExperimentError(f"{path}: a stage has an unknown or missing field ({exc})") from None
+    exp = Experiment(
+        data.get("name", Path(path).stem),
+        settings,
+        stages,
+        bool(data.get("frozen", False)),
+        data.get("description", ""),
+        Path(path),
+    )
+    _check(exp)
+    return exp
+
+
+def _check(exp: Experiment) -> None:
+    names = [s.name for s in exp.stages]
+    if len(set(names)) != len(names):
+        raise ExperimentError(f"{exp.name}: stage names repeat: {names}")
+    for s in exp.stages:
+        if s.run.split()[0] not in COMMANDS:
+            raise ExperimentError(f"stage {s.name}: runs {s.run.split()[0]!r}; one of {sorted(COMMANDS)}")
+        for need in s.needs:
+            if need not in names or names.index(need) >= names.index(s.name):
+                raise ExperimentError(f"stage {s.name} needs {need!r}, which is not a stage listed before it")
+        for f in _FIELD.findall(s.run):
+            head = f.split(":")[1] if f.startswith("last:") else "out" if f.startswith("if_out:") else f
+            if head != "out" and head not in s.needs and head not in exp.settings:
+                raise ExperimentError(f"stage {s.name}: {{{f}}} is neither out, a needed stage nor a setting")
+
+
+def _used_settings(stage: Stage, settings: dict) -> dict:
+    return {k: settings[k] for k in sorted(settings) if "{" + k + "}" in stage.run}
+
+
+def output_digest(folder: Path) -> str:
+    """sha256 over every file under ``folder`` (path, size, sha256), the stage's own records left out."""
+    h = hashlib.sha256()
+    for p in sorted(folder.rglob("*")):
+        if p.is_file() and p.name not in (DONE, LOG):
+            h.update(f"{p.relative_to(folder)}\0{p.stat().st_size}\0".encode())
+            with p.open("rb") as f:
+                for chunk in iter(lambda: f.read(1 << 20), b""):
+                    h.update(chunk)
+    return h.hexdigest()
+
+
+def stage_key(stage: Stage, settings: dict, upstream: dict[str, dict]) -> str:
+    """The stage's key: its command template, the settings it uses, the needed stages' keys and digests."""
+    doc = {
+        "run": stage.run,
+        "settings": _used_settings(stage, settings),
+        "needs": {n: [upstream[n]["key"], upstream[n]["digest"]] for n in stage.needs},
+    }
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
+
+
+def command(stage: Stage, settings: dict, out: Path, folders: dict[str, Path]) -> list[str]:
+    """The stage's argv with every field filled."""
+
+    def fill(m: re.Match) -> str:
+        f = m.group(1)
+        if f == "out":
+            return str(out)
+        if f.startswith("if_out:"):  # text when the stage's own folder already holds a match (a resume)
+            _, pattern, text = f.split(":", 2)
+            return text if any(out.glob(pattern)) else ""
+        if f.startswith("last:"):
+            _, name, pattern = f.split(":", 2)
+            found = sorted(folders[name].glob(pattern))
+            if not found:
+                raise ExperimentError(f"stage {stage.name}: nothing matches {pattern} in {folders[name]}")
+            return str(found[-1])
+        return str(folders[f]) if f in folders else str(settings[f])
+
+    return shlex.split(_FIELD.sub(fill, stage.run))
+
+
+def _argv(cmd: list[str]) -> list[str]:
+    """``sncm-train --x`` as ``python -c 'from sncm.training.cli import main; ...' --x``."""
+    module = COMMANDS[cmd[0]]
+    code = f"import sys; from {module} import main; sys.exit(main(sys.argv[1:]))"
+    return [sys.executable, "-c", code, *cmd[1:]]
+
+
+def run_stage(cmd: list[str], out: Path, env: dict | None = None) -> dict:
+    """Run one stage's command into ``out`` (its log beside it); the finished stage's record."""
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.time()
+    with (out / LOG).open("a") as log:
+        log.write(f"=== {time.strftime('%Y-%m-%dT%H:%M:%S')} {shlex.join(cmd)}\n")
+        log.flush()
+        rc = subprocess.run(
+            _argv(cmd), stdout=log, stderr=subprocess.STDOUT, env={**os.environ, **(env or {})}
+        ).returncode
+    if rc != 0:
+        raise ExperimentError(f"{shlex.join(cmd)} exited {rc}; its log: {out / LOG}")
+    return {
+        "command": cmd,
+        "wall_s": round(time.time() - t0, 1),
+        "digest": output_digest(out),
+        "machine": machine.one_line(),
+    }
+
+
+def _settings_hash(exp: Experiment) -> str:
+    return hashlib.sha256(json.dumps(exp.settings, sort_keys=True).encode()).hexdigest()
+
+
+def _check_frozen(exp: Experiment, root: Path) -> None:
+    lock = root / LOCK
+    if exp.frozen and lock.exists():
+        held = json.loads(lock.read_text())
+        if held["settings_sha256"] != _settings_hash(exp):
+            raise ExperimentError(
+                f"{exp.name}: its settings changed after its first result ({lock}: {held['settings']}, now "
+                f"{exp.settings}); a study's settings are fixed before its first figure: start a new experiment"
+            )
+
+
+def _record(exp: Experiment, root: Path, stage: Stage, out: Path, key: str, rec: dict) -> dict:
+    prov = provenance.describe(base=root, command=rec["command"])
+    done = {"stage": stage.name, "key": key, **rec, "commit": prov["commit"], "dirty": prov.get("dirty")}
+    (out / DONE).write_text(json.dumps(done, indent=1))
+    if exp.frozen and stage.result and not (root / LOCK).exists():
+        lock = {"settings": exp.settings, "settings_sha256": _settings_hash(exp), "first_result": stage.name}
+        (root / LOCK).write_text(json.dumps(lock, indent=1))
+    return done
+
+
+class Runner:
+    """Resolves each stage's key and folder, and runs what is not done (locally or on Ray)."""
+
+    def __init__(self, exp: Experiment, root: Path, progress=print) -> None:
+        self.exp, self.root, self.say = exp, root, progress
+        self.done: dict[str, dict] = {}
+        self.folders: dict[str, Path] = {}
+
+    def _folder(self, stage: Stage) -> tuple[str, Path] | None:
+        """(key, folder) once every needed stage is done; None before."""
+        if any(n not in self.done for n in stage.needs):
+            return None
+        key = stage_key(stage, self.exp.settings, self.done)
+        return key, self.root / f"{stage.name}-{key[:12]}"
+
+    def _finished(self, stage: Stage, key: str, out: Path) -> bool:
+        if (out / DONE).exists():
+            self.done[stage.name] = json.loads((out / DONE).read_text())
+            self.folders[stage.name] = out
+            return True
+        return False
+
+    def run_local(self) -> dict[str, dict]:
+        for stage in self.exp.stages:
+            key, out = self._folder(stage)
+            if self._finished(stage, key, out):
+                self.say(f"[{stage.name}] done before ({out.name})")
+                continue
+            self.say(f"[{stage.name}] running in {out}")
+            rec = run_stage(command(stage, self.exp.settings, out, self.folders), out)
+            self.done[stage.name] = _record(self.exp, self.root, stage, out, key, rec)
+            self.folders[stage.name] = out
+        return self.done
+
+    def run_ray(self, address: str | None, wheel: Path) -> dict[str, dict]:
+        import ray
+
+        if not ray.is_initialized():
+            ray.init(
+                address=address,
+                include_dashboard=False,
+                log_to_driver=False,
+                runtime_env={"py_modules": [str(wheel)]},
+            )
+        task = ray.remote(_ray_stage)
+        pending: dict = {}
+        left = list(self.exp.stages)
+        while left or pending:
+            for stage in list(left):
+                found = self._folder(stage)
+                if found is None:
+                    continue
+                left.remove(stage)
+                key, out = found
+                if self._finished(stage, key, out):
+                    self.say(f"[{stage.name}] done before ({out.name})")
+                    continue
+                self.say(f"[{stage.name}] submitted ({stage.cpus:g} CPU) -> {out}")
+                cmd = command(stage, self.exp.settings, out, self.folders)
+                pending[task.options(num_cpus=stage.cpus).remote(cmd, str(out))] = (stage, key, out)
+            if not pending:
+                if left:
+                    raise ExperimentError(
+                        f"stages {[s.name for s in left]} wait on stages that did not finish"
+                    )
+                break
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            stage, key, out = pending.pop(ready[0])
+            try:
+                rec = ray.get(ready[0])
+            except ray.exceptions.RayError as exc:
+                raise ExperimentError(f"stage {stage.name} failed on Ray: {str(exc)[:500]}") from None
+            self.done[stage.name] = _record(self.exp, self.root, stage, out, key, rec)
+            self.folders[stage.name] = out
+            self.say(f"[{stage.name}] finished in {rec['wall_s']} s")
+        return self.done
+
+
+def _ray_stage(cmd: list[str], out: str) -> dict:
+    """A stage as a Ray task: the command runs with the code of the run's wheel (this task's
+    ``py_modules``), whatever is installed where the task lands."""
+    import sncm
+
+    code_root = str(Path(sncm.__file__).resolve().parents[1])
+    rec = run_stage(cmd, Path(out), env={"PYTHONPATH": code_root, "PYTHONSAFEPATH": "1"})
+    return {**rec, "code": code_root}  # where the stage's sncm came from: the run's wheel, unpacked by Ray
+
+
+def build_wheel(dest: Path) -> Path:
+    """The project's wheel at this tree (no dependencies): the code a Ray run is fixed to."""
+    project = Path(__file__).resolve().parents[1]
+    dest.mkdir(parents=True, exist_ok=True)
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "-q",
+            "-w",
+            str(dest),
+            str(project),
+        ],
+        check=True,
+        capture_output=True,
+    )
+    return sorted(dest.glob("sncm-*.whl"), key=lambda p: p.stat().st_mtime)[-1]
+
+
+def run(
+    path: Path,
+    root: Path | None = None,
+    *,
+    quick: bool = False,
+    ray: str | None = None,
+    changes=None,
+    progress=print,
+) -> dict:
+    """Run an experiment file (``ray``: None = locally, "" = a local Ray, else a cluster's address)."""
+    exp = load(path, quick, changes)
+    root = root or Path("runs") / "experiments" / (exp.name + ("-quick" if quick else ""))
+    root.mkdir(parents=True, exist_ok=True)
+    _check_frozen(exp, root)
+    (root / "experiment.json").write_text(
+        json.dumps({"file": str(path), "quick": quick, "settings": exp.settings}, indent=1)
+    )
+    runner = Runner(exp, root, progress)
+    if ray is None:
+        return runner.run_local()
+    return runner.run_ray(ray or None, build_wheel(root / "wheel"))
+
+
+def main(argv: list[str]) -> int:
+    import argparse
+
+    p = argparse.ArgumentParser(
+        prog="sncm experiment run",
+        description="Run an experiment file's stages that are not done (outputs keyed by their inputs).",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("file", type=Path, help="an experiment file (experiments/*.toml)")
+    p.add_argument("--out", type=Path, default=None, help="its run folder (default runs/experiments/<name>)")
+    p.add_argument(
+        "--quick", action="store_true", help="the file's [quick] settings: a smoke run of every stage"
+    )
+    p.add_argument(
+        "--ray",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="ADDRESS",
+        help="stages as Ray tasks (no ADDRESS: a local Ray)",
+    )
+    p.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="change a setting (repeatable)"
+    )
+    args = p.parse_args(argv)
+    try:
+        changes = dict(kv.split("=", 1) for kv in args.set)
+    except ValueError:
+        p.error("--set takes KEY=VALUE")
+    try:
+        done = run(args.file, args.out, quick=args.quick, ray=args.ray, changes=changes)
+    except (ExperimentError, subprocess.CalledProcessError) as exc:
+        print(f"sncm experiment: error: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps({k: v["key"][:12] for k, v in done.items()}, indent=1))
+    return 0
