@@ -17,6 +17,7 @@ ENV PIP_DISABLE_PIP_VERSION_CHECK=1 PYTHONDONTWRITEBYTECODE=1
 WORKDIR /src
 COPY pyproject.toml constraints.txt README.md /src/
 COPY sncm /src/sncm
+COPY monitor /src/monitor
 COPY training /src/training
 COPY export /src/export
 COPY service /src/service

@@ -110,7 +110,12 @@ def test_dockerfile_shape():
     assert "install-serve.sh" in runs and "torch" not in runs and "train" not in runs
     # the wheel needs every package folder pyproject.toml maps
     copied = {a.split()[0] for st, i, a in instrs if st == "build" and i == "COPY"}
-    for folder in ("sncm", "training", "export", "service", "simulator", "clients"):
+    import tomllib
+
+    mapped = tomllib.loads((DOCKER.parent / "pyproject.toml").read_text())["tool"]["setuptools"][
+        "package-dir"
+    ]
+    for folder in mapped.values():  # read from pyproject.toml: a new package folder is caught here
         assert folder in copied, f"build stage does not COPY {folder}/"
 
 
