@@ -16,6 +16,7 @@ QUICK: dict[str, tuple[list[str], str]] = {
         ["--bundle", "{bundle}", "--out", "{tmp}/monitor", "--quick", "--workers", "1"],
         "traffic:",
     ),
+    "bench_ray.py": (["--routes", "1", "--rounds", "1", "--configs", "workers2,ray_2cpu"], "ray_2cpu / workers2"),
     "bench_reader.py": (["--files", "1", "--batch", "4", "--batches", "2", "--workers", "0"], "frames/s"),
     "bench_recipe.py": (
         ["--data", "{data}", "--val", "{val}", "--out", "{tmp}/recipe", "--minutes", "0", "--steps", "2"]
