@@ -45,6 +45,7 @@ from sncm.simulator.planner import plan_route
 from sncm.simulator.roadmap import SIDEWALK
 from sncm.simulator.town import Town, load_town
 from sncm.simulator.world import StepInfo
+from sncm.stats import wilson
 
 APPROACH_M = 40.0  # [m] start this far before the junction area (along the lane)
 EXIT_M = 25.0  # [m] a probe ends this far past the junction area
@@ -301,17 +302,6 @@ def run_probe(probe: JunctionProbe, driver, scene: Scene, *, nocrash: bool = Fal
 
 
 # -- metrics -------------------------------------------------------------------------------------
-def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float] | None:
-    """95 % Wilson score interval of a proportion k / n (None for n = 0)."""
-    if n == 0:
-        return None
-    p = k / n
-    den = 1 + z * z / n
-    mid = (p + z * z / (2 * n)) / den
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return (max(0.0, min(p, mid - half)), min(1.0, max(p, mid + half)))  # rounding never puts p outside
-
-
 def group_metrics(records: list[dict]) -> dict:
     n = len(records)
     k = sum(bool(r["followed"]) for r in records)

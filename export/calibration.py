@@ -28,9 +28,8 @@ import numpy as np
 from sncm.commands import COMMAND_NAMES
 from sncm.export.errors import ExportError
 from sncm.manifest import CommandThreshold, DriftCalibration
+from sncm.stats import wilson_upper
 from sncm.steering import N_BINS, bhattacharyya_distance, histogram, steer_to_bin
-
-Z_95 = 1.6449  # one-sided 95% normal quantile
 
 
 @dataclass(frozen=True)
@@ -89,14 +88,6 @@ def bootstrap_distances(
         counts = np.bincount(bins.ravel(), minlength=t * N_BINS).reshape(t, N_BINS)
         out[start : start + t] = bhattacharyya_distance(counts / window, prior[None, :])
     return out
-
-
-def wilson_upper(hits: int, n: int, z: float = Z_95) -> float:
-    """One-sided upper confidence bound of a binomial rate (Wilson score)."""
-    p = hits / n
-    centre = p + z * z / (2 * n)
-    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
-    return float(min(1.0, (centre + half) / (1 + z * z / n)))
 
 
 @dataclass(frozen=True)

@@ -53,6 +53,32 @@ rows, stats = run_episodes(
     workers=RayOptions(address=cluster.address),
     progress=False,
 )
+failing = specs[0].id
+
+
+def flaky(spec, driver, scene, *, nocrash=False):
+    """An episode function that raises for one episode (a bug in a task)."""
+    if spec.id == failing:
+        raise RuntimeError("a bug in the task")
+    return run_episode(spec, driver, scene, nocrash=nocrash)
+
+
+from sncm.evaluation.harness import run_episode  # noqa: E402
+from sncm.evaluation.ray_runner import EpisodeTaskError  # noqa: E402
+
+two = specs[:2]
+kept, _ = run_episodes(
+    two, expert, policy="expert", results_path=out / "continue.jsonl", progress=False, episode_fn=flaky,
+    workers=RayOptions(address=cluster.address, on_error="continue"),
+)  # fmt: skip
+stopped = None
+try:
+    run_episodes(
+        two, expert, policy="expert", results_path=out / "stop.jsonl", progress=False, episode_fn=flaky,
+        workers=RayOptions(address=cluster.address),
+    )  # fmt: skip
+except EpisodeTaskError as exc:
+    stopped = str(exc)
 listening = subprocess.run(["ss", "-Htan"], capture_output=True, text=True).stdout.split("\n")
 ray.shutdown()
 cluster.shutdown()
@@ -78,6 +104,11 @@ print(
             "killed_after": killed.get("after"),
             "same_as_local": [strip(a) for a in rows] == [strip(b) for b in local],
             "addresses": addresses,
+            "failing": failing,
+            "continue_ids": [
+                json.loads(line)["id"] for line in (out / "continue.jsonl").read_text().splitlines()
+            ],
+            "stopped": stopped,
         }
     )
 )

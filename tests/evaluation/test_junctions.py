@@ -11,7 +11,7 @@ import pytest
 
 from sncm.evaluation.bench import main
 from sncm.evaluation.harness import ExpertDriver, Scene, run_episode
-from sncm.evaluation.junctions import approaches, build_probes, run_probe, summarise_probes, wilson
+from sncm.evaluation.junctions import approaches, build_probes, run_probe, summarise_probes
 from sncm.evaluation.metrics import confusion_of
 from sncm.evaluation.protocol import EpisodeSpec, pose_pairs, time_budget_s
 from sncm.evaluation.records import ProbeRecord
@@ -19,6 +19,7 @@ from sncm.evaluation.runner import DriverSpec, ResultsFileError, run_episodes
 from sncm.evaluation.scripted import StopInJunctionDriver, StraightDriver, scripted_driver
 from sncm.simulator.lanes import Turn
 from sncm.simulator.town import load_town
+from sncm.stats import wilson
 
 
 @pytest.fixture(scope="module")

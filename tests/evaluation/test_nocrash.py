@@ -29,7 +29,7 @@ def test_traffic_keeps_the_reference_density_per_town():
             assert abs(cars / km - ref_cars / carla_km) <= 0.5 / km + 1e-9  # same vehicles per km, rounded
             assert abs(peds / km - ref_peds / carla_km) <= 0.5 / km + 1e-9
     assert nc.nocrash_traffic("town01", "dense")[0] > nc.nocrash_traffic("town01", "regular")[0] > 0
-    with pytest.raises(ValueError, match="town01 and town02"):
+    with pytest.raises(ValueError, match="NoCrash is defined on town01, town02"):
         nc.nocrash_traffic("town03", "dense")
 
 

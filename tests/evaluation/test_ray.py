@@ -34,6 +34,9 @@ def test_a_worker_node_killed_mid_run_loses_and_duplicates_no_episode(tmp_path):
     assert got["killed_after"] is not None and got["killed_after"] < got["episodes"]  # killed mid-run
     assert len(got["ids"]) == got["unique"] == got["episodes"]  # every episode once
     assert got["same_as_local"]
+    # a task that raises: reported with its episode id; the run goes on or stops as the flag says
+    assert got["failing"] not in got["continue_ids"]
+    assert len(got["continue_ids"]) == 1 and got["stopped"] and got["failing"] in got["stopped"]
     assert set(got["addresses"]) <= {"127.0.0.1", "[::ffff:127.0.0.1]", "*", "0.0.0.0", "[::]", "[::1]"}, got[
         "addresses"
     ]

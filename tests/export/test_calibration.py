@@ -8,10 +8,11 @@ import pytest
 
 from sncm.commands import COMMAND_NAMES, Command
 from sncm.export import ExportError
-from sncm.export.calibration import CalibrationConfig, calibrate, wilson_upper, window_distances
+from sncm.export.calibration import CalibrationConfig, calibrate, window_distances
 from sncm.export.frames import read_validation_frames
 from sncm.manifest import load_bundle_manifest
 from sncm.runtime import BundleRunner
+from sncm.stats import wilson_upper
 from sncm.steering import bhattacharyya_distance, histogram
 from sncm.training.synthetic import SyntheticSpec, write_synthetic_dataset
 
