@@ -58,7 +58,7 @@ from importlib import resources
 from pathlib import Path
 
 DEV, HELD_OUT = "dev", "held_out"
-PANEL_PACKAGE, GRID_PANEL = "sncm.evaluation", "panels/grid.toml"
+PANEL_PACKAGE, GRID_PANEL, NETWORK_PANEL = "sncm.evaluation", "panels/grid.toml", "panels/network.toml"
 
 
 @dataclass(frozen=True)
@@ -81,9 +81,14 @@ class PanelEntry:
     corl: bool = True  # drive the CoRL2017 stream too
     hours: bool = False  # drive the long healthy streams (time between false alarms)
     int8: bool = False  # serve the bundle's int8 graphs (SNCM_INT8=true: refused unless they check out)
+    vehicle: str = "car"  # the ego vehicle it is recorded, trained and driven with (sncm.simulator)
+    dt: float = 0.1  # [s] its control period (0.05: 20 Hz, driven with timestamps)
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        d = asdict(self)
+        if self.vehicle == "car" and self.dt == 0.1:  # the grid panel's entries, as their records hold them
+            del d["vehicle"], d["dt"]
+        return d
 
     def part_of(
         self, condition: str, split: int | None = None, splits: tuple[Split, ...] | None = None
@@ -110,10 +115,11 @@ class Panel:
 
 
 def read_panel(path=None) -> Panel:
-    """A panel file (TOML with ``[[entry]]`` and ``[[split]]`` tables); the grid panel when None."""
+    """A panel file (TOML with ``[[entry]]`` and ``[[split]]`` tables); the grid panel when None, a
+    packaged panel by name (``panels/network.toml``)."""
     try:
-        if path is None:
-            text = resources.files(PANEL_PACKAGE).joinpath(GRID_PANEL).read_text()
+        if path is None or str(path).startswith("panels/"):
+            text = resources.files(PANEL_PACKAGE).joinpath(str(path or GRID_PANEL)).read_text()
         else:
             text = Path(path).read_text()
         data = tomllib.loads(text)

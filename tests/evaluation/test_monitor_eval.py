@@ -220,3 +220,22 @@ def test_the_panel_is_data_and_a_changed_split_file_changes_the_parts(tmp_path):
     path.write_text("[[entry]]\nname = 3\n")
     with pytest.raises(ValueError, match="cannot read the panel file"):
         read_panel(path)
+
+
+def test_the_network_panels_split_holds_out_the_other_town_and_the_second_vehicle():
+    """The split of the world beyond the grid (committed before any of its entries existed): every
+    cell in curves02 is held out, and so is every entry of the second seed and of the van at 20 Hz."""
+    from sncm.evaluation.monitor_panel import DEV, HELD_OUT, NETWORK_PANEL, read_panel
+
+    panel = read_panel(NETWORK_PANEL)
+    assert all(e.part_of("curves02", 1, panel.splits) == HELD_OUT for e in panel.entries)
+    dev = [e for e in panel.entries if e.part_of("curves01", 1, panel.splits) == DEV]
+    held = [e for e in panel.entries if e.part_of("curves01", 1, panel.splits) == HELD_OUT]
+    assert dev and all(e.vehicle == "car" and e.dt == 0.1 and "s1" not in e.name for e in dev)
+    vans = [e for e in panel.entries if e.vehicle == "van"]
+    assert vans and all(e in held and e.dt == 0.05 for e in vans)
+    trained = {e.bundle for e in panel.entries if not e.fault}
+    assert len(trained) >= 6 and any(
+        e.name.startswith("net-blind") for e in dev
+    )  # six policies, a blind twin
+    assert {e.fault for e in panel.entries if e.fault} >= {"blur", "bgr", "lag"}
