@@ -165,6 +165,9 @@ class JunctionEvent:
     exit: Turn
     t_enter: float  # [s]
     t_exit: float  # [s]
+    entry_road: int = -1  # the road (layout index) of the arm it came in by
+    exit_road: int = -1  # ... and left by (-1: off the road, or no exit yet)
+    angle: float | None = None  # [deg] heading change from the entry arm to the exit arm, > 0 = left
 
     @property
     def mismatch(self) -> bool | None:
@@ -209,7 +212,9 @@ class JunctionTracker:
         if self._inside is None:
             return None
         n, entry, cmd, t0 = self._inside
-        return JunctionEvent(n, self.layout.node_names[n], self._kind(n), cmd, Turn.NO_EXIT, t0, t)
+        c, arms = self.layout.nodes[n], self.layout.arms(n)
+        r_in = max(arms, key=lambda ra: float((entry - c) @ ra[1]))[0]
+        return JunctionEvent(n, self.layout.node_names[n], self._kind(n), cmd, Turn.NO_EXIT, t0, t, r_in)
 
     def _kind(self, n: int) -> str:
         return self.layout.node_kind(n)
@@ -220,9 +225,9 @@ class JunctionTracker:
         """The exit is the arm the car left by, decided by the surface it left onto: a lane or
         junction tarmac counts as that arm; sidewalk or grass is ``OFF_ROAD`` (no arm)."""
         c = self.layout.nodes[n]
-        arms = [d for _, d in self.layout.arms(n)]
-        a_in = max(arms, key=lambda a: float((entry - c) @ a))
-        a_out = max(arms, key=lambda a: float((exit_ - c) @ a))
+        arms = self.layout.arms(n)
+        r_in, a_in = max(arms, key=lambda ra: float((entry - c) @ ra[1]))
+        r_out, a_out = max(arms, key=lambda ra: float((exit_ - c) @ ra[1]))
         on_road = int(self.roadmap.label_at(np.array([exit_[0]]), np.array([exit_[1]]))[0]) > SIDEWALK
         if not on_road:
             turn = Turn.OFF_ROAD
@@ -230,7 +235,27 @@ class JunctionTracker:
             turn = exit_turn(self.layout, n, a_in, a_out)
         else:
             turn = turn_between(-a_in, a_out)
-        return JunctionEvent(n, self.layout.node_names[n], self._kind(n), cmd, turn, t0, t1)
+        angle = _arm_angle(a_in, a_out) if on_road else None
+        return JunctionEvent(
+            n,
+            self.layout.node_names[n],
+            self._kind(n),
+            cmd,
+            turn,
+            t0,
+            t1,
+            r_in,
+            r_out if on_road else -1,
+            angle,
+        )
+
+
+def _arm_angle(a_in: np.ndarray, a_out: np.ndarray) -> float:
+    """Heading change [deg] from entering along arm ``a_in`` to leaving along ``a_out`` (unit
+    directions from the node); 180 back out by the same arm."""
+    if float(a_in @ a_out) > 0.999:
+        return 180.0
+    return math.degrees(math.atan2(-a_in[0] * a_out[1] + a_in[1] * a_out[0], float(-a_in @ a_out)))
 
 
 def exit_turn(layout, node: int, a_in: np.ndarray, a_out: np.ndarray) -> Turn:
@@ -239,15 +264,9 @@ def exit_turn(layout, node: int, a_in: np.ndarray, a_out: np.ndarray) -> Turn:
     at a roundabout, where going round (180 degrees) is the left its command says."""
     from sncm.simulator.network import turn_of_angle
 
-    same = float(a_in @ a_out) > 0.999
-    if same and node not in layout.roundabouts:
+    if float(a_in @ a_out) > 0.999 and node not in layout.roundabouts:
         return Turn.U_TURN
-    angle = (
-        180.0
-        if same
-        else math.degrees(math.atan2(-a_in[0] * a_out[1] + a_in[1] * a_out[0], float(-a_in @ a_out)))
-    )
-    return Turn(turn_of_angle(angle))
+    return Turn(turn_of_angle(_arm_angle(a_in, a_out)))
 
 
 class Infractions:

@@ -4,6 +4,8 @@ A layout is a set of named nodes (junction centres, in metres, x east and y nort
 axis-aligned two-lane roads between them. A node where two perpendicular roads meet is a corner (a
 bend, no choice of exit); three roads make a T junction and four an X junction. Dead ends and
 collinear two-road nodes are refused: the first would need U-turns, the second is one road.
+A file with ``"kind": "network"`` (curved roads, junctions at any angle, roundabouts) is read by
+``sncm.simulator.network`` instead.
 
 Everything derived from a layout (lanes, the surface map, roadside objects) lives elsewhere; this
 module only reads and validates, so a bad file fails here with a message that names the file and
@@ -296,7 +298,7 @@ def layout_from_dict(raw: object, where: str = "layout") -> Layout:
 
 
 def available_towns() -> list[str]:
-    """Names of the towns shipped in ``simulator/towns/`` (``town01``, ``town02``, ...)."""
+    """Names of the towns shipped in ``simulator/towns/`` (``curves01``, ``curves02``, ``town01``, ``town02``)."""
     folder = resources.files(TOWN_PACKAGE).joinpath(TOWN_DIR)
     return sorted(p.name[: -len(".json")] for p in folder.iterdir() if p.name.endswith(".json"))
 

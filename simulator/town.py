@@ -52,7 +52,7 @@ def _load_cached(key: str) -> Town:
 
 
 def load_town(town: str | Path | Town) -> Town:
-    """A town by shipped name (``"town01"``, ``"town02"``) or JSON path; cached per process."""
+    """A town by shipped name (``"town01"``, ``"town02"``, ``"curves01"``, ``"curves02"``) or JSON path; cached per process."""
     if isinstance(town, Town):
         return town
     key = str(Path(town).resolve()) if str(town).endswith(".json") else str(town)

@@ -244,3 +244,26 @@ def test_ring_traffic_lets_a_car_already_entering_go_first():
         ):  # while the other car is on its entry arc, the ring car waits short of the join
             assert t.piece[1] == passing and t.s[1] < g.length[passing] - STOP_LINE_OFFSET + 1.0
     assert t.piece[0] != entry  # the entering car went first
+
+
+def test_a_five_way_event_says_which_of_two_right_exits_was_taken():
+    from sncm.simulator.expert import Expert
+
+    town = town_from_dict(star("five", [0.0, 72.0, 144.0, 216.0, 288.0]))
+    rights = []
+    for arm_out in (72.0, 144.0):  # from the east arm (heading west) both are on the right
+        route = _route_through(town, 0.0, arm_out)
+        (j,) = [j for j in route.junctions if j.at_junction]
+        world = World(town)
+        world.reset(seed=0, start=route.start, goal=route.goal)
+        expert = Expert(world)
+        for _ in range(300):
+            info = world.step(expert())
+            if info.goal_reached:
+                break
+        (event,) = [e for e in info.junctions if e.node_name == "O"]
+        exit_road = town.lanes.pieces[route.pieces[route.pieces.index(j.piece) + 1]].road
+        assert event.exit.value == j.turn.value == "right" and event.mismatch is False
+        assert event.exit_road == exit_road and event.angle == pytest.approx(j.angle, abs=1e-6)
+        rights.append((event.exit_road, round(event.angle)))
+    assert rights == [(rights[0][0], -108), (rights[1][0], -36)] and rights[0][0] != rights[1][0]
