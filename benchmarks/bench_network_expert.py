@@ -76,10 +76,17 @@ def drive(sim: Simulator, ep, seed: int, budget: float, cars: int = 0, peds: int
     }
 
 
+LIMIT: list[int | None] = [None]  # --limit: routes per set (a smoke run); None = every route
+
+
+def _take(routes: list) -> list:
+    return routes[: LIMIT[0]] if LIMIT[0] is not None else routes
+
+
 def part_a(town: str, sim: Simulator) -> list[dict]:
     out = []
     for task in ("straight", "one_turn", "navigation"):
-        for i, ep in enumerate(episode_routes(town, task, 25, seed=0)):
+        for i, ep in enumerate(_take(episode_routes(town, task, 25, seed=0))):
             out.append(
                 {
                     "part": "A",
@@ -90,7 +97,7 @@ def part_a(town: str, sim: Simulator) -> list[dict]:
                 }
             )
     for split in ("test", "validation"):
-        for i, ep in enumerate(nocrash_routes(town, split)):
+        for i, ep in enumerate(_take(nocrash_routes(town, split))):
             out.append(
                 {
                     "part": "A",
@@ -107,7 +114,7 @@ def part_b(town: str, sim: Simulator, repetitions: int) -> list[dict]:
     cars, peds = nocrash_traffic(town, "regular")
     out = []
     for rep in range(repetitions):
-        for i, ep in enumerate(nocrash_routes(town, "test")):
+        for i, ep in enumerate(_take(nocrash_routes(town, "test"))):
             seed = zlib.crc32(f"network_expert/{town}/{i}/{rep}".encode()) % (2**31)
             rec = drive(sim, ep, seed, time_out_s(ep.length), cars, peds)
             out.append(
@@ -128,7 +135,7 @@ def part_d(town: str, sim: Simulator) -> list[dict]:
     """NoCrash's dense task, one traffic seed per route (beyond what the issue asks: how far it holds)."""
     cars, peds = nocrash_traffic(town, "dense")
     out = []
-    for i, ep in enumerate(nocrash_routes(town, "test")):
+    for i, ep in enumerate(_take(nocrash_routes(town, "test"))):
         seed = zlib.crc32(f"network_expert/{town}/{i}/dense".encode()) % (2**31)
         rec = drive(sim, ep, seed, time_out_s(ep.length), cars, peds)
         out.append(
@@ -154,7 +161,7 @@ def part_c(town: str) -> list[dict]:
             "index": i,
             **drive(sim, ep, i, time_budget(ep.length)),
         }
-        for i, ep in enumerate(episode_routes(town, "navigation", 25, seed=0))
+        for i, ep in enumerate(_take(episode_routes(town, "navigation", 25, seed=0)))
     ]
 
 
@@ -185,7 +192,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--towns", default="curves01,curves02")
     p.add_argument("--repetitions", type=int, default=3)
     p.add_argument("--out", type=Path, default=Path("benchmarks/results/network_expert"))
+    p.add_argument(
+        "--limit", type=int, default=None, help="routes per set (a smoke run; default every route)"
+    )
     args = p.parse_args(argv)
+    LIMIT[0] = args.limit
     args.out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     records: list[dict] = []

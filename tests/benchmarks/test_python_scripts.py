@@ -16,7 +16,12 @@ QUICK: dict[str, tuple[list[str], str]] = {
         ["--bundle", "{bundle}", "--out", "{tmp}/monitor", "--quick", "--workers", "1"],
         "traffic:",
     ),
-    "bench_ray.py": (["--routes", "1", "--rounds", "1", "--configs", "workers2,ray_2cpu"], "ray_2cpu / workers2"),
+    # the Ray configurations start clusters (tests/evaluation/test_ray.py drives one): the smoke run times the local one
+    "bench_ray.py": (["--routes", "1", "--rounds", "1", "--configs", "workers2"], "| workers2 |"),
+    "bench_network_expert.py": (
+        ["--towns", "curves01", "--repetitions", "1", "--limit", "1", "--out", "{tmp}/network"],
+        '"groups"',
+    ),
     "bench_reader.py": (["--files", "1", "--batch", "4", "--batches", "2", "--workers", "0"], "frames/s"),
     "bench_recipe.py": (
         ["--data", "{data}", "--val", "{val}", "--out", "{tmp}/recipe", "--minutes", "0", "--steps", "2"]

@@ -72,52 +72,38 @@ def test_a_frozen_experiments_settings_cannot_change_after_its_first_result(tmp_
         ex._check_frozen(ex.load(f, changes={"seed": "2"}), tmp_path / "run")
 
 
+TINY = Path(__file__).with_name("tiny_experiment.toml")
+
+
 @pytest.mark.slow
-def test_the_quick_recipe_runs_end_to_end_killed_and_resumed(tmp_path):
+def test_an_experiment_runs_end_to_end_killed_and_resumed(tmp_path):
+    """Killed during its second stage, run again: the first stage is kept (same key), the rest run,
+    the result's report rebuilds from its records alone; a third run does nothing."""
     out = tmp_path / "run"
-    cmd = [
-        sys.executable,
-        "-m",
-        "sncm.workflows.cli",
-        "experiment",
-        "run",
-        str(RECIPE),
-        "--quick",
-        "--out",
-        str(out),
-    ]
+    cmd = [sys.executable, "-m", "sncm.workflows.cli", "experiment", "run", str(TINY), "--out", str(out)]
     first = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
     deadline = time.time() + 600
-    while not list(out.glob("train-*/stage.log")) and time.time() < deadline:
-        time.sleep(0.5)
-    os.killpg(first.pid, signal.SIGKILL)  # killed while it trains
+    while not list(out.glob("more-*/stage.log")) and time.time() < deadline:
+        time.sleep(0.2)
+    os.killpg(first.pid, signal.SIGKILL)  # killed while the second stage runs
     first.wait()
-    recorded = {p.parent.name for p in out.glob("*/done.json")}
-    assert {n.split("-")[0] for n in recorded} == {"demonstrations", "validation"}
-    second = subprocess.run(cmd, capture_output=True, text=True, timeout=1200)
+    assert {p.parent.name.split("-")[0] for p in out.glob("*/done.json")} == {"demonstrations"}
+    kept = next(out.glob("demonstrations-*/done.json")).read_text()
+    second = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     assert second.returncode == 0, second.stdout[-2000:] + second.stderr[-2000:]
-    assert "[demonstrations] done before" in second.stdout and "[validation] done before" in second.stdout
+    assert "[demonstrations] done before" in second.stdout
+    assert next(out.glob("demonstrations-*/done.json")).read_text() == kept
     done = {p.parent.name.split("-")[0]: json.loads(p.read_text()) for p in out.glob("*/done.json")}
-    assert set(done) == {"demonstrations", "validation", "train", "bundle", "junctions", "corl"}
+    assert set(done) == {"demonstrations", "more", "corl"}
     assert all(len(d["digest"]) == 64 and d["commit"] for d in done.values())
-    # the junction test's report rebuilds from its records alone, as it was written
-    junctions = next(out.glob("junctions-*"))
+    corl = next(out.glob("corl-*"))
     rebuilt = tmp_path / "rebuilt"
     rc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "sncm.evaluation.bench",
-            "junctions",
-            "report",
-            str(junctions),
-            "--out",
-            str(rebuilt),
-        ],
+        [sys.executable, "-m", "sncm.evaluation.bench", "report", str(corl), "--out", str(rebuilt)],
         capture_output=True,
     ).returncode
     assert rc == 0
-    summary = lambda d: json.loads((d / "junctions.json").read_text())["summary"]  # noqa: E731
-    assert summary(rebuilt) == summary(junctions)
+    summary = lambda d: json.loads((d / "results.json").read_text())["summary"]  # noqa: E731
+    assert summary(rebuilt) == summary(corl)
     third = subprocess.run(cmd, capture_output=True, text=True, timeout=300)  # everything done: nothing runs
-    assert third.returncode == 0 and third.stdout.count("done before") == 6
+    assert third.returncode == 0 and third.stdout.count("done before") == 3
