@@ -192,7 +192,8 @@ def run_episodes(
     kind: type = EpisodeRecord,
     desc: str = "sncm-bench",
 ) -> tuple[list[dict], RunStats]:
-    """Run every spec not yet in ``results_path``; returns all records in spec order and the stats.
+    """Run every spec not yet in ``results_path``; returns all records in spec order (a spec whose Ray
+    task raised under ``on_error="continue"`` has none) and the stats.
 
     ``specs``: ``EpisodeSpec``s (``episode_fn`` = ``run_episode``) or junction probes (``run_probe``);
     anything with ``id``, ``fingerprint()`` and ``time_budget_s``; ``kind`` the record class
@@ -238,4 +239,4 @@ def run_episodes(
             bar.set_postfix(success=f"{100 * successes / len(done):.0f}%", refresh=False)
     bar.close()
     stats.wall_s = time.perf_counter() - t0
-    return [done[s.id] for s in specs], stats
+    return [done[s.id] for s in specs if s.id in done], stats  # a failed task (on_error continue) has none
