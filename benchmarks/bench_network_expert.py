@@ -198,6 +198,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     LIMIT[0] = args.limit
     args.out.mkdir(parents=True, exist_ok=True)
+    print(f"machine: {machine.one_line()}", flush=True)
     t0 = time.time()
     records: list[dict] = []
     for town in args.towns.split(","):

@@ -86,7 +86,7 @@ def test_the_rayjob_runs_an_experiment_file_that_loads_on_the_cluster():
     assert "experiments /src/experiments" in copies
     exp = load(REPO / "experiments" / path.removeprefix("/src/experiments/"))
     assert exp.stages
-    assert argv[argv.index("--out") + 1].startswith("/work/runs/")  # the shared runs volume
+    assert argv[argv.index("--out") + 1].startswith("/srv/runs/")  # the shared runs volume
 
 
 @pytest.mark.parametrize("name", ["raycluster.yaml", "rayjob.yaml"])

@@ -2,8 +2,8 @@
 # Every pod runs the train image (docker/Dockerfile.train: sncm-sim, sncm-train, sncm-export,
 # sncm-bench, sncm experiment, the ray extra) and mounts the shared runs volume, where experiment
 # stages write their keyed folders. Submit work with rayjob.yaml, or from a pod:
-#   sncm-bench nocrash --policy expert --out /work/runs/nc --ray auto
-#   sncm experiment run experiments/default_recipe.toml --ray auto --out /work/runs/experiments/default
+#   sncm-bench nocrash --policy expert --out /srv/runs/nc --ray auto
+#   sncm experiment run experiments/default_recipe.toml --ray auto --out /srv/runs/experiments/default
 # Not applied to a cluster here (no Kubernetes on these machines): tests/docker checks it statically.
 apiVersion: ray.io/v1
 kind: RayCluster
@@ -35,7 +35,7 @@ spec:
               requests: {cpu: "1", memory: 4Gi}
               limits: {cpu: "2", memory: 8Gi}
             volumeMounts:
-              - {name: runs, mountPath: /work/runs}
+              - {name: runs, mountPath: /srv/runs}
         volumes:
           - name: runs
             persistentVolumeClaim: {claimName: sncm-runs}
@@ -60,7 +60,7 @@ spec:
                 requests: {cpu: "2", memory: 6Gi}
                 limits: {cpu: "2", memory: 8Gi}
               volumeMounts:
-                - {name: runs, mountPath: /work/runs}
+                - {name: runs, mountPath: /srv/runs}
           volumes:
             - name: runs
               persistentVolumeClaim: {claimName: sncm-runs}

@@ -13,7 +13,7 @@ metadata:
 spec:
   entrypoint: >-
     sncm experiment run /src/experiments/default_recipe.toml --ray auto
-    --out /work/runs/experiments/default_recipe
+    --out /srv/runs/experiments/default_recipe
   shutdownAfterJobFinishes: true
   ttlSecondsAfterFinished: 600
   submissionMode: K8sJobMode
@@ -34,7 +34,7 @@ spec:
                 requests: {cpu: "1", memory: 4Gi}
                 limits: {cpu: "2", memory: 8Gi}
               volumeMounts:
-                - {name: runs, mountPath: /work/runs}
+                - {name: runs, mountPath: /srv/runs}
           volumes:
             - name: runs
               persistentVolumeClaim: {claimName: sncm-runs}
@@ -59,7 +59,7 @@ spec:
                   requests: {cpu: "2", memory: 6Gi}
                   limits: {cpu: "2", memory: 8Gi}
                 volumeMounts:
-                  - {name: runs, mountPath: /work/runs}
+                  - {name: runs, mountPath: /srv/runs}
             volumes:
               - name: runs
                 persistentVolumeClaim: {claimName: sncm-runs}
