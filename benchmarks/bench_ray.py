@@ -4,8 +4,9 @@ worker processes, in one run, interleaved rounds, medians:
 - Ray with 2 CPUs (one node) against ``--workers 2`` (target >= 0.9x);
 - 2 worker nodes of 1 CPU each against one such node (target >= 1.7x).
 
-Cluster start-up is not timed (it happens once per configuration); each round drives the same
-episodes from an empty results file. On these machines Ray must not see a network interface: the
+Cluster start-up is not timed (it happens once per configuration), and each Ray worker is warmed by
+one episode per CPU first; ``--workers 2`` starts its two processes inside the timed run, as every
+``sncm-bench --workers`` run does. Each round drives the same episodes from an empty results file. On these machines Ray must not see a network interface: the
 script re-runs itself inside ``unshare -n`` with only ``lo`` up when it is not in such a namespace.
 
     python benchmarks/bench_ray.py [--routes 6] [--rounds 3] [--out benchmarks/results/ray]
@@ -94,7 +95,8 @@ def measure(routes: int, rounds: int, configs: tuple[str, ...]) -> dict[str, lis
             else:
                 cfg = RayConfig(*shape[c])
                 try:
-                    drive(specs[:1], RayOptions(address=cfg.cluster.address))  # workers warm (imports, towns)
+                    nodes, cpus = shape[c]  # every worker warm (imports, towns): one episode per CPU first
+                    drive(specs[: nodes * cpus], RayOptions(address=cfg.cluster.address))
                     out[c].append(drive(specs, RayOptions(address=cfg.cluster.address)))
                 finally:
                     cfg.close()
