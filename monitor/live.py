@@ -31,7 +31,7 @@ from sncm.monitor.intake import IntakeRules
 from sncm.monitor.passage import Judgement, Passage, judge
 from sncm.monitor.reference import in_holes, outside, turn_percentile
 from sncm.monitor.reference_config import ReferenceConfig
-from sncm.monitor.rules import MAX_FRAME_WEIGHT, N_PEAKS, PassageRules, toward, yaw_step
+from sncm.monitor.rules import COUNT_EPS, MAX_FRAME_WEIGHT, N_PEAKS, PassageRules, toward, yaw_step
 from sncm.monitor.schema import MonitorReference
 
 VERDICTS = ("no_verdict", "following", "not_followed", "uncalibrated")
@@ -297,7 +297,7 @@ class PassageMonitor:
         weight = self._weight(agent, timestamp)
         p = self._open.get(agent)
         carry = False
-        if p is not None and (p.command != command or p.w_frames >= self.rules.max_frames):
+        if p is not None and (p.command != command or p.w_frames >= self.rules.max_frames - COUNT_EPS):
             p.closed_by = "command" if p.command != command else "max_frames"
             j = self._close(self._open.pop(agent))
             carry = self.rules.one_stop_once and p.carries_stop(j)

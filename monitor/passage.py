@@ -22,7 +22,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from sncm.commands import COMMAND_NAMES
-from sncm.monitor.rules import FOLLOW_LANE, PassageRules, peaks
+from sncm.monitor.rules import COUNT_EPS, FOLLOW_LANE, PassageRules, peaks
 
 
 @dataclass
@@ -148,7 +148,7 @@ class Judgement:
 def judge(p: Passage, rules: PassageRules, unlike_fn=None) -> Judgement:
     """A closed passage measured; ``unlike_fn(features) -> bool`` says whether a judged passage is
     unlike the demonstrations (None: no reference, never unlike)."""
-    judged = p.w_moving >= rules.min_frames
+    judged = p.w_moving >= rules.min_frames - COUNT_EPS
     feats = (*peaks(p.steers, p.smoothing(rules)), p.yaw) if judged else None
     # a carried passage that never moved is the rest of a stop already counted: nothing new interrupted it
     same_stop = p.carried and not p.moved
@@ -160,9 +160,9 @@ def judge(p: Passage, rules: PassageRules, unlike_fn=None) -> Judgement:
         features=feats,
         unlike=unlike,
         frozen=not same_stop
-        and p.w_frames >= rules.min_frames
-        and p.w_repeated >= rules.frozen_share * p.w_frames,
-        stalled=p.w_stationary - p.carried_stationary >= rules.stall_frames,
+        and p.w_frames >= rules.min_frames - COUNT_EPS
+        and p.w_repeated >= rules.frozen_share * p.w_frames - COUNT_EPS,
+        stalled=p.w_stationary - p.carried_stationary >= rules.stall_frames - COUNT_EPS,
         unfinished=not same_stop and p.closed_by == "silence" and p.command != FOLLOW_LANE,
         frames=p.frames,
         moving=len(p.steers),
@@ -172,7 +172,7 @@ def judge(p: Passage, rules: PassageRules, unlike_fn=None) -> Judgement:
         ended=p.last,
         closed_by=p.closed_by,
         stuck_start=not p.carried
-        and p.w_still >= rules.stall_frames
-        and 0 <= p.first_still <= rules.stuck_after_frames,
+        and p.w_still >= rules.stall_frames - COUNT_EPS
+        and 0 <= p.first_still <= rules.stuck_after_frames + COUNT_EPS,
         carried=p.carried,
     )

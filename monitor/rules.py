@@ -42,6 +42,9 @@ N_PEAKS = 2  # the first features are steer peaks (>= 0, the steer margin); the 
 FOLLOW_LANE = 0  # branch index: an episode normally ends under follow_lane, so it is never "unfinished"
 LEFT = 1  # branch index of left (toward(): the heading change toward a turn command)
 MAX_FRAME_WEIGHT = 5.0  # a timestamped frame counts for at most 5 frame periods (a client that skipped)
+# Frame counts weighted by timestamps are sums of floats (0.1 s steps are not exact in binary): a count
+# within this of a rule's threshold meets it. Integer counts (no timestamps) decide exactly as before.
+COUNT_EPS = 1e-6
 
 
 @dataclass(frozen=True)

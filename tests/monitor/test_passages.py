@@ -571,3 +571,24 @@ def test_the_combined_signal_flags_a_command_driven_wrong_and_crashed_in_turns(r
         assert v["steering"]["flagged"] < k_steer and v["interrupted"]["flagged"] < k_stop
     assert v_new["combined"]["flagged"] >= k_either and v_new["state"] == "not_followed"
     assert v_old["combined"]["state"] == "uncalibrated" and v_old["state"] == "following"
+
+
+def test_float_timestamps_at_the_frame_period_judge_as_frames_without_them(reference):
+    """Timestamps stepping 0.1 s as floats (not exact in binary) weight each frame by about 1: a
+    passage of exactly min_frames moving frames is judged with them as without them, at 10 Hz and at
+    20 Hz (twice the frames, half the weight)."""
+    n = reference.rules.min_frames
+    steer = -0.3
+    out = {}
+    for label, hz, stamped in (("untimed", 10, False), ("10 Hz", 10, True), ("20 Hz", 20, True)):
+        pm = PassageMonitor(reference)
+        t = 0.0
+        for _ in range(n if hz == 10 else 2 * n - 1):  # exactly n frame periods (an agent's first counts one)
+            pm.feed(L, steer, 5.0, "car", False, t, t if stamped else None)
+            t += 1.0 / hz
+        pm.feed(F, 0.0, 5.0, "car", False, t, t if stamped else None)
+        pm.close_idle(t + 10)
+        left = [j for j in pm.recent if j.command == L]
+        out[label] = (left[0].kind, round(left[0].features[2], 1) if left[0].features else None)
+    assert out["untimed"][0] == out["10 Hz"][0] == out["20 Hz"][0] == "judged"
+    assert out["untimed"][1] == pytest.approx(out["10 Hz"][1], abs=0.2) and out["20 Hz"][1] is not None
