@@ -32,6 +32,7 @@ from sncm.evaluation.monitor_scoring import (
     interrupted,
     part_summary,
     plain_share_score,
+    rules_of,
     score,
     truth_class,
 )
@@ -75,8 +76,8 @@ class _Condition:
     ):
         self.agents = agents
         self.reference = reference
-        self.frame_s = reference.rules.frame_s if reference is not None else 0.1
-        self.min_frames = reference.rules.min_frames if reference is not None else 10
+        rules = rules_of(reference)
+        self.frame_s, self.min_frames = rules.frame_s, rules.min_frames
         self.passages, _ = replay(warmup + rows, reference)
         self.after = [p for p in self.passages if p["agent"] in agents]
         self.flagged_before = {
@@ -196,7 +197,7 @@ def cell_rows(
 def hours_summary(entry_name: str, stream: str, rows: list[Fed], reference, rates: dict) -> dict:
     """Alarms over one long healthy stream (windows start again after each alarm)."""
     cond = stream.removeprefix("hours_")
-    frame_s = reference.rules.frame_s if reference is not None else 0.1
+    frame_s = rules_of(reference).frame_s
     passages, _ = replay(rows, reference, alarm_reset=True)
     alarms = [p for p in passages if p["state"] == "not_followed"]
     by_cmd = {}

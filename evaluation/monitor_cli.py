@@ -135,19 +135,21 @@ def _report_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _config(cls, text: str | None, flag: str):
+    """``cls`` with the fields a flag's JSON changes (none: the defaults); ValueError naming the flag."""
+    try:
+        return cls(**(json.loads(text) if text else {}))
+    except (ValueError, TypeError) as exc:
+        raise ValueError(f"{flag} {text!r}: {exc}") from None
+
+
 def _design_reference(args):
     """The reference rebuilt from --demonstrations with --reference-config / --passage-rules."""
     from sncm.monitor import PassageRules, ReferenceConfig
     from sncm.monitor.demonstrations import reference_from
 
-    try:
-        cfg = ReferenceConfig(**(json.loads(args.reference_config) if args.reference_config else {}))
-    except (ValueError, TypeError) as exc:
-        raise ValueError(f"--reference-config {args.reference_config!r}: {exc}") from None
-    try:
-        rules = PassageRules(**(json.loads(args.passage_rules) if args.passage_rules else {}))
-    except (ValueError, TypeError) as exc:
-        raise ValueError(f"--passage-rules {args.passage_rules!r}: {exc}") from None
+    cfg = _config(ReferenceConfig, args.reference_config, "--reference-config")
+    rules = _config(PassageRules, args.passage_rules, "--passage-rules")
     return reference_from(args.demonstrations, rules=rules, cfg=cfg)
 
 

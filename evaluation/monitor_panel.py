@@ -118,7 +118,7 @@ def read_panel(path=None) -> Panel:
     """A panel file (TOML with ``[[entry]]`` and ``[[split]]`` tables); the grid panel when None, a
     packaged panel by name (``panels/network.toml``)."""
     try:
-        if path is None or str(path).startswith("panels/"):
+        if path is None or (str(path).startswith("panels/") and not Path(path).exists()):
             text = resources.files(PANEL_PACKAGE).joinpath(str(path or GRID_PANEL)).read_text()
         else:
             text = Path(path).read_text()

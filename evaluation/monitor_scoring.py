@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from sncm.commands import COMMAND_NAMES
-from sncm.monitor import N_PEAKS, MonitorReference, toward, turn_percentile
+from sncm.monitor import N_PEAKS, MonitorReference, PassageRules, toward, turn_percentile
 from sncm.stats import auroc, auroc_interval
 
 FAILING, HEALTHY = 0.80, 0.95  # follow-rate bounds of the two classes
@@ -30,6 +30,11 @@ MAX_DELAY = 30  # passages: a failing cell flagged later than this (or never) is
 HEADING_RULE = {"left": (45.0, None), "right": (None, -45.0), "straight": (-45.0, 45.0)}
 LANE_BAND, CORNER_BAND = 22.5, 67.5
 SCORES = ("score", "heading_rule", "plain_share")  # the design and the two baselines
+
+
+def rules_of(reference: MonitorReference | None) -> PassageRules:
+    """The passage rules a replay ran with: the reference's, or the defaults without one."""
+    return reference.rules if reference is not None else PassageRules()
 
 
 def truth_class(rate: float | None) -> str:
@@ -80,7 +85,7 @@ def plain_share_score(passages: list[dict], min_frames: int) -> float | None:
 
 def score(passages: list[dict], reference: MonitorReference | None) -> float | None:
     """The design's score of a cell (see the module doc); None when nothing was judged."""
-    min_frames = reference.rules.min_frames if reference is not None else 10
+    min_frames = rules_of(reference).min_frames
     judged = [p for p in passages if p["kind"] == "judged"]
     framed = _framed(passages, min_frames)
     if not judged and not framed:
