@@ -45,7 +45,12 @@ def _data_options(p: argparse.ArgumentParser) -> None:
     """The CIL folders and how batches are drawn from them."""
     g = p.add_argument_group("data")
     g.add_argument(
-        "--data", required=True, type=Path, help="folder of CIL data_*.h5 files (searched recursively)"
+        "--data",
+        required=True,
+        type=Path,
+        action="append",
+        help="folder of CIL data_*.h5 files (searched recursively); repeat it to train on several, "
+        "read in the order given",
     )
     g.add_argument(
         "--val",
@@ -100,6 +105,15 @@ def _run_options(p: argparse.ArgumentParser) -> None:
         help="wall-clock budget of the training loop in minutes, summed over resumes (0 = none)",
     )
     g.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --out")
+    g.add_argument(
+        "--init-from",
+        type=Path,
+        default=None,
+        metavar="CHECKPOINT",
+        help="start a fresh --out from another run's checkpoint (or its newest, given a run folder): its "
+        "weights, optimizer state, step and priors, as --resume would; with checkpoints in --out, --resume "
+        "continues those instead",
+    )
     g.add_argument(
         "--seed",
         type=int,
@@ -249,7 +263,8 @@ def _pick(**kv):
 def config_from_args(a: argparse.Namespace):
     """The resolved ``TrainConfig``: the preset, then every option that was given."""
     data = DataConfig(
-        train_dir=a.data,
+        train_dir=a.data[0],
+        extra_dirs=tuple(a.data[1:]),
         val_dir=a.val,
         skip_bad_files=a.skip_bad_files,
         **_pick(num_workers=a.workers, val_max_frames=a.val_max_frames),
@@ -268,6 +283,7 @@ def config_from_args(a: argparse.Namespace):
         priors_file=a.priors,
         precision=a.precision,
         max_minutes=a.max_minutes,
+        init_from=a.init_from,
     )
     if a.channels_last:
         top["channels_last"] = True

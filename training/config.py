@@ -25,6 +25,7 @@ class DataConfig:
 
     train_dir: Path
     val_dir: Path | None = None  # held-out folder; None = no validation
+    extra_dirs: tuple[Path, ...] = ()  # more training folders, read after train_dir (DAgger rounds)
     num_workers: int = 0  # DataLoader worker processes (each opens its own HDF5 handles)
     balanced: bool = False  # CIL: equal counts per command in every batch
     augment: AugmentConfig | None = None  # CIL's image augmentations; None = off
@@ -34,6 +35,7 @@ class DataConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "train_dir", Path(self.train_dir))
+        object.__setattr__(self, "extra_dirs", tuple(Path(d) for d in self.extra_dirs))
         if self.val_dir is not None:
             object.__setattr__(self, "val_dir", Path(self.val_dir))
         if self.num_workers < 0:
@@ -95,6 +97,8 @@ class TrainConfig:
     # steps at which a checkpoint is also written and never pruned (a learning curve's points)
     keep_steps: tuple[int, ...] = ()
     resume: bool = False  # continue from the newest checkpoint in out_dir
+    # a fresh out_dir starts from this checkpoint of another run (its weights, optimizer, step, priors)
+    init_from: Path | None = None
     progress: bool = True  # tqdm bar on rank 0
     device: str = "cpu"  # "cpu" or "cuda" (CUDA untested on the CPU-only build machines)
     threads: int = 0  # torch intra-op threads; 0 = torch's default
@@ -107,6 +111,8 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "out_dir", Path(self.out_dir))
+        if self.init_from is not None:
+            object.__setattr__(self, "init_from", Path(self.init_from))
         if self.priors_file is not None:
             object.__setattr__(self, "priors_file", Path(self.priors_file))
         for name in ("steps", "batch_size", "log_every"):

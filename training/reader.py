@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import os
 from collections import OrderedDict
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -147,18 +148,27 @@ class CILIndex:
 
     ``CILIndex(root)`` inspects every file's shapes (no frame data). ``read(i)`` returns the raw
     frame and targets row of frame ``i``; ``targets()`` reads (once) the targets of every file.
+    ``root`` may be several folders (a sequence): their files in the order given, each folder's
+    sorted by path, so ``[data/a, data/b]`` indexes what ``data/`` alone would.
     """
 
     def __init__(
-        self, root: str | Path, *, skip_bad_files: bool = False, max_open_files: int = DEFAULT_MAX_OPEN_FILES
+        self,
+        root: str | Path | Sequence[str | Path],
+        *,
+        skip_bad_files: bool = False,
+        max_open_files: int = DEFAULT_MAX_OPEN_FILES,
     ):
         if max_open_files < 1:
             raise ValueError(f"max_open_files must be >= 1, got {max_open_files}")
-        self.root = Path(root)
+        self.roots = [Path(r) for r in root] if isinstance(root, list | tuple) else [Path(root)]
+        if not self.roots:
+            raise DatasetError("no data folder given", where="")
+        self.root = self.roots[0]
         self.max_open_files = max_open_files
         self.skipped: list[BadFile] = []
         files, counts = [], []
-        for path in find_cil_files(self.root):
+        for path in [f for r in self.roots for f in find_cil_files(r)]:
             try:
                 counts.append(inspect_file(path))
             except DatasetError as exc:

@@ -236,6 +236,8 @@ def _resolve_priors(cfg: TrainConfig, train_ds: CILDataset, ckpt: dict | None) -
 
 
 def _load_resume(cfg: TrainConfig) -> dict | None:
+    """The checkpoint a run continues: the newest in ``out_dir`` with ``resume``; in a fresh
+    ``out_dir``, ``init_from`` (another run's checkpoint); else None (a new run)."""
     existing = list_checkpoints(cfg.out_dir)
     if not cfg.resume:
         if existing:
@@ -243,8 +245,10 @@ def _load_resume(cfg: TrainConfig) -> dict | None:
                 "run folder already holds checkpoints: pass --resume (resume=True) to continue it, or choose another --out",
                 where=str(cfg.out_dir),
             )
-        return None
-    path = latest_checkpoint(cfg.out_dir)
+        if cfg.init_from is None:
+            return None
+    fresh = not existing and cfg.init_from is not None
+    path = latest_checkpoint(cfg.init_from if fresh else cfg.out_dir)
     ckpt = load_checkpoint(path)
     if ckpt.step > cfg.steps:
         raise CheckpointError(
@@ -270,7 +274,9 @@ def build_run(cfg: TrainConfig) -> Run:
     info = distributed.setup(device)
     ckpt = _load_resume(cfg)
     train_ds = CILDataset(
-        cfg.data.train_dir, augment=cfg.data.augment, skip_bad_files=cfg.data.skip_bad_files
+        [cfg.data.train_dir, *cfg.data.extra_dirs],
+        augment=cfg.data.augment,
+        skip_bad_files=cfg.data.skip_bad_files,
     )
     val_ds = (
         CILDataset(cfg.data.val_dir, skip_bad_files=cfg.data.skip_bad_files) if cfg.data.val_dir else None

@@ -115,3 +115,15 @@ def test_help_is_documented():
         "--balanced",
     ):
         assert option in res.stdout
+
+
+def test_data_repeats_and_init_from_reach_the_config(tmp_path):
+    from sncm.training.cli import build_parser, config_from_args
+
+    a = build_parser().parse_args(
+        ["--data", "d/expert", "--data", "d/r1", "--out", str(tmp_path), "--init-from", "x/step_0000010.pt"]
+    )
+    cfg = config_from_args(a)
+    assert cfg.data.train_dir == Path("d/expert") and cfg.data.extra_dirs == (Path("d/r1"),)
+    assert cfg.init_from == Path("x/step_0000010.pt")
+    assert config_from_args(build_parser().parse_args(["--data", "d", "--out", "o"])).data.extra_dirs == ()

@@ -73,6 +73,29 @@ def test_resume_equals_one_run(synth_train, tmp_path, make_config):
     assert [r["loss"] for r in rows_two if r["step"] != 3] == [r["loss"] for r in rows_one]
 
 
+def test_init_from_over_several_folders_equals_a_resume_over_a_grown_folder(
+    synth_train, tmp_path, make_config
+):
+    """DAgger as an experiment: a fresh run folder started from another run's checkpoint
+    (``init_from``) over the folders listed (``extra_dirs``) computes what resuming the first run
+    in place over one folder that grew computes, bitwise."""
+    first = make_config(synth_train / "town1", tmp_path / "first", steps=3)
+    start = train(first)
+    grown = make_config(
+        synth_train, tmp_path / "grown", steps=3
+    )  # the first leg's twin, then resumed in place
+    train(grown.replace(data=dataclasses.replace(grown.data, train_dir=synth_train / "town1")))
+    in_place = load_checkpoint(train(grown.replace(steps=6, resume=True)))
+    data = dataclasses.replace(first.data, extra_dirs=(synth_train / "town2",))
+    fresh = first.replace(out_dir=tmp_path / "next", steps=6, init_from=start, data=data)
+    continued = load_checkpoint(train(fresh))
+    assert continued.step == 6
+    _same_state(in_place, continued)
+    assert load_checkpoint(start).step == 3  # the run it started from is untouched
+    with pytest.raises(CheckpointError, match="batch_size: checkpoint 4, now 8"):
+        train(fresh.replace(out_dir=tmp_path / "other", batch_size=8))
+
+
 @pytest.mark.slow
 def test_interrupted_by_signal_then_resumed(synth_train, tmp_path):
     """A real sncm-train process stopped by SIGTERM checkpoints where it is; resuming gives the one-run weights."""
