@@ -30,7 +30,14 @@ from sncm.clients.serve import ServeProcess
 from sncm.errors import SNCMError
 from sncm.evaluation import records as record_files
 from sncm.evaluation.metrics import summarise
-from sncm.evaluation.protocol import CONDITION_NAMES, DEFAULT_EPISODES, TASKS, Protocol, build_episodes
+from sncm.evaluation.protocol import (
+    ALL_CONDITION_NAMES,
+    CONDITION_NAMES,
+    DEFAULT_EPISODES,
+    TASKS,
+    Protocol,
+    build_episodes,
+)
 from sncm.evaluation.ray_runner import ON_ERROR, RayOptions
 from sncm.evaluation.report import compare, markdown_report, plot_confusion, plot_success
 from sncm.evaluation.runner import DriverSpec, RunStats, read_results, run_episodes
@@ -84,9 +91,9 @@ def run_parser() -> argparse.ArgumentParser:
     p.add_argument("--tasks", type=_csv(TASKS), default=TASKS, help=f"comma list of {', '.join(TASKS)}")
     p.add_argument(
         "--conditions",
-        type=_csv(CONDITION_NAMES),
+        type=_csv(ALL_CONDITION_NAMES),
         default=CONDITION_NAMES,
-        help=f"comma list of {', '.join(CONDITION_NAMES)}",
+        help=f"comma list of {', '.join(ALL_CONDITION_NAMES)} (default: the grid's four)",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the episode sets (fixed per town and seed)")
     add_workers_args(p)
@@ -490,7 +497,7 @@ def rebuild_result(folder: Path) -> dict:
         doc = {**doc, "finished": len(picked)}
         rows = picked
     else:
-        conditions = [c for c in CONDITION_NAMES if any(r["condition"] == c for r in rows)]
+        conditions = [c for c in ALL_CONDITION_NAMES if any(r["condition"] == c for r in rows)]
         tasks = [t for t in TASKS if any(r["task"] == t for r in rows)]
         proto = {
             "tasks": tasks,

@@ -35,16 +35,16 @@ from sncm.evaluation.bench import (
     workers_label,
 )
 from sncm.evaluation.junctions import (
+    ALL_KINDS,
     DEFAULT_CONDITIONS,
     EXIT_COLUMNS,
     KIND_LABELS,
-    KINDS,
     PROBE_COMMANDS,
     build_probes,
     run_probe,
     summarise_probes,
 )
-from sncm.evaluation.protocol import condition
+from sncm.evaluation.protocol import ALL_CONDITION_NAMES, condition
 from sncm.evaluation.records import ProbeRecord
 from sncm.evaluation.runner import DriverSpec, read_results, run_episodes
 from sncm.evaluation.scripted import SCRIPTED
@@ -72,7 +72,7 @@ def junction_test(
     *,
     conditions=DEFAULT_CONDITIONS,
     weathers=None,
-    kinds=KINDS,
+    kinds=ALL_KINDS,
     info: dict | None = None,
     workers: int = 2,
     restart: bool = False,
@@ -156,6 +156,11 @@ def _table(head: list[str], rows: list[list[str]]) -> list[str]:
     ]
 
 
+def _kinds(summary: dict) -> list[str]:
+    """The junction kinds the probes met (the grid's four in the grid towns), in ``ALL_KINDS`` order."""
+    return [k for k in ALL_KINDS if k in summary["all"]["by_kind"]]
+
+
 def markdown(result: dict) -> str:
     s = result["summary"]
     name = result["policy"].get("name", "policy")
@@ -198,11 +203,28 @@ def markdown(result: dict) -> str:
     lines += _table(["condition", *PROBE_COMMANDS, "turn commands", "lane kept"], rows)
     lines += ["", "## Per command and junction kind, all conditions", ""]
     rows = []
+    kinds = _kinds(s)
     for c in PROBE_COMMANDS:
-        cells = [_rate(s["all"]["by_command_kind"].get(f"{c}/{k}")) for k in KINDS]
+        cells = [_rate(s["all"]["by_command_kind"].get(f"{c}/{k}")) for k in kinds]
         if any(x != "–" for x in cells):
             rows.append([c, *cells])
-    lines += _table(["command", *[KIND_LABELS[k] for k in KINDS]], rows)
+    lines += _table(["command", *[KIND_LABELS[k] for k in kinds]], rows)
+    if "by_command_angle" in s["all"]:
+        lines += [
+            "",
+            "## Per command and turn angle, all conditions",
+            "",
+            "|heading change| from the entry lane to the exit lane (CARLA's rule: under 35° is `straight`); "
+            "roundabout exits apart.",
+            "",
+        ]
+        lines += _table(
+            ["where", "command", "angle", "followed"],
+            [
+                [*(k.split("/") if k.startswith("roundabout/") else ["junction", *k.split("/")]), _rate(m)]
+                for k, m in s["all"]["by_command_angle"].items()
+            ],
+        )
     lines += [
         "",
         "## Command x exit taken, all conditions",
@@ -228,15 +250,16 @@ def plot(result: dict, path: Path) -> Path:
 
     s = result["summary"]["all"]
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(13, 4.6), gridspec_kw={"width_ratios": [1.5, 1]})
-    width = 0.8 / len(KINDS)
-    for i, k in enumerate(KINDS):
+    kinds = _kinds(result["summary"])
+    width = 0.8 / len(kinds)
+    for i, k in enumerate(kinds):
         xs, ys, err = [], [], [[], []]
         for j, c in enumerate(PROBE_COMMANDS):
             m = s["by_command_kind"].get(f"{c}/{k}")
             if not m:
                 continue
             lo, hi = m["follow_ci95"]
-            xs.append(j + (i - (len(KINDS) - 1) / 2) * width)
+            xs.append(j + (i - (len(kinds) - 1) / 2) * width)
             ys.append(100 * m["follow_rate"])
             err[0].append(max(0.0, 100 * (m["follow_rate"] - lo)))
             err[1].append(max(0.0, 100 * (hi - m["follow_rate"])))
@@ -246,7 +269,7 @@ def plot(result: dict, path: Path) -> Path:
     ax.set_ylim(0, 105)
     ax.set_ylabel("command followed [%] (95 % interval)")
     ax.set_title(f"junction test: {result['policy'].get('name', 'policy')}")
-    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=len(KINDS), frameon=False)
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=len(kinds), frameon=False)
     rows = [c for c in PROBE_COMMANDS if c in s["confusion"]]
     counts = np.array([[s["confusion"][c][e] for e in EXIT_COLUMNS] for c in rows], dtype=float)
     share = counts / np.maximum(counts.sum(axis=1, keepdims=True), 1)
@@ -285,9 +308,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--name", default=None, help="policy name in the report")
     p.add_argument(
         "--conditions",
-        type=_csv(DEFAULT_CONDITIONS),
+        type=_csv(ALL_CONDITION_NAMES),
         default=DEFAULT_CONDITIONS,
-        help=f"comma list of {', '.join(DEFAULT_CONDITIONS)} (their towns and weathers)",
+        help=f"comma list of {', '.join(ALL_CONDITION_NAMES)} (their towns and weathers; default: the grid's four)",
     )
     p.add_argument(
         "--weathers",
@@ -329,13 +352,13 @@ def rebuild_result(folder: Path) -> dict:
         if not rows:
             raise ValueError(f"{folder}: none of the records belongs to the probes of {doc_path.name}")
     else:
-        conds = [c for c in DEFAULT_CONDITIONS if any(r["condition"] == c for r in rows)]
+        conds = [c for c in ALL_CONDITION_NAMES if any(r["condition"] == c for r in rows)]
         doc = {
             "format": JUNCTION_FORMAT,
             "policy": {"name": rows[0]["policy"]},
             "conditions": conds,
             "weathers": sorted({int(r["weather"]) for r in rows}),
-            "kinds": [k for k in KINDS if any(r["kind"] == k for r in rows)],
+            "kinds": [k for k in ALL_KINDS if any(r["kind"] == k for r in rows)],
             "probes_total": None,
             "resumed": 0,
             "workers": None,

@@ -37,8 +37,9 @@ import numpy as np
 from sncm.commands import Command
 from sncm.corl import time_budget_s
 from sncm.evaluation.harness import Scene
-from sncm.evaluation.protocol import CONDITIONS, condition
+from sncm.evaluation.protocol import ALL_CONDITION_NAMES, CONDITIONS, condition
 from sncm.evaluation.records import ProbeRecord
+from sncm.simulator.approaches import junction_approaches
 from sncm.simulator.expert import ExpertConfig, speed_profile
 from sncm.simulator.lanes import SPAWN_MARGIN_START, Turn
 from sncm.simulator.planner import plan_route
@@ -50,13 +51,25 @@ from sncm.stats import wilson
 APPROACH_M = 40.0  # [m] start this far before the junction area (along the lane)
 EXIT_M = 25.0  # [m] a probe ends this far past the junction area
 GOAL_PAST_M = 30.0  # [m] the route's goal on the exit lane (beyond EXIT_M, so it never ends a probe early)
-KINDS = ("X", "T_stem", "T_side", "corner")
+KINDS = ("X", "T_stem", "T_side", "corner")  # the grid towns'
+NETWORK_KINDS = ("Y", "5-way", "roundabout")  # the network towns add these (their T and X as the grid's)
+ALL_KINDS = KINDS + NETWORK_KINDS
 KIND_LABELS = {
     "X": "X junction",
     "T_stem": "T from its stem",
     "T_side": "T from a side",
     "corner": "corner (bend)",
+    "Y": "Y junction",
+    "5-way": "five-way",
+    "roundabout": "roundabout",
 }
+# |heading change| from the entry lane to the exit lane [deg]; 35 is CARLA's straight/turn threshold
+ANGLE_BUCKETS = (
+    (0.0, 35.0, "<35°"),
+    (35.0, 60.0, "35–60°"),
+    (60.0, 120.0, "60–120°"),
+    (120.0, 180.01, "≥120°"),
+)
 OUTCOMES = ("followed", "wrong_exit", "off_road", "no_exit")
 EXIT_COLUMNS = ("left", "right", "straight", "u_turn", "off_road", "no_exit")
 PROBE_COMMANDS = ("left", "right", "straight", "follow_lane")
@@ -91,9 +104,14 @@ class JunctionProbe:
     start_speed: float  # [m/s]
     seed: int
     time_budget_s: float
+    # network towns only (None in the grid, whose probes keep their fingerprints): the heading change
+    # [deg, > 0 left] from the entry lane to the exit lane, and the roads in and out
+    angle_deg: float | None = None
+    exit_road: int | None = None
 
     def fingerprint(self) -> str:
-        return hashlib.sha256(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:16]
+        doc = {k: v for k, v in asdict(self).items() if v is not None}
+        return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -138,12 +156,31 @@ def _stable(*parts: object) -> int:
     return zlib.crc32("/".join(str(p) for p in parts).encode()) % (2**31)
 
 
+def _network_approaches(town: Town) -> list[dict]:
+    """The network towns' ways through each junction (``junction_approaches``) as ``approaches`` rows:
+    a T's kind from its stem or a side as in the grid, the arm named by its road."""
+    rows = junction_approaches(town)
+    through = {(o["node"], o["lane"]) for o in rows if o["turn"] is Turn.STRAIGHT}
+    out = []
+    for ap in rows:
+        kind = ap["kind"]
+        if kind == "T":
+            kind = "T_side" if (ap["node"], ap["lane"]) in through else "T_stem"
+        out.append({**ap, "kind": kind, "approach": f"r{ap['approach_road']}"})
+    return out
+
+
+def _angle_bucket(angle: float) -> str:
+    return next(label for lo, hi, label in ANGLE_BUCKETS if lo <= abs(angle) < hi)
+
+
 def town_probes(town_name: str, weathers: tuple[int, ...], condition_name: str) -> list[JunctionProbe]:
     town = load_town(town_name)
     lanes = town.lanes
+    network = hasattr(lanes, "exits")
     cruise = ExpertConfig()
     out = []
-    for ap in approaches(town):
+    for ap in _network_approaches(town) if network else approaches(town):
         lane, exit_lane = lanes.pieces[ap["lane"]], lanes.pieces[ap["exit_lane"]]
         start_s = max(lane.length - APPROACH_M, min(SPAWN_MARGIN_START, lane.length / 2))
         goal_s = min(GOAL_PAST_M, exit_lane.length)
@@ -154,8 +191,9 @@ def town_probes(town_name: str, weathers: tuple[int, ...], condition_name: str) 
         budget = round(time_budget_s(length), 3)
         turn: Turn = ap["turn"]
         command = "follow_lane" if ap["kind"] == "corner" else turn.command.label
+        arm = f"from_{ap['approach']}" + (f"/to_r{ap['exit_road']}" if network else "")
         for w in weathers:
-            pid = f"{condition_name}/{town_name}/w{w:02d}/{ap['node_name']}/from_{ap['approach']}/{command}"
+            pid = f"{condition_name}/{town_name}/w{w:02d}/{ap['node_name']}/{arm}/{command}"
             out.append(
                 JunctionProbe(
                     id=pid,
@@ -173,8 +211,12 @@ def town_probes(town_name: str, weathers: tuple[int, ...], condition_name: str) 
                     goal_piece=exit_lane.index,
                     goal_s=round(goal.s, 6),
                     start_speed=round(speed, 4),
-                    seed=_stable(town_name, ap["node_name"], ap["approach"], command),
+                    seed=_stable(town_name, ap["node_name"], ap["approach"], command)
+                    if not network
+                    else _stable(town_name, ap["node_name"], arm, command),
                     time_budget_s=budget,
+                    angle_deg=round(float(ap["angle_deg"]), 3) if network else None,
+                    exit_road=int(ap["exit_road"]) if network else None,
                 )
             )
     return out
@@ -183,7 +225,7 @@ def town_probes(town_name: str, weathers: tuple[int, ...], condition_name: str) 
 def build_probes(
     conditions: tuple[str, ...] = DEFAULT_CONDITIONS,
     weathers: tuple[int, ...] | None = None,
-    kinds: tuple[str, ...] = KINDS,
+    kinds: tuple[str, ...] = ALL_KINDS,
 ) -> list[JunctionProbe]:
     """Every probe of the conditions (their towns and weathers; ``weathers`` narrows them)."""
     out = []
@@ -298,6 +340,7 @@ def run_probe(probe: JunctionProbe, driver, scene: Scene, *, nocrash: bool = Fal
         seed=probe.seed,
         start=[probe.start_piece, probe.start_s],
         goal=[probe.goal_piece, probe.goal_s],
+        angle_deg=probe.angle_deg,
     )
 
 
@@ -323,11 +366,31 @@ def confusion(records: list[dict]) -> dict[str, dict[str, int]]:
     return {c: row for c, row in table.items() if sum(row.values())}
 
 
+def by_angle(records: list[dict]) -> dict:
+    """Following per command and |turn angle| bucket (``ANGLE_BUCKETS``), roundabouts apart (their
+    exits are under ``roundabout/<command>``): the network towns' probes carry ``angle_deg``."""
+    out = {}
+    for c in PROBE_COMMANDS:
+        for ring in (False, True):
+            for _lo, _hi, label in ANGLE_BUCKETS:
+                g = [
+                    r
+                    for r in records
+                    if r["command"] == c
+                    and r.get("angle_deg") is not None
+                    and (r["kind"] == "roundabout") == ring
+                    and _angle_bucket(r["angle_deg"]) == label
+                ]
+                if g:
+                    out[f"{'roundabout/' if ring else ''}{c}/{label}"] = group_metrics(g)
+    return out
+
+
 def summarise_probes(records: list[dict]) -> dict:
     """Overall, per command, per kind, per command x kind, per condition (each with the same metrics);
     records in id order, so any order of the same records gives the same summary."""
     records = sorted(records, key=lambda r: r["id"])
-    conds = [c for c in DEFAULT_CONDITIONS if any(r["condition"] == c for r in records)]
+    conds = [c for c in ALL_CONDITION_NAMES if any(r["condition"] == c for r in records)]
 
     def block(rs: list[dict]) -> dict:
         return {
@@ -336,14 +399,15 @@ def summarise_probes(records: list[dict]) -> dict:
             "by_command": {
                 c: group_metrics(g) for c in PROBE_COMMANDS if (g := [r for r in rs if r["command"] == c])
             },
-            "by_kind": {k: group_metrics(g) for k in KINDS if (g := [r for r in rs if r["kind"] == k])},
+            "by_kind": {k: group_metrics(g) for k in ALL_KINDS if (g := [r for r in rs if r["kind"] == k])},
             "by_command_kind": {
                 f"{c}/{k}": group_metrics(g)
                 for c in PROBE_COMMANDS
-                for k in KINDS
+                for k in ALL_KINDS
                 if (g := [r for r in rs if r["command"] == c and r["kind"] == k])
             },
             "confusion": confusion(rs),
+            **({"by_command_angle": by_angle(rs)} if any(r.get("angle_deg") is not None for r in rs) else {}),
         }
 
     return {

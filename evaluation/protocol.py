@@ -27,6 +27,8 @@ import zlib
 from dataclasses import asdict, dataclass
 
 from sncm.corl import (  # noqa: F401 (re-exported: the protocol's public names)
+    ALL_CONDITION_NAMES,
+    ALL_CONDITIONS,
     BUDGET_EXTRA_S,
     CONDITION_NAMES,
     CONDITIONS,
@@ -46,12 +48,12 @@ DEFAULT_EPISODES = 25  # per task and weather
 TRAFFIC = DEFAULT_TRAFFIC  # (vehicles, pedestrians) in navigation_dynamic, per town
 
 
-_BY_NAME = {c.name: c for c in CONDITIONS}
+_BY_NAME = {c.name: c for c in ALL_CONDITIONS}
 
 
 def condition(name: str) -> Condition:
     if name not in _BY_NAME:
-        raise ValueError(f"unknown condition {name!r}: expected one of {', '.join(CONDITION_NAMES)}")
+        raise ValueError(f"unknown condition {name!r}: expected one of {', '.join(ALL_CONDITION_NAMES)}")
     return _BY_NAME[name]
 
 

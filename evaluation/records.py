@@ -147,6 +147,7 @@ class ProbeRecord(_Record):
     seed: int | None = None
     start: list = field(default=None)  # [lane piece, s along it]
     goal: list = field(default=None)
+    angle_deg: float | None = None  # network towns: heading change entry -> exit lane [deg, > 0 left]
 
 
 KINDS: dict[str, type[_Record]] = {EpisodeRecord.KIND: EpisodeRecord, ProbeRecord.KIND: ProbeRecord}

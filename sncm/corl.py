@@ -44,6 +44,17 @@ CONDITIONS: tuple[Condition, ...] = (
     Condition("new_town_weather", TEST_TOWN, TEST_WEATHERS, "New town & weather"),
 )
 CONDITION_NAMES = tuple(c.name for c in CONDITIONS)
+# The same four conditions in the towns beyond the grid (curves01 trains, curves02 is held out): named
+# apart so no default run changes; every command that takes --conditions accepts them.
+NETWORK_TRAIN_TOWN, NETWORK_TEST_TOWN = "curves01", "curves02"
+NETWORK_CONDITIONS: tuple[Condition, ...] = (
+    Condition("curves_training", NETWORK_TRAIN_TOWN, TRAIN_WEATHERS, "Curves: training conditions"),
+    Condition("curves_new_weather", NETWORK_TRAIN_TOWN, TEST_WEATHERS, "Curves: new weather"),
+    Condition("curves_new_town", NETWORK_TEST_TOWN, TRAIN_WEATHERS, "Curves: new town"),
+    Condition("curves_new_town_weather", NETWORK_TEST_TOWN, TEST_WEATHERS, "Curves: new town & weather"),
+)
+ALL_CONDITIONS = CONDITIONS + NETWORK_CONDITIONS
+ALL_CONDITION_NAMES = tuple(c.name for c in ALL_CONDITIONS)
 
 
 def time_budget_s(
