@@ -9,6 +9,7 @@ upper reference runs through the same loop as every served policy.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import Protocol
 
@@ -82,10 +83,31 @@ class Scene:
         self._sims: dict[str, Simulator] = {}
         self.world_config = world_config
 
-    def simulator(self, town: str) -> Simulator:
-        if town not in self._sims:
-            self._sims[town] = Simulator(self._towns.get(town) or town, render=False, world=self.world_config)
-        return self._sims[town]
+    def simulator(
+        self, town: str, vehicle: str | None = None, dt: float | None = None, dt_jitter: float | None = None
+    ) -> Simulator:
+        """The town's simulator; ``vehicle`` / ``dt`` / ``dt_jitter`` (an episode's or probe's own,
+        None = the world config's) give one of its own."""
+        key = (town, vehicle, dt, dt_jitter)
+        if key not in self._sims:
+            world = self.world_config
+            changes = {
+                k: v for k, v in (("vehicle", vehicle), ("dt", dt), ("dt_jitter", dt_jitter)) if v is not None
+            }
+            if changes:
+                world = dataclasses.replace(world or WorldConfig(), **changes)
+            self._sims[key] = Simulator(self._towns.get(town) or town, render=False, world=world)
+        return self._sims[key]
+
+
+def _world_of(spec) -> tuple:
+    """(town, vehicle, dt, dt_jitter) of an episode or probe spec (specs without these: the defaults)."""
+    return (
+        spec.town,
+        getattr(spec, "vehicle", None),
+        getattr(spec, "dt", None),
+        getattr(spec, "dt_jitter", None),
+    )
 
 
 def completion(route_remaining_m: float, route_length_m: float, success: bool) -> float:
@@ -112,7 +134,7 @@ def run_episode(
     by more than that kind's bound (NoCrash's rule, ``sncm.evaluation.nocrash``). The record's
     ``impact`` then names the kind, the ego's speed just before the impact [m/s] and the intensity."""
     t0 = time.perf_counter()
-    sim = scene.simulator(spec.town)
+    sim = scene.simulator(*_world_of(spec))
     obs = sim.reset(
         seed=spec.seed,
         start=spec.start,

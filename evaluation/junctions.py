@@ -108,6 +108,10 @@ class JunctionProbe:
     # [deg, > 0 left] from the entry lane to the exit lane, and the roads in and out
     angle_deg: float | None = None
     exit_road: int | None = None
+    # the ego and its control rate when not the default car at 10 Hz (as EpisodeSpec's)
+    vehicle: str | None = None
+    dt: float | None = None
+    dt_jitter: float | None = None
 
     def fingerprint(self) -> str:
         doc = {k: v for k, v in asdict(self).items() if v is not None}
@@ -270,7 +274,7 @@ def run_probe(probe: JunctionProbe, driver, scene: Scene, *, nocrash: bool = Fal
 
     ``nocrash`` is accepted for the runner's interface; a collision before the exit always ends a probe."""
     t0 = time.perf_counter()
-    sim = scene.simulator(probe.town)
+    sim = scene.simulator(probe.town, probe.vehicle, probe.dt, probe.dt_jitter)
     lanes = sim.town.lanes
     obs = sim.reset(
         seed=probe.seed,

@@ -132,7 +132,7 @@ def _cell(
         "stream": stream,
         "condition": cond,
         "command": cmd,
-        "part": entry.part_of(cond, split),
+        "part": entry.part_of(cond, *split) if isinstance(split, tuple) else entry.part_of(cond, split),
         "follow": None if rate is None else round(rate, 4),
         "followed": k,
         "probes": total,
@@ -296,10 +296,13 @@ def entry_cells(
     return cells, records, hours, checks
 
 
-def evaluate(out: Path | list[Path], panel_dir: Path, reference_fn=None, split: int | None = None) -> dict:
+def evaluate(
+    out: Path | list[Path], panel_dir: Path, reference_fn=None, split: int | None = None, splits=None
+) -> dict:
     """Every driven entry under ``out/cells`` (or under each of several such folders; an entry name may
     appear once); ``reference_fn(entry)`` overrides the bundles' reference (design work on the
-    development part); ``split``: which split's parts the cells fall in (default ``SPLIT``)."""
+    development part); ``split``: which split's parts the cells fall in (default ``SPLIT``) among
+    ``splits`` (default: the grid panel's; another panel file's for its entries)."""
     outs = out if isinstance(out, list) else [out]
     dirs = [d.parent for o in outs for d in sorted((o / "cells").glob("*/done.json"))]
     names = [d.name for d in dirs]
@@ -312,12 +315,12 @@ def evaluate(out: Path | list[Path], panel_dir: Path, reference_fn=None, split: 
         if not e.fault:
             by_bundle[e.bundle] += read_jsonl(d / "junctions.jsonl")
     cells, records, hours, checks = [], [], [], []
+    number = SPLIT if split is None else split
+    which = (number, tuple(splits)) if splits else number  # the split, and its panel's splits
     for d, e in entries.items():
         served = served_reference(d, panel_dir, e.bundle)
         ref = reference_fn(e) if reference_fn else served
-        c, r, h, k = entry_cells(
-            d, e, ref, follow_rates(by_bundle[e.bundle]), served, SPLIT if split is None else split
-        )
+        c, r, h, k = entry_cells(d, e, ref, follow_rates(by_bundle[e.bundle]), served, which)
         cells, records, hours = cells + c, records + r, hours + h
         checks += [{"entry": e.name, **x} for x in k]
     parts = {p: part_summary([c for c in cells if c["part"] == p]) for p in (DEV, HELD_OUT)}

@@ -21,7 +21,8 @@ from pathlib import Path
 
 from sncm.errors import SNCMError
 from sncm.evaluation.bench import add_workers_args, workers_from
-from sncm.evaluation.monitor_panel import DEV, HELD_OUT, PANEL, SPLIT, SPLITS, entry, load_panel
+from sncm.evaluation.monitor_panel import DEV, HELD_OUT, PANEL, SPLIT, SPLITS, entry, load_panel, read_panel
+from sncm.evaluation.monitor_replay import bundle_path
 
 
 def _run_parser() -> argparse.ArgumentParser:
@@ -29,7 +30,11 @@ def _run_parser() -> argparse.ArgumentParser:
         prog="sncm-bench monitor run", description="Drive the monitor evaluation's panel."
     )
     p.add_argument(
-        "--panel-dir", type=Path, required=True, help="what benchmarks/monitor_panel.sh made (bundles/)"
+        "--panel-dir",
+        type=Path,
+        nargs="+",
+        required=True,
+        help="folders holding bundles/<name> (an experiments/monitor_panel*.toml run's export stages)",
     )
     p.add_argument("--out", type=Path, required=True, help="results folder (cells/<entry>/...)")
     p.add_argument(
@@ -65,10 +70,16 @@ def _run(argv: list[str]) -> int:
     args = _run_parser().parse_args(argv)
     panel = load_panel(args.panel_file) if args.panel_file else PANEL
     names = [n.strip() for n in args.only.split(",")] if args.only else [e.name for e in panel]
-    plan = StreamPlan(corl_episodes=args.corl_episodes, hours_s=args.hours_s, max_probes=args.max_probes)
+    counts = {"corl_episodes": args.corl_episodes, "hours_s": args.hours_s, "max_probes": args.max_probes}
+    drive = (
+        read_panel(args.panel_file).drive
+        if args.panel_file and Path(args.panel_file).suffix != ".json"
+        else {}
+    )
+    plan = StreamPlan.from_drive(drive or {}, **counts)  # the panel file's conditions, the flags' counts
     for name in names:
         e = entry(name, panel)
-        bundle = args.panel_dir / "bundles" / e.bundle
+        bundle = bundle_path(args.panel_dir, e.bundle)
         if not (bundle / "manifest.json").exists():
             print(f"sncm-bench monitor: {name}: no bundle at {bundle} yet, skipped", file=sys.stderr)
             continue
@@ -99,7 +110,11 @@ def _report_parser() -> argparse.ArgumentParser:
         "score several together (then --results is needed)",
     )
     p.add_argument(
-        "--panel-dir", type=Path, default=Path("runs/panel"), help="where the bundles are (their references)"
+        "--panel-dir",
+        type=Path,
+        nargs="+",
+        default=[Path("runs/panel")],
+        help="folders holding bundles/<name> (their references)",
     )
     p.add_argument("--results", type=Path, default=None, help="where to write the report (default: --out)")
     p.add_argument(
@@ -126,6 +141,12 @@ def _report_parser() -> argparse.ArgumentParser:
         choices=[s.number for s in SPLITS],
         default=SPLIT,
         help="the split whose development / held-out parts the cells are in (evaluation/panels/grid.toml)",
+    )
+    p.add_argument(
+        "--panel-file",
+        type=Path,
+        default=None,
+        help="the panel file whose splits the cells fall in (default: the grid panel's)",
     )
     p.add_argument(
         "--from-records",
@@ -165,7 +186,8 @@ def _report(argv: list[str]) -> int:
         print(rebuild(dest))
         return 0
     ref = _design_reference(args) if args.demonstrations is not None else None
-    res = evaluate(args.out, args.panel_dir, (lambda e: ref) if ref is not None else None, args.split)
+    splits = read_panel(args.panel_file).splits if args.panel_file else None
+    res = evaluate(args.out, args.panel_dir, (lambda e: ref) if ref is not None else None, args.split, splits)
     res["split"] = args.split
     if ref is not None:
         dest.mkdir(parents=True, exist_ok=True)
@@ -185,7 +207,11 @@ def _pack(argv: list[str]) -> int:
     )
     p.add_argument("--out", type=Path, required=True, help="the folder `sncm-bench monitor run` wrote")
     p.add_argument(
-        "--panel-dir", type=Path, default=Path("runs/panel"), help="the bundles (their references)"
+        "--panel-dir",
+        type=Path,
+        nargs="+",
+        default=[Path("runs/panel")],
+        help="folders holding bundles/<name> (their references)",
     )
     p.add_argument("--dest", type=Path, required=True, help="where to write cells/<entry>/")
     p.add_argument(

@@ -22,6 +22,7 @@ so the offline replay (``monitor_report``) can be checked against the service it
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import secrets
@@ -61,7 +62,8 @@ FAULT_PROBES = 60  # the first probes of FAULT_JUNCTIONS a fault is driven on
 
 @dataclass(frozen=True)
 class StreamPlan:
-    """What one entry drives; the defaults are the panel's."""
+    """What one entry drives; the defaults are the grid panel's (a panel file's ``[drive]`` table
+    changes them: ``StreamPlan.from_drive``)."""
 
     junctions: tuple[tuple[str, tuple[int, ...]], ...] = JUNCTIONS
     corl_episodes: int = 1  # navigation_dynamic episodes per weather of each corl condition
@@ -70,21 +72,46 @@ class StreamPlan:
     hours_conditions: tuple[str, ...] = ("training", "new_weather")
     warmup: tuple[tuple[str, tuple[int, ...]], ...] = WARMUP
     max_probes: int | None = None  # at most this many probes per (condition, weathers) set (reduced panels)
+    hours_junctions: tuple[tuple[str, tuple[int, ...]], ...] = HOURS_JUNCTIONS
+    fault_junctions: tuple[tuple[str, tuple[int, ...]], ...] = FAULT_JUNCTIONS
+    timed_jitter: float = (
+        0.0  # entries at another control rate than 10 Hz: each step dt * (1 + u), |u| <= this
+    )
+
+    @classmethod
+    def from_drive(cls, drive: dict, **overrides) -> StreamPlan:
+        """A panel file's ``[drive]`` table: ``junctions = [["curves_training", [1]], ...]`` and the
+        other fields by name (conditions as lists)."""
+        sets = ("junctions", "hours_junctions", "fault_junctions", "warmup")
+        fields = {
+            k: tuple((str(c), tuple(int(w) for w in ws)) for c, ws in v)
+            if k in sets
+            else tuple(v)
+            if isinstance(v, list)
+            else v
+            for k, v in drive.items()
+        }
+        unknown = set(fields) - set(cls.__dataclass_fields__)
+        if unknown:
+            raise ValueError(f"[drive]: unknown fields {sorted(unknown)}")
+        return cls(**{**fields, **overrides})
 
 
 class _AgentPolicy:
-    """``Policy`` over ``/act`` that sends the current episode's agent id, through a camera fault."""
+    """``Policy`` over ``/act`` that sends the current episode's agent id (and, timed, the frame's
+    simulation time), through a camera fault."""
 
     def __init__(self, client: ActClient, fault: CameraFault | None) -> None:
         self.client = client
         self.fault = fault
         self.agent_id = "unset"
+        self.timestamp: float | None = None
         self.predicted_speed = None
 
     def act(self, frame: np.ndarray, speed: float, command: Command) -> tuple[float, float, float]:
         if self.fault is not None:
             frame = self.fault(frame)
-        r = self.client.act(frame, speed, command, agent_id=self.agent_id)
+        r = self.client.act(frame, speed, command, agent_id=self.agent_id, timestamp=self.timestamp)
         self.predicted_speed = r.predicted_speed
         return (r.steer, r.throttle, r.brake)
 
@@ -100,6 +127,7 @@ class MonitoredDriver:
         client = ActClient(spec.url, binary=True, image_format="raw", timeout=60.0)
         self.policy = _AgentPolicy(client, CameraFault(spec.fault) if spec.fault else None)
         self.agent = DrivingAgent(self.policy, spec.post)
+        self.timestamps = spec.timestamps
         self._n = 0
 
     @property
@@ -113,6 +141,8 @@ class MonitoredDriver:
             self.policy.fault.begin()
 
     def control(self, obs) -> Control:
+        if self.timestamps:  # the frame's simulation time: the monitor's clock at another control rate
+            self.policy.timestamp = float(obs.info.time)
         a = self.agent.act(obs.frame, obs.speed, obs.command)
         return Control(a.steer, a.throttle, a.brake)
 
@@ -126,6 +156,7 @@ class MonitoredSpec:
     prefix: str
     fault: str | None = None
     post: PostProcessConfig = field(default_factory=PostProcessConfig)
+    timestamps: bool = False  # send each frame's simulation time (entries at another control rate)
 
     def __call__(self) -> MonitoredDriver:
         return MonitoredDriver(self)
@@ -139,8 +170,19 @@ def episode_with_agent(spec, driver, scene, *, nocrash: bool = False) -> Episode
     return run_episode(spec, driver, scene, nocrash=nocrash).with_agent(driver.agent_id)
 
 
-def _probes(plan: tuple[tuple[str, tuple[int, ...]], ...], limit: int | None = None) -> list:
-    return [p for cond, ws in plan for p in build_probes((cond,), ws)[:limit]]
+def _world(entry, plan: StreamPlan) -> dict:
+    """The spec fields that put an entry's own vehicle and control rate in the simulator (none for
+    the car at 10 Hz, whose specs stay the grid panel's)."""
+    if entry.vehicle == "car" and entry.dt == 0.1:
+        return {}
+    return {"vehicle": entry.vehicle, "dt": entry.dt, "dt_jitter": plan.timed_jitter or None}
+
+
+def _probes(
+    sets: tuple[tuple[str, tuple[int, ...]], ...], limit: int | None = None, world: dict | None = None
+) -> list:
+    out = [p for cond, ws in sets for p in build_probes((cond,), ws)[:limit]]
+    return [dataclasses.replace(p, **world) for p in out] if world else out
 
 
 def _hours_episodes(condition: str, seconds: float) -> list:
@@ -160,16 +202,20 @@ def _hours_episodes(condition: str, seconds: float) -> list:
 
 def _drive_streams(entry, plan: StreamPlan, stream) -> None:
     """The entry's streams in order: a fault's warm-up, the junction probes, CoRL, the hours."""
-    fault = entry.fault
+    fault, world = entry.fault, _world(entry, plan)
+
+    def episodes(specs: list) -> list:
+        return [dataclasses.replace(e, **world) for e in specs] if world else specs
+
     if fault:
         limit = min(WARMUP_PROBES, plan.max_probes or WARMUP_PROBES)
-        stream("warmup", _probes(plan.warmup, limit), probe_with_agent, None)
+        stream("warmup", _probes(plan.warmup, limit, world), probe_with_agent, None)
     probes, limit = plan.junctions, plan.max_probes
     if fault:
-        probes, limit = FAULT_JUNCTIONS, min(FAULT_PROBES, plan.max_probes or FAULT_PROBES)
+        probes, limit = plan.fault_junctions, min(FAULT_PROBES, plan.max_probes or FAULT_PROBES)
     elif entry.hours:  # its truth: the new weather (the training town's is the same bundle's entry)
-        probes = HOURS_JUNCTIONS
-    stream("junctions", _probes(probes, limit), probe_with_agent, fault, reset=not fault)
+        probes = plan.hours_junctions
+    stream("junctions", _probes(probes, limit, world), probe_with_agent, fault, reset=not fault)
     if plan.corl_episodes and entry.corl:
         proto = Protocol(
             tasks=("navigation_dynamic",),
@@ -177,10 +223,10 @@ def _drive_streams(entry, plan: StreamPlan, stream) -> None:
             episodes=plan.corl_episodes,
             seed=3,
         )
-        stream("corl", build_episodes(proto), episode_with_agent, fault, reset=not fault)
+        stream("corl", episodes(build_episodes(proto)), episode_with_agent, fault, reset=not fault)
     if plan.hours_s and entry.hours:
         for cond in plan.hours_conditions:
-            stream(f"hours_{cond}", _hours_episodes(cond, plan.hours_s), episode_with_agent, None)
+            stream(f"hours_{cond}", episodes(_hours_episodes(cond, plan.hours_s)), episode_with_agent, None)
 
 
 def drive_entry(
@@ -213,7 +259,7 @@ def drive_entry(
             if reset:
                 client.reset_monitor()
             t0 = time.time()
-            spec = MonitoredSpec(srv.url, entry.name, name, fault)
+            spec = MonitoredSpec(srv.url, entry.name, name, fault, timestamps=bool(_world(entry, plan)))
             recs, stats = run_episodes(
                 specs,
                 spec,

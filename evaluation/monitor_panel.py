@@ -43,7 +43,7 @@ validation episodes, so every held-out entry is judged against the reference the
 with): its junction test in both towns and its CoRL stream (``best3``, so its training-condition
 hours have a truth), and its hours (``best3-hours``). ``SPLIT`` is 4 since they were driven (2026-12-21).
 
-Bundles are made by ``benchmarks/monitor_panel.sh`` under ``runs/panel/bundles/<bundle>``.
+Bundles are made by ``experiments/monitor_panel.toml`` (its export stages: ``<stage>/bundles/<bundle>``).
 
 The entries and the splits are data, ``panels/grid.toml`` beside this module (``load_panel`` reads it,
 or another panel file of the same form: TOML, or a JSON list of entries for a reduced panel).
@@ -104,7 +104,18 @@ class PanelEntry:
         if mine > number:
             raise ValueError(f"{self.name} is held out in split {mine}, not in split {number}")
         this = next(s for s in splits if s.number == number)
-        return HELD_OUT if mine == number or condition in this.held_out_conditions else DEV
+        held = condition in this.held_out_conditions or _town(condition) in this.held_out_conditions
+        return HELD_OUT if mine == number or held else DEV
+
+
+def _town(condition: str) -> str | None:
+    """The town of a protocol condition (a split may hold out a town: every condition in it)."""
+    from sncm.evaluation.protocol import condition as lookup
+
+    try:
+        return lookup(condition).town
+    except ValueError:
+        return None
 
 
 @dataclass(frozen=True)
@@ -112,6 +123,7 @@ class Panel:
     entries: tuple[PanelEntry, ...]
     splits: tuple[Split, ...]
     default_split: int
+    drive: dict = None  # the file's [drive] table: the streams' conditions (monitor_drive.StreamPlan)
 
 
 def read_panel(path=None) -> Panel:
@@ -129,7 +141,10 @@ def read_panel(path=None) -> Panel:
         )
         entries = tuple(PanelEntry(**e) for e in data.get("entry", []))
         return Panel(
-            entries, splits, int(data.get("default_split", max((s.number for s in splits), default=1)))
+            entries,
+            splits,
+            int(data.get("default_split", max((s.number for s in splits), default=1))),
+            dict(data.get("drive", {})),
         )
     except (OSError, ValueError, TypeError) as exc:
         raise ValueError(f"cannot read the panel file {path or GRID_PANEL}: {exc}") from None

@@ -112,9 +112,17 @@ def load_reference(path: Path) -> MonitorReference | None:
     return None if raw is None else MonitorReference.model_validate(raw)
 
 
-def served_reference(cell_dir: Path, panel_dir: Path, bundle: str) -> MonitorReference | None:
+def bundle_path(panel_dir: Path | list[Path], name: str) -> Path:
+    """A panel bundle's folder: ``<dir>/bundles/<name>`` in the first of the panel folders that has it
+    (several: an experiment's export stages, each holding some of the bundles), else in the first."""
+    dirs = [Path(d) for d in panel_dir] if isinstance(panel_dir, list | tuple) else [Path(panel_dir)]
+    found = [d / "bundles" / name for d in dirs if (d / "bundles" / name / "manifest.json").exists()]
+    return (found or [dirs[0] / "bundles" / name])[0]
+
+
+def served_reference(cell_dir: Path, panel_dir: Path | list[Path], bundle: str) -> MonitorReference | None:
     """The reference the entry's service ran with: its bundle's, or the packed copy beside the traffic."""
-    manifest = panel_dir / "bundles" / bundle / "manifest.json"
+    manifest = bundle_path(panel_dir, bundle) / "manifest.json"
     if manifest.exists():
         return load_reference(manifest)
     if (cell_dir / SERVED_REFERENCE).exists():
@@ -131,7 +139,7 @@ def _pack_traffic(src: Path, dest: Path) -> None:
                 )
 
 
-def pack(out: Path, panel_dir: Path, dest: Path) -> list[str]:
+def pack(out: Path, panel_dir: Path | list[Path], dest: Path) -> list[str]:
     """Copy every finished entry's records under ``out/cells`` to ``dest/cells`` in a form to commit:
     the traffic log gzipped and rounded (``TrafficRow.packed``), the probe and episode records, the
     live views, meta and the served reference (as served: the bundle manifest's own JSON). ``report
@@ -154,7 +162,7 @@ def pack(out: Path, panel_dir: Path, dest: Path) -> list[str]:
             elif f.name.startswith("monitor_") or f.name in ("meta.json", "done.json"):
                 shutil.copyfile(f, to / f.name)
         _pack_traffic(src / TRAFFIC_FILE, to / PACKED_TRAFFIC)
-        manifest = panel_dir / "bundles" / meta["bundle"] / "manifest.json"
+        manifest = bundle_path(panel_dir, meta["bundle"]) / "manifest.json"
         if manifest.exists():
             ref = json.loads(manifest.read_text()).get("monitor")
             if ref is not None:

@@ -99,10 +99,16 @@ class EpisodeSpec:
     route_length_m: float
     n_turns: int
     time_budget_s: float
+    # the ego and its control rate when not the world's default (the car at 10 Hz): a van driven at
+    # 20 Hz with uneven steps is another episode (None in every grid spec, whose fingerprints stay)
+    vehicle: str | None = None
+    dt: float | None = None
+    dt_jitter: float | None = None
 
     def fingerprint(self) -> str:
         """A short hash of the spec: a resumed results file must hold the same episodes."""
-        return hashlib.sha256(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:16]
+        doc = {k: v for k, v in asdict(self).items() if v is not None}
+        return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -53,7 +53,7 @@ FROZEN_COMMIT_FILE = "COMMIT"  # beside the package in a frozen install: the com
 
 
 def source_commit() -> tuple[str | None, bool | None]:
-    """(commit, dirty) of the code that runs: a frozen install (``benchmarks/freeze.sh``: ``pip install
+    """(commit, dirty) of the code that runs: a frozen install (a ``pip install
     --target DIR`` of a clean checkout) names its commit in ``DIR/COMMIT`` (dirty False), read first
     because DIR may lie inside some other git checkout; else the git checkout the package runs from;
     else (None, None)."""

@@ -5,6 +5,7 @@ sncm demo --quick --out runs/quick   # a smoke run of about 2 minutes
 sncm study --out runs/study          # SNCM against CIL (see sncm.workflows.study)
 sncm study report runs/study         # merge finished study runs into the report
 sncm study pack runs/study DEST      # the finished jobs' records (no data, no models), to commit
+sncm study job / assemble ...        # a study run as an experiment, laid out for the report (experiments/study_converged.toml)
 sncm experiment run experiments/F.toml [--quick] [--ray [ADDRESS]]   # stages keyed by their inputs
 """
 
@@ -67,6 +68,10 @@ def main(argv: list[str] | None = None) -> int:
         from sncm.workflows.study_report import main as report
 
         return report(argv[2:])
+    if argv[:2] in (["study", "job"], ["study", "assemble"]):
+        from sncm.workflows.study_assemble import main as assemble
+
+        return assemble(argv[1:])
     if argv[:2] == ["study", "pack"]:
         from sncm.workflows.study_pack import main as pack
 

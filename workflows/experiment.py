@@ -18,6 +18,17 @@ with arguments filled from the settings and from the output folders of the stage
     run = "sncm-train --data {expert} --out {out} --steps {steps}"
     cpus = 2
 
+**Matrices** (``[matrix.<name>]``, the product of its axes) repeat a stage once per cell: a stage
+with ``foreach = "jobs"`` (or a list of matrix names) becomes ``train@cil-seed0``, ... An axis value
+that is a table binds its keys (``arm = [{arm = "cil", matching_weight = 0.0}, ...]``), a plain value
+binds the axis's name (``seed = [0, 1, 2]``); the cell's values override the settings in that
+stage's ``run``. A repeated stage that needs another repeated stage gets the same cell's; a stage
+without ``foreach`` that needs a repeated stage waits for every cell and ``{<stage>}`` fills with
+all their folders, space-separated. A need ``"train@{run}"`` is one cell of another stage, named by
+this cell's values (``{train}`` in ``run``). ``[quick.matrix.<name>]`` replaces a matrix in a QUICK run.
+
+A stage's ``env`` (a table) sets environment variables for its command; they are part of its key.
+
 In ``run``: ``{out}`` is the stage's own output folder, ``{<stage>}`` a needed stage's folder,
 ``{last:<stage>:<glob>}`` the last file (name order) matching ``glob`` in it, ``{<setting>}`` a setting,
 ``{if_out:<glob>:<text>}`` the text when the stage's own folder already holds a match (``--resume`` for a
@@ -78,6 +89,19 @@ class Stage:
     needs: tuple[str, ...] = ()
     cpus: float = 1.0
     result: bool = False  # an evaluation: its first finish fixes a frozen experiment's settings
+    foreach: tuple[str, ...] = ()  # matrices this stage repeats over (expanded by ``load``)
+    values: tuple[tuple[str, object], ...] = ()  # an expanded stage's matrix cell
+    refs: tuple[
+        tuple[str, tuple[str, ...]], ...
+    ] = ()  # a needed stage's name -> the expanded stages it means
+    env: tuple[tuple[str, str], ...] = ()  # environment variables of its command (part of its key)
+
+    def folders_of(self, need: str) -> tuple[str, ...]:
+        return dict(self.refs).get(need, (need,))
+
+    def settings(self, settings: dict) -> dict:
+        """The experiment's settings with this stage's matrix cell over them."""
+        return {**settings, **dict(self.values)}
 
 
 @dataclass
@@ -111,13 +135,26 @@ def load(path: Path, quick: bool = False, changes: dict[str, str] | None = None)
         data = tomllib.loads(Path(path).read_text())
     except (OSError, tomllib.TOMLDecodeError) as exc:
         raise ExperimentError(f"cannot read the experiment {path}: {exc}") from None
-    settings = _override(
-        {**data.get("settings", {}), **(data.get("quick", {}) if quick else {})}, changes or {}
-    )
+    quick_part = dict(data.get("quick", {})) if quick else {}
+    matrices = {**data.get("matrix", {}), **quick_part.pop("matrix", {})}  # [quick.matrix.x] replaces x
+    settings = _override({**data.get("settings", {}), **quick_part}, changes or {})
     try:
-        stages = [Stage(**{**s, "needs": tuple(s.get("needs", ()))}) for s in data.get("stage", [])]
+        stages = [
+            Stage(
+                **{
+                    **s,
+                    "needs": tuple(s.get("needs", ())),
+                    "foreach": (s["foreach"],)
+                    if isinstance(s.get("foreach"), str)
+                    else tuple(s.get("foreach", ())),
+                    "env": tuple(sorted((str(k), str(v)) for k, v in s.get("env", {}).items())),
+                }
+            )
+            for s in data.get("stage", [])
+        ]
     except TypeError as exc:
         raise ExperimentError(f"{path}: a stage has an unknown or missing field ({exc})") from None
+    stages = expand(stages, _matrices(matrices, path))
     exp = Experiment(
         data.get("name", Path(path).stem),
         settings,
@@ -130,6 +167,92 @@ def load(path: Path, quick: bool = False, changes: dict[str, str] | None = None)
     return exp
 
 
+def _matrices(raw: dict, path) -> dict[str, list[tuple[str, dict]]]:
+    """Each ``[matrix.<name>]`` as its cells: (label, values), the product of its axes in order."""
+    import itertools
+
+    out = {}
+    for name, axes in raw.items():
+        if (
+            not isinstance(axes, dict)
+            or not axes
+            or not all(isinstance(v, list) and v for v in axes.values())
+        ):
+            raise ExperimentError(f"{path}: matrix {name!r} must map each axis to a non-empty list")
+        options = []
+        for axis, items in axes.items():
+            opts = []
+            for item in items:
+                if isinstance(item, dict):
+                    if not item:
+                        raise ExperimentError(f"{path}: matrix {name!r}, axis {axis!r}: an empty table")
+                    opts.append((str(next(iter(item.values()))), dict(item)))
+                else:
+                    opts.append((f"{axis}{item}", {axis: item}))
+            options.append(opts)
+        out[name] = [
+            ("-".join(label for label, _ in cell), {k: v for _, vals in cell for k, v in vals.items()})
+            for cell in itertools.product(*options)
+        ]
+    return out
+
+
+def expand(stages: list[Stage], matrices: dict[str, list[tuple[str, dict]]]) -> list[Stage]:
+    """Stages with ``foreach`` repeated per matrix cell, and every ``needs`` resolved to the expanded
+    stages it means (the same cell's, or every cell's for a stage without ``foreach``)."""
+    cells_of: dict[str, list[tuple[str, dict]]] = {}
+    for st in stages:
+        unknown = [m for m in st.foreach if m not in matrices]
+        if unknown:
+            raise ExperimentError(
+                f"stage {st.name}: foreach {unknown}: no such matrix; matrices: {sorted(matrices)}"
+            )
+        cells = [c for m in st.foreach for c in matrices[m]]
+        labels = [label for label, _ in cells]
+        if len(set(labels)) != len(labels):
+            raise ExperimentError(f"stage {st.name}: its matrices' cells repeat a label: {labels}")
+        cells_of[st.name] = cells
+    out = []
+    for st in stages:
+        for label, values in cells_of[st.name] or [(None, {})]:
+            refs = []
+            for need in st.needs:
+                if "@" in need:  # one named cell ("train@{run}": the cell this cell's values name)
+                    try:
+                        one = need.format(**values)
+                    except KeyError as exc:
+                        raise ExperimentError(
+                            f"stage {st.name}: needs {need!r}: no value {exc} in its cell"
+                        ) from None
+                    refs.append((need.split("@")[0], (one,)))
+                    continue
+                theirs = cells_of.get(need)
+                if not theirs:
+                    refs.append((need, (need,)))
+                elif label is None:
+                    refs.append((need, tuple(f"{need}@{lb}" for lb, _ in theirs)))
+                elif label in {lb for lb, _ in theirs}:
+                    refs.append((need, (f"{need}@{label}",)))
+                else:
+                    raise ExperimentError(
+                        f"stage {st.name}@{label} needs {need!r}, which has no cell {label!r}"
+                    )
+            out.append(
+                Stage(
+                    name=st.name if label is None else f"{st.name}@{label}",
+                    run=st.run,
+                    needs=tuple(n for _, names in refs for n in names),
+                    cpus=st.cpus,
+                    result=st.result,
+                    foreach=st.foreach,
+                    values=tuple(sorted(values.items())),
+                    refs=tuple(refs),
+                    env=st.env,
+                )
+            )
+    return out
+
+
 def _check(exp: Experiment) -> None:
     names = [s.name for s in exp.stages]
     if len(set(names)) != len(names):
@@ -140,13 +263,17 @@ def _check(exp: Experiment) -> None:
         for need in s.needs:
             if need not in names or names.index(need) >= names.index(s.name):
                 raise ExperimentError(f"stage {s.name} needs {need!r}, which is not a stage listed before it")
+        needed = dict(s.refs)
         for f in _FIELD.findall(s.run):
             head = f.split(":")[1] if f.startswith("last:") else "out" if f.startswith("if_out:") else f
-            if head != "out" and head not in s.needs and head not in exp.settings:
+            if head != "out" and head not in needed and head not in s.settings(exp.settings):
                 raise ExperimentError(f"stage {s.name}: {{{f}}} is neither out, a needed stage nor a setting")
+            if f.startswith("last:") and len(needed.get(head, ())) > 1:
+                raise ExperimentError(f"stage {s.name}: {{{f}}} names one file of a stage with many cells")
 
 
 def _used_settings(stage: Stage, settings: dict) -> dict:
+    settings = stage.settings(settings)
     return {k: settings[k] for k in sorted(settings) if "{" + k + "}" in stage.run}
 
 
@@ -166,6 +293,7 @@ def stage_key(stage: Stage, settings: dict, upstream: dict[str, dict]) -> str:
     """The stage's key: its command template, the settings it uses, the needed stages' keys and digests."""
     doc = {
         "run": stage.run,
+        **({"env": dict(stage.env)} if stage.env else {}),
         "settings": _used_settings(stage, settings),
         "needs": {n: [upstream[n]["key"], upstream[n]["digest"]] for n in stage.needs},
     }
@@ -174,6 +302,9 @@ def stage_key(stage: Stage, settings: dict, upstream: dict[str, dict]) -> str:
 
 def command(stage: Stage, settings: dict, out: Path, folders: dict[str, Path]) -> list[str]:
     """The stage's argv with every field filled."""
+
+    settings = stage.settings(settings)
+    needed = dict(stage.refs)
 
     def fill(m: re.Match) -> str:
         f = m.group(1)
@@ -184,11 +315,14 @@ def command(stage: Stage, settings: dict, out: Path, folders: dict[str, Path]) -
             return text if any(out.glob(pattern)) else ""
         if f.startswith("last:"):
             _, name, pattern = f.split(":", 2)
-            found = sorted(folders[name].glob(pattern))
+            folder = folders[stage.folders_of(name)[0]]
+            found = sorted(folder.glob(pattern))
             if not found:
-                raise ExperimentError(f"stage {stage.name}: nothing matches {pattern} in {folders[name]}")
+                raise ExperimentError(f"stage {stage.name}: nothing matches {pattern} in {folder}")
             return str(found[-1])
-        return str(folders[f]) if f in folders else str(settings[f])
+        if f in needed:
+            return " ".join(shlex.quote(str(folders[n])) for n in needed[f])
+        return str(settings[f])
 
     return shlex.split(_FIELD.sub(fill, stage.run))
 
@@ -274,7 +408,7 @@ class Runner:
                 self.say(f"[{stage.name}] done before ({out.name})")
                 continue
             self.say(f"[{stage.name}] running in {out}")
-            rec = run_stage(command(stage, self.exp.settings, out, self.folders), out)
+            rec = run_stage(command(stage, self.exp.settings, out, self.folders), out, env=dict(stage.env))
             self.done[stage.name] = _record(self.exp, self.root, stage, out, key, rec)
             self.folders[stage.name] = out
         return self.done
@@ -304,7 +438,11 @@ class Runner:
                     continue
                 self.say(f"[{stage.name}] submitted ({stage.cpus:g} CPU) -> {out}")
                 cmd = command(stage, self.exp.settings, out, self.folders)
-                pending[task.options(num_cpus=stage.cpus).remote(cmd, str(out))] = (stage, key, out)
+                pending[task.options(num_cpus=stage.cpus).remote(cmd, str(out), dict(stage.env))] = (
+                    stage,
+                    key,
+                    out,
+                )
             if not pending:
                 if left:
                     raise ExperimentError(
@@ -323,13 +461,13 @@ class Runner:
         return self.done
 
 
-def _ray_stage(cmd: list[str], out: str) -> dict:
+def _ray_stage(cmd: list[str], out: str, env: dict | None = None) -> dict:
     """A stage as a Ray task: the command runs with the code of the run's wheel (this task's
     ``py_modules``), whatever is installed where the task lands."""
     import sncm
 
     code_root = str(Path(sncm.__file__).resolve().parents[1])
-    rec = run_stage(cmd, Path(out), env={"PYTHONPATH": code_root, "PYTHONSAFEPATH": "1"})
+    rec = run_stage(cmd, Path(out), env={**(env or {}), "PYTHONPATH": code_root, "PYTHONSAFEPATH": "1"})
     return {**rec, "code": code_root}  # where the stage's sncm came from: the run's wheel, unpacked by Ray
 
 

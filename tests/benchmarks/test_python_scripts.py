@@ -1,4 +1,4 @@
-"""Every Python script under benchmarks/ (and the list of shell scripts) has a smoke run."""
+"""Every Python script under benchmarks/ has a smoke run (the long recipes are experiment files: tests/workflows)."""
 
 from __future__ import annotations
 
@@ -39,20 +39,12 @@ QUICK: dict[str, tuple[list[str], str]] = {
         "RSS",
     ),
 }
-SHELL = (  # each its own module: test_<name>_script.py
-    "dagger_recipe.sh",
-    "freeze.sh",
-    "monitor_panel.sh",
-    "nocrash_recipe.sh",
-    "nocrash_eval.sh",
-    "study_converged.sh",
-    "study_converged_restore.sh",
-)
 
 
 def test_every_benchmark_script_has_a_smoke_run(bench) -> None:
     scripts = sorted(p.name for p in bench.iterdir() if p.suffix in (".py", ".sh"))
-    assert scripts == sorted([*QUICK, *SHELL]), "a benchmarks/ script without a smoke run here"
+    # the long recipes are experiment files (experiments/*.toml, tests/workflows), not shell scripts
+    assert scripts == sorted(QUICK), "a benchmarks/ script without a smoke run here"
 
 
 @pytest.mark.slow

@@ -42,6 +42,78 @@ def test_a_changed_setting_changes_only_the_keys_that_depend_on_it():
         ex.load(RECIPE, changes={"steps": "many"})
 
 
+MATRIX = """
+name = "m"
+[settings]
+matching_weight = 0.1
+steps = 10
+[matrix.jobs]
+arm = [{arm = "cil", matching_weight = 0.0}, {arm = "sncm", matching_weight = 0.1}]
+seed = [0, 1]
+[matrix.curve]
+arm = [{arm = "sncm"}]
+seed = [3]
+[[stage]]
+name = "data"
+run = "sncm-sim collect --out {out}"
+[[stage]]
+name = "train"
+foreach = ["jobs", "curve"]
+needs = ["data"]
+run = "sncm-train --data {data} --out {out} --seed {seed} --matching-weight {matching_weight} --steps {steps}"
+[[stage]]
+name = "bundle"
+foreach = "jobs"
+needs = ["train"]
+run = "sncm-export {last:train:checkpoints/step_*.pt} --out {out}"
+[[stage]]
+name = "report"
+needs = ["bundle"]
+run = "sncm study report {bundle} --out {out}"
+"""
+
+
+def test_a_matrix_repeats_stages_per_cell_and_joins_them_where_one_stage_needs_all(tmp_path):
+    f = tmp_path / "m.toml"
+    f.write_text(MATRIX)
+    exp = ex.load(f)
+    names = [s.name for s in exp.stages]
+    assert names == [
+        "data",
+        "train@cil-seed0",
+        "train@cil-seed1",
+        "train@sncm-seed0",
+        "train@sncm-seed1",
+        "train@sncm-seed3",
+        "bundle@cil-seed0",
+        "bundle@cil-seed1",
+        "bundle@sncm-seed0",
+        "bundle@sncm-seed1",
+        "report",
+    ]
+    by = {s.name: s for s in exp.stages}
+    assert by["bundle@sncm-seed1"].needs == ("train@sncm-seed1",)  # the same cell's
+    assert by["report"].needs == tuple(n for n in names if n.startswith("bundle@"))  # every cell's
+    folders = {n: tmp_path / n for n in names}
+    cmd = ex.command(by["train@cil-seed1"], exp.settings, tmp_path / "o", folders)
+    assert cmd[cmd.index("--matching-weight") + 1] == "0.0" and cmd[cmd.index("--seed") + 1] == "1"
+    assert cmd[cmd.index("--data") + 1] == str(tmp_path / "data")
+    curve = ex.command(by["train@sncm-seed3"], exp.settings, tmp_path / "o", folders)
+    assert curve[curve.index("--matching-weight") + 1] == "0.1"  # the setting, where the cell has none
+    report = ex.command(by["report"], exp.settings, tmp_path / "o", folders)
+    assert report[3:7] == [str(folders[n]) for n in names if n.startswith("bundle@")]
+    k = keys(exp)
+    assert len({k[n] for n in names}) == len(names)  # every cell its own key
+    assert keys(ex.load(f, changes={"steps": "11"}))["data"] == k["data"]
+    other = MATRIX.replace("[matrix.curve]", '[matrix.other]\narm = [{arm = "x"}]\n[matrix.curve]')
+    f.write_text(other.replace('foreach = "jobs"', 'foreach = "other"'))
+    with pytest.raises(ex.ExperimentError, match="no cell 'x'"):
+        ex.load(f)
+    f.write_text(MATRIX.replace('foreach = "jobs"', 'foreach = "nope"'))
+    with pytest.raises(ex.ExperimentError, match="no such matrix"):
+        ex.load(f)
+
+
 def test_bad_files_are_refused_with_the_reason(tmp_path):
     cases = {
         'name = "x"\n[[stage]]\nname = "a"\nrun = "rm -rf /"\n': "one of",

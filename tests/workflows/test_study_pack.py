@@ -1,6 +1,6 @@
-"""``sncm study pack`` and the converged study's report parts, on a study folder laid out as
-``benchmarks/study_converged.sh`` lays it out (two arms x two seeds, curve points, a curve-only
-seed), its rows real records of the project's committed evaluations with outcomes redrawn per run."""
+"""``sncm study pack`` and the converged study's report parts, on a study folder laid out as the
+converged study lays it out (``sncm study assemble``; a shell script before: two arms x two seeds,
+curve points, a curve-only seed), its rows real records of the project's committed evaluations with outcomes redrawn per run."""
 
 from __future__ import annotations
 
