@@ -417,13 +417,10 @@ class Runner:
         import ray
 
         if not ray.is_initialized():
-            ray.init(
-                address=address,
-                include_dashboard=False,
-                log_to_driver=False,
-                runtime_env={"py_modules": [str(wheel)]},
-            )
-        task = ray.remote(_ray_stage)
+            ray.init(address=address, include_dashboard=False, log_to_driver=False)
+        # the code every stage runs: the run's wheel, per task (so a driver already connected to a
+        # cluster, as a test or a notebook is, fixes it too)
+        task = ray.remote(_ray_stage).options(runtime_env={"py_modules": [str(wheel)]})
         pending: dict = {}
         left = list(self.exp.stages)
         while left or pending:

@@ -79,6 +79,13 @@ try:
     )  # fmt: skip
 except EpisodeTaskError as exc:
     stopped = str(exc)
+# an experiment on the same cluster (one cluster for every Ray check): its stages as Ray tasks, the
+# code of each fixed by the run's wheel, not by this checkout
+from sncm.workflows import experiment  # noqa: E402
+
+tiny = Path(__file__).resolve().parents[1] / "workflows" / "tiny_experiment.toml"
+exp_done = experiment.run(tiny, out / "experiment", ray=cluster.address, progress=lambda *_: None)
+checkout = str(Path(__file__).resolve().parents[2])
 listening = subprocess.run(["ss", "-Htan"], capture_output=True, text=True).stdout.split("\n")
 ray.shutdown()
 cluster.shutdown()
@@ -109,6 +116,9 @@ print(
                 json.loads(line)["id"] for line in (out / "continue.jsonl").read_text().splitlines()
             ],
             "stopped": stopped,
+            "experiment_stages": sorted(exp_done),
+            "experiment_code": sorted({d["code"] for d in exp_done.values()}),
+            "checkout": checkout,
         }
     )
 )

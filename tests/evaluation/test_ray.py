@@ -1,8 +1,10 @@
 """Evaluations on Ray: a real two-node cluster inside a loopback-only network namespace (``unshare
 -n``, only ``lo`` up: on these machines Ray's address detection must not see another interface)
 drives a reduced evaluation; the worker node is killed mid-run and every episode still comes back
-exactly once, equal to a local run of the same episodes (the simulator is deterministic), and
-nothing of the cluster talks to an address but loopback."""
+exactly once, equal to a local run of the same episodes (the simulator is deterministic); a task
+that raises is reported or skipped as the flag says; an experiment's stages run on the same cluster
+(one cluster for every Ray check) with the code of the run's wheel; and nothing of the cluster talks
+to an address but loopback."""
 
 from __future__ import annotations
 
@@ -37,6 +39,9 @@ def test_a_worker_node_killed_mid_run_loses_and_duplicates_no_episode(tmp_path):
     # a task that raises: reported with its episode id; the run goes on or stops as the flag says
     assert got["failing"] not in got["continue_ids"]
     assert len(got["continue_ids"]) == 1 and got["stopped"] and got["failing"] in got["stopped"]
+    # an experiment's stages on the same cluster, their code the run's wheel (not this checkout)
+    assert got["experiment_stages"] == ["corl", "demonstrations", "more"]
+    assert got["experiment_code"] and not any(c.startswith(got["checkout"]) for c in got["experiment_code"])
     assert set(got["addresses"]) <= {"127.0.0.1", "[::ffff:127.0.0.1]", "*", "0.0.0.0", "[::]", "[::1]"}, got[
         "addresses"
     ]
