@@ -416,11 +416,18 @@ class Runner:
     def run_ray(self, address: str | None, wheel: Path) -> dict[str, dict]:
         import ray
 
-        if not ray.is_initialized():
-            ray.init(address=address, include_dashboard=False, log_to_driver=False)
-        # the code every stage runs: the run's wheel, per task (so a driver already connected to a
-        # cluster, as a test or a notebook is, fixes it too)
-        task = ray.remote(_ray_stage).options(runtime_env={"py_modules": [str(wheel)]})
+        if ray.is_initialized():  # Ray takes a local wheel only at the job level (ray.init)
+            raise ExperimentError(
+                "this process is already connected to Ray: an experiment is its own Ray job, whose code "
+                "is the run's wheel; run `sncm experiment run FILE --ray ADDRESS` from its own process"
+            )
+        ray.init(
+            address=address,
+            include_dashboard=False,
+            log_to_driver=False,
+            runtime_env={"py_modules": [str(wheel)]},
+        )
+        task = ray.remote(_ray_stage)
         pending: dict = {}
         left = list(self.exp.stages)
         while left or pending:
@@ -458,12 +465,22 @@ class Runner:
         return self.done
 
 
+def wheel_dir() -> str:
+    """Where Ray unpacked the run's wheel for this task: the ``PYTHONPATH`` entry of the job's
+    ``py_modules`` that holds an ``sncm`` package (not ``sncm.__file__``: in a worker started from a
+    checkout, the driver's working directory comes first on ``sys.path`` and its sncm/ shadows it)."""
+    for entry in os.environ.get("PYTHONPATH", "").split(os.pathsep):
+        if entry and (Path(entry) / "sncm" / "__init__.py").exists():
+            return str(Path(entry).resolve())
+    raise ExperimentError("no py_modules entry holding sncm on this Ray worker's PYTHONPATH")
+
+
 def _ray_stage(cmd: list[str], out: str, env: dict | None = None) -> dict:
     """A stage as a Ray task: the command runs with the code of the run's wheel (this task's
     ``py_modules``), whatever is installed where the task lands."""
-    import sncm
-
-    code_root = str(Path(sncm.__file__).resolve().parents[1])
+    code_root = wheel_dir()
+    # PYTHONSAFEPATH: the command's `python -c` does not put its working directory first on sys.path
+    # (a checkout's own sncm/ would shadow the wheel), so it imports the wheel's sncm
     rec = run_stage(cmd, Path(out), env={**(env or {}), "PYTHONPATH": code_root, "PYTHONSAFEPATH": "1"})
     return {**rec, "code": code_root}  # where the stage's sncm came from: the run's wheel, unpacked by Ray
 

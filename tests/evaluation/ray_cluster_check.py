@@ -81,10 +81,14 @@ except EpisodeTaskError as exc:
     stopped = str(exc)
 # an experiment on the same cluster (one cluster for every Ray check): its stages as Ray tasks, the
 # code of each fixed by the run's wheel, not by this checkout
-from sncm.workflows import experiment  # noqa: E402
-
+# (its own driver process, as a user's `sncm experiment run --ray ADDRESS` is)
 tiny = Path(__file__).resolve().parents[1] / "workflows" / "tiny_experiment.toml"
-exp_done = experiment.run(tiny, out / "experiment", ray=cluster.address, progress=lambda *_: None)
+exp_root = out / "experiment"
+cli = [sys.executable, "-m", "sncm.workflows.cli", "experiment", "run", str(tiny), "--out", str(exp_root)]
+exp_run = subprocess.run([*cli, "--ray", cluster.address], capture_output=True, text=True, timeout=600)
+if exp_run.returncode != 0:
+    sys.exit(f"the experiment on Ray failed: {exp_run.stderr[-2000:]}")
+exp_done = {p.parent.name.rsplit("-", 1)[0]: json.loads(p.read_text()) for p in exp_root.glob("*/done.json")}
 checkout = str(Path(__file__).resolve().parents[2])
 listening = subprocess.run(["ss", "-Htan"], capture_output=True, text=True).stdout.split("\n")
 ray.shutdown()
