@@ -130,10 +130,19 @@ def study_documents(a: argparse.Namespace, jobs: list[dict], curve_jobs: list[di
     return json.loads(json.dumps(study)), protocol  # as the files hold them (lists, not tuples)
 
 
+def _job(folder: str) -> tuple[Path, dict]:
+    """A job's folder and its done.json: an experiment stage's folder holds it as ``job/`` (the
+    stage's own done.json is the engine's record), a plain folder is the job itself."""
+    folder = Path(folder)
+    if (folder / "job" / DONE_FILE).exists():
+        folder = folder / "job"
+    return folder, json.loads((folder / DONE_FILE).read_text())
+
+
 def assemble(a: argparse.Namespace) -> Path:
     out = Path(a.out)
-    jobs = [(Path(j), json.loads((Path(j) / DONE_FILE).read_text())) for j in a.jobs]
-    curve_jobs = [(Path(j), json.loads((Path(j) / DONE_FILE).read_text())) for j in a.curve_jobs]
+    jobs = [_job(j) for j in a.jobs]
+    curve_jobs = [_job(j) for j in a.curve_jobs]
     study, protocol = study_documents(a, [d for _, d in jobs], [d for _, d in curve_jobs])
     out.mkdir(parents=True, exist_ok=True)
     (out / SETTINGS_FILE).write_text(json.dumps(study, indent=1) + "\n")
