@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.sncm-installed
 OUT ?= runs/demo
 
-.PHONY: install test test-fast lint system-deps demo demo-quick bench clean proto
+.PHONY: install test test-fast test-long lint system-deps demo demo-quick bench clean proto
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -40,11 +40,16 @@ system-deps:
 TEST_JOBS ?= 2
 PYTEST_ARGS ?=
 test: install lint system-deps
-	$(PY) -m pytest -q -n $(TEST_JOBS) --dist loadfile --no-loadscope-reorder --durations=15 $(PYTEST_ARGS)
+	$(PY) -m pytest -q -n $(TEST_JOBS) --dist loadfile --no-loadscope-reorder --durations=15 -m "not long" $(PYTEST_ARGS)
 
 # The suite without the tests marked slow (end-to-end runs): for a developer's edit-test loop.
 test-fast: install lint
-	$(PY) -m pytest -q -n $(TEST_JOBS) --dist loadfile --no-loadscope-reorder -m "not slow"
+	$(PY) -m pytest -q -n $(TEST_JOBS) --dist loadfile --no-loadscope-reorder -m "not slow and not long"
+
+# The experiments' whole QUICK variants (the converged study's: the NoCrash recipe's stages per cell,
+# the curve, the end point, the report), 10-25 minutes each on 2 cores: before a change to a recipe.
+test-long: install
+	$(PY) -m pytest -q -m long --durations=15
 
 demo: install
 	$(VENV)/bin/sncm demo --out $(OUT)

@@ -83,7 +83,7 @@ def test_the_study_frozen_and_its_cells():
             assert s.run == recipe[base], base
 
 
-@pytest.mark.slow
+@pytest.mark.long
 def test_the_studys_quick_variant_runs_into_a_report(tmp_path):
     root = tmp_path / "study"
     cmd = [
