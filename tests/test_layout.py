@@ -74,6 +74,7 @@ LAZY_OK = {
     ("clients", "carla_agent.py"): ("sncm.simulator",),
     ("workflows", "demo.py"): ("sncm.training", "sncm.export"),
     ("workflows", "study.py"): ("sncm.training", "sncm.export"),
+    ("workflows", "study_assemble.py"): ("sncm.training",),  # a job's checkpoint and curves (sncm study job)
     ("workflows", "visualize.py"): ("torch", "sncm.training"),
 }
 

@@ -26,8 +26,6 @@ import sys
 from pathlib import Path
 
 from sncm import machine, provenance
-from sncm.training.checkpoint import list_checkpoints, load_checkpoint
-from sncm.training.metrics import read_csv
 from sncm.workflows.study import DONE_FILE, SETTINGS_FILE, StudySettings
 
 PROTOCOL_FILE = "protocol.json"
@@ -44,6 +42,8 @@ def _link(target: Path | None, at: Path) -> None:
 
 def _merged_csv(folders: list[Path], name: str, out: Path) -> None:
     """The training stages' rows of ``name`` in step order, one row per step (a later stage's wins)."""
+    from sncm.training.metrics import read_csv  # torch-free, but training's: lazily (tests/test_layout.py)
+
     rows: dict[int, dict] = {}
     for f in folders:
         for r in read_csv(f / name, missing_ok=True):
@@ -59,6 +59,8 @@ def _merged_csv(folders: list[Path], name: str, out: Path) -> None:
 
 
 def write_job(a: argparse.Namespace) -> Path:
+    from sncm.training.checkpoint import list_checkpoints, load_checkpoint
+
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     trains = [Path(t) for t in a.train]
