@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import io
 import logging
+import os
 import warnings
 from pathlib import Path
 
@@ -52,13 +53,48 @@ _ONNX_DTYPES = {
 }
 
 
+# torch.onnx's dynamo exporter builds its registry of ATen -> ONNX Script functions (thousands of them)
+# anew on every call: about a fifth of a bundle's export on 2 cores, five times per bundle. The
+# registry depends only on the opset and is only read by an export without a custom translation
+# table (ours), so one per process serves every graph. Reached through torch 2.13's private
+# ``_registration`` (torch is pinned); without it each call builds its own, as before.
+# SNCM_EXPORT_SHARED_REGISTRY=0 turns it off (tests/export/test_registry_cache.py compares the bytes).
+_REGISTRIES: dict = {}
+
+
+@contextlib.contextmanager
+def _shared_registry():
+    try:
+        from torch.onnx._internal.exporter import _registration
+
+        original = _registration.ONNXRegistry.__dict__["from_torchlib"]
+    except (ImportError, KeyError):
+        yield
+        return
+    if os.environ.get("SNCM_EXPORT_SHARED_REGISTRY", "1") == "0":
+        yield
+        return
+
+    def shared(cls, *args, **kwargs):
+        key = (cls, args, tuple(sorted(kwargs.items())))
+        if key not in _REGISTRIES:
+            _REGISTRIES[key] = original.__func__(cls, *args, **kwargs)
+        return _REGISTRIES[key]
+
+    _registration.ONNXRegistry.from_torchlib = classmethod(shared)
+    try:
+        yield
+    finally:
+        _registration.ONNXRegistry.from_torchlib = original
+
+
 def _export(
     module: nn.Module, args: tuple, names: tuple[list[str], list[str]], path: Path, opset: int
 ) -> None:
     batch = torch.export.Dim(BATCH, min=1, max=4096)
     dynamic = {name: {0: batch} for name in names[0]}
     # The exporter prints progress lines and deprecation chatter; the bundle log says what matters.
-    with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
+    with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()), _shared_registry():
         warnings.simplefilter("ignore")
         logging.getLogger("torch.onnx").setLevel(logging.ERROR)
         program = torch.onnx.export(
