@@ -50,13 +50,16 @@ def _git(*args: str) -> str | None:
 
 
 FROZEN_COMMIT_FILE = "COMMIT"  # beside the package in a frozen install: the commit it was installed from
+# an experiment's Ray job sets this to the commit its wheel was built from ("<sha>" or "<sha>+dirty"):
+# the wheel Ray unpacks has neither git nor a COMMIT file
+WHEEL_COMMIT_ENV = "SNCM_WHEEL_COMMIT"
 
 
 def source_commit() -> tuple[str | None, bool | None]:
     """(commit, dirty) of the code that runs: a frozen install (a ``pip install
     --target DIR`` of a clean checkout) names its commit in ``DIR/COMMIT`` (dirty False), read first
     because DIR may lie inside some other git checkout; else the git checkout the package runs from;
-    else (None, None)."""
+    else the commit an experiment's Ray job names for its wheel (``SNCM_WHEEL_COMMIT``); else (None, None)."""
     frozen = SOURCE_ROOT / FROZEN_COMMIT_FILE
     try:
         named = frozen.read_text().split()[0] if frozen.is_file() else ""
@@ -66,6 +69,9 @@ def source_commit() -> tuple[str | None, bool | None]:
         return named, False
     commit = _git("rev-parse", "HEAD")
     if not commit:
+        wheel = os.environ.get(WHEEL_COMMIT_ENV, "")
+        if wheel and wheel != "unknown":  # a Ray stage of an experiment, running the run's wheel
+            return wheel.removesuffix("+dirty"), wheel.endswith("+dirty")
         return None, None
     status = _git("status", "--porcelain", "--untracked-files=no")
     return commit, (bool(status) if status is not None else None)

@@ -474,7 +474,9 @@ def _loop(run: Run) -> Path:
     if main:
         _write_run_files(run)
     distributed.barrier(run.dist)
-    logger = MetricsLogger(cfg.out_dir, enabled=main, resume_step=run.step if cfg.resume else None)
+    # rows past the step this run starts from are a killed earlier attempt's (a resume, or a fresh start
+    # killed before its first checkpoint): dropped, so no step is logged twice
+    logger = MetricsLogger(cfg.out_dir, enabled=main, resume_step=run.step)
     table = run.train_ds.targets() if cfg.data.balanced else None
     sampler = StepBatchSampler(
         len(run.train_ds),

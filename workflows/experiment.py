@@ -113,6 +113,9 @@ class Experiment:
     description: str = ""
     path: Path | None = None
     keys: dict[str, str] = field(default_factory=dict)
+    matrices: dict = field(
+        default_factory=dict
+    )  # as resolved (QUICK's replacements in): part of a frozen lock
 
 
 def _override(settings: dict, changes: dict[str, str]) -> dict:
@@ -162,6 +165,7 @@ def load(path: Path, quick: bool = False, changes: dict[str, str] | None = None)
         bool(data.get("frozen", False)),
         data.get("description", ""),
         Path(path),
+        matrices=matrices,
     )
     _check(exp)
     return exp
@@ -281,7 +285,7 @@ def output_digest(folder: Path) -> str:
     """sha256 over every file under ``folder`` (path, size, sha256), the stage's own records left out."""
     h = hashlib.sha256()
     for p in sorted(folder.rglob("*")):
-        if p.is_file() and p.name not in (DONE, LOG):
+        if p.is_file() and str(p.relative_to(folder)) not in (DONE, LOG):  # the stage's own records only
             h.update(f"{p.relative_to(folder)}\0{p.stat().st_size}\0".encode())
             with p.open("rb") as f:
                 for chunk in iter(lambda: f.read(1 << 20), b""):
@@ -354,8 +358,14 @@ def run_stage(cmd: list[str], out: Path, env: dict | None = None) -> dict:
     }
 
 
+def _fixed(exp: Experiment) -> dict:
+    """What a frozen experiment fixes: its settings, and its matrices when it has any (the arms'
+    weights, the seeds); a file without matrices hashes as before they existed."""
+    return {"settings": exp.settings, "matrix": exp.matrices} if exp.matrices else exp.settings
+
+
 def _settings_hash(exp: Experiment) -> str:
-    return hashlib.sha256(json.dumps(exp.settings, sort_keys=True).encode()).hexdigest()
+    return hashlib.sha256(json.dumps(_fixed(exp), sort_keys=True).encode()).hexdigest()
 
 
 def _check_frozen(exp: Experiment, root: Path) -> None:
@@ -365,7 +375,7 @@ def _check_frozen(exp: Experiment, root: Path) -> None:
         if held["settings_sha256"] != _settings_hash(exp):
             raise ExperimentError(
                 f"{exp.name}: its settings changed after its first result ({lock}: {held['settings']}, now "
-                f"{exp.settings}); a study's settings are fixed before its first figure: start a new experiment"
+                f"{_fixed(exp)}); a study's settings are fixed before its first figure: start a new experiment"
             )
 
 
@@ -374,7 +384,7 @@ def _record(exp: Experiment, root: Path, stage: Stage, out: Path, key: str, rec:
     done = {"stage": stage.name, "key": key, **rec, "commit": prov["commit"], "dirty": prov.get("dirty")}
     (out / DONE).write_text(json.dumps(done, indent=1))
     if exp.frozen and stage.result and not (root / LOCK).exists():
-        lock = {"settings": exp.settings, "settings_sha256": _settings_hash(exp), "first_result": stage.name}
+        lock = {"settings": _fixed(exp), "settings_sha256": _settings_hash(exp), "first_result": stage.name}
         (root / LOCK).write_text(json.dumps(lock, indent=1))
     return done
 
@@ -421,11 +431,17 @@ class Runner:
                 "this process is already connected to Ray: an experiment is its own Ray job, whose code "
                 "is the run's wheel; run `sncm experiment run FILE --ray ADDRESS` from its own process"
             )
+        commit, dirty = provenance.source_commit()
         ray.init(
             address=address,
             include_dashboard=False,
             log_to_driver=False,
-            runtime_env={"py_modules": [str(wheel)]},
+            runtime_env={
+                "py_modules": [str(wheel)],
+                "env_vars": {
+                    provenance.WHEEL_COMMIT_ENV: f"{commit or 'unknown'}{'+dirty' if dirty else ''}"
+                },
+            },
         )
         task = ray.remote(_ray_stage)
         pending: dict = {}
@@ -462,6 +478,7 @@ class Runner:
             self.done[stage.name] = _record(self.exp, self.root, stage, out, key, rec)
             self.folders[stage.name] = out
             self.say(f"[{stage.name}] finished in {rec['wall_s']} s")
+        ray.shutdown()
         return self.done
 
 
@@ -480,7 +497,8 @@ def _ray_stage(cmd: list[str], out: str, env: dict | None = None) -> dict:
     ``py_modules``), whatever is installed where the task lands."""
     code_root = wheel_dir()
     # PYTHONSAFEPATH: the command's `python -c` does not put its working directory first on sys.path
-    # (a checkout's own sncm/ would shadow the wheel), so it imports the wheel's sncm
+    # (a checkout's own sncm/ would shadow the wheel), so it imports the wheel's sncm; the wheel has no
+    # git, so the commit it was built from travels with the task (sncm.provenance reads it)
     rec = run_stage(cmd, Path(out), env={**(env or {}), "PYTHONPATH": code_root, "PYTHONSAFEPATH": "1"})
     return {**rec, "code": code_root}  # where the stage's sncm came from: the run's wheel, unpacked by Ray
 
@@ -508,6 +526,27 @@ def build_wheel(dest: Path) -> Path:
     return sorted(dest.glob("sncm-*.whl"), key=lambda p: p.stat().st_mtime)[-1]
 
 
+def upto(stages: list[Stage], names: list[str]) -> list[Stage]:
+    """The stages named and every stage they need, transitively, in the file's order: ``--until``
+    (a partial run: its folders and keys are the whole run's, so a later full run skips them; a
+    matrix stage's name stands for all its cells)."""
+    by_name = {s.name: s for s in stages}
+    # a matrix stage's name stands for all its cells ("train" = train@a, train@b, ...)
+    todo = [s.name for n in names for s in stages if s.name == n or s.name.startswith(n + "@")]
+    unknown = [n for n in names if n not in by_name and not any(m.startswith(n + "@") for m in by_name)]
+    if unknown:
+        raise ExperimentError(
+            f"--until names no stage of this experiment: {unknown} (stages: {list(by_name)})"
+        )
+    keep: set[str] = set()
+    while todo:
+        name = todo.pop()
+        if name not in keep:
+            keep.add(name)
+            todo.extend(by_name[name].needs)
+    return [s for s in stages if s.name in keep]
+
+
 def run(
     path: Path,
     root: Path | None = None,
@@ -515,11 +554,17 @@ def run(
     quick: bool = False,
     ray: str | None = None,
     changes=None,
+    until: list[str] | None = None,
     progress=print,
 ) -> dict:
-    """Run an experiment file (``ray``: None = locally, "" = a local Ray, else a cluster's address)."""
+    """Run an experiment file (``ray``: None = locally, "" = a local Ray, else a cluster's address;
+    ``until``: only those stages and what they need)."""
     exp = load(path, quick, changes)
-    root = root or Path("runs") / "experiments" / (exp.name + ("-quick" if quick else ""))
+    if until:
+        exp.stages = upto(exp.stages, until)
+    # absolute: stage folders reach Ray tasks on other machines as paths (the run folder on storage
+    # every node sees); a relative one would land in each worker's own working directory
+    root = (root or Path("runs") / "experiments" / (exp.name + ("-quick" if quick else ""))).resolve()
     root.mkdir(parents=True, exist_ok=True)
     _check_frozen(exp, root)
     (root / "experiment.json").write_text(
@@ -555,13 +600,20 @@ def main(argv: list[str]) -> int:
     p.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE", help="change a setting (repeatable)"
     )
+    p.add_argument(
+        "--until",
+        action="append",
+        default=[],
+        metavar="STAGE",
+        help="run only this stage and the stages it needs (repeatable); the rest waits for a later run",
+    )
     args = p.parse_args(argv)
     try:
         changes = dict(kv.split("=", 1) for kv in args.set)
     except ValueError:
         p.error("--set takes KEY=VALUE")
     try:
-        done = run(args.file, args.out, quick=args.quick, ray=args.ray, changes=changes)
+        done = run(args.file, args.out, quick=args.quick, ray=args.ray, changes=changes, until=args.until)
     except (ExperimentError, subprocess.CalledProcessError) as exc:
         print(f"sncm experiment: error: {exc}", file=sys.stderr)
         return 2

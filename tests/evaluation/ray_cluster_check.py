@@ -89,6 +89,8 @@ exp_run = subprocess.run([*cli, "--ray", cluster.address], capture_output=True, 
 if exp_run.returncode != 0:
     sys.exit(f"the experiment on Ray failed: {exp_run.stderr[-2000:]}")
 exp_done = {p.parent.name.rsplit("-", 1)[0]: json.loads(p.read_text()) for p in exp_root.glob("*/done.json")}
+# the commit the stage's own records name (the wheel has no git: the job hands the driver's over)
+exp_commit = json.loads(next(exp_root.glob("corl-*/results.json")).read_text())["provenance"]["commit"]
 checkout = str(Path(__file__).resolve().parents[2])
 listening = subprocess.run(["ss", "-Htan"], capture_output=True, text=True).stdout.split("\n")
 ray.shutdown()
@@ -123,6 +125,7 @@ print(
             "experiment_stages": sorted(exp_done),
             "experiment_code": sorted({d["code"] for d in exp_done.values()}),
             "checkout": checkout,
+            "experiment_commit": exp_commit,
         }
     )
 )

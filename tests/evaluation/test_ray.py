@@ -42,6 +42,8 @@ def test_a_worker_node_killed_mid_run_loses_and_duplicates_no_episode(tmp_path):
     # an experiment's stages on the same cluster, their code the run's wheel (not this checkout)
     assert got["experiment_stages"] == ["corl", "demonstrations", "more"]
     assert got["experiment_code"] and not any(c.startswith(got["checkout"]) for c in got["experiment_code"])
+    head = subprocess.run(["git", "-C", got["checkout"], "rev-parse", "HEAD"], capture_output=True, text=True)
+    assert got["experiment_commit"] == head.stdout.strip()  # its records name the commit of the wheel
     assert set(got["addresses"]) <= {"127.0.0.1", "[::ffff:127.0.0.1]", "*", "0.0.0.0", "[::]", "[::1]"}, got[
         "addresses"
     ]

@@ -73,6 +73,21 @@ run = "sncm study report {bundle} --out {out}"
 """
 
 
+def test_until_keeps_the_named_stages_and_what_they_need_with_the_whole_runs_keys(tmp_path):
+    f = tmp_path / "m.toml"
+    f.write_text(MATRIX)
+    exp = ex.load(f)
+    whole = keys(exp)
+    part = ex.upto(exp.stages, ["bundle@sncm-seed1"])
+    assert [s.name for s in part] == ["data", "train@sncm-seed1", "bundle@sncm-seed1"]
+    exp.stages = part
+    assert keys(exp) == {n: whole[n] for n in keys(exp)}  # a later full run finds these folders done
+    every = [s.name for s in ex.upto(ex.load(f).stages, ["train"])]  # a matrix stage: all its cells
+    assert every == ["data"] + [n for n in whole if n.startswith("train@")]
+    with pytest.raises(ex.ExperimentError, match="names no stage"):
+        ex.upto(ex.load(f).stages, ["trian"])
+
+
 def test_a_matrix_repeats_stages_per_cell_and_joins_them_where_one_stage_needs_all(tmp_path):
     f = tmp_path / "m.toml"
     f.write_text(MATRIX)
@@ -142,6 +157,27 @@ def test_a_frozen_experiments_settings_cannot_change_after_its_first_result(tmp_
     ex._check_frozen(exp, tmp_path / "run")  # the same settings: fine
     with pytest.raises(ex.ExperimentError, match="changed after its first result"):
         ex._check_frozen(ex.load(f, changes={"seed": "2"}), tmp_path / "run")
+    # a matrix is fixed too: the arms' weights and the seeds of a frozen study
+    m = tmp_path / "m.toml"
+    m.write_text(
+        MATRIX.replace('name = "m"', 'name = "m"\nfrozen = true').replace(
+            'run = "sncm-sim collect --out {out}"', 'run = "sncm-sim collect --out {out}"\nresult = true'
+        )
+    )
+    fixed = ex.load(m)
+    (tmp_path / "mrun").mkdir()
+    ex._record(
+        fixed,
+        tmp_path / "mrun",
+        fixed.stages[0],
+        out,
+        "k",
+        {"command": ["sncm-sim"], "wall_s": 0, "digest": "d"},
+    )
+    ex._check_frozen(fixed, tmp_path / "mrun")
+    m.write_text(m.read_text().replace("seed = [0, 1]", "seed = [0, 1, 2]"))
+    with pytest.raises(ex.ExperimentError, match="changed after its first result"):
+        ex._check_frozen(ex.load(m), tmp_path / "mrun")
 
 
 TINY = Path(__file__).with_name("tiny_experiment.toml")
