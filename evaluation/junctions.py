@@ -94,7 +94,7 @@ class JunctionProbe:
     node: int
     node_name: str
     kind: str  # one of KINDS
-    approach: str  # the arm the car comes from: north, south, east, west
+    approach: str  # the arm the car comes from: north, south, east, west (grid); r<road> (network towns)
     command: str  # left, right, straight, follow_lane
     expected_exit: str  # the exit the command names (at a corner: the bend's turn)
     start_piece: int

@@ -138,9 +138,9 @@ def _report_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--split",
         type=int,
-        choices=[s.number for s in SPLITS],
-        default=SPLIT,
-        help="the split whose development / held-out parts the cells are in (evaluation/panels/grid.toml)",
+        default=None,
+        help="the split whose development / held-out parts the cells are in (default: the --panel-file's default "
+        "split, else the grid panel's latest, evaluation/panels/grid.toml)",
     )
     p.add_argument(
         "--panel-file",
@@ -186,8 +186,14 @@ def _report(argv: list[str]) -> int:
         print(rebuild(dest))
         return 0
     ref = _design_reference(args) if args.demonstrations is not None else None
-    splits = read_panel(args.panel_file).splits if args.panel_file else None
-    res = evaluate(args.out, args.panel_dir, (lambda e: ref) if ref is not None else None, args.split, splits)
+    panel = read_panel(args.panel_file) if args.panel_file else None
+    splits = panel.splits if panel else SPLITS
+    args.split = args.split if args.split is not None else (panel.default_split if panel else SPLIT)
+    if args.split not in {s.number for s in splits}:
+        p.error(f"--split {args.split}: the panel's splits are {sorted(s.number for s in splits)}")
+    res = evaluate(
+        args.out, args.panel_dir, (lambda e: ref) if ref is not None else None, args.split, panel and splits
+    )
     res["split"] = args.split
     if ref is not None:
         dest.mkdir(parents=True, exist_ok=True)
