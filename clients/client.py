@@ -140,7 +140,7 @@ class _Requests:
 
     config: ClientConfig
 
-    def _act_request(self, frame, speed, command, agent_id, timestamp) -> Prepared:
+    def _act_request(self, frame, speed, command, agent_id, timestamp, hint=None) -> Prepared:
         cfg = self.config
         return wire.act_request(
             frame,
@@ -150,6 +150,7 @@ class _Requests:
             image_format=cfg.image_format,
             agent_id=agent_id or cfg.agent_id,
             timestamp=timestamp,
+            route_heading_deg=hint,
         )
 
     def _reset_request(self, token: str | None) -> Prepared:
@@ -200,16 +201,31 @@ class ActClient(_Requests):
 
     # -- the policy ------------------------------------------------------------------------------
     def act(
-        self, frame, speed: float, command, *, agent_id: str | None = None, timestamp: float | None = None
+        self,
+        frame,
+        speed: float,
+        command,
+        *,
+        agent_id: str | None = None,
+        timestamp: float | None = None,
+        route_heading_deg: float | None = None,
     ) -> ActResult:
         """One frame (88, 200, 3) uint8 RGB, speed [m/s], command (name, ``Command`` or CIL code);
-        ``timestamp``: the frame's simulation time [s], monotone per agent (the monitor's clock)."""
-        return wire.parse_act(
-            self._send(self._act_request(frame, speed, command, agent_id, timestamp)).content
-        )
+        ``timestamp``: the frame's simulation time [s], monotone per agent (the monitor's clock);
+        ``route_heading_deg``: the route hint, the heading change [deg, > 0 = left] the route plans
+        over the current command's stretch (``sncm.wire.ROUTE_HINT_FIELD``)."""
+        prep = self._act_request(frame, speed, command, agent_id, timestamp, route_heading_deg)
+        return wire.parse_act(self._send(prep).content)
 
     def act_batch(
-        self, frames, speeds, commands, *, agent_ids: list[str | None] | None = None, timestamps=None
+        self,
+        frames,
+        speeds,
+        commands,
+        *,
+        agent_ids: list[str | None] | None = None,
+        timestamps=None,
+        route_headings=None,
     ) -> list[ActResult]:
         """Many frames in one ``/act/batch`` call (JSON form)."""
         prep = wire.act_batch_request(
@@ -219,6 +235,7 @@ class ActClient(_Requests):
             image_format=self.config.image_format,
             agent_ids=agent_ids,
             timestamps=timestamps,
+            route_headings=route_headings,
         )
         return wire.parse_act_batch(self._send(prep).content, len(frames))
 
@@ -320,13 +337,27 @@ class AsyncActClient(_Requests):
         raise AssertionError("unreachable")
 
     async def act(
-        self, frame, speed: float, command, *, agent_id: str | None = None, timestamp: float | None = None
+        self,
+        frame,
+        speed: float,
+        command,
+        *,
+        agent_id: str | None = None,
+        timestamp: float | None = None,
+        route_heading_deg: float | None = None,
     ) -> ActResult:
-        prep = self._act_request(frame, speed, command, agent_id, timestamp)
+        prep = self._act_request(frame, speed, command, agent_id, timestamp, route_heading_deg)
         return wire.parse_act((await self._send(prep)).content)
 
     async def act_batch(
-        self, frames, speeds, commands, *, agent_ids: list[str | None] | None = None, timestamps=None
+        self,
+        frames,
+        speeds,
+        commands,
+        *,
+        agent_ids: list[str | None] | None = None,
+        timestamps=None,
+        route_headings=None,
     ) -> list[ActResult]:
         prep = wire.act_batch_request(
             frames,
@@ -335,6 +366,7 @@ class AsyncActClient(_Requests):
             image_format=self.config.image_format,
             agent_ids=agent_ids,
             timestamps=timestamps,
+            route_headings=route_headings,
         )
         return wire.parse_act_batch((await self._send(prep)).content, len(frames))
 

@@ -37,6 +37,7 @@ from sncm.frame import (
     INPUT_SPEED,
     OUTPUT_ACTION,
     validate_frame,
+    validate_route_heading,
     validate_speed,
     validate_timestamp,
 )
@@ -49,6 +50,7 @@ from sncm.wire import (  # noqa: F401 (re-exported as the client's wire names)
     OIP_CONSISTENCY,
     OIP_HEADER_LENGTH,
     OIP_MODEL,
+    ROUTE_HINT_FIELD,
     TIMESTAMP_FIELD,
     ImageFormat,
 )
@@ -146,6 +148,16 @@ def check_timestamp(timestamp: object, where: str = TIMESTAMP_FIELD) -> float | 
         raise ClientInputError(str(exc)) from None
 
 
+def check_route_heading(hint: object, where: str = ROUTE_HINT_FIELD) -> float | None:
+    """A route hint [deg] checked locally (None passes), as ``ClientInputError``."""
+    if hint is None:
+        return None
+    try:
+        return validate_route_heading(hint, where)
+    except SNCMError as exc:
+        raise ClientInputError(str(exc)) from None
+
+
 def _json_frame(
     frame: np.ndarray,
     speed: float,
@@ -153,6 +165,7 @@ def _json_frame(
     image_format: str,
     agent_id: str | None,
     timestamp: float | None = None,
+    hint: float | None = None,
 ) -> dict:
     obj = {
         "image": base64.b64encode(encode_frame(frame, image_format)).decode("ascii"),
@@ -164,6 +177,8 @@ def _json_frame(
         obj[AGENT_FIELD] = agent_id
     if timestamp is not None:
         obj[TIMESTAMP_FIELD] = timestamp
+    if hint is not None:
+        obj[ROUTE_HINT_FIELD] = hint
     return obj
 
 
@@ -177,19 +192,23 @@ def act_request(
     image_format: str,
     agent_id: str | None,
     timestamp: object = None,
+    route_heading_deg: object = None,
 ) -> Prepared:
     """``POST /act`` in the JSON form, or with ``binary`` the frame as the body."""
     img, v, cmd = check_inputs(frame, speed, command)
     fmt = check_format(image_format)
     t = check_timestamp(timestamp)
+    h = check_route_heading(route_heading_deg)
     if binary:
         params = {"speed": repr(v), "command": cmd.label}
         if agent_id is not None:
             params[AGENT_FIELD] = agent_id
         if t is not None:
             params[TIMESTAMP_FIELD] = repr(t)
+        if h is not None:
+            params[ROUTE_HINT_FIELD] = repr(h)
         return Prepared("POST", "/act", encode_frame(img, fmt), {"Content-Type": MEDIA_TYPES[fmt]}, params)
-    body = json.dumps(_json_frame(img, v, cmd, fmt, agent_id, t)).encode()
+    body = json.dumps(_json_frame(img, v, cmd, fmt, agent_id, t, h)).encode()
     return Prepared("POST", "/act", body, {"Content-Type": JSON_TYPE})
 
 
@@ -201,22 +220,29 @@ def act_batch_request(
     image_format: str,
     agent_ids: list[str | None] | None,
     timestamps: list | None = None,
+    route_headings: list | None = None,
 ) -> Prepared:
     """``POST /act/batch``: equal-length sequences of frames, speeds [m/s] and commands (and,
-    optionally, agent ids and timestamps [s])."""
+    optionally, agent ids, timestamps [s] and route hints [deg])."""
     fmt = check_format(image_format)
     frames, speeds, commands = list(frames), list(np.asarray(speeds).ravel()), list(commands)  # type: ignore[arg-type]
     ids = agent_ids if agent_ids is not None else [None] * len(frames)
     stamps = list(timestamps) if timestamps is not None else [None] * len(frames)
-    if not frames or not len(frames) == len(speeds) == len(commands) == len(ids) == len(stamps):
+    hints = list(route_headings) if route_headings is not None else [None] * len(frames)
+    if not frames or not len(frames) == len(speeds) == len(commands) == len(ids) == len(stamps) == len(hints):
         raise ClientInputError(
             f"act_batch needs equal, non-zero numbers of frames ({len(frames)}), speeds ({len(speeds)}), "
-            f"commands ({len(commands)}), agent ids ({len(ids)}) and timestamps ({len(stamps)})"
+            f"commands ({len(commands)}), agent ids ({len(ids)}), timestamps ({len(stamps)}) and route "
+            f"hints ({len(hints)})"
         )
     items = []
-    for i, (f, s, c, a, t) in enumerate(zip(frames, speeds, commands, ids, stamps, strict=True)):
+    for i, (f, s, c, a, t, h) in enumerate(zip(frames, speeds, commands, ids, stamps, hints, strict=True)):
         img, v, cmd = check_inputs(f, s, c, where=f"frames.{i}")
-        items.append(_json_frame(img, v, cmd, fmt, a, check_timestamp(t, f"frames.{i}.timestamp")))
+        t_, h_ = (
+            check_timestamp(t, f"frames.{i}.timestamp"),
+            check_route_heading(h, f"frames.{i}.{ROUTE_HINT_FIELD}"),
+        )
+        items.append(_json_frame(img, v, cmd, fmt, a, t_, h_))
     return Prepared("POST", "/act/batch", json.dumps({"frames": items}).encode(), {"Content-Type": JSON_TYPE})
 
 

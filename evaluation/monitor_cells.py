@@ -17,6 +17,7 @@ what the monitor said of them, against the junction test's truth.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from collections import defaultdict
@@ -258,11 +259,15 @@ def entry_cells(
     bundle_rates: dict | None = None,
     served: MonitorReference | None = None,
     split: int = SPLIT,
+    route_hints: bool = True,
 ) -> tuple[list[dict], list[dict], list[dict], list[dict]]:
     """(cells, passage records, hours summaries, live checks) of one driven entry. ``bundle_rates``:
-    the follow rates of every fault-free entry of the same bundle (an hours entry's truth)."""
+    the follow rates of every fault-free entry of the same bundle (an hours entry's truth);
+    ``route_hints=False``: the cells judge the traffic as if its client had sent no route hint (the
+    live check always replays what was served)."""
     meta = json.loads((cell_dir / "meta.json").read_text())
-    rows = traffic_rows(cell_dir)
+    as_served = traffic_rows(cell_dir)
+    rows = as_served if route_hints else [dataclasses.replace(r, hint=None) for r in as_served]
     probes = read_jsonl(cell_dir / "junctions.jsonl")
     rates = follow_rates(probes)
     streams = meta["streams"]
@@ -288,7 +293,7 @@ def entry_cells(
     for name, s in streams.items():
         # the live monitor saw everything since its last reset: a fault's junctions follow the warm-up
         start = streams["warmup"]["start"] if not s["reset_before"] and "warmup" in streams else s["start"]
-        mine = [x for x in rows if start <= x.time]
+        mine = [x for x in as_served if start <= x.time]
         # the live check replays with the reference the service itself used (the bundle's)
         checks.append(
             live_check(cell_dir, name, mine, served if served is not None else reference, start, True)
@@ -297,12 +302,18 @@ def entry_cells(
 
 
 def evaluate(
-    out: Path | list[Path], panel_dir: Path, reference_fn=None, split: int | None = None, splits=None
+    out: Path | list[Path],
+    panel_dir: Path,
+    reference_fn=None,
+    split: int | None = None,
+    splits=None,
+    route_hints: bool = True,
 ) -> dict:
     """Every driven entry under ``out/cells`` (or under each of several such folders; an entry name may
     appear once); ``reference_fn(entry)`` overrides the bundles' reference (design work on the
     development part); ``split``: which split's parts the cells fall in (default ``SPLIT``) among
-    ``splits`` (default: the grid panel's; another panel file's for its entries)."""
+    ``splits`` (default: the grid panel's; another panel file's for its entries); ``route_hints``:
+    False judges the traffic without the route hints its clients sent (the same traffic, both ways)."""
     outs = out if isinstance(out, list) else [out]
     dirs = [d.parent for o in outs for d in sorted((o / "cells").glob("*/done.json"))]
     names = [d.name for d in dirs]
@@ -320,7 +331,7 @@ def evaluate(
     for d, e in entries.items():
         served = served_reference(d, panel_dir, e.bundle)
         ref = reference_fn(e) if reference_fn else served
-        c, r, h, k = entry_cells(d, e, ref, follow_rates(by_bundle[e.bundle]), served, which)
+        c, r, h, k = entry_cells(d, e, ref, follow_rates(by_bundle[e.bundle]), served, which, route_hints)
         cells, records, hours = cells + c, records + r, hours + h
         checks += [{"entry": e.name, **x} for x in k]
     parts = {p: part_summary([c for c in cells if c["part"] == p]) for p in (DEV, HELD_OUT)}
@@ -330,6 +341,7 @@ def evaluate(
         for s in ("junctions", "corl")
     }
     return {
+        "route_hints": route_hints,
         "parts": parts,
         "by_stream": by_stream,
         "cells": cells,

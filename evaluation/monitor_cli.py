@@ -149,6 +149,12 @@ def _report_parser() -> argparse.ArgumentParser:
         help="the panel file whose splits the cells fall in (default: the grid panel's)",
     )
     p.add_argument(
+        "--no-route-hints",
+        action="store_true",
+        help="judge the traffic as if its clients had sent no route hint (route_heading_deg): the same "
+        "cells with and without it",
+    )
+    p.add_argument(
         "--from-records",
         action="store_true",
         help="only rebuild report.md and the PNG from the records in --results (cells.jsonl, results.json)",
@@ -192,7 +198,12 @@ def _report(argv: list[str]) -> int:
     if args.split not in {s.number for s in splits}:
         p.error(f"--split {args.split}: the panel's splits are {sorted(s.number for s in splits)}")
     res = evaluate(
-        args.out, args.panel_dir, (lambda e: ref) if ref is not None else None, args.split, panel and splits
+        args.out,
+        args.panel_dir,
+        (lambda e: ref) if ref is not None else None,
+        args.split,
+        panel and splits,
+        route_hints=not args.no_route_hints,
     )
     res["split"] = args.split
     if ref is not None:

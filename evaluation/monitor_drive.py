@@ -77,6 +77,10 @@ class StreamPlan:
     timed_jitter: float = (
         0.0  # entries at another control rate than 10 Hz: each step dt * (1 + u), |u| <= this
     )
+    # every entry's client sends the route hint on junction frames (route_heading_deg: the heading
+    # change its route plans over the command's stretch); the report judges the same traffic with and
+    # without it (`sncm-bench monitor report --no-route-hints`)
+    route_hints: bool = False
 
     @classmethod
     def from_drive(cls, drive: dict, **overrides) -> StreamPlan:
@@ -106,12 +110,20 @@ class _AgentPolicy:
         self.fault = fault
         self.agent_id = "unset"
         self.timestamp: float | None = None
+        self.hint: float | None = None
         self.predicted_speed = None
 
     def act(self, frame: np.ndarray, speed: float, command: Command) -> tuple[float, float, float]:
         if self.fault is not None:
             frame = self.fault(frame)
-        r = self.client.act(frame, speed, command, agent_id=self.agent_id, timestamp=self.timestamp)
+        r = self.client.act(
+            frame,
+            speed,
+            command,
+            agent_id=self.agent_id,
+            timestamp=self.timestamp,
+            route_heading_deg=self.hint,
+        )
         self.predicted_speed = r.predicted_speed
         return (r.steer, r.throttle, r.brake)
 
@@ -128,6 +140,8 @@ class MonitoredDriver:
         self.policy = _AgentPolicy(client, CameraFault(spec.fault) if spec.fault else None)
         self.agent = DrivingAgent(self.policy, spec.post)
         self.timestamps = spec.timestamps
+        self.hints = spec.route_hints
+        self._sim = None
         self._n = 0
 
     @property
@@ -137,12 +151,17 @@ class MonitoredDriver:
     def begin(self, sim) -> None:
         self._n += 1
         self.policy.agent_id = f"{self.prefix}-{os.getpid()}-{self._n}"
+        self._sim = sim
         if self.policy.fault is not None:
             self.policy.fault.begin()
 
     def control(self, obs) -> Control:
         if self.timestamps:  # the frame's simulation time: the monitor's clock at another control rate
             self.policy.timestamp = float(obs.info.time)
+        if self.hints:  # what a client that knows its route sends: the plan over this command's stretch
+            world = self._sim.world
+            junction = obs.command is not Command.FOLLOW_LANE
+            self.policy.hint = world.route.stretch_heading_deg(world.route_index) if junction else None
         a = self.agent.act(obs.frame, obs.speed, obs.command)
         return Control(a.steer, a.throttle, a.brake)
 
@@ -157,6 +176,7 @@ class MonitoredSpec:
     fault: str | None = None
     post: PostProcessConfig = field(default_factory=PostProcessConfig)
     timestamps: bool = False  # send each frame's simulation time (entries at another control rate)
+    route_hints: bool = False  # send each junction frame's route hint (route_heading_deg)
 
     def __call__(self) -> MonitoredDriver:
         return MonitoredDriver(self)
@@ -259,7 +279,14 @@ def drive_entry(
             if reset:
                 client.reset_monitor()
             t0 = time.time()
-            spec = MonitoredSpec(srv.url, entry.name, name, fault, timestamps=bool(_world(entry, plan)))
+            spec = MonitoredSpec(
+                srv.url,
+                entry.name,
+                name,
+                fault,
+                timestamps=bool(_world(entry, plan)),
+                route_hints=plan.route_hints,
+            )
             recs, stats = run_episodes(
                 specs,
                 spec,

@@ -1,7 +1,7 @@
 """The monitor evaluation's records: the served traffic read back and replayed through ``sncm.monitor``.
 
 The service's monitor is deterministic given what it is fed (command, steer, speed, agent, whether
-the frame repeats the agent's previous one, the time, the client's timestamp), and the service logs
+the frame repeats the agent's previous one, the time, the client's timestamp and route hint), and the service logs
 exactly that per frame (``sncm.monitor.TrafficRow``). So a stream's traffic is replayed through
 ``sncm.monitor.PassageMonitor`` — the code the service runs — with the reference of the entry's
 bundle, and gives the verdicts the live ``/monitor`` gave.
@@ -33,6 +33,7 @@ class Fed:
     speed: float
     repeated: bool
     timestamp: float | None = None
+    hint: float | None = None  # [deg] the client's route hint (route_heading_deg), when sent
 
 
 def read_jsonl(path: Path) -> list:
@@ -46,9 +47,10 @@ def read_jsonl(path: Path) -> list:
         return [json.loads(line) for line in f if line.strip()]
 
 
-def traffic_rows(cell_dir: Path) -> list[Fed]:
+def traffic_rows(cell_dir: Path, hints: bool = True) -> list[Fed]:
     """Every served frame of an entry, in serving order, through the intake's repeated-frame rule
-    (from the service's ``traffic.jsonl``, or the packed ``traffic.jsonl.gz``)."""
+    (from the service's ``traffic.jsonl``, or the packed ``traffic.jsonl.gz``); ``hints=False`` drops
+    the route hints the client sent (the same traffic judged as if it had sent none)."""
     path = cell_dir / TRAFFIC_FILE
     if not path.exists() and (cell_dir / PACKED_TRAFFIC).exists():
         path = cell_dir / PACKED_TRAFFIC
@@ -58,7 +60,14 @@ def traffic_rows(cell_dir: Path) -> list[Fed]:
         r = TrafficRow.parse(raw)
         out.append(
             Fed(
-                r.time, r.agent, r.command, r.steer, r.speed, repeats.repeated(r.agent, r.digest), r.timestamp
+                r.time,
+                r.agent,
+                r.command,
+                r.steer,
+                r.speed,
+                repeats.repeated(r.agent, r.digest),
+                r.timestamp,
+                r.hint if hints else None,
             )
         )
     return out
@@ -100,7 +109,7 @@ def replay(
         while pending and r.time >= pending[0]:
             pm.reset()  # as the live reset: open passages are dropped
             pending.pop(0)
-        pm.feed(r.command, r.steer, r.speed, r.agent, r.repeated, r.time, r.timestamp)
+        pm.feed(r.command, r.steer, r.speed, r.agent, r.repeated, r.time, r.timestamp, r.hint)
     pm.close_idle(end)
     return out, pm
 

@@ -179,6 +179,18 @@ def markdown(res: dict, meta: dict) -> str:
         "how far its mean heading change ends short of the demonstrations' (0.5 = at the heading shift test's bound) "
         f"or, with the peak shift test on, 1 - 2 x the mean percentile of its turn peaks. A miss = a failing cell not flagged within {MAX_DELAY} passages.",
         "",
+        *(
+            []
+            if "route_hints" not in res
+            else [
+                "Route hints: "
+                + (
+                    "as the clients sent them (a hinted junction passage is judged on its hint).",
+                    "dropped: the traffic judged as if its clients had sent none (--no-route-hints).",
+                )[not res["route_hints"]],
+                "",
+            ]
+        ),
         *_summary_lines(res),
         *_honest_lines(res),
         *_cell_lines(res),

@@ -105,15 +105,17 @@ def episodes_from_targets(targets: np.ndarray, dt_ms: float = 100.0) -> list[dic
         if len(part) == 0:
             continue
         rows = targets[part]
-        out.append(
-            {
-                "command": np.array([codes[int(c)] for c in rows[:, cil.COMMAND]], dtype=np.int64),
-                "steer": rows[:, cil.STEER].astype(np.float64),
-                "applied": rows[:, cil.STEER_NOISE].astype(np.float64),
-                "speed": rows[:, cil.SPEED_KMH].astype(np.float64) / KMH_PER_MS,
-                "noise": rows[:, cil.NOISE_FLAG] > 0.5,
-            }
-        )
+        ep = {
+            "command": np.array([codes[int(c)] for c in rows[:, cil.COMMAND]], dtype=np.int64),
+            "steer": rows[:, cil.STEER].astype(np.float64),
+            "applied": rows[:, cil.STEER_NOISE].astype(np.float64),
+            "speed": rows[:, cil.SPEED_KMH].astype(np.float64) / KMH_PER_MS,
+            "noise": rows[:, cil.NOISE_FLAG] > 0.5,
+        }
+        ox, oy = rows[:, cil.ORIENT_X].astype(np.float64), rows[:, cil.ORIENT_Y].astype(np.float64)
+        if np.all(np.hypot(ox, oy) > 0.5):  # recorded orientation (a unit forward vector): the route hint's
+            ep["heading"] = np.arctan2(oy, ox)  # tolerance is calibrated on it; zeros: not recorded
+        out.append(ep)
     return out
 
 

@@ -35,7 +35,17 @@ from sncm.monitor.rules import COUNT_EPS, MAX_FRAME_WEIGHT, N_PEAKS, PassageRule
 from sncm.monitor.schema import MonitorReference
 
 VERDICTS = ("no_verdict", "following", "not_followed", "uncalibrated")
-COUNTS = ("passages", "judged", "short", "unlike", "frozen", "stalled", "unfinished", "stuck_after")
+COUNTS = (
+    "passages",
+    "judged",
+    "short",
+    "unlike",
+    "frozen",
+    "stalled",
+    "unfinished",
+    "stuck_after",
+    "hinted",  # judged junction passages judged on a route hint
+)
 
 
 @dataclass
@@ -171,6 +181,7 @@ class _CommandJudge:
     turn_q: np.ndarray | None
     turn_yaw: float | None
     alarms: tuple[int | None, int | None, int | None]  # steering, interrupted, combined
+    hint_tolerance: float | None = None  # [deg] a junction passage's allowed miss of its route hint
 
     def unlike(self, feats: np.ndarray) -> bool:
         return bool(outside(feats, self.bounds)[0] or in_holes(np.array([feats[N_PEAKS]]), self.holes)[0])
@@ -191,6 +202,9 @@ def _command_judges(reference: MonitorReference | None) -> list[_CommandJudge]:
                 ref.turn_quantile_array(),
                 ref.heading_reference(),
                 (ref.alarm, ref.interrupted_alarm or None, ref.combined_alarm),
+                ref.hint_tolerance_deg
+                if ref.hint_tolerance_deg is not None
+                else reference.config.hint_default_deg,
             )
         )
     return out
@@ -204,6 +218,7 @@ class Timing:
     untimed: int = 0
     refused: int = 0  # frames whose timestamp went back for their agent (not fed)
     capped: int = 0  # intervals longer than MAX_FRAME_WEIGHT frame periods, counted as that
+    hinted: int = 0  # frames that carried a route hint
 
     def view(self, frame_s: float) -> dict:
         note = None
@@ -287,9 +302,11 @@ class PassageMonitor:
         repeated: bool,
         now: float,
         timestamp: float | None = None,
+        hint: float | None = None,
     ) -> bool:
         """One served frame (``now``: the service's clock [s]; ``timestamp``: the client's simulation
-        time [s] or None). False when the timestamp goes back for the agent: nothing is fed."""
+        time [s] or None; ``hint``: its route hint [deg] or None). False when the timestamp goes back
+        for the agent: nothing is fed."""
         self.close_idle(now)
         if self.timestamp_error(agent, timestamp) is not None:
             self.timing.refused += 1
@@ -315,6 +332,9 @@ class PassageMonitor:
         p.add(
             steer, stationary=speed < self.rules.min_speed, repeated=repeated, now=now, yaw=yaw, weight=weight
         )
+        if hint is not None:
+            p.hint = hint
+            self.timing.hinted += 1
         return True
 
     def close_idle(self, now: float) -> None:
@@ -328,7 +348,8 @@ class PassageMonitor:
 
     def _close(self, p: Passage) -> Judgement:
         cj = self.judges[p.command]
-        j = judge(p, self.rules, cj.unlike if cj.bounds is not None else None)
+        calibrated = cj.bounds is not None
+        j = judge(p, self.rules, cj.unlike if calibrated else None, cj.hint_tolerance if calibrated else None)
         before = self._awaiting.pop(p.agent, None)
         if before is not None:  # the junction passage before this one is complete now
             self._enter(replace(before, stuck_after=j.stuck_start))
@@ -341,6 +362,7 @@ class PassageMonitor:
         self.counts["frozen"][c] += j.frozen
         self.counts["stalled"][c] += j.stalled
         self.counts["unfinished"][c] += j.unfinished
+        self.counts["hinted"][c] += j.hint is not None
         if j.kind == "judged":
             pct = None if cj.turn_q is None else turn_percentile(c, j.features, cj.turn_q)
             turn = toward(c, j.features[N_PEAKS]) if cj.turn_yaw is not None else None

@@ -51,6 +51,7 @@ class Passage:
     w_repeated: float = 0.0
     w_still: float = 0.0
     w_moving: float = 0.0
+    hint: float | None = None  # [deg] the latest route hint its frames carried (route_heading_deg)
 
     def add(
         self,
@@ -128,6 +129,9 @@ class Judgement:
     stuck_start: bool = False  # stalled, standing still from within stuck_after_frames of its start
     stuck_after: bool = False  # a junction passage whose next passage was stuck_start
     carried: bool = False  # begun inside a stop its agent's previous passage counted (not counted again)
+    # [deg] the route hint the passage was judged against (a junction passage whose frames carried one);
+    # None: judged on the reference's intervals
+    hint: float | None = None
 
     @property
     def interrupted(self) -> bool:
@@ -142,17 +146,25 @@ class Judgement:
         d = asdict(self)
         d["command"] = COMMAND_NAMES[self.command]
         d["features"] = None if self.features is None else [round(x, 5) for x in self.features]
+        if self.hint is None:  # records of passages without a hint read as before hints existed
+            del d["hint"]
         return d
 
 
-def judge(p: Passage, rules: PassageRules, unlike_fn=None) -> Judgement:
+def judge(p: Passage, rules: PassageRules, unlike_fn=None, hint_tolerance: float | None = None) -> Judgement:
     """A closed passage measured; ``unlike_fn(features) -> bool`` says whether a judged passage is
-    unlike the demonstrations (None: no reference, never unlike)."""
+    unlike the demonstrations (None: no reference, never unlike). A judged junction passage that
+    carried a route hint is judged on it instead when ``hint_tolerance`` [deg] is given (a calibrated
+    command): unlike when its heading change misses the hint by more than the tolerance."""
     judged = p.w_moving >= rules.min_frames - COUNT_EPS
     feats = (*peaks(p.steers, p.smoothing(rules)), p.yaw) if judged else None
     # a carried passage that never moved is the rest of a stop already counted: nothing new interrupted it
     same_stop = p.carried and not p.moved
-    unlike = bool(judged and unlike_fn is not None and unlike_fn(np.array(feats)))
+    hinted = judged and hint_tolerance is not None and p.hint is not None and p.command != FOLLOW_LANE
+    if hinted:
+        unlike = abs(p.yaw - p.hint) > hint_tolerance
+    else:
+        unlike = bool(judged and unlike_fn is not None and unlike_fn(np.array(feats)))
     return Judgement(
         command=p.command,
         agent=p.agent,
@@ -175,4 +187,5 @@ def judge(p: Passage, rules: PassageRules, unlike_fn=None) -> Judgement:
         and p.w_still >= rules.stall_frames - COUNT_EPS
         and 0 <= p.first_still <= rules.stuck_after_frames + COUNT_EPS,
         carried=p.carried,
+        hint=p.hint if hinted else None,
     )

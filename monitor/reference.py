@@ -20,7 +20,7 @@ import numpy as np
 from sncm.commands import COMMAND_NAMES
 from sncm.monitor.passage import Judgement, Passage, judge
 from sncm.monitor.reference_config import ReferenceConfig
-from sncm.monitor.rules import FEATURES, N_PEAKS, PassageRules, toward, yaw_steps
+from sncm.monitor.rules import FEATURES, FOLLOW_LANE, N_PEAKS, PassageRules, toward, yaw_steps
 from sncm.monitor.schema import REFERENCE_FORMAT, CommandReference, MonitorReference
 from sncm.stats import alarm_count, wilson_upper
 
@@ -125,6 +125,10 @@ def build_reference(
         name: _command_reference(name, [(e, j) for e, j in passages if j.command == ci], rules, cfg)
         for ci, name in enumerate(COMMAND_NAMES)
     }
+    for ci, name in enumerate(COMMAND_NAMES):
+        if ci != FOLLOW_LANE and commands[name].calibrated:
+            rows = [(e, j) for e, j in passages if j.command == ci and j.kind == "judged"]
+            commands[name] = commands[name].model_copy(update=_hint_calibration(episodes, rows, cfg))
     return MonitorReference(
         format=REFERENCE_FORMAT,
         method="expert_passages",
@@ -136,6 +140,46 @@ def build_reference(
         source=source or {},
         vehicle_source=vehicle_source,
     )
+
+
+def hint_residuals(episodes: list[dict[str, np.ndarray]], rows: list[tuple[int, Judgement]]):
+    """(episode index, implied - measured heading change [deg]) of the judged passages whose episode
+    recorded its heading (``heading`` [rad] per frame): the measured change runs from the passage's
+    first frame to the frame after its last (a frame's implied step moves the car to the next frame)."""
+    out = []
+    for e, j in rows:
+        heading = episodes[e].get("heading")
+        if heading is None:
+            continue
+        h = np.unwrap(heading)
+        a, b = int(j.started), min(int(j.ended) + 1, len(h) - 1)
+        out.append((e, j.features[N_PEAKS] - float(np.degrees(h[b] - h[a]))))
+    return out
+
+
+def _hint_tolerance(residuals: np.ndarray, cfg: ReferenceConfig) -> float:
+    return max(cfg.hint_floor_deg, cfg.hint_factor * float(np.quantile(np.abs(residuals), cfg.hint_quantile)))
+
+
+def _hint_calibration(episodes, rows, cfg: ReferenceConfig) -> dict:
+    """A junction command's route-hint fields: the tolerance from its passages' residuals, and how
+    many residuals miss the tolerance of the other folds of episodes (out of sample)."""
+    found = hint_residuals(episodes, rows)
+    if len(found) < 2 * cfg.folds:
+        return {}
+    eps = np.array([e for e, _ in found])
+    r = np.array([x for _, x in found])
+    fold = np.unique(eps, return_inverse=True)[1] % cfg.folds
+    misses = 0
+    for f in range(cfg.folds):
+        test = fold == f
+        if test.any() and (~test).sum() >= 2:
+            misses += int((np.abs(r[test]) > _hint_tolerance(r[~test], cfg)).sum())
+    return {
+        "hint_tolerance_deg": round(_hint_tolerance(r, cfg), 4),
+        "hint_passages": len(r),
+        "hint_unlike_out_of_sample": misses,
+    }
 
 
 def _out_of_sample(feats: np.ndarray, eps: np.ndarray, use: list[int], cfg: ReferenceConfig) -> np.ndarray:

@@ -49,6 +49,20 @@ class ReferenceConfig:
     # (4 of each in 20 for follow_lane) well before it reaches this one. False: references before it.
     # (Chosen on the development part, every entry of the first three splits, 2026-12-21.)
     combined: bool = True
+    # The route hint (a client's planned heading change over a junction command's stretch,
+    # ``route_heading_deg``): a hinted junction passage is unlike when its implied heading change misses
+    # the hint by more than the command's tolerance: ``hint_factor`` x the ``hint_quantile`` of the
+    # demonstrations' residuals |implied - recorded heading change| over their passages of the command,
+    # at least ``hint_floor_deg``; ``hint_default_deg`` where the demonstrations record no orientation.
+    # The residuals see the integration error only (the vehicle model, the control period), not how far
+    # a car that follows its route ends a command's stretch short of, or past, the route's own heading:
+    # the embedded simulator's expert misses its plan by up to 14.7 deg (25 navigation routes each in
+    # curves01 and town01, 2026-12-22: its heading lags the route where a command begins and ends), so
+    # the floor is 1.5 x 15 rounded up, 25 deg. Fixed before any hinted traffic was driven.
+    hint_quantile: float = 0.99
+    hint_factor: float = 1.5
+    hint_floor_deg: float = 25.0
+    hint_default_deg: float = 25.0
 
     def __post_init__(self) -> None:
         if (
@@ -57,6 +71,9 @@ class ReferenceConfig:
             or not 0 <= self.shift_yaw_share < 1
             or self.hole_width < 0
             or self.folds < 2
+            or not 0 < self.hint_quantile <= 1
+            or self.hint_factor < 1
+            or min(self.hint_floor_deg, self.hint_default_deg) <= 0
         ):
             raise ValueError(f"ReferenceConfig: bad coverage, margin or folds in {self}")
         if not 1 <= self.min_passages <= self.window or not 0 < self.window_false_alarm < 1:

@@ -56,6 +56,12 @@ class CommandReference(_Strict):
     turn_yaw_mean: float | None = None  # left / right: mean heading change toward the command [deg]
     judged_on: list[str] | None = None  # the features a passage is judged on (None: every one in bounds)
     yaw_holes: list[list[float]] = Field(default_factory=list)  # heading-change bands [deg] none fell in
+    # the route hint (junction commands): the allowed |implied - hinted heading change| [deg] from the
+    # demonstrations' residuals (None: they record no orientation; the config's hint_default_deg), the
+    # passages it came from, and how many of them missed it out of sample (tolerance from other folds)
+    hint_tolerance_deg: float | None = Field(default=None, gt=0)
+    hint_passages: int = Field(default=0, ge=0)
+    hint_unlike_out_of_sample: int = Field(default=0, ge=0)
 
     @model_validator(mode="after")
     def _bounds(self) -> CommandReference:

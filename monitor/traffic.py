@@ -3,7 +3,8 @@
 The service (``SNCM_TRAFFIC_LOG``) writes one JSON list per frame; the evaluation's replay and the
 benchmarks read it back with ``TrafficRow.parse``. The list is positional for size:
 ``[time, agent, command, steer, speed, digest]`` plus ``timestamp`` as a seventh field when the
-client sent one (logs from before timestamps have six).
+client sent one (logs from before timestamps have six), and ``route_heading_deg`` (the route hint) as
+an eighth when it sent that (the seventh then null where no timestamp came).
 """
 
 from __future__ import annotations
@@ -28,22 +29,29 @@ class TrafficRow(NamedTuple):
     speed: float  # [m/s]
     digest: object  # the frame's hash (a repeated frame has its agent's previous digest)
     timestamp: float | None = None  # [s] the client's simulation time, when sent
+    hint: float | None = None  # [deg] the client's route hint (route_heading_deg), when sent
+
+    def _tail(self, timestamp, hint) -> list:
+        """The optional fields: the timestamp (7th), then the hint (8th, the timestamp null if absent)."""
+        if self.hint is not None:
+            return [timestamp, hint]
+        return [] if self.timestamp is None else [timestamp]
 
     def to_json(self) -> str:
         row = [self.time, self.agent, COMMAND_NAMES[self.command], self.steer, self.speed, self.digest]
-        if self.timestamp is not None:
-            row.append(self.timestamp)
+        row += self._tail(self.timestamp, self.hint)
         return json.dumps(row, separators=(", ", ": "))
 
     @classmethod
     def parse(cls, row: list) -> TrafficRow:
-        """A row from its JSON list (six or seven fields); ValueError naming what is wrong."""
-        if not isinstance(row, list) or len(row) not in (6, 7):
-            raise ValueError(f"a traffic row is a list of 6 or 7 fields, got {str(row)[:80]}")
+        """A row from its JSON list (six to eight fields); ValueError naming what is wrong."""
+        if not isinstance(row, list) or len(row) not in (6, 7, 8):
+            raise ValueError(f"a traffic row is a list of 6 to 8 fields, got {str(row)[:80]}")
         t, agent, cmd, steer, speed, digest, *rest = row
         if cmd not in _INDEX:
             raise ValueError(f"unknown command {cmd!r} in a traffic row")
-        return cls(t, agent, _INDEX[cmd], steer, speed, digest, rest[0] if rest else None)
+        rest += [None] * (2 - len(rest))
+        return cls(t, agent, _INDEX[cmd], steer, speed, digest, rest[0], rest[1])
 
     def packed(self) -> list:
         """The row rounded for committing (time 1 ms, steer 1e-5, speed 1 mm/s, digest 12 hex digits)."""
@@ -55,9 +63,8 @@ class TrafficRow(NamedTuple):
             round(self.speed, 3),
             str(self.digest)[:12],
         ]
-        if self.timestamp is not None:
-            row.append(round(self.timestamp, 4))
-        return row
+        stamp = None if self.timestamp is None else round(self.timestamp, 4)
+        return row + self._tail(stamp, None if self.hint is None else round(self.hint, 3))
 
 
 def read_traffic(path: Path) -> list[TrafficRow]:

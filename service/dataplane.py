@@ -164,19 +164,24 @@ class DataPlane(RequestParsing):
         dep, images = served.deployment, served.images
         agents = [a for f in served.frames for a in (f.agent_ids or [None] * len(f))]
         stamps = [t for f in served.frames for t in (f.timestamps or [None] * len(f))]
+        hinted = any(f.hints is not None for f in served.frames)
+        hints = [h for f in served.frames for h in (f.hints or [None] * len(f))] if hinted else None
         digests = (
             [hash(images[i].tobytes()) for i in range(len(images))] if dep.monitor.skip_repeats else None
         )
-        dep.monitor.observe(served.commands, served.steers, served.speeds, agents, digests, stamps)
+        dep.monitor.observe(served.commands, served.steers, served.speeds, agents, digests, stamps, hints)
         if self._traffic is not None:
-            self._log_traffic(agents, served.commands, served.steers, served.speeds, images, stamps)
+            self._log_traffic(agents, served.commands, served.steers, served.speeds, images, stamps, hints)
 
-    def _log_traffic(self, agents, commands, steers, speeds, images, stamps) -> None:
+    def _log_traffic(self, agents, commands, steers, speeds, images, stamps, hints=None) -> None:
         now = round(time.time(), 3)
-        rows = zip(agents, commands.tolist(), steers, speeds, images, stamps, strict=True)
+        hints_ = hints if hints is not None else [None] * len(agents)
+        rows = zip(agents, commands.tolist(), steers, speeds, images, stamps, hints_, strict=True)
         lines = [
-            TrafficRow(now, a, c, round(float(st), 5), round(float(v), 3), hash(img.tobytes()), t).to_json()
-            for a, c, st, v, img, t in rows
+            TrafficRow(
+                now, a, c, round(float(st), 5), round(float(v), 3), hash(img.tobytes()), t, h
+            ).to_json()
+            for a, c, st, v, img, t, h in rows
         ]
         self._traffic.write("\n".join(lines) + "\n")
 

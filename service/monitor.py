@@ -185,24 +185,34 @@ class SteeringMonitor:
         agents: list[str | None] | None = None,
         digests: list[int] | None = None,
         timestamps: list[float | None] | None = None,
+        hints: list[float | None] | None = None,
     ) -> None:
         """Feed each served frame to the passage monitor and (after the intake filters) its command's
         frame window: ``speeds`` [m/s], ``agents`` for the share cap and the accounting, ``digests``
         (one hash per frame) for the repeated-frame rule, ``timestamps`` [s] the clients' simulation
-        times (None where not sent)."""
+        times and ``hints`` [deg] their route hints (None where not sent)."""
         n = len(commands)
         bins = steer_to_bin(steers).tolist()
         speeds_ = np.asarray(speeds, dtype=np.float64).tolist() if speeds is not None else [math.inf] * n
         agents_ = [a or ANONYMOUS for a in agents] if agents else [ANONYMOUS] * n
         digests_ = digests if digests is not None and self.skip_repeats else [None] * n
         times_ = timestamps if timestamps is not None else [None] * n
+        hints_ = hints if hints is not None else [None] * n
         steers_ = np.asarray(steers, dtype=np.float64).tolist()
         rows = zip(
-            np.asarray(commands).tolist(), bins, steers_, speeds_, agents_, digests_, times_, strict=True
+            np.asarray(commands).tolist(),
+            bins,
+            steers_,
+            speeds_,
+            agents_,
+            digests_,
+            times_,
+            hints_,
+            strict=True,
         )
         with self._lock:
             now = self._clock()
-            for c, b, st, v, a, d, ts in rows:
+            for c, b, st, v, a, d, ts, h in rows:
                 repeated = d is not None and self._repeats.repeated(a, d)
                 reason = "stationary" if v < self.intake.frame_min_speed else "repeated" if repeated else None
                 w = self.windows[c]
@@ -215,7 +225,7 @@ class SteeringMonitor:
                 else:
                     self.skipped[reason] += 1
                     stats[1] += 1
-                self.passages.feed(c, st, v, a, repeated, now, ts)
+                self.passages.feed(c, st, v, a, repeated, now, ts, h)
             if now - self._last_point >= self._history_interval_s:
                 self._last_point = now
                 for i, w in enumerate(self.windows):

@@ -6,7 +6,8 @@ codes); outputs ``action`` FP32 [B, 3], ``consistency`` FP32 [B] and, for a bund
 CIL's speed head, ``predicted_speed`` FP32 [B] (m/s); a request that names none gets all the bundle
 has. The request parameter ``agent_id`` (a string) says which car the frames come from, as ``/act``'s
 ``agent_id`` does, so the drift monitor counts them per agent; ``timestamp`` is each frame's simulation
-time [s] (a number for one frame, a list or a comma-separated string of one per frame). With the
+time [s] (a number for one frame, a list or a comma-separated string of one per frame), and the optional
+``route_heading_deg`` each frame's route hint [deg] in the same forms (``sncm.wire``). With the
 binary extension the body is the JSON header (its length in ``Inference-Header-Content-Length``)
 followed by each binary input's little-endian bytes, in the order the header lists them.
 """
@@ -31,6 +32,7 @@ from sncm.frame import (
     INPUT_SPEED,
     OUTPUT_ACTION,
     PREDICTED_SPEED,
+    validate_route_heading,
     validate_timestamp,
 )
 from sncm.service.errors import PayloadTooLargeError
@@ -44,6 +46,7 @@ from sncm.wire import (
     OIP_EXTENSIONS,
     OIP_HEADER_LENGTH,
     OIP_MODEL,
+    ROUTE_HINT_FIELD,
     TIMESTAMP_FIELD,
 )
 
@@ -247,20 +250,30 @@ def _agent_id(header: dict) -> str | None:
     return agent
 
 
-def _timestamps(header: dict, n: int) -> list[float] | None:
-    """The request parameter ``timestamp``: a number (one frame), or one per frame as a list or a
+def _per_frame(header: dict, n: int, name: str, what: str, validate) -> list[float] | None:
+    """A per-frame request parameter: a number (one frame), or one per frame as a list or a
     comma-separated string (gRPC's string_param); None when absent."""
     params = header.get("parameters")
-    if not isinstance(params, dict) or params.get(TIMESTAMP_FIELD) is None:
+    if not isinstance(params, dict) or params.get(name) is None:
         return None
-    raw = params[TIMESTAMP_FIELD]
-    where = f"parameters.{TIMESTAMP_FIELD}"
+    raw = params[name]
+    where = f"parameters.{name}"
     if isinstance(raw, str):
         raw = [x for x in raw.split(",") if x.strip()]
     values = raw if isinstance(raw, list) else [raw]
     if len(values) != n:
-        raise InvalidInputError(f"{len(values)} timestamps for {n} frames: send one per frame", where=where)
-    return [validate_timestamp(v, where=where) for v in values]
+        raise InvalidInputError(f"{len(values)} {what} for {n} frames: send one per frame", where=where)
+    return [validate(v, where=where) for v in values]
+
+
+def _timestamps(header: dict, n: int) -> list[float] | None:
+    """The request parameter ``timestamp`` [s], one per frame."""
+    return _per_frame(header, n, TIMESTAMP_FIELD, "timestamps", validate_timestamp)
+
+
+def _hints(header: dict, n: int) -> list[float] | None:
+    """The request parameter ``route_heading_deg`` (the route hint [deg]), one per frame."""
+    return _per_frame(header, n, ROUTE_HINT_FIELD, "route hints", validate_route_heading)
 
 
 def _requested_outputs(header: dict) -> list[tuple[str, bool]]:
@@ -350,6 +363,7 @@ def parse_infer_header(header: dict, binary: bytes, max_frames: int) -> InferReq
     if agent is not None:
         frames.agent_ids[:] = [agent] * len(frames)
     frames.timestamps = _timestamps(header, len(frames))
+    frames.hints = _hints(header, len(frames))
     rid = header.get("id")
     if rid is not None and (not isinstance(rid, str) or len(rid) > 256):
         raise InvalidInputError("id must be a string of at most 256 characters", where="id")

@@ -15,7 +15,7 @@ import numpy as np
 
 from sncm.commands import parse_command
 from sncm.errors import InvalidInputError, SNCMError
-from sncm.frame import FRAME_SHAPE, validate_speed, validate_timestamp
+from sncm.frame import FRAME_SHAPE, validate_route_heading, validate_speed, validate_timestamp
 from sncm.service.decode import MEDIA_TYPES, decode_base64, decode_frame, media_type_format
 from sncm.service.errors import UnsupportedMediaTypeError
 from sncm.service.schemas import (
@@ -26,7 +26,7 @@ from sncm.service.schemas import (
     json_body,
     validate_body,
 )
-from sncm.wire import JSON_TYPE, TIMESTAMP_FIELD
+from sncm.wire import JSON_TYPE, ROUTE_HINT_FIELD, TIMESTAMP_FIELD
 
 MAX_AGENT_ID = 128  # characters of an agent id (the binary form's query parameter)
 ACT_BODY_TYPES = (JSON_TYPE, *MEDIA_TYPES)  # what POST /act takes: JSON, or a frame (raw, PNG, JPEG)
@@ -73,7 +73,9 @@ class RequestParsing:
         commands = np.array([int(parse_command(r.command)) for r in reqs], dtype=np.int64)
         times = [r.timestamp for r in reqs]
         timestamps = times if any(t is not None for t in times) else None
-        return Frames(images, speeds, commands, [r.agent_id for r in reqs], timestamps)
+        given = [r.route_heading_deg for r in reqs]
+        hints = given if any(h is not None for h in given) else None
+        return Frames(images, speeds, commands, [r.agent_id for r in reqs], timestamps, hints)
 
     def _json(self, body: bytes) -> object:
         with self._refused(["unknown"]):
@@ -88,12 +90,19 @@ class RequestParsing:
         return self.parse_act_batch(self._json(body))
 
     async def parse_binary_async(
-        self, body: bytes, fmt: str, speed: object, command: object, agent_id: str | None, timestamp=None
+        self,
+        body: bytes,
+        fmt: str,
+        speed: object,
+        command: object,
+        agent_id: str | None,
+        timestamp=None,
+        hint=None,
     ) -> Frames:
         """``parse_binary``: raw frames inline (a bounded copy), PNG/JPEG on the decode pool."""
         if fmt == "raw":
-            return self.parse_binary(body, fmt, speed, command, agent_id, timestamp)
-        return await self.offload(self.parse_binary, body, fmt, speed, command, agent_id, timestamp)
+            return self.parse_binary(body, fmt, speed, command, agent_id, timestamp, hint)
+        return await self.offload(self.parse_binary, body, fmt, speed, command, agent_id, timestamp, hint)
 
     def parse_act(self, obj: object) -> Frames:
         """A JSON /act body (already parsed) to one validated frame."""
@@ -113,7 +122,14 @@ class RequestParsing:
             return self._frames(validate_body(ActBatchRequest, obj).frames, "frames")
 
     def parse_binary(
-        self, body: bytes, fmt: str, speed: object, command: object, agent_id: str | None, timestamp=None
+        self,
+        body: bytes,
+        fmt: str,
+        speed: object,
+        command: object,
+        agent_id: str | None,
+        timestamp=None,
+        hint=None,
     ) -> Frames:
         """The binary /act form: the body is the frame, speed and command come beside it."""
         with self._refused(lambda: _command_labels([{"command": command}])):
@@ -132,13 +148,21 @@ class RequestParsing:
                 )
             cmd = parse_command(command)
             t = None if timestamp is None else validate_timestamp(timestamp, where=TIMESTAMP_FIELD)
+            h = None if hint is None else validate_route_heading(hint, where=ROUTE_HINT_FIELD)
             image = decode_frame(body, fmt, where="body")  # type: ignore[arg-type]
         stamps = None if t is None else [t]
-        return Frames(image[None], np.array([v], dtype=np.float32), np.array([int(cmd)]), [agent_id], stamps)
+        return Frames(
+            image[None],
+            np.array([v], dtype=np.float32),
+            np.array([int(cmd)]),
+            [agent_id],
+            stamps,
+            None if h is None else [h],
+        )
 
     async def parse_act_http(self, mtype: str, content_type: str | None, body: bytes, query) -> Frames:
         """``POST /act`` whatever carries it: JSON, or a binary frame with speed, command,
-        agent_id and timestamp in ``query`` (a mapping); any other media type is a 415."""
+        agent_id, timestamp and route_heading_deg in ``query`` (a mapping); any other media type is a 415."""
         if mtype == JSON_TYPE:
             return await self.offload(self.parse_act_body, body)
         fmt = media_type_format(mtype)
@@ -151,5 +175,11 @@ class RequestParsing:
                 f"at most {MAX_AGENT_ID} characters, got {len(agent_id)}", where="agent_id"
             )
         return await self.parse_binary_async(
-            body, fmt, query.get("speed"), query.get("command"), agent_id, query.get(TIMESTAMP_FIELD)
+            body,
+            fmt,
+            query.get("speed"),
+            query.get("command"),
+            agent_id,
+            query.get(TIMESTAMP_FIELD),
+            query.get(ROUTE_HINT_FIELD),
         )

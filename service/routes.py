@@ -156,8 +156,19 @@ def act_router(plane: DataPlane) -> APIRouter:
         timestamp: str | None = Query(
             None, description="binary form only: the frame's simulation time [s], monotone per agent_id"
         ),
+        route_heading_deg: str | None = Query(
+            None,
+            description="binary form only: the route hint, the heading change [deg, > 0 = left] the route "
+            "plans over the current command's stretch (junction commands; optional)",
+        ),
     ) -> Response:
-        query = {"speed": speed, "command": command, "agent_id": agent_id, "timestamp": timestamp}
+        query = {
+            "speed": speed,
+            "command": command,
+            "agent_id": agent_id,
+            "timestamp": timestamp,
+            "route_heading_deg": route_heading_deg,
+        }
         frames = await plane.parse_act_http(
             media_type(request), request.headers.get("content-type"), await request.body(), query
         )

@@ -10,7 +10,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from sncm.commands import parse_command
 from sncm.errors import InvalidInputError
-from sncm.frame import MAX_TIMESTAMP_S
+from sncm.frame import MAX_ROUTE_HEADING_DEG, MAX_TIMESTAMP_S
 from sncm.service.decode import ImageFormat
 from sncm.service.errors import ValidationFailedError
 
@@ -70,11 +70,28 @@ class ActRequest(BaseModel):
         "integrates the heading change over the real interval between an agent's frames; without it the "
         "reference's frame period is assumed",
     )
+    route_heading_deg: float | None = Field(
+        default=None,
+        ge=-MAX_ROUTE_HEADING_DEG,
+        le=MAX_ROUTE_HEADING_DEG,
+        allow_inf_nan=False,
+        description="optional route hint: the heading change [deg, > 0 = left] the client's route plans "
+        "over the current command's stretch (from where this command began to where it ends); junction "
+        "commands only (ignored under follow_lane). The monitor then judges the passage on "
+        "|implied heading change - hint| instead of the demonstrations' intervals",
+    )
 
     @field_validator("command")
     @classmethod
     def _known_command(cls, v: str | int) -> str | int:
         parse_command(v)  # UnknownCommandError is a ValueError: pydantic reports it under `command`
+        return v
+
+    @field_validator("timestamp", "route_heading_deg", mode="before")
+    @classmethod
+    def _not_a_boolean(cls, v: object) -> object:
+        if isinstance(v, bool):  # JSON true is not 1 s or 1 deg (the binary and OIP forms refuse it too)
+            raise ValueError("must be a number, got a boolean")
         return v
 
 
@@ -145,6 +162,7 @@ class Frames:
     timestamps: list[float | None] | None = (
         None  # [s] per frame, the clients' simulation times (None: none sent)
     )
+    hints: list[float | None] | None = None  # [deg] per frame, the route hints (None: none sent)
 
     def __len__(self) -> int:
         return len(self.commands)

@@ -128,6 +128,19 @@ class Route:
     def command_at(self, index: int) -> Command:
         return Command(int(self.command[index]))
 
+    def stretch_heading_deg(self, index: int) -> float:
+        """The route hint at ``index`` (``sncm.wire.ROUTE_HINT_FIELD``): the heading change [deg, > 0 =
+        left] the route plans over the run of the command at ``index``, from its first sampled point to
+        its last, summed along the route (not wrapped: a roundabout's whole way round counts)."""
+        if getattr(self, "_stretch", None) is None:
+            turn = np.degrees(np.concatenate([[0.0], np.cumsum(np.diff(np.unwrap(self.heading)))]))
+            edges = np.flatnonzero(np.diff(self.command)) + 1
+            out = np.empty(len(self.command))
+            for a, b in zip(np.r_[0, edges], np.r_[edges, len(self.command)], strict=True):
+                out[a:b] = turn[b - 1] - turn[a]
+            self._stretch = out
+        return float(self._stretch[index])
+
     def index_at(self, s: float) -> int:
         """Index of the sampled point at or just before route distance ``s`` [m]."""
         return min(max(int(self.s.searchsorted(s, side="right")) - 1, 0), len(self.s) - 1)

@@ -92,6 +92,28 @@ def validate_timestamp(value: object, where: str = "timestamp") -> float:
     return t
 
 
+MAX_ROUTE_HEADING_DEG = 360.0  # [deg] a heading change summed along the route, not wrapped
+
+
+def validate_route_heading(value: object, where: str = "route_heading_deg") -> float:
+    """A route hint: the planned heading change [deg] over the current command's stretch, summed along
+    the route (not wrapped: a roundabout's left to its third exit is about +270), a finite number in
+    [-360, 360] (> 0 = left), or ``InvalidInputError``."""
+    if isinstance(value, bool):
+        raise InvalidInputError("must be a number of degrees, got a boolean", where=where)
+    try:
+        h = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError, OverflowError):
+        raise InvalidInputError(f"must be a number of degrees, got {_short(value)}", where=where) from None
+    if not math.isfinite(h) or abs(h) > MAX_ROUTE_HEADING_DEG:
+        raise InvalidInputError(
+            f"must be finite degrees in [-{MAX_ROUTE_HEADING_DEG:g}, {MAX_ROUTE_HEADING_DEG:g}] (> 0 = left), "
+            f"got {h}",
+            where=where,
+        )
+    return h
+
+
 def cil_speed_to_ms(speed_kmh: np.ndarray) -> tuple[np.ndarray, int]:
     """Convert CIL column-10 speeds (km/h) to m/s, clamped to [0, 25].
 

@@ -25,6 +25,14 @@ JPEG_SIGNATURE = b"\xff\xd8\xff"
 # agent (OIP: a number for a one-frame request, or a list / comma-separated string of one per frame).
 AGENT_FIELD = "agent_id"
 TIMESTAMP_FIELD = "timestamp"
+# The optional route hint: the heading change [deg, > 0 = left] the client's route plans over the current
+# command's stretch (from the route's heading where this command began to its heading where the command
+# will end), summed along the route, not wrapped (a roundabout's left to its third exit is about +270;
+# at most 360 either way). Junction commands only: on follow_lane frames it is accepted and ignored.
+# The monitor judges a junction passage that carries one on |implied heading change - hint| (the last
+# hint of the passage counts); without one, on the demonstrations' intervals. Malformed: a 422 naming
+# the field, nothing served or recorded. OIP: like timestamp (a number, a list or a comma string).
+ROUTE_HINT_FIELD = "route_heading_deg"
 
 # Open Inference Protocol (KServe v2)
 OIP_MODEL = "sncm"  # /v2/models/sncm

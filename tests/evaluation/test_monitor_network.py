@@ -1,6 +1,7 @@
 """The panel driver beyond the grid: a panel file's ``[drive]`` table sets the streams' conditions
 (the network towns'), an entry of the second vehicle is driven at 20 Hz with uneven steps and sends
-each frame's simulation time, and a split that names a town holds out every condition in it."""
+each frame's simulation time and (``route_hints``) each junction frame's route hint, and a split that
+names a town holds out every condition in it."""
 
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ held_out_conditions = ["curves02"]
 [drive]
 junctions = [["curves_training", [1]], ["curves_new_town", [1]]]
 timed_jitter = 0.2
+route_hints = true
 [[entry]]
 name = "van-tiny"
 bundle = "tiny"
@@ -68,6 +70,9 @@ def test_a_van_entry_is_driven_at_20_hz_with_timestamps(tiny_monitor_bundles, tm
     assert (
         0.04 - 1e-9 <= min(steps) and max(steps) <= 0.06 + 1e-9 and max(steps) - min(steps) > 0.005
     )  # 20 Hz, uneven
+    agent_rows = [r for r in rows if r.agent == probes[0]["agent"]]
+    assert any(r.hint is not None for r in agent_rows)  # the route hint on the junction frames
+    assert all((r.hint is None) == (r.command == 0) for r in agent_rows)  # and only there
     live = json.loads((cell / "monitor_junctions.json").read_text())
     timing = live["passages"]["timing"]
     assert timing["untimed"] == 0 and timing["timestamped"] >= len(stamps), timing
@@ -83,6 +88,11 @@ def test_a_van_entry_is_driven_at_20_hz_with_timestamps(tiny_monitor_bundles, tm
         str(results),
     ]
     assert bench([*report, "--panel-file", str(tmp_path / "net.toml"), "--split", "1"]) == 0
+    assert json.loads((results / "results.json").read_text())["route_hints"] is True
+    plain = tmp_path / "results_plain"
+    plain_report = [*report[:-1], str(plain), "--panel-file", str(tmp_path / "net.toml"), "--no-route-hints"]
+    assert bench(plain_report) == 0
+    assert json.loads((plain / "results.json").read_text())["route_hints"] is False
     cells = [json.loads(x) for x in (results / "cells.jsonl").read_text().splitlines()]
     assert {(c["condition"], c["part"]) for c in cells} <= {
         ("curves_training", DEV),

@@ -73,3 +73,33 @@ def sim_route(town, ep):
     from sncm.simulator.planner import plan_route
 
     return plan_route(town.lanes, ep.start, ep.goal)
+
+
+def test_the_route_hint_is_the_heading_change_the_expert_drives_over_each_command():
+    """``Route.stretch_heading_deg``: what a client that knows its route sends as the route hint; the
+    expert following the route turns by it over each junction command's run (roundabouts included),
+    within the ~15 deg its heading lags the route where a command begins and ends (the monitor's
+    ``ReferenceConfig.hint_floor_deg`` of 25 deg covers that)."""
+    from sncm.commands import Command
+
+    sim = Simulator("curves01", render=False)
+    checked = []
+    for i, ep in enumerate(episode_routes("curves01", "navigation", 3, seed=11)):
+        obs = sim.reset(seed=i, start=ep.start, goal=ep.goal)
+        expert = sim.expert()
+        run: list[tuple[float, float]] = []  # (hint, heading) over the current junction command
+        while not obs.info.goal_reached and obs.info.time < time_budget(ep.length):
+            world = sim.world
+            if obs.command is not Command.FOLLOW_LANE:
+                run.append((world.route.stretch_heading_deg(world.route_index), obs.info.heading))
+            elif run:
+                hints = {round(h, 6) for h, _ in run}
+                driven = np.degrees(np.unwrap([hd for _, hd in run] + [obs.info.heading]))
+                checked.append((hints, driven[-1] - driven[0]))
+                run = []
+            obs = sim.step(expert(obs))
+    assert len(checked) >= 6
+    for hints, driven in checked:
+        assert len(hints) == 1  # one hint per command's run
+        assert abs(next(iter(hints)) - driven) < 16.0, (hints, driven)
+    assert max(abs(d) for _, d in checked) > 60  # turns among them, not only straight crossings
