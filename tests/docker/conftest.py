@@ -36,40 +36,47 @@ from sncm.commands import COMMAND_NAMES  # noqa: E402
 
 @pytest.fixture(scope="session")
 def serve_venv(tmp_path_factory, request) -> ServeVenv:
-    """A fresh venv holding what docker/Dockerfile's build stage installs, by the same script.
+    """A fresh venv holding what docker/Dockerfile's build stage installs, by the same script; built
+    once per run and shared by the xdist workers (``_built_once``: the docker modules landing on both
+    workers built it twice, ~90 s of CPU each on the AVX2 EPYC). Read-only for the tests.
 
     The install (pip, mostly waiting on one core) runs while ``tiny_bundle`` trains and exports on the
     other, so the two slow set-ups of this folder overlap.
     """
-    root = tmp_path_factory.mktemp("serve_image")
-    ctx = build_context(DOCKER / "Dockerfile", "build", root / "ctx")
-    script = root / "ctx" / "usr/local/bin/install-serve.sh"
-    assert script.is_file(), "the Dockerfile's build stage must copy docker/install-serve.sh"
-    env = {k: v for k, v in os.environ.items() if k not in ("VIRTUAL_ENV", "PYTHONPATH")}
-    # a fresh venv from the system interpreter, as python:3.11-slim's python3 would make it
-    env["PATH"] = os.pathsep.join(p for p in env.get("PATH", "").split(os.pathsep) if ".venv" not in p)
-    log_path = root / "install.log"
-    t0 = time.perf_counter()
-    with log_path.open("w") as log_file:
-        proc = subprocess.Popen(
-            ["sh", str(script), str(root / "venv"), str(ctx)],
-            env=env,
-            cwd=root,
-            stdout=log_file,
-            stderr=subprocess.STDOUT,
-        )
-        try:
-            request.getfixturevalue("tiny_bundle")
-            returncode = proc.wait(timeout=600)
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
-    elapsed = time.perf_counter() - t0
-    log = log_path.read_text()
-    assert returncode == 0, f"install-serve.sh failed ({returncode}):\n{log[-4000:]}"
-    print(f"\ninstall-serve.sh: fresh venv with .[serve] in {elapsed:.1f} s (beside tiny_bundle)")
-    return ServeVenv(root / "venv", elapsed, log)
+    from tests.conftest import _built_once
+
+    def build(root: Path) -> dict:
+        ctx = build_context(DOCKER / "Dockerfile", "build", root / "ctx")
+        script = root / "ctx" / "usr/local/bin/install-serve.sh"
+        assert script.is_file(), "the Dockerfile's build stage must copy docker/install-serve.sh"
+        env = {k: v for k, v in os.environ.items() if k not in ("VIRTUAL_ENV", "PYTHONPATH")}
+        # a fresh venv from the system interpreter, as python:3.11-slim's python3 would make it
+        env["PATH"] = os.pathsep.join(p for p in env.get("PATH", "").split(os.pathsep) if ".venv" not in p)
+        log_path = root / "install.log"
+        t0 = time.perf_counter()
+        with log_path.open("w") as log_file:
+            proc = subprocess.Popen(
+                ["sh", str(script), str(root / "venv"), str(ctx)],
+                env=env,
+                cwd=root,
+                stdout=log_file,
+                stderr=subprocess.STDOUT,
+            )
+            try:
+                request.getfixturevalue("tiny_bundle")
+                returncode = proc.wait(timeout=600)
+            finally:
+                if proc.poll() is None:
+                    proc.kill()
+                    proc.wait()
+        elapsed = time.perf_counter() - t0
+        assert returncode == 0, f"install-serve.sh failed ({returncode}):\n{log_path.read_text()[-4000:]}"
+        (root / "elapsed.txt").write_text(f"{elapsed:.3f}")
+        print(f"\ninstall-serve.sh: fresh venv with .[serve] in {elapsed:.1f} s (beside tiny_bundle)")
+        return {"venv": root / "venv", "log": log_path, "elapsed": root / "elapsed.txt"}
+
+    made = _built_once(tmp_path_factory, "serve_venv", build)
+    return ServeVenv(made["venv"], float(made["elapsed"].read_text()), made["log"].read_text())
 
 
 def _wait_ready(url: str, proc: subprocess.Popen, log: Path) -> None:
