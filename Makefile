@@ -1,5 +1,6 @@
 # Two commands on a fresh machine: `make demo` and `make test`. Both create .venv and install the
-# project (editable, every extra) under constraints.txt first.
+# project (editable) under constraints.txt first: `make demo` what the demo runs, `make test` every
+# extra and the dev tools.
 PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
@@ -8,10 +9,27 @@ OUT ?= runs/demo
 
 .PHONY: install test test-fast test-long lint system-deps demo demo-quick bench clean proto
 
+DEMO_STAMP := $(VENV)/.sncm-demo-installed
+# TORCH_INDEX: where torch comes from when pip's own configuration would resolve the CUDA build (an
+# ordinary Linux machine: `make demo TORCH_INDEX=https://download.pytorch.org/whl/cpu`); empty: pip's
+# default indexes (these machines' pip configuration serves the CPU build).
+TORCH_INDEX ?=
+PIP := $(PY) -m pip install -q --disable-pip-version-check -c constraints.txt
+TORCH_FIRST = $(if $(TORCH_INDEX),$(PIP) --index-url $(TORCH_INDEX) torch,true)
+
+# the whole project with the test and lint tools (`make test`)
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install -q --disable-pip-version-check -c constraints.txt -e '.[all]'
-	touch $(STAMP)
+	$(TORCH_FIRST)
+	$(PIP) -e '.[all]'
+	touch $(STAMP) $(DEMO_STAMP)
+
+# what the demo runs, no more: training, export, serving, the simulator and the evaluation
+$(DEMO_STAMP): pyproject.toml constraints.txt
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(TORCH_FIRST)
+	$(PIP) -e '.[workflows,openvino]'
+	touch $(DEMO_STAMP)
 
 install: $(STAMP)
 
@@ -51,10 +69,10 @@ test-fast: install lint
 test-long: install
 	$(PY) -m pytest -q -m long --durations=15
 
-demo: install
+demo: $(DEMO_STAMP)
 	$(VENV)/bin/sncm demo --out $(OUT)
 
-demo-quick: install
+demo-quick: $(DEMO_STAMP)
 	$(VENV)/bin/sncm demo --quick --out runs/demo-quick
 
 clean:

@@ -49,7 +49,7 @@ REPORT_FILE = "report.md"
 SUCCESS_PNG = "success.png"
 CONFUSION_PNG = "confusion.png"
 BENCH_SERVE_ARGS = ("--max-wait-ms", "0")  # agents step one at a time: waiting for a batch only adds latency
-SUBCOMMANDS = ("run", "compare", "report", "junctions", "monitor", "nocrash")
+SUBCOMMANDS = ("corl", "run", "compare", "report", "junctions", "monitor", "nocrash")
 
 
 def _csv(choices: tuple[str, ...]):
@@ -65,12 +65,16 @@ def _csv(choices: tuple[str, ...]):
 
 def run_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="sncm-bench",
+        prog="sncm-bench corl",
         description="CoRL2017 benchmark on the embedded simulator "
-        "(success, completion, km per infraction, command mismatch rate).",
-        epilog="Also: 'sncm-bench compare A.json B.json [--out FILE.md]' prints two results side "
-        "by side with the differences; 'sncm-bench report DIR' rebuilds the summary, report.md and "
-        "the PNGs from DIR's episode records; 'sncm-bench junctions ...' runs the junction test (--help there). Running the same command again resumes from --out/episodes.jsonl.",
+        "(success, completion, km per infraction, command mismatch rate). `sncm-bench corl` and "
+        "plain `sncm-bench` are the same command.",
+        epilog="The other evaluations, --help after each: 'sncm-bench nocrash' (NoCrash: empty, "
+        "regular, dense traffic), 'sncm-bench junctions' (the junction test), 'sncm-bench monitor "
+        "{run,report,pack}' (the monitor on real traffic), 'sncm-bench compare A.json B.json' (two "
+        "results side by side), 'sncm-bench report DIR' (rebuild a run's report from its records). "
+        "Running the same command again resumes from --out/episodes.jsonl.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     add_source_args(p, ("expert",), "expert: the simulator's expert, no network (upper reference)")
     p.add_argument(
@@ -566,7 +570,7 @@ def main(argv: list[str] | None = None) -> int:
             from sncm.evaluation.monitor_cli import main as monitor
 
             return monitor(rest)
-        return {"run": _run, "compare": _compare, "report": _report}[cmd](rest)
+        return {"corl": _run, "run": _run, "compare": _compare, "report": _report}[cmd](rest)
     return _run(argv)
 
 

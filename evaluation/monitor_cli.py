@@ -246,9 +246,21 @@ def _pack(argv: list[str]) -> int:
     return 0
 
 
+USAGE = """usage: sncm-bench monitor {run,report,pack} ...
+
+  run     drive a panel's entries through served bundles (the traffic log, the junction truth)
+  report  replay the traffic through the monitor and score every cell (AUROC, delays, baselines)
+  pack    copy a driven panel's records and traffic into a folder to commit
+
+--help after any of them for its options."""
+
+
 def main(argv: list[str]) -> int:
+    if argv and argv[0] in ("-h", "--help"):
+        print(USAGE)
+        return 0
     if not argv or argv[0] not in ("run", "report", "pack"):
-        print("usage: sncm-bench monitor {run,report,pack} ... (--help after any)", file=sys.stderr)
+        print(USAGE, file=sys.stderr)
         return 2
     try:
         return {"run": _run, "report": _report, "pack": _pack}[argv[0]](argv[1:])

@@ -100,10 +100,16 @@ def _matches(name: str, banned: str) -> bool:
     return name == banned or name.startswith(banned + ".")
 
 
+def _modules(folder: str) -> list[Path]:
+    """A part's modules; ``examples/`` folders are users' programs (clients/examples stands in for a
+    user's simulator loop and imports the embedded simulator), not the part's code."""
+    return sorted(p for p in (ROOT / folder).rglob("*.py") if "examples" not in p.relative_to(ROOT).parts)
+
+
 @pytest.mark.parametrize("folder", sorted(PARTS))
 def test_parts_import_only_what_design_allows(folder):
     bad = []
-    files = sorted((ROOT / folder).rglob("*.py"))
+    files = _modules(folder)
     assert files, f"no modules in {folder}/"
     for path in files:
         tree = ast.parse(path.read_text(), filename=str(path))
@@ -160,7 +166,7 @@ def _third_party_imports(folder: str, eager_only: bool) -> set[str]:
     import sys
 
     names = set()
-    for path in sorted((ROOT / folder).rglob("*.py")):
+    for path in _modules(folder):
         tree = ast.parse(path.read_text(), filename=str(path))
         eager = _module_level(tree)
         for node in ast.walk(tree):

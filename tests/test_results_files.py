@@ -78,10 +78,12 @@ LINK = re.compile(r"\]\(([^)#\s]+)(?:#[^)]*)?\)")
 
 
 def test_every_measured_here_row_links_a_file_that_exists() -> None:
-    rows = measured_rows((ROOT / "README.md").read_text())
+    """The results index (docs/results.md, where README.md's "Measured here" moved): every row
+    links the files its figure comes from, relative to the page."""
+    rows = measured_rows((ROOT / "docs" / "results.md").read_text())
     assert len(rows) >= 10
     for row in rows:
         links = [t for t in LINK.findall(row) if not t.startswith("http")]
         assert links, f"a 'Measured here' row links no file: {row[:100]}"
         for target in links:
-            assert (ROOT / target).exists(), f"{target} (linked from: {row[:80]}) does not exist"
+            assert (ROOT / "docs" / target).exists(), f"{target} (linked from: {row[:80]}) does not exist"

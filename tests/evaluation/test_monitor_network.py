@@ -70,9 +70,8 @@ def test_a_van_entry_is_driven_at_20_hz_with_timestamps(tiny_monitor_bundles, tm
     assert (
         0.04 - 1e-9 <= min(steps) and max(steps) <= 0.06 + 1e-9 and max(steps) - min(steps) > 0.005
     )  # 20 Hz, uneven
-    agent_rows = [r for r in rows if r.agent == probes[0]["agent"]]
-    assert any(r.hint is not None for r in agent_rows)  # the route hint on the junction frames
-    assert all((r.hint is None) == (r.command == 0) for r in agent_rows)  # and only there
+    assert any(r.hint is not None for r in rows)  # the route hint on the junction frames
+    assert all((r.hint is None) == (r.command == 0) for r in rows)  # and only there
     live = json.loads((cell / "monitor_junctions.json").read_text())
     timing = live["passages"]["timing"]
     assert timing["untimed"] == 0 and timing["timestamped"] >= len(stamps), timing
