@@ -1,5 +1,5 @@
 """Committed results and docs: no absolute path of the machine that wrote them, and every row of
-README.md's "Measured here" table links a file that exists."""
+the results index (docs/results.md) links a file that exists."""
 
 from __future__ import annotations
 
@@ -65,7 +65,7 @@ def test_no_machine_paths_in_committed_results_or_docs() -> None:
 
 
 def measured_rows(readme: str) -> list[str]:
-    """The table rows of README.md's "Measured here" section."""
+    """The table rows of a page's "Measured here" section."""
     section = readme.split("## Measured here", 1)[1].split("\n## ", 1)[0]
     return [
         line
@@ -87,3 +87,79 @@ def test_every_measured_here_row_links_a_file_that_exists() -> None:
         assert links, f"a 'Measured here' row links no file: {row[:100]}"
         for target in links:
             assert (ROOT / "docs" / target).exists(), f"{target} (linked from: {row[:80]}) does not exist"
+
+
+# Tracked files over 1 MB, each kept on purpose: the released bundle's perception graph, the traffic
+# the fourth split's claims rebuild from (tests/evaluation/test_monitor_rebuild.py) and the demonstration
+# targets its development report was rebuilt from (monitor_stops_dev/README.md), one figure.
+LARGE_OK = {
+    "benchmarks/results/nocrash/policy_v3/bundle/perception.onnx",
+    "benchmarks/results/monitor_holes/traffic/demonstrations.npz",
+    "benchmarks/results/monitor_stops/traffic/cells/best3-hours/traffic.jsonl.gz",
+    "benchmarks/results/study_converged/fig6_reverse.png",
+}
+
+
+def _tracked() -> list[str]:
+    run = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True)
+    if run.returncode != 0:
+        pytest.skip("not a git checkout (a source tarball): the tracked-file checks need git")
+    return run.stdout.split()
+
+
+def test_no_new_large_file_and_onnx_only_in_the_released_bundle():
+    from sncm.workflows.results_store import RELEASED
+
+    files = _tracked()
+    large = {f for f in files if (ROOT / f).exists() and (ROOT / f).stat().st_size > 1_000_000}
+    assert large <= LARGE_OK, f"tracked files over 1 MB outside the allow-list: {sorted(large - LARGE_OK)}"
+    onnx = [f for f in files if f.endswith(".onnx")]
+    assert onnx and all(f.startswith(RELEASED + "/") for f in onnx), [
+        f for f in onnx if not f.startswith(RELEASED)
+    ]
+
+
+def test_the_manifest_lists_what_left_the_tree():
+    from sncm.workflows.results_store import entries
+
+    listed = entries()
+    tracked = set(_tracked())
+    assert len(listed) >= 20 and not {e["path"] for e in listed} & tracked
+    for e in listed:
+        assert re.fullmatch(r"[0-9a-f]{64}", e["sha256"]) and e["size"] > 0 and e["commit"] and e["what"]
+
+
+def test_fetch_from_a_store_checks_every_file(tmp_path):
+    import hashlib
+    import json
+
+    from sncm.workflows.results_store import MANIFEST, fetch, state
+
+    data = b"a model's bytes"
+    entry = {"path": "benchmarks/results/x/model.onnx", "sha256": hashlib.sha256(data).hexdigest()}
+    entry |= {"size": len(data), "commit": "0" * 12, "what": "a test"}
+    root, store = tmp_path / "repo", tmp_path / "store"
+    (root / MANIFEST).parent.mkdir(parents=True)
+    (root / MANIFEST).write_text(json.dumps({"files": [entry]}))
+    (store / entry["path"]).parent.mkdir(parents=True)
+    (store / entry["path"]).write_bytes(b"other bytes")
+    with pytest.raises(ValueError, match="not the listed ones"):
+        fetch(str(store), root=root)
+    assert state(entry, root) == "absent"  # nothing written from a bad store
+    (store / entry["path"]).write_bytes(data)
+    assert fetch(str(store), root=root) == [entry["path"]]
+    assert state(entry, root) == "present" and fetch(str(store), root=root) == []  # nothing to do twice
+
+
+def test_fetch_from_git_history_brings_a_listed_graph_back(tmp_path):
+    from sncm.workflows.results_store import entries, fetch, state
+
+    _tracked()
+    small = min((e for e in entries() if e["path"].endswith(".onnx")), key=lambda e: e["size"])
+    has = subprocess.run(["git", "cat-file", "-e", small["commit"]], cwd=ROOT, capture_output=True)
+    if has.returncode != 0:
+        pytest.skip(
+            f"commit {small['commit']} is not in this clone (a shallow one): git history is the store"
+        )
+    assert fetch(only=small["path"], dest=tmp_path) == [small["path"]]
+    assert state(small, tmp_path) == "present"

@@ -7,6 +7,7 @@ sncm study report runs/study         # merge finished study runs into the report
 sncm study pack runs/study DEST      # the finished jobs' records (no data, no models), to commit
 sncm study job / assemble ...        # a study run as an experiment, laid out for the report (experiments/study_converged.toml)
 sncm experiment run experiments/F.toml [--quick] [--ray [ADDRESS]]   # stages keyed by their inputs
+sncm results check | fetch [--store DIR|URL]   # the results' files kept out of the tree
 """
 
 from __future__ import annotations
@@ -51,6 +52,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_parser(sub)
     sub.add_parser(
+        "results",
+        help="the results' files kept out of the tree: sncm results check | fetch [--store DIR|URL]",
+        add_help=False,
+    )
+    sub.add_parser(
         "experiment",
         help="run an experiment file's stages: sncm experiment run FILE [--quick] [--set K=V] [--ray [ADDRESS]]",
         add_help=False,
@@ -64,6 +70,10 @@ def main(argv: list[str] | None = None) -> int:
         from sncm.workflows.experiment import main as experiment
 
         return experiment(argv[2:])
+    if argv[:1] == ["results"]:
+        from sncm.workflows.results_store import main as results
+
+        return results(argv[1:])
     if argv[:2] == ["study", "report"]:
         from sncm.workflows.study_report import main as report
 
