@@ -48,7 +48,7 @@ def main(argv=None) -> int:
 
     print(f"machine: {machine.one_line()}", flush=True)
     policy = BundleRunner.load(args.bundle, RuntimeOptions(1, 1, backend="onnxruntime"))
-    plane = DataPlane(Settings(bundle=args.bundle, intra_op_threads=1), CollectorRegistry(), policy=policy)
+    plane = DataPlane(Settings(bundle=args.bundle, threads=1), CollectorRegistry(), policy=policy)
     plane.start()
     rng = np.random.default_rng(0)
     image = rng.integers(0, 256, (1, 88, 200, 3), dtype=np.uint8)

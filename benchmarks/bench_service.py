@@ -258,7 +258,7 @@ def start_server(
             str(bundle),
             "--port",
             str(port),
-            "--intra-op-threads",
+            "--threads",
             str(threads),
             "--max-batch-size",
             "32",

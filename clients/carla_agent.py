@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sncm.cli import ArgumentParser
 from sncm.clients.agent import Action, DrivingAgent, PostProcessConfig, ServedPolicy
 from sncm.commands import Command, from_road_option
 from sncm.corl import goal_reached, time_budget_s  # noqa: F401 (time_budget_s: part of this module's API)
@@ -293,7 +294,7 @@ class CarlaEpisode:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="sncm-carla",
         description="Drive an sncm policy served over HTTP in CARLA 0.9 "
         "(synchronous mode; not tested against a CARLA server on the build machines).",

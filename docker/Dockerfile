@@ -46,13 +46,13 @@ ENV PATH=/opt/venv/bin:$PATH \
     SNCM_HOST=0.0.0.0 \
     SNCM_PORT=8000 \
     SNCM_GRPC_PORT=8001 \
-    SNCM_INTRA_OP_THREADS=2 \
+    SNCM_THREADS=2 \
     SNCM_INTER_OP_THREADS=1 \
     SNCM_MAX_BATCH_SIZE=32 \
     SNCM_MAX_WAIT_MS=0 \
     OMP_NUM_THREADS=1
 # One server process per container (no uvicorn --workers): the drift monitor and the micro-batcher
-# are per-process state, so scale with replicas. SNCM_INTRA_OP_THREADS should equal the CPUs the
+# are per-process state, so scale with replicas. SNCM_THREADS should equal the CPUs the
 # container may use (onnxruntime's own default counts the host's cores, not the cgroup's quota);
 # set it with the CPU limit (compose.yaml, k8s/deployment.yaml do).
 

@@ -24,7 +24,7 @@ services:
       SNCM_PORT: "8000"
       SNCM_GRPC_PORT: "8001"
       # onnxruntime threads = the CPUs given below (cpus), one server process per container.
-      SNCM_INTRA_OP_THREADS: "2"
+      SNCM_THREADS: "2"
       SNCM_INTER_OP_THREADS: "1"
       SNCM_MAX_BATCH_SIZE: "32"
       SNCM_MAX_WAIT_MS: "0"

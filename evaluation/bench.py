@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 
 from sncm import machine, provenance
+from sncm.cli import ArgumentParser
 from sncm.clients.agent import CIL_BRAKE_THRESHOLD, CIL_SPEED_CAP, PostProcessConfig
 from sncm.clients.client import ActClient
 from sncm.clients.errors import ActClientError
@@ -64,7 +65,7 @@ def _csv(choices: tuple[str, ...]):
 
 
 def run_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="sncm-bench corl",
         description="CoRL2017 benchmark on the embedded simulator "
         "(success, completion, km per infraction, command mismatch rate). `sncm-bench corl` and "
@@ -74,7 +75,6 @@ def run_parser() -> argparse.ArgumentParser:
         "{run,report,pack}' (the monitor on real traffic), 'sncm-bench compare A.json B.json' (two "
         "results side by side), 'sncm-bench report DIR' (rebuild a run's report from its records). "
         "Running the same command again resumes from --out/episodes.jsonl.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     add_source_args(p, ("expert",), "expert: the simulator's expert, no network (upper reference)")
     p.add_argument(
@@ -90,14 +90,16 @@ def run_parser() -> argparse.ArgumentParser:
         "--episodes",
         type=int,
         default=DEFAULT_EPISODES,
-        help=f"start/goal pairs per task and weather (default {DEFAULT_EPISODES}, CoRL2017)",
+        help="start/goal pairs per task and weather (CoRL2017's)",
     )
-    p.add_argument("--tasks", type=_csv(TASKS), default=TASKS, help=f"comma list of {', '.join(TASKS)}")
+    p.add_argument(
+        "--tasks", type=_csv(TASKS), default=",".join(TASKS), help=f"comma list of {', '.join(TASKS)}"
+    )
     p.add_argument(
         "--conditions",
         type=_csv(ALL_CONDITION_NAMES),
-        default=CONDITION_NAMES,
-        help=f"comma list of {', '.join(ALL_CONDITION_NAMES)} (default: the grid's four)",
+        default=",".join(CONDITION_NAMES),
+        help=f"comma list of {', '.join(ALL_CONDITION_NAMES)}",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the episode sets (fixed per town and seed)")
     add_workers_args(p)
@@ -134,7 +136,7 @@ def report_command(prog: str, rebuild, write, markdown, folder: Path, out: Path 
 
 def add_workers_args(p, what: str = "episode") -> None:
     """Where the episodes run: ``--workers N`` local processes, or ``--ray [ADDRESS]`` Ray tasks."""
-    p.add_argument("--workers", type=int, default=2, help=f"{what} worker processes (default 2)")
+    p.add_argument("--workers", type=int, default=2, help=f"{what} worker processes")
     p.add_argument(
         "--ray",
         nargs="?",
@@ -175,15 +177,13 @@ def add_agent_args(g) -> None:
         "--transport",
         choices=("http", "grpc"),
         default="http",
-        help="http: POST /act (default); grpc: the Open Inference Protocol's ModelInfer over gRPC "
+        help="http: POST /act; grpc: the Open Inference Protocol's ModelInfer over gRPC "
         "(the grpc extra; with --url, name the server's gRPC port with --grpc-target)",
     )
     g.add_argument(
         "--grpc-target", help="HOST:PORT of a running server's gRPC endpoint (--url --transport grpc)"
     )
-    g.add_argument(
-        "--image-format", choices=("raw", "png", "jpeg"), default="raw", help="frame encoding (default raw)"
-    )
+    g.add_argument("--image-format", choices=("raw", "png", "jpeg"), default="raw", help="frame encoding")
     g.add_argument(
         "--no-post-process", action="store_true", help="the raw network output, without CIL's rules"
     )
@@ -453,9 +453,7 @@ def _load_result(path: str) -> dict:
 
 
 def _compare(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(
-        prog="sncm-bench compare", description="Two results side by side, with differences."
-    )
+    p = ArgumentParser(prog="sncm-bench compare", description="Two results side by side, with differences.")
     p.add_argument("a", help="results.json of policy A")
     p.add_argument("b", help="results.json of policy B")
     p.add_argument("--out", type=Path, default=None, help="also write the comparison to this Markdown file")
@@ -524,7 +522,7 @@ def rebuild_result(folder: Path) -> dict:
 
 
 def _report(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="sncm-bench report",
         description="Rebuild a result's summary, report.md and PNGs from its episode records.",
     )

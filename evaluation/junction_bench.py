@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 from sncm import machine, provenance
+from sncm.cli import ArgumentParser
 from sncm.clients.errors import ActClientError
 from sncm.errors import SNCMError
 from sncm.evaluation import records as record_files
@@ -296,7 +297,7 @@ def plot(result: dict, path: Path) -> Path:
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="sncm-bench junctions",
         description="The junction test: command following at "
         "every junction approach, each allowed command, over /act or with a reference driver.",
@@ -309,8 +310,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--conditions",
         type=_csv(ALL_CONDITION_NAMES),
-        default=DEFAULT_CONDITIONS,
-        help=f"comma list of {', '.join(ALL_CONDITION_NAMES)} (their towns and weathers; default: the grid's four)",
+        default=",".join(DEFAULT_CONDITIONS),
+        help=f"comma list of {', '.join(ALL_CONDITION_NAMES)} (their towns and weathers)",
     )
     p.add_argument(
         "--weathers",
@@ -323,7 +324,7 @@ def parser() -> argparse.ArgumentParser:
     )
     add_workers_args(p, "probe")
     p.add_argument("--restart", action="store_true", help="discard the probes already in --out")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_agent_args(p.add_argument_group("the agent (served policies)"))
     return p
 
@@ -370,7 +371,7 @@ def rebuild_result(folder: Path) -> dict:
 
 
 def report_main(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="sncm-bench junctions report",
         description="Rebuild a junction test's summary, junctions.md and PNG from its probe records.",
     )

@@ -1,13 +1,13 @@
 """``sncm-bench monitor``: the monitor's evaluation on real traffic.
 
     sncm-bench monitor run --panel-dir runs/panel --out benchmarks/results/monitor_eval [--only a,b]
-    sncm-bench monitor report --out benchmarks/results/monitor_eval
-    sncm-bench monitor pack --out runs/monitor_eval --panel-dir runs/panel --dest DIR [--demonstrations D]
+    sncm-bench monitor report --run runs/monitor_eval [--out DIR]
+    sncm-bench monitor pack --run runs/monitor_eval --panel-dir runs/panel --out DIR [--demonstrations D]
 
 ``run`` drives every panel entry whose bundle exists (``sncm.evaluation.monitor_drive``; resumable:
 finished entries are kept); ``pack`` copies the finished entries' records (the traffic log compacted)
 and the demonstrations' targets into a folder to commit, which ``report`` reads without the panel's
-bundles (``--out DIR --panel-dir DIR --demonstrations DIR/demonstrations.npz``); ``report`` replays the recorded traffic through the service's own
+bundles (``--run DIR --panel-dir DIR --demonstrations DIR/demonstrations.npz``); ``report`` replays the recorded traffic through the service's own
 monitor code and writes the records, the tables and the PNGs (``sncm.evaluation.monitor_report``).
 This is the monitor evaluation's one CLI.
 """
@@ -19,6 +19,7 @@ import json
 import sys
 from pathlib import Path
 
+from sncm.cli import ArgumentParser
 from sncm.errors import SNCMError
 from sncm.evaluation.bench import add_workers_args, workers_from
 from sncm.evaluation.monitor_panel import DEV, HELD_OUT, PANEL, SPLIT, SPLITS, entry, load_panel, read_panel
@@ -26,9 +27,7 @@ from sncm.evaluation.monitor_replay import bundle_path
 
 
 def _run_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="sncm-bench monitor run", description="Drive the monitor evaluation's panel."
-    )
+    p = ArgumentParser(prog="sncm-bench monitor run", description="Drive the monitor evaluation's panel.")
     p.add_argument(
         "--panel-dir",
         type=Path,
@@ -46,11 +45,9 @@ def _run_parser() -> argparse.ArgumentParser:
         type=float,
         default=1800.0,
         help="CoRL2017 episodes for the hours entries, per condition, until their time budgets sum to this "
-        "many seconds (default 1800; episodes end at the goal, so less is driven)",
+        "many seconds (episodes end at the goal, so less is driven)",
     )
-    p.add_argument(
-        "--corl-episodes", type=int, default=1, help="navigation_dynamic episodes per weather (default 1)"
-    )
+    p.add_argument("--corl-episodes", type=int, default=1, help="navigation_dynamic episodes per weather")
     p.add_argument(
         "--max-probes", type=int, default=None, help="at most N probes per condition (a reduced panel)"
     )
@@ -60,7 +57,7 @@ def _run_parser() -> argparse.ArgumentParser:
         default=None,
         help="a panel file (TOML like evaluation/panels/grid.toml, or a JSON list of entries) instead of the grid panel",
     )
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
 
@@ -96,18 +93,17 @@ def _run(argv: list[str]) -> int:
 
 
 def _report_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="sncm-bench monitor report",
         description="Score the recorded panel traffic.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument(
-        "--out",
+        "--run",
         type=Path,
         action="append",
-        required=True,
-        help="the folder `sncm-bench monitor run` wrote (cells/), or its packed traffic; repeat it to "
-        "score several together (then --results is needed)",
+        default=None,
+        help="a folder `sncm-bench monitor run` wrote (cells/), or its packed traffic; repeat it to "
+        "score several together (then --out is needed)",
     )
     p.add_argument(
         "--panel-dir",
@@ -116,7 +112,9 @@ def _report_parser() -> argparse.ArgumentParser:
         default=[Path("runs/panel")],
         help="folders holding bundles/<name> (their references)",
     )
-    p.add_argument("--results", type=Path, default=None, help="where to write the report (default: --out)")
+    p.add_argument(
+        "--out", type=Path, default=None, help="where to write the report (default: the one --run)"
+    )
     p.add_argument(
         "--demonstrations",
         type=Path,
@@ -157,7 +155,7 @@ def _report_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--from-records",
         action="store_true",
-        help="only rebuild report.md and the PNG from the records in --results (cells.jsonl, results.json)",
+        help="only rebuild report.md and the PNG from the records in --out (cells.jsonl, results.json)",
     )
     return p
 
@@ -185,9 +183,14 @@ def _report(argv: list[str]) -> int:
 
     p = _report_parser()
     args = p.parse_args(argv)
-    if len(args.out) > 1 and args.results is None:
-        p.error("several --out folders need --results (where the report goes)")
-    dest = args.results or args.out[0]
+    if args.from_records and args.out is not None:
+        print(rebuild(args.out))
+        return 0
+    if not args.run:
+        p.error("--run is required (the folder `sncm-bench monitor run` wrote), or --from-records with --out")
+    if len(args.run) > 1 and args.out is None:
+        p.error("several --run folders need --out (where the report goes)")
+    dest = args.out or args.run[0]
     if args.from_records:
         print(rebuild(dest))
         return 0
@@ -198,7 +201,7 @@ def _report(argv: list[str]) -> int:
     if args.split not in {s.number for s in splits}:
         p.error(f"--split {args.split}: the panel's splits are {sorted(s.number for s in splits)}")
     res = evaluate(
-        args.out,
+        args.run,
         args.panel_dir,
         (lambda e: ref) if ref is not None else None,
         args.split,
@@ -219,10 +222,10 @@ def _pack(argv: list[str]) -> int:
     from sncm.evaluation.monitor_replay import pack
     from sncm.monitor.demonstrations import pack_demonstrations
 
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="sncm-bench monitor pack", description="Copy the driven panel's records into a folder to commit."
     )
-    p.add_argument("--out", type=Path, required=True, help="the folder `sncm-bench monitor run` wrote")
+    p.add_argument("--run", type=Path, required=True, help="the folder `sncm-bench monitor run` wrote")
     p.add_argument(
         "--panel-dir",
         type=Path,
@@ -230,19 +233,19 @@ def _pack(argv: list[str]) -> int:
         default=[Path("runs/panel")],
         help="folders holding bundles/<name> (their references)",
     )
-    p.add_argument("--dest", type=Path, required=True, help="where to write cells/<entry>/")
+    p.add_argument("--out", type=Path, required=True, help="where to write cells/<entry>/")
     p.add_argument(
         "--demonstrations",
         type=Path,
         default=None,
-        help="also write their targets as DEST/demonstrations.npz",
+        help="also write their targets as OUT/demonstrations.npz",
     )
     args = p.parse_args(argv)
-    names = pack(args.out, args.panel_dir, args.dest)
-    print(f"packed {len(names)} entries into {args.dest / 'cells'}: {', '.join(names)}")
+    names = pack(args.run, args.panel_dir, args.out)
+    print(f"packed {len(names)} entries into {args.out / 'cells'}: {', '.join(names)}")
     if args.demonstrations is not None:
-        n = pack_demonstrations(args.demonstrations, args.dest / "demonstrations.npz")
-        print(f"wrote the targets of {n} demonstration frames to {args.dest / 'demonstrations.npz'}")
+        n = pack_demonstrations(args.demonstrations, args.out / "demonstrations.npz")
+        print(f"wrote the targets of {n} demonstration frames to {args.out / 'demonstrations.npz'}")
     return 0
 
 

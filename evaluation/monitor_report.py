@@ -1,7 +1,7 @@
 """The monitor evaluation's report: score the replayed cells (``monitor_cells``) and write the records,
 the tables and the PNG.
 
-    sncm-bench monitor report --out DIR [--panel-dir runs/panel]
+    sncm-bench monitor report --run DIR [--panel-dir runs/panel]
 
 ``results.json`` (the parts' summaries, hours, live checks), ``cells.jsonl`` (one row a cell),
 ``passages.jsonl.gz`` (every scored passage) and ``report.md``; ``--from-records`` rebuilds the

@@ -10,6 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from sncm.cli import ArgumentParser
 from sncm.clients.errors import ActClientError
 from sncm.errors import SNCMError
 from sncm.evaluation.bench import (
@@ -50,7 +51,7 @@ def _ints(text: str) -> tuple[int, ...]:
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="sncm-bench nocrash",
         description="NoCrash on the embedded towns: empty / regular / dense traffic, a collision fails the "
         "episode, mean ± sd over repetitions. 'sncm-bench nocrash report DIR' rebuilds a report from its records.",
@@ -67,23 +68,21 @@ def parser() -> argparse.ArgumentParser:
         help="output folder (episodes.jsonl, results.json, report.md, success.png)",
     )
     p.add_argument("--name", default=None, help="policy name in the report")
-    p.add_argument(
-        "--routes", choices=tuple(ROUTE_SEEDS), default="test", dest="split", help="route set (default test)"
-    )
-    p.add_argument(
-        "--routes-per-town", type=int, default=ROUTES, help=f"a prefix of the {ROUTES} routes (default all)"
-    )
+    p.add_argument("--routes", choices=tuple(ROUTE_SEEDS), default="test", dest="split", help="route set")
+    p.add_argument("--routes-per-town", type=int, default=ROUTES, help=f"a prefix of the {ROUTES} routes")
     p.add_argument(
         "--repetitions",
         type=int,
         default=REPETITIONS,
-        help=f"traffic seeds per episode (default {REPETITIONS})",
+        help="traffic seeds per episode",
     )
-    p.add_argument("--tasks", type=_csv(TASKS), default=TASKS, help=f"comma list of {', '.join(TASKS)}")
+    p.add_argument(
+        "--tasks", type=_csv(TASKS), default=",".join(TASKS), help=f"comma list of {', '.join(TASKS)}"
+    )
     p.add_argument(
         "--conditions",
         type=_csv(CONDITION_NAMES),
-        default=CONDITION_NAMES,
+        default=",".join(CONDITION_NAMES),
         help=f"comma list of {', '.join(CONDITION_NAMES)}",
     )
     p.add_argument("--weathers", type=_ints, default=None, help="keep only these weather ids (a reduced run)")
@@ -95,13 +94,13 @@ def parser() -> argparse.ArgumentParser:
     )
     add_workers_args(p)
     p.add_argument("--restart", action="store_true", help="discard the episodes already in --out")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_agent_args(p.add_argument_group("the agent (served policies)"))
     return p
 
 
 def report_main(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="sncm-bench nocrash report", description="Rebuild a NoCrash report from its records."
     )
     p.add_argument("folder", type=Path, help="the result's folder (episodes.jsonl[.gz] and results.json)")

@@ -6,11 +6,12 @@ import argparse
 import sys
 from pathlib import Path
 
+from sncm.cli import ArgumentParser
 from sncm.errors import SNCMError
 
 
 def _export_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="sncm-export",
         description="Export an sncm checkpoint to a bundle of per-branch ONNX graphs with a manifest, "
         "parity check and drift calibration. `sncm-export inspect BUNDLE_DIR` prints a bundle's manifest.",
@@ -38,17 +39,20 @@ def _export_parser() -> argparse.ArgumentParser:
         "(the monitor evaluation's negative control)",
     )
     p.add_argument("--opset", type=int, default=None, help="ONNX opset (default 18)")
-    p.add_argument("--name", default="sncm", help="model name in the manifest (default sncm)")
+    p.add_argument("--name", default="sncm", help="model name in the manifest")
     p.add_argument(
         "--version", default=None, help="model version in the manifest (default step-<checkpoint step>)"
     )
     p.add_argument(
-        "--int8", action="store_true", help="also write int8 graphs (static quantization; needs --val)"
+        "--int8",
+        choices=("true", "false"),
+        nargs="?",
+        const="true",
+        default="false",
+        help="also write int8 graphs (static quantization; needs --val); a bare --int8 means true",
     )
     p.add_argument("--force", action="store_true", help="replace an existing bundle at --out")
-    p.add_argument(
-        "--tolerance", type=float, default=1e-4, help="largest allowed |ONNX - PyTorch| (default 1e-4)"
-    )
+    p.add_argument("--tolerance", type=float, default=1e-4, help="largest allowed |ONNX - PyTorch|")
     p.add_argument("--threads", type=int, default=1, help="onnxruntime threads for parity and calibration")
     return p
 
@@ -63,7 +67,7 @@ def _export(argv: list[str]) -> int:
         opset=args.opset or DEFAULT_OPSET,
         name=args.name,
         version=args.version or "",
-        int8=args.int8,
+        int8=args.int8 == "true",
         force=args.force,
         tolerance=args.tolerance,
         threads=args.threads,
@@ -82,7 +86,7 @@ def _export(argv: list[str]) -> int:
 def _inspect(argv: list[str]) -> int:
     from sncm.export.inspect import describe
 
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="sncm-export inspect", description="Print a bundle's manifest and verify every graph's sha256."
     )
     p.add_argument("bundle", type=Path, help="bundle directory")

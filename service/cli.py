@@ -11,6 +11,7 @@ from pathlib import Path
 
 from pydantic import SecretStr, ValidationError
 
+from sncm.cli import ArgumentParser
 from sncm.errors import SNCMError
 from sncm.manifest import load_bundle_manifest
 from sncm.service.settings import Settings
@@ -25,7 +26,7 @@ def _base_type(annotation):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="sncm-serve",
         description="Serve an sncm bundle over HTTP (/act, OIP v2, /metrics, /monitor, /dashboard). "
         "Every flag can also be set as the environment variable SNCM_<FLAG> (e.g. SNCM_PORT=9000); "

@@ -103,7 +103,7 @@ class Registry:
     def _load(self, path: Path) -> Deployment:
         st = self.settings
         opts = RuntimeOptions(
-            st.intra_op_threads,
+            st.threads,
             st.inter_op_threads,
             st.int8_option(),
             backend=st.backend,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Literal
 
@@ -14,6 +15,10 @@ _INTAKE = IntakeRules()  # the monitor's defaults, written once in sncm.monitor
 
 MIB = 1 << 20
 MIN_TOKEN_CHARS = 16
+
+
+# settings renamed for the flag table (sncm/cli.py): the old names are refused, not ignored
+RENAMED = {"intra_op_threads": "threads"}
 
 
 class Settings(BaseSettings):
@@ -57,8 +62,10 @@ class Settings(BaseSettings):
     openvino_precision: Literal["bf16", "f32"] = Field(
         default="bf16", description="OpenVINO's inference precision (INFERENCE_PRECISION_HINT)."
     )
-    intra_op_threads: int = Field(
-        default=1, ge=0, description="Intra-op threads per graph session (0 = the backend decides)."
+    threads: int = Field(
+        default=1,
+        ge=0,
+        description="Intra-op threads per graph session, either backend (0 = the backend decides).",
     )
     inter_op_threads: int = Field(
         default=1, ge=0, description="onnxruntime inter-op threads per session (0 = onnxruntime decides)."
@@ -245,6 +252,14 @@ class Settings(BaseSettings):
         """The folder /admin/reload may load from, resolved; ``None``: only the configured bundle."""
         root = self.bundle_root or (self.bundle.parent if self.bundle is not None else None)
         return root.resolve() if root is not None else None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _renamed(cls, data):
+        for old, new in RENAMED.items():
+            if f"SNCM_{old.upper()}" in os.environ or (isinstance(data, dict) and old in data):
+                raise ValueError(f"SNCM_{old.upper()} / {old} is now SNCM_{new.upper()} / {new}")
+        return data
 
     @model_validator(mode="after")
     def _check(self) -> Settings:

@@ -12,6 +12,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from sncm.cli import ArgumentParser
 from sncm.errors import SNCMError
 from sncm.simulator.collect import TakeoverConfig
 from sncm.simulator.expert import EXPERT_PRESETS, NoiseConfig
@@ -47,7 +48,7 @@ def _collect(args: argparse.Namespace) -> int:
         dt=args.dt,
         dt_jitter=args.jitter,
     )
-    s = collect(cfg, args.out, progress=not args.quiet)
+    s = collect(cfg, args.out, progress=not args.no_progress)
     driven = ""
     if cfg.policy is not None:
         driven = f"; the policy drove {s.policy_frames} of them ({s.policy_frames / max(s.frames, 1):.0%}), {s.takeovers} take-overs"
@@ -122,22 +123,29 @@ def _add_vehicle_args(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="sncm-sim", description="The embedded driving simulator.")
+    p = ArgumentParser(prog="sncm-sim", description="The embedded driving simulator.")
     sub = p.add_subparsers(dest="cmd", required=True)
     c = sub.add_parser("collect", help="record expert demonstrations as CIL HDF5 files")
-    c.add_argument("--town", default="town01")
+    c.add_argument("--town", default="town01", help="town to record in (sncm-sim towns lists them)")
     c.add_argument("--weathers", default="1,3,6,8", help="CARLA weather ids, comma separated")
-    c.add_argument("--episodes", type=int, default=4)
+    c.add_argument("--episodes", type=int, default=4, help="expert episodes to record (one file each)")
     c.add_argument("--out", required=True, help="folder for data_XXXXX.h5")
-    c.add_argument("--workers", type=int, default=1, help="processes")
-    c.add_argument("--seed", type=int, default=0)
-    c.add_argument("--vehicles", type=int, default=None, help="default: CoRL2017's count for the town")
-    c.add_argument("--pedestrians", type=int, default=None)
+    c.add_argument("--workers", type=int, default=1, help="worker processes")
+    c.add_argument("--seed", type=int, default=0, help="seed of the routes, traffic and noise")
+    c.add_argument(
+        "--vehicles", type=int, default=None, help="other cars (none given: CoRL2017's count for the town)"
+    )
+    c.add_argument(
+        "--pedestrians",
+        type=int,
+        default=None,
+        help="pedestrians (none given: CoRL2017's count for the town)",
+    )
     c.add_argument(
         "--noise-rate", type=float, default=NoiseConfig().rate, help="steering perturbations per second"
     )
-    c.add_argument("--min-route-length", type=float, default=150.0, help="[m]")
-    c.add_argument("--max-frames", type=int, default=3000, help="per episode")
+    c.add_argument("--min-route-length", type=float, default=150.0, help="shortest route to record [m]")
+    c.add_argument("--max-frames", type=int, default=3000, help="frames per episode at most")
     _add_vehicle_args(c)
     c.add_argument(
         "--jitter",
@@ -145,7 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.0,
         help="each step lasts dt * (1 + u), |u| <= this (uneven frame intervals)",
     )
-    c.add_argument("--quiet", action="store_true")
+    c.add_argument("--no-progress", action="store_true", help="no progress bar")
     d = c.add_argument_group("DAgger (the policy drives, the expert labels every frame)")
     d.add_argument("--policy", type=Path, default=None, help="bundle folder whose policy drives")
     d.add_argument(
@@ -167,35 +175,40 @@ def build_parser() -> argparse.ArgumentParser:
         "--takeover-ttc",
         type=float,
         default=None,
-        help="[s] also take over when the time to collision with the car or pedestrian ahead falls below this (off by default)",
+        help="[s] also take over when the time to collision with the car or pedestrian ahead falls below this (none given: off)",
     )
     d.add_argument(
         "--takeover-brake",
         type=float,
         default=None,
-        help="also take over when the expert brakes at least this much harder than the policy (0-1; off by default)",
+        help="also take over when the expert brakes at least this much harder than the policy (0-1; none given: off)",
     )
     d.add_argument("--no-avoid-stopping", action="store_true", help="drop CIL's restart rule for the policy")
     c.add_argument(
         "--expert",
         choices=sorted(EXPERT_PRESETS),
         default="default",
-        help="the demonstrator (and the DAgger labeller): default = the benchmarks' expert; cautious = "
+        help="the demonstrator (and the DAgger labeller): default is the benchmarks' expert; cautious "
         "brakes earlier for what is ahead (2 m/s^2 planned, not 4) and takes every junction at <= 4.5 m/s",
     )
     c.set_defaults(func=_collect)
     s = sub.add_parser("show", help="drive one expert episode and write pictures of it")
-    s.add_argument("--town", default="town01")
-    s.add_argument("--weather", type=int, default=1)
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--steps", type=int, default=400)
-    s.add_argument("--task", choices=["straight", "one_turn", "navigation"], default=None)
-    s.add_argument("--vehicles", type=int, default=0)
-    s.add_argument("--pedestrians", type=int, default=0)
+    s.add_argument("--town", default="town01", help="town to drive in")
+    s.add_argument("--weather", type=int, default=1, help="CARLA weather id")
+    s.add_argument("--seed", type=int, default=0, help="seed of the route and traffic")
+    s.add_argument("--steps", type=int, default=400, help="simulation steps to drive")
+    s.add_argument(
+        "--task",
+        choices=["straight", "one_turn", "navigation"],
+        default=None,
+        help="a CoRL2017 task's kind of route (none given: any route)",
+    )
+    s.add_argument("--vehicles", type=int, default=0, help="other cars")
+    s.add_argument("--pedestrians", type=int, default=0, help="pedestrians")
     _add_vehicle_args(s)
     s.add_argument("--every", type=int, default=10, help="strip: one frame in this many")
     s.add_argument("--gif", action="store_true", help="also write an animated GIF")
-    s.add_argument("--out", default="runs/show")
+    s.add_argument("--out", default="runs/show", help="folder for the strip, map and GIF")
     s.set_defaults(func=_show)
     t = sub.add_parser("towns", help="list the towns and weathers")
     t.set_defaults(func=_towns)

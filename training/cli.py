@@ -4,8 +4,8 @@
                [--priors FILE] [--resume] [--balanced] [--augment] ...
     torchrun --nproc_per_node 2 -m sncm.training.cli --data DIR --out RUN ...   # DDP (gloo on CPU)
 
-Options left out keep the preset's value (``--config default`` = the seed's settings: Adam,
-batch 64, lr 1e-4, memory units of 1000). Exit status: 0 done, 2 bad arguments or input
+Options left out keep the preset's value (``--config default`` = the seed's settings and CIL's
+recipe); ``--help`` shows each preset's value, read from the presets (``OPTIONS`` below). Exit status: 0 done, 2 bad arguments or input
 (the message names the file or value), 130 interrupted.
 """
 
@@ -18,33 +18,257 @@ import os
 import sys
 from pathlib import Path
 
+from sncm.cli import ArgumentParser
 from sncm.errors import SNCMError
 from sncm.training.augment import AugmentConfig
-from sncm.training.config import CIL_LR_DECAY_EVERY, PRECISIONS, PRESET_NAMES, DataConfig, preset
+from sncm.training.config import PRECISIONS, PRESET_NAMES, DataConfig, preset
 from sncm.training.loss import MATCHING_PASSES
 
 
+# Every option that sets a config field: (flag, field path in TrainConfig, help, argparse keywords).
+# The help's default is read from the presets themselves (``(default: X)``, or one value per preset
+# where they differ), so no default is written twice; argparse's own default stays None, meaning
+# "not given: the preset's value".
+@dataclasses.dataclass(frozen=True)
+class Option:
+    flag: str
+    path: str | None  # "optim.lr"; None: set by hand in config_from_args
+    help: str
+    kwargs: dict = dataclasses.field(default_factory=dict)
+    group: str = "run"
+
+
+def _switch(**kw) -> dict:
+    return {"action": argparse.BooleanOptionalAction, **kw}
+
+
+OPTIONS: tuple[Option, ...] = (
+    # data
+    Option(
+        "--val",
+        "data.val_dir",
+        "held-out folder for validation (per-branch MSE, per-command D_B)",
+        {"type": Path},
+        "data",
+    ),
+    Option("--workers", "data.num_workers", "DataLoader worker processes", {"type": int}, "data"),
+    Option(
+        "--balanced",
+        "data.balanced",
+        "CIL's command-balanced batches (equal counts per command)",
+        _switch(),
+        "data",
+    ),
+    Option(
+        "--augment",
+        "data.augment",
+        "CIL's image augmentations (brightness, contrast, blur, noise, dropout)",
+        _switch(),
+        "data",
+    ),
+    Option(
+        "--skip-bad-files",
+        "data.skip_bad_files",
+        "skip and count unreadable files instead of stopping",
+        {"action": "store_true", "default": None},
+        "data",
+    ),
+    Option(
+        "--val-max-frames",
+        "data.val_max_frames",
+        "validation frames at most (evenly spaced)",
+        {"type": int},
+        "data",
+    ),
+    # run
+    Option(
+        "--steps", "steps", "optimizer updates in total (a resumed run continues up to this)", {"type": int}
+    ),
+    Option(
+        "--max-minutes",
+        "max_minutes",
+        "wall-clock budget of the training loop in minutes, summed over resumes (0 = none)",
+        {"type": float},
+    ),
+    Option(
+        "--resume",
+        "resume",
+        "continue from the newest checkpoint in --out",
+        {"action": "store_true", "default": None},
+    ),
+    Option(
+        "--init-from",
+        "init_from",
+        "start a fresh --out from another run's checkpoint (or its newest, "
+        "given a run folder): its weights, optimizer state, step and priors, as --resume would; with "
+        "checkpoints in --out, --resume continues those instead",
+        {"type": Path, "metavar": "CHECKPOINT"},
+    ),
+    Option("--seed", "seed", "seed of weights, data order, augmentation, dropout", {"type": int}),
+    Option("--log-every", "log_every", "steps between train metric rows", {"type": int}),
+    Option("--val-every", "val_every", "steps between validations (0 = only at the end)", {"type": int}),
+    Option(
+        "--ckpt-every",
+        "ckpt_every",
+        "steps between checkpoints (one is also written at the end)",
+        {"type": int},
+    ),
+    Option("--keep-checkpoints", "keep_checkpoints", "newest N checkpoints kept (0 = all)", {"type": int}),
+    Option(
+        "--keep-steps",
+        "keep_steps",
+        "also checkpoint at these steps and never prune them (a learning curve's points)",
+        {"type": "steps", "metavar": "S1,S2,..."},
+    ),
+    Option("--device", "device", "cpu or cuda", {"choices": ("cpu", "cuda")}),
+    Option("--threads", "threads", "torch intra-op threads (0 = torch's default)", {"type": int}),
+    Option(
+        "--precision",
+        "precision",
+        "auto (bf16 where the CPU/GPU has it, else fp32), fp32, bf16, fp16 (CUDA)",
+        {"choices": PRECISIONS},
+    ),
+    Option(
+        "--channels-last",
+        "channels_last",
+        "channels_last memory format (helps on CUDA)",
+        {"action": "store_true", "default": None},
+    ),
+    Option(
+        "--sync-batchnorm",
+        "sync_batchnorm",
+        "under torchrun: SyncBatchNorm over the global batch (CUDA)",
+        {"action": "store_true", "default": None},
+    ),
+    # optimisation
+    Option("--batch-size", "batch_size", "per process", {"type": int}, "optimisation"),
+    Option("--lr", "optim.lr", "Adam learning rate", {"type": float}, "optimisation"),
+    Option(
+        "--lr-decay-every",
+        "optim.lr_decay_every",
+        "halve the lr every N steps (0 = off)",
+        {"type": int},
+        "optimisation",
+    ),
+    # SNCM loss
+    Option(
+        "--matching-weight",
+        "loss.matching_weight",
+        "w_a; 0 = plain CIL (training/README.md)",
+        {"type": float},
+        "SNCM loss",
+    ),
+    Option(
+        "--priors",
+        "priors_file",
+        "priors file (.npy (4, 200) or .json); none given: from --data",
+        {"type": Path},
+        "SNCM loss",
+    ),
+    Option(
+        "--memory-capacity",
+        "loss.memory_capacity",
+        "samples per command memory unit",
+        {"type": int},
+        "SNCM loss",
+    ),
+    Option(
+        "--memory-sample",
+        "loss.memory_sample_size",
+        "samples drawn from each unit per step",
+        {"type": int},
+        "SNCM loss",
+    ),
+    Option(
+        "--bandwidth",
+        "loss.bandwidth",
+        "soft-histogram kernel std in steer units",
+        {"type": float},
+        "SNCM loss",
+    ),
+    Option(
+        "--action-weights",
+        "loss.action_weights",
+        "weights of the action MSE per output",
+        {"type": "action_weights", "metavar": "STEER,THROTTLE,BRAKE"},
+        "SNCM loss",
+    ),
+    Option(
+        "--matching-pass",
+        "loss.matching_pass",
+        "outputs the matching term sees: clean (dropout-free pass) or dropout (train mode)",
+        {"choices": MATCHING_PASSES},
+        "SNCM loss",
+    ),
+    # model
+    Option(
+        "--speed-head",
+        "model.speed_head",
+        "CIL's speed-prediction head (training aid, not exported)",
+        _switch(),
+        "model",
+    ),
+    Option("--speed-weight", "loss.speed_weight", "loss weight of the speed head", {"type": float}, "model"),
+    Option(
+        "--dropout",
+        None,
+        "drop probabilities: image FCs, speed FCs, join, branch FC 1, branch FC 2",
+        {"type": "dropout", "metavar": "IMG,SPEED,JOIN,BR1,BR2"},
+        "model",
+    ),
+)
+GROUPS = ("data", "run", "optimisation", "SNCM loss", "model")
+
+
+def preset_values(path: str | None) -> dict[str, object]:
+    """What each preset sets the field at ``path`` to (the help's defaults)."""
+    out = {}
+    for name in PRESET_NAMES:
+        cfg = preset(name, data=DataConfig(train_dir=Path("DATA")), out_dir=Path("RUN"))
+        if path is None:  # --dropout
+            m = cfg.model
+            out[name] = (m.dropout_image_fc, m.dropout_speed_fc, m.dropout_join, *m.dropout_branch)
+            continue
+        value = cfg
+        for part in path.split("."):
+            value = getattr(value, part)
+        out[name] = value
+    return out
+
+
+def _shown(value, path: str | None = None) -> str:
+    if path == "data.augment":
+        return "on" if value is not None else "off"
+    if value is True:
+        return "on"
+    if value is False:
+        return "off"
+    if value is None:
+        return "none"
+    if isinstance(value, tuple):
+        return ",".join(str(v) for v in value) or "none"
+    return str(value)
+
+
+def default_text(option: Option) -> str:
+    """``(default: X)``, or ``(default: X with --config default; Y with tiny)`` where presets differ."""
+    values = {k: _shown(v, option.path) for k, v in preset_values(option.path).items()}
+    if len(set(values.values())) == 1:
+        return f"(default: {next(iter(values.values()))})"
+    return "(default: " + "; ".join(f"{v} with --config {k}" for k, v in values.items()) + ")"
+
+
 def build_parser() -> argparse.ArgumentParser:
-    """The flags, one argument group a function (data, run, optimisation, SNCM loss, model)."""
-    p = argparse.ArgumentParser(
+    """The flags, one argument group per config part; each default shown is the presets' own."""
+    p = ArgumentParser(
         prog="sncm-train",
         description="Train a multi-branch CIL policy with the SNCM matching loss on CIL HDF5 files.",
         epilog="Writes RUN/checkpoints/step_*.pt, priors.png, priors.json, train.csv, val.csv, tb/ (TensorBoard), "
         "val_steering.png, config.json. SIGINT/SIGTERM stop after the current step with a checkpoint; "
         "--resume continues exactly.",
     )
-    _data_options(p)
-    _run_options(p)
-    _optimisation_options(p)
-    _loss_options(p)
-    _model_options(p)
-    return p
-
-
-def _data_options(p: argparse.ArgumentParser) -> None:
-    """The CIL folders and how batches are drawn from them."""
-    g = p.add_argument_group("data")
-    g.add_argument(
+    groups = {name: p.add_argument_group(name) for name in GROUPS}
+    groups["data"].add_argument(
         "--data",
         required=True,
         type=Path,
@@ -52,180 +276,22 @@ def _data_options(p: argparse.ArgumentParser) -> None:
         help="folder of CIL data_*.h5 files (searched recursively); repeat it to train on several, "
         "read in the order given",
     )
-    g.add_argument(
-        "--val",
-        type=Path,
-        default=None,
-        help="held-out folder for validation (per-branch MSE, per-command D_B)",
-    )
-    g.add_argument("--workers", type=int, default=None, help="DataLoader worker processes (default 0)")
-    g.add_argument(
-        "--balanced",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help="CIL's command-balanced batches (equal counts per command; default preset: on)",
-    )
-    g.add_argument(
-        "--augment",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help="CIL's image augmentations (brightness, contrast, blur, noise, dropout; default preset: on)",
-    )
-    g.add_argument(
-        "--skip-bad-files", action="store_true", help="skip and count unreadable files instead of stopping"
-    )
-    g.add_argument(
-        "--val-max-frames",
-        type=int,
-        default=None,
-        help="validation frames at most (evenly spaced; default 2000)",
-    )
-
-
-def _run_options(p: argparse.ArgumentParser) -> None:
-    """The run folder, its length, logging, checkpoints, device and precision."""
-    g = p.add_argument_group("run")
-    g.add_argument("--out", required=True, type=Path, help="run folder (checkpoints, logs, PNGs)")
-    g.add_argument(
+    groups["run"].add_argument("--out", required=True, type=Path, help="run folder (checkpoints, logs, PNGs)")
+    groups["run"].add_argument(
         "--config",
         choices=PRESET_NAMES,
         default="default",
-        help="preset: default (seed settings) or tiny (~1 min on 2 cores)",
+        help="preset: default (the seed's settings and CIL's recipe) or tiny (~1 min on 2 cores); the "
+        "options below change it",
     )
-    g.add_argument(
-        "--steps",
-        type=int,
-        default=None,
-        help="optimizer updates in total (a resumed run continues up to this)",
-    )
-    g.add_argument(
-        "--max-minutes",
-        type=float,
-        default=None,
-        help="wall-clock budget of the training loop in minutes, summed over resumes (0 = none)",
-    )
-    g.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --out")
-    g.add_argument(
-        "--init-from",
-        type=Path,
-        default=None,
-        metavar="CHECKPOINT",
-        help="start a fresh --out from another run's checkpoint (or its newest, given a run folder): its "
-        "weights, optimizer state, step and priors, as --resume would; with checkpoints in --out, --resume "
-        "continues those instead",
-    )
-    g.add_argument(
-        "--seed",
-        type=int,
-        default=None,
-        help="seed of weights, data order, augmentation, dropout (default 0)",
-    )
-    g.add_argument("--log-every", type=int, default=None, help="steps between train metric rows")
-    g.add_argument(
-        "--val-every", type=int, default=None, help="steps between validations (0 = only at the end)"
-    )
-    g.add_argument(
-        "--ckpt-every",
-        type=int,
-        default=None,
-        help="steps between checkpoints (one is also written at the end)",
-    )
-    g.add_argument(
-        "--keep-checkpoints", type=int, default=None, help="newest N checkpoints kept (0 = all; default 3)"
-    )
-    g.add_argument(
-        "--keep-steps",
-        type=_steps,
-        default=None,
-        metavar="S1,S2,...",
-        help="also checkpoint at these steps and never prune them (a learning curve's points)",
-    )
-    g.add_argument("--device", choices=("cpu", "cuda"), default=None, help="default cpu")
-    g.add_argument("--threads", type=int, default=None, help="torch intra-op threads (0 = torch default)")
-    g.add_argument(
-        "--precision",
-        choices=PRECISIONS,
-        default=None,
-        help="auto (bf16 where the CPU/GPU has it, else fp32; default preset), fp32, bf16, fp16 (CUDA)",
-    )
-    g.add_argument("--channels-last", action="store_true", help="channels_last memory format (helps on CUDA)")
-    g.add_argument(
-        "--sync-batchnorm",
-        action="store_true",
-        help="under torchrun: SyncBatchNorm over the global batch (CUDA)",
-    )
-    g.add_argument("--no-progress", action="store_true", help="no progress bar")
-
-
-def _optimisation_options(p: argparse.ArgumentParser) -> None:
-    """Adam and the learning-rate schedule."""
-    g = p.add_argument_group("optimisation")
-    g.add_argument("--batch-size", type=int, default=None, help="per process (default 64, seed)")
-    g.add_argument("--lr", type=float, default=None, help="Adam learning rate (default 1e-4, seed)")
-    g.add_argument(
-        "--lr-decay-every",
-        type=int,
-        default=None,
-        help=f"halve the lr every N steps (default preset: CIL's {CIL_LR_DECAY_EVERY}; 0 = off)",
-    )
-
-
-def _loss_options(p: argparse.ArgumentParser) -> None:
-    """The matching term: weight, priors, memory units, soft histogram."""
-    g = p.add_argument_group("SNCM loss")
-    g.add_argument(
-        "--matching-weight",
-        type=float,
-        default=None,
-        help="w_a; 0 = plain CIL (default in training/README.md)",
-    )
-    g.add_argument(
-        "--priors", type=Path, default=None, help="priors file (.npy (4, 200) or .json); default: from --data"
-    )
-    g.add_argument(
-        "--memory-capacity",
-        type=int,
-        default=None,
-        help="samples per command memory unit (default 1000, seed)",
-    )
-    g.add_argument(
-        "--memory-sample", type=int, default=None, help="samples drawn from each unit per step (default 64)"
-    )
-    g.add_argument("--bandwidth", type=float, default=None, help="soft-histogram kernel std in steer units")
-    g.add_argument(
-        "--action-weights",
-        type=_numbers(3, "steer, throttle, brake"),
-        default=None,
-        metavar="STEER,THROTTLE,BRAKE",
-        help="weights of the action MSE per output (default CIL's 0.5,0.45,0.05)",
-    )
-    g.add_argument(
-        "--matching-pass",
-        choices=MATCHING_PASSES,
-        default=None,
-        help="outputs the matching term sees: clean (dropout-free pass, default) or dropout (train mode)",
-    )
-
-
-def _model_options(p: argparse.ArgumentParser) -> None:
-    """The seed's network: speed head and dropout."""
-    g = p.add_argument_group("model")
-    g.add_argument(
-        "--speed-head",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help="CIL's speed-prediction head (training aid, not exported)",
-    )
-    g.add_argument(
-        "--speed-weight", type=float, default=None, help="loss weight of the speed head (default 0.05, CIL)"
-    )
-    g.add_argument(
-        "--dropout",
-        type=_floats,
-        default=None,
-        metavar="IMG,SPEED,JOIN,BR1,BR2",
-        help="drop probabilities: image FCs, speed FCs, join, branch FC 1, branch FC 2 (default CIL's 0.3,0.5,0.5,0.5,0)",
-    )
+    types = {"steps": _steps, "action_weights": _numbers(3, "steer, throttle, brake"), "dropout": _floats}
+    for o in OPTIONS:
+        kwargs = {"default": None, **o.kwargs}
+        if isinstance(kwargs.get("type"), str):
+            kwargs["type"] = types[kwargs["type"]]
+        groups[o.group].add_argument(o.flag, help=f"{o.help} {default_text(o)}", **kwargs)
+    groups["run"].add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
 
 
 def _numbers(n: int, names: str):
@@ -256,62 +322,36 @@ def _steps(text: str) -> tuple[int, ...]:
     return steps
 
 
-def _pick(**kv):
-    return {k: v for k, v in kv.items() if v is not None}
-
-
 def config_from_args(a: argparse.Namespace):
     """The resolved ``TrainConfig``: the preset, then every option that was given."""
-    data = DataConfig(
-        train_dir=a.data[0],
-        extra_dirs=tuple(a.data[1:]),
-        val_dir=a.val,
-        skip_bad_files=a.skip_bad_files,
-        **_pick(num_workers=a.workers, val_max_frames=a.val_max_frames),
+    parts: dict[str, dict] = {"": {}, "data": {}, "optim": {}, "loss": {}, "model": {}}
+    for o in OPTIONS:
+        value = getattr(a, o.flag[2:].replace("-", "_"))
+        if value is None:
+            continue
+        if o.path is None:  # --dropout
+            img, spd, join, b1, b2 = value
+            parts["model"].update(
+                dropout_image_fc=img, dropout_speed_fc=spd, dropout_join=join, dropout_branch=(b1, b2)
+            )
+            continue
+        if o.path == "data.augment":
+            value = AugmentConfig() if value else None
+        section, _, name = o.path.rpartition(".")
+        parts[section][name] = value
+    data_dir = {"train_dir": a.data[0], "extra_dirs": tuple(a.data[1:])}
+    cfg = preset(
+        a.config,
+        data=DataConfig(**data_dir),
+        out_dir=a.out,
+        progress=not a.no_progress,
+        **parts[""],
     )
-    top = _pick(
-        steps=a.steps,
-        seed=a.seed,
-        log_every=a.log_every,
-        val_every=a.val_every,
-        ckpt_every=a.ckpt_every,
-        keep_checkpoints=a.keep_checkpoints,
-        keep_steps=a.keep_steps,
-        device=a.device,
-        threads=a.threads,
-        batch_size=a.batch_size,
-        priors_file=a.priors,
-        precision=a.precision,
-        max_minutes=a.max_minutes,
-        init_from=a.init_from,
-    )
-    if a.channels_last:
-        top["channels_last"] = True
-    if a.sync_batchnorm:
-        top["sync_batchnorm"] = True
-    cfg = preset(a.config, data=data, out_dir=a.out, resume=a.resume, progress=not a.no_progress, **top)
-    data_changes = _pick(balanced=a.balanced)
-    if a.augment is not None:
-        data_changes["augment"] = AugmentConfig() if a.augment else None
-    optim = _pick(lr=a.lr, lr_decay_every=a.lr_decay_every)
-    loss = _pick(
-        matching_weight=a.matching_weight,
-        memory_capacity=a.memory_capacity,
-        memory_sample_size=a.memory_sample,
-        bandwidth=a.bandwidth,
-        matching_pass=a.matching_pass,
-        speed_weight=a.speed_weight,
-        action_weights=a.action_weights,
-    )
-    model = _pick(speed_head=a.speed_head)
-    if a.dropout is not None:
-        img, spd, join, b1, b2 = a.dropout
-        model.update(dropout_image_fc=img, dropout_speed_fc=spd, dropout_join=join, dropout_branch=(b1, b2))
     return cfg.replace(
-        data=dataclasses.replace(cfg.data, **data_changes),
-        optim=dataclasses.replace(cfg.optim, **optim),
-        loss=dataclasses.replace(cfg.loss, **loss),
-        model=dataclasses.replace(cfg.model, **model),
+        data=dataclasses.replace(cfg.data, **parts["data"]),  # after the preset's own data settings
+        optim=dataclasses.replace(cfg.optim, **parts["optim"]),
+        loss=dataclasses.replace(cfg.loss, **parts["loss"]),
+        model=dataclasses.replace(cfg.model, **parts["model"]),
     )
 
 

@@ -16,11 +16,11 @@ import argparse
 import sys
 from pathlib import Path
 
+from sncm.cli import ArgumentParser
+
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="sncm", description="sncm: train, export, serve and benchmark SNCM policies."
-    )
+    p = ArgumentParser(prog="sncm", description="sncm: train, export, serve and benchmark SNCM policies.")
     sub = p.add_subparsers(dest="command", required=True)
     d = sub.add_parser(
         "demo",
@@ -29,7 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
         "briefly with the default recipe and a DAgger round, export it, serve it, drive a reduced CoRL2017 "
         "benchmark and the junction test through /act, print the tables and the service's drift verdicts. Every artefact stays in --out.",
     )
-    d.add_argument("--out", type=Path, default=Path("runs/demo"), help="run folder (default runs/demo)")
+    d.add_argument("--out", type=Path, default=Path("runs/demo"), help="run folder")
     d.add_argument("--quick", action="store_true", help="a smoke run of about 2 minutes (toy amounts)")
     d.add_argument("--force", action="store_true", help="empty --out first if it holds an earlier run")
     d.add_argument("--train-episodes", type=int, default=None, help="expert episodes recorded for training")
@@ -56,9 +56,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="the results' files kept out of the tree: sncm results check | fetch [--store DIR|URL]",
         add_help=False,
     )
-    sub.add_parser(
-        "experiment",
-        help="run an experiment file's stages: sncm experiment run FILE [--quick] [--set K=V] [--ray [ADDRESS]]",
+    e = sub.add_parser("experiment", help="an experiment file's stages, keyed by their inputs")
+    e.add_subparsers(dest="experiment_command", required=True).add_parser(
+        "run",
+        help="run them: sncm experiment run FILE [--quick] [--set K=V] [--until STAGE] [--ray [ADDRESS]]",
         add_help=False,
     )
     return p

@@ -577,12 +577,11 @@ def run(
 
 
 def main(argv: list[str]) -> int:
-    import argparse
+    from sncm.cli import ArgumentParser
 
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="sncm experiment run",
         description="Run an experiment file's stages that are not done (outputs keyed by their inputs).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("file", type=Path, help="an experiment file (experiments/*.toml)")
     p.add_argument("--out", type=Path, default=None, help="its run folder (default runs/experiments/<name>)")

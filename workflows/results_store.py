@@ -15,13 +15,14 @@ commit (a clone with history). Every fetched file is checked against its sha256 
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 import shutil
 import subprocess
 import sys
 from pathlib import Path
+
+from sncm.cli import ArgumentParser
 
 ROOT = Path(__file__).resolve().parents[1]
 MANIFEST = Path("benchmarks/results/MANIFEST.json")
@@ -84,10 +85,9 @@ def fetch(store: str | None = None, only: str = "", root: Path = ROOT, dest: Pat
 
 
 def main(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="sncm results",
         description="The results' files that left the tree (benchmarks/results/MANIFEST.json).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     sub = p.add_subparsers(dest="action", required=True)
     sub.add_parser("check", help="which listed files are here, and whether their bytes match")

@@ -37,6 +37,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from sncm import machine, provenance
+from sncm.cli import RawHelpFormatter
 from sncm.evaluation.junction_bench import int_list
 from sncm.evaluation.junctions import DEFAULT_CONDITIONS, KINDS
 from sncm.evaluation.protocol import CONDITION_NAMES, TASKS
@@ -378,7 +379,7 @@ def run_study(
                 f"arm={arm.name},seed={seed}",
                 "--threads",
                 str(threads),
-                "--eval-workers",
+                "--workers",
                 "1" if jobs > 1 else "2",
                 *(["--allow-other-commit"] if allow_other_commit else []),
             ]
@@ -410,18 +411,18 @@ def add_parser(sub) -> None:
         "study",
         help="SNCM against CIL, trained and driven alike; report with intervals",
         description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=RawHelpFormatter,
     )
     p.add_argument("--out", type=Path, required=True, help="study folder")
     p.add_argument(
-        "--arms", type=_strs, default=("cil", "sncm"), help="comma list: cil, sncm, sncm:w=1,bw=0.01 ..."
+        "--arms", type=_strs, default="cil,sncm", help="comma list: cil, sncm, sncm:w=1,bw=0.01 ..."
     )
-    p.add_argument("--seeds", type=int, default=3, help="seeds per arm (default 3)")
+    p.add_argument("--seeds", type=int, default=3, help="seeds per arm")
     p.add_argument("--steps", type=int, default=100_000, help="training steps at most")
     p.add_argument(
         "--train-minutes", type=float, default=30.0, help="training budget per run (0 = steps only)"
     )
-    p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument("--batch-size", type=int, default=64, help="training batch per step")
     p.add_argument("--data", default=None, help="CIL training folder (default: record in the simulator)")
     p.add_argument("--val", default=None, help="CIL validation folder (with --data)")
     p.add_argument("--episodes", type=int, default=100, help="recorded training episodes")
@@ -430,7 +431,12 @@ def add_parser(sub) -> None:
     p.add_argument(
         "--weathers", type=int_list, default=(1, 3, 6, 8), help="recording weathers (the training ones)"
     )
-    p.add_argument("--junction-conditions", type=_strs, default=DEFAULT_CONDITIONS)
+    p.add_argument(
+        "--junction-conditions",
+        type=_strs,
+        default=",".join(DEFAULT_CONDITIONS),
+        help="the junction test's conditions, comma separated",
+    )
     p.add_argument(
         "--junction-weathers", type=int_list, default=None, help="limit the junction test to these weathers"
     )
@@ -438,23 +444,30 @@ def add_parser(sub) -> None:
         "--junction-kinds", type=_strs, default=KINDS, help=f"junction kinds probed ({', '.join(KINDS)})"
     )
     p.add_argument("--bench-episodes", type=int, default=5, help="CoRL2017 episodes per task and weather")
-    p.add_argument("--bench-conditions", type=_strs, default=CONDITION_NAMES)
-    p.add_argument("--bench-tasks", type=_strs, default=TASKS)
-    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    p.add_argument(
+        "--bench-conditions",
+        type=_strs,
+        default=",".join(CONDITION_NAMES),
+        help="CoRL2017 conditions, comma separated",
+    )
+    p.add_argument(
+        "--bench-tasks", type=_strs, default=",".join(TASKS), help="CoRL2017 tasks, comma separated"
+    )
+    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="training device")
     p.add_argument("--preset", choices=("default", "tiny"), default="default", help=argparse.SUPPRESS)
     p.add_argument(
-        "--jobs", type=int, default=1, help="runs at once (default 1; 2 on 2 cores halves the threads)"
+        "--jobs", type=int, default=1, help="training runs at once (2 on 2 cores halves each one's threads)"
     )
     p.add_argument("--only", default=None, help="arm=NAME,seed=K: run one job of an existing study (a shard)")
     p.add_argument("--threads", type=int, default=None, help="torch threads of a job (default: cpus / jobs)")
-    p.add_argument("--eval-workers", type=int, default=2, help="simulator workers of a job's evaluation")
+    p.add_argument("--workers", type=int, default=2, help="simulator worker processes of a job's evaluation")
     p.add_argument("--no-report", action="store_true", help="do not write the report at the end")
     p.add_argument(
         "--allow-other-commit",
         action="store_true",
         help="run jobs although this code is not the commit study.json was fixed at",
     )
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def settings_from_args(a: argparse.Namespace) -> StudySettings:
@@ -490,7 +503,7 @@ def main(a: argparse.Namespace) -> int:
             arm,
             seed,
             threads=a.threads or os.cpu_count() or 1,
-            workers=a.eval_workers,
+            workers=a.workers,
             allow_other_commit=a.allow_other_commit,
         )
         return 0

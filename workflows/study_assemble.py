@@ -6,7 +6,7 @@ Two commands join the two without copying any record:
 
     sncm study job --out DIR --arm sncm --seed 0 --kind end --train T1 --train T2 --train T3 \
         --bundle B --junctions J --corl C --nocrash N --curve 1800=J1 --curve 3600=J2 ...
-    sncm study assemble --out DIR --jobs DIR ... --curve-jobs DIR ... --steps 11438 ...
+    sncm study assemble --out DIR --job-dirs DIR ... --curve-job-dirs DIR ... --steps 11438 ...
 
 ``job`` writes one job's ``done.json`` (as the converged study's shell script wrote it: arm, seed,
 kind, final step, training time, precision, validation action MSE, machine, the recipe's settings),
@@ -26,6 +26,7 @@ import sys
 from pathlib import Path
 
 from sncm import machine, provenance
+from sncm.cli import ArgumentParser
 from sncm.workflows.study import DONE_FILE, SETTINGS_FILE, StudySettings
 
 PROTOCOL_FILE = "protocol.json"
@@ -143,8 +144,8 @@ def _job(folder: str) -> tuple[Path, dict]:
 
 def assemble(a: argparse.Namespace) -> Path:
     out = Path(a.out)
-    jobs = [_job(j) for j in a.jobs]
-    curve_jobs = [_job(j) for j in a.curve_jobs]
+    jobs = [_job(j) for j in a.job_dirs]
+    curve_jobs = [_job(j) for j in a.curve_job_dirs]
     study, protocol = study_documents(a, [d for _, d in jobs], [d for _, d in curve_jobs])
     out.mkdir(parents=True, exist_ok=True)
     (out / SETTINGS_FILE).write_text(json.dumps(study, indent=1) + "\n")
@@ -156,32 +157,34 @@ def assemble(a: argparse.Namespace) -> Path:
 
 
 def parsers() -> tuple[argparse.ArgumentParser, argparse.ArgumentParser]:
-    j = argparse.ArgumentParser(prog="sncm study job", description="One study job's folder (see the module).")
-    j.add_argument("--out", type=Path, required=True)
-    j.add_argument("--arm", required=True)
-    j.add_argument("--seed", type=int, required=True)
-    j.add_argument("--kind", choices=("end", "curve"), required=True)
+    j = ArgumentParser(prog="sncm study job", description="One study job's folder (see the module).")
+    j.add_argument("--out", type=Path, required=True, help="the job's folder to write")
+    j.add_argument("--arm", required=True, help="the arm's name (cil, sncm)")
+    j.add_argument("--seed", type=int, required=True, help="the training seed")
+    j.add_argument(
+        "--kind", choices=("end", "curve"), required=True, help="an end-point job or a curve-only one"
+    )
     j.add_argument("--train", action="append", required=True, help="a training stage's folder (repeat)")
     for name in ("bundle", "junctions", "corl", "nocrash"):
-        j.add_argument(f"--{name}", type=Path, default=None)
+        j.add_argument(f"--{name}", type=Path, default=None, help=f"the {name} stage's folder")
     j.add_argument(
         "--curve", action="append", default=[], metavar="STEP=FOLDER", help="a curve point's junction test"
     )
-    j.add_argument("--recipe-settings", default="")
-    s = argparse.ArgumentParser(
+    j.add_argument("--recipe-settings", default="", help="the recipe's settings as the study records them")
+    s = ArgumentParser(
         prog="sncm study assemble", description="A study folder from its jobs (see the module)."
     )
-    s.add_argument("--out", type=Path, required=True)
-    s.add_argument("--jobs", nargs="+", required=True, help="the end-point jobs' folders")
-    s.add_argument("--curve-jobs", nargs="*", default=[], help="the curve-only jobs' folders")
+    s.add_argument("--out", type=Path, required=True, help="the study folder to write")
+    s.add_argument("--job-dirs", nargs="+", required=True, help="the end-point jobs' folders")
+    s.add_argument("--curve-job-dirs", nargs="*", default=[], help="the curve-only jobs' folders")
     for name in ("steps", "val-episodes", "bench-episodes"):
-        s.add_argument(f"--{name}", type=int, required=True)
+        s.add_argument(f"--{name}", type=int, required=True, help=f"the study's {name.replace('-', ' ')}")
     s.add_argument(
         "--episodes", type=int, action="append", required=True, help="a recording's episodes (repeat: summed)"
     )
     s.add_argument("--data", action="append", required=True, help="a training recording's folder (repeat)")
     for name in ("val", "preset", "recipe", "curve-steps", "curve-weathers", "primary-endpoint", "serving"):
-        s.add_argument(f"--{name}", required=True)
+        s.add_argument(f"--{name}", required=True, help=f"the study's {name.replace('-', ' ')} (recorded)")
     s.add_argument("--secondary", default="", help="secondary endpoints, separated by ';'")
     return j, s
 

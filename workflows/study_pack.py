@@ -25,7 +25,6 @@ earlier is kept when a job is packed again, with or without ``--bundles``.
 
 from __future__ import annotations
 
-import argparse
 import gzip
 import json
 import shutil
@@ -33,6 +32,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from sncm.cli import ArgumentParser
 from sncm.provenance import MACHINE_PATH
 from sncm.workflows.study import DONE_FILE, SETTINGS_FILE
 from sncm.workflows.study_report import bundle_of
@@ -181,7 +181,7 @@ def pack(src: Path, dest: Path, bundles: bool = False) -> dict:
 
 
 def main(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="sncm study pack",
         description="Copy the records of a study's finished jobs (no data or checkpoints; bundles with --bundles) into a "
         "folder to commit; `sncm study report DEST --no-figures` rebuilds the tables from it.",

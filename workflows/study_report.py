@@ -15,7 +15,6 @@ learning-curve points; the primary endpoint's verdict sentence is given only whe
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import sys
@@ -25,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from sncm import machine, provenance
+from sncm.cli import ArgumentParser
 from sncm.evaluation.junctions import KIND_LABELS, KINDS, PROBE_COMMANDS
 from sncm.evaluation.records import ProbeRecord
 from sncm.evaluation.report import SHORT, TABLE3_ORDER, TASK_SHORT
@@ -1193,9 +1193,7 @@ def _case_figures(runs: dict, a: str, b: str, out: Path) -> dict[str, str]:
 
 
 def main(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(
-        prog="sncm study report", description="Merge finished study runs; write the report."
-    )
+    p = ArgumentParser(prog="sncm study report", description="Merge finished study runs; write the report.")
     p.add_argument(
         "dirs", nargs="+", type=Path, help="study folders (the first one's study.json gives the settings)"
     )

@@ -12,12 +12,12 @@ spaced frames, or ``--indices``), a ``.npy`` array (N, 88, 200, 3) uint8, or PNG
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from sncm.cli import ArgumentParser, RawHelpFormatter
 from sncm.errors import SNCMError
 from sncm.frame import FRAME_HEIGHT, FRAME_WIDTH
 
@@ -133,9 +133,7 @@ def plot_grid(
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="sncm-visualize", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    p = ArgumentParser(prog="sncm-visualize", description=__doc__, formatter_class=RawHelpFormatter)
     p.add_argument(
         "--bundle", type=Path, action="append", default=[], help="bundle folder (repeat for more rows)"
     )
@@ -146,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--indices", default=None, help="comma list of frame indices (default: --count evenly spaced)"
     )
-    p.add_argument("--count", type=int, default=4, help="frames to show (default 4)")
+    p.add_argument("--count", type=int, default=4, help="frames to show")
     p.add_argument(
         "--label", action="append", default=[], help="row label per model, in order (default: the path)"
     )

@@ -60,7 +60,7 @@ spec:
             - name: SNCM_BUNDLE
               value: /models/v1
             # onnxruntime threads = the CPUs this pod may use (limits.cpu, rounded up to whole cores).
-            - name: SNCM_INTRA_OP_THREADS
+            - name: SNCM_THREADS
               valueFrom:
                 resourceFieldRef:
                   containerName: sncm

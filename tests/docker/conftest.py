@@ -123,7 +123,7 @@ def served(serve_venv, tiny_bundle, tmp_path_factory):
         SNCM_HOST="127.0.0.1",
         SNCM_PORT=str(port),
         SNCM_GRPC_PORT=str(free_port()),
-        SNCM_INTRA_OP_THREADS="1",
+        SNCM_THREADS="1",
         SNCM_ADMIN_TOKEN=ADMIN_TOKEN,
     )
     env.update(sncm_env)

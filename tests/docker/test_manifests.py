@@ -103,7 +103,7 @@ def test_compose_service_matches_image_and_settings(compose, routes):
     assert container_ports == {settings.port, settings.grpc_port} and settings.grpc_port == GRPC_PORT
     targets = {v["target"] for v in svc["volumes"]}
     assert str(settings.bundle) in targets, "SNCM_BUNDLE must be a mounted path"
-    assert int(env["SNCM_INTRA_OP_THREADS"]) == svc["cpus"], "onnxruntime threads should equal the CPUs given"
+    assert int(env["SNCM_THREADS"]) == svc["cpus"], "onnxruntime threads should equal the CPUs given"
 
 
 @pytest.mark.slow
@@ -190,11 +190,9 @@ def test_deployment_probes_ports_and_settings(routes):
         get = c[probe]["httpGet"]
         assert get["path"] in routes and get["port"] in ports
     env = {e["name"]: e.get("value") for e in c["env"]}
-    threads = next(e for e in c["env"] if e["name"] == "SNCM_INTRA_OP_THREADS")["valueFrom"][
-        "resourceFieldRef"
-    ]
+    threads = next(e for e in c["env"] if e["name"] == "SNCM_THREADS")["valueFrom"]["resourceFieldRef"]
     assert threads["resource"] == "limits.cpu" and threads["containerName"] == c["name"]
-    env["SNCM_INTRA_OP_THREADS"] = str(-(-int(c["resources"]["limits"]["cpu"]) // 1))
+    env["SNCM_THREADS"] = str(-(-int(c["resources"]["limits"]["cpu"]) // 1))
     env.pop("SNCM_ADMIN_TOKEN")  # from a Secret
     settings = Settings(**sncm_env(env))
     assert settings.port == DEFAULT_PORT and settings.host == "0.0.0.0" and settings.grpc_port == GRPC_PORT

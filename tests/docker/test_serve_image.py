@@ -188,7 +188,7 @@ def test_image_with_a_corrupt_bundle_is_live_but_not_ready(serve_venv, tiny_bund
     graph.write_bytes(graph.read_bytes()[:-1] + b"\0")
     port = free_port()
     env = {k: v for k, v in os.environ.items() if not k.startswith("SNCM_")}
-    env.update(SNCM_BUNDLE=str(bundle), SNCM_HOST="127.0.0.1", SNCM_PORT=str(port), SNCM_INTRA_OP_THREADS="1")
+    env.update(SNCM_BUNDLE=str(bundle), SNCM_HOST="127.0.0.1", SNCM_PORT=str(port), SNCM_THREADS="1")
     proc = subprocess.Popen(
         [str(serve_venv.serve)], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
     )

@@ -79,7 +79,7 @@ def test_pack_without_a_finished_entry_is_a_clear_error(tmp_path, capsys):
     from sncm.evaluation.bench import main as bench
 
     (tmp_path / "eval" / "cells" / "half-driven").mkdir(parents=True)  # no done.json
-    args = ["monitor", "pack", "--out", str(tmp_path / "eval"), "--dest", str(tmp_path / "packed")]
+    args = ["monitor", "pack", "--run", str(tmp_path / "eval"), "--out", str(tmp_path / "packed")]
     assert bench(args) == 2
     assert "no finished entry" in capsys.readouterr().err and not (tmp_path / "packed").exists()
 
@@ -115,9 +115,7 @@ def test_a_reduced_panel_runs_and_its_records_rebuild_its_report(panel_dir, tmp_
     assert "warmup" in json.loads((out / "cells" / "tiny-frozen" / "meta.json").read_text())["streams"]
     results = tmp_path / "results"
     assert (
-        bench(
-            ["monitor", "report", "--out", str(out), "--panel-dir", str(panel_dir), "--results", str(results)]
-        )
+        bench(["monitor", "report", "--run", str(out), "--panel-dir", str(panel_dir), "--out", str(results)])
         == 0
     )
     cells = [json.loads(line) for line in (results / "cells.jsonl").read_text().splitlines()]
@@ -132,19 +130,19 @@ def test_a_reduced_panel_runs_and_its_records_rebuild_its_report(panel_dir, tmp_
     saved = json.loads((results / "results.json").read_text())
     assert saved["live"] and all(x["agree"] for x in saved["live"] if x["available"]), saved["live"]
     report = (results / "report.md").read_text()
-    assert bench(["monitor", "report", "--out", str(out), "--results", str(results), "--from-records"]) == 0
+    assert bench(["monitor", "report", "--run", str(out), "--out", str(results), "--from-records"]) == 0
     assert (results / "report.md").read_text() == report
     assert (results / "monitor_eval.png").stat().st_size > 1000
     # packed for a commit: scored again without the bundles, the same cells
     packed = tmp_path / "packed"
     assert (
-        bench(["monitor", "pack", "--out", str(out), "--panel-dir", str(panel_dir), "--dest", str(packed)])
+        bench(["monitor", "pack", "--run", str(out), "--panel-dir", str(panel_dir), "--out", str(packed)])
         == 0
     )
     assert (packed / "cells" / "tiny-blind" / "traffic.jsonl.gz").exists()
     assert not (packed / "cells" / "tiny-blind" / "traffic.jsonl").exists()
     again = tmp_path / "again"
-    args = ["--out", str(packed), "--panel-dir", str(tmp_path / "no-bundles"), "--results", str(again)]
+    args = ["--run", str(packed), "--panel-dir", str(tmp_path / "no-bundles"), "--out", str(again)]
     assert bench(["monitor", "report", *args]) == 0
     assert cells == [json.loads(x) for x in (again / "cells.jsonl").read_text().splitlines()]
 

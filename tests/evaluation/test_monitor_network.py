@@ -79,11 +79,11 @@ def test_a_van_entry_is_driven_at_20_hz_with_timestamps(tiny_monitor_bundles, tm
     report = [
         "monitor",
         "report",
-        "--out",
+        "--run",
         str(out),
         "--panel-dir",
         str(panel_dir),
-        "--results",
+        "--out",
         str(results),
     ]
     assert bench([*report, "--panel-file", str(tmp_path / "net.toml"), "--split", "1"]) == 0

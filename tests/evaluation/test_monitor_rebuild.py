@@ -20,12 +20,12 @@ def test_the_fourth_split_rebuilds_byte_for_byte(tmp_path):
         "report",
         "--split",
         "4",
-        "--out",
+        "--run",
         str(RESULTS / "traffic"),
         "--panel-dir",
         str(tmp_path / "none"),
     ]
-    assert main([*argv, "--results", str(tmp_path), "--part", "held_out"]) == 0
+    assert main([*argv, "--out", str(tmp_path), "--part", "held_out"]) == 0
     assert (tmp_path / "cells.jsonl").read_bytes() == (RESULTS / "cells.jsonl").read_bytes()
     part = json.loads((tmp_path / "results.json").read_text())["parts"]["held_out"]
     committed = json.loads((RESULTS / "results.json").read_text())["parts"]["held_out"]

@@ -76,7 +76,7 @@ def serve(settings: Settings, policy=None, wait_ready: bool = True):
 def settings_for(bundle, **kw) -> Settings:
     base = dict(
         bundle=bundle,
-        intra_op_threads=1,
+        threads=1,
         inter_op_threads=1,
         admin_token=ADMIN_TOKEN,
         max_wait_ms=1.0,

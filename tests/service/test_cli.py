@@ -44,6 +44,13 @@ def test_bad_settings_are_named():
     assert Settings(admin_token="").admin_token_value() is None
 
 
+def test_a_renamed_setting_is_refused_not_ignored(monkeypatch):
+    assert settings_from_args(["--threads", "3"]).threads == 3
+    monkeypatch.setenv("SNCM_INTRA_OP_THREADS", "2")
+    with pytest.raises(ValidationError, match="SNCM_THREADS"):
+        Settings()
+
+
 def test_main_fails_fast_on_a_directory_that_is_not_a_bundle(tmp_path, capsys):
     assert main(["--bundle", str(tmp_path)]) == 2
     assert "manifest.json not found" in capsys.readouterr().err

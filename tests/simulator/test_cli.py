@@ -33,7 +33,7 @@ def test_collect_writes_cil_files_with_two_workers(tmp_path, capsys):
             "3",
             "--pedestrians",
             "5",
-            "--quiet",
+            "--no-progress",
         ]
     )
     assert rc == 0
@@ -85,7 +85,9 @@ def test_towns_lists_towns_and_weathers(capsys):
 
 
 def test_bad_arguments_give_a_clear_error(tmp_path, capsys):
-    assert main(["collect", "--town", "town09", "--episodes", "1", "--out", str(tmp_path), "--quiet"]) == 2
+    assert (
+        main(["collect", "--town", "town09", "--episodes", "1", "--out", str(tmp_path), "--no-progress"]) == 2
+    )
     assert "town09" in capsys.readouterr().err
     assert main(["collect", "--weathers", "1,99", "--episodes", "1", "--out", str(tmp_path)]) == 2
     assert "unknown weather" in capsys.readouterr().err

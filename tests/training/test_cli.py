@@ -127,3 +127,30 @@ def test_data_repeats_and_init_from_reach_the_config(tmp_path):
     assert cfg.data.train_dir == Path("d/expert") and cfg.data.extra_dirs == (Path("d/r1"),)
     assert cfg.init_from == Path("x/step_0000010.pt")
     assert config_from_args(build_parser().parse_args(["--data", "d", "--out", "o"])).data.extra_dirs == ()
+
+
+def test_every_flag_sets_its_config_field_and_its_help_shows_the_presets_value(tmp_path):
+    """sncm-train's parser is a table over TrainConfig's fields (training/cli.py OPTIONS): each
+    numeric flag lands in its field, and the default its help shows is the presets' own value."""
+    import functools
+
+    from sncm.training.cli import OPTIONS, build_parser, config_from_args, default_text, preset_values
+
+    parser = build_parser()
+    helps = {a.option_strings[0]: a.help for a in parser._actions if a.option_strings}
+    checked = 0
+    for o in OPTIONS:
+        assert default_text(o) in helps[o.flag], o.flag
+        if o.path is None or o.kwargs.get("type") not in (int, float):
+            continue
+        given = o.kwargs["type"]("70" if o.kwargs["type"] is int else "0.25")
+        assert given not in preset_values(o.path).values(), o.flag  # it must change something
+        args = parser.parse_args(
+            ["--data", str(tmp_path), "--out", str(tmp_path / "run"), o.flag, str(given)]
+        )
+        cfg = config_from_args(args)
+        assert functools.reduce(getattr, o.path.split("."), cfg) == given, o.flag
+        checked += 1
+    assert checked >= 15
+    default = preset_values("batch_size")
+    assert default == {"default": 64, "tiny": 16} and "64 with --config default" in helps["--batch-size"]

@@ -70,7 +70,7 @@ def _study_args(out, data, val):
         "new_town_weather",
         "--jobs",
         "1",
-        "--eval-workers",
+        "--workers",
         "1",
         "--no-progress",
     ]

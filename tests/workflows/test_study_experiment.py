@@ -41,8 +41,8 @@ def _study_documents(quick: bool = False) -> tuple[dict, dict]:
     argv = ex.command(stage, exp.settings, Path("/runs/study"), folders)
     args = parsers()[1].parse_args(argv[3:])  # after "sncm study assemble"
     cells = {s.name: dict(s.values) for s in exp.stages}
-    jobs = [cells[Path(j).name] for j in args.jobs]
-    curve = [cells[Path(j).name] for j in args.curve_jobs]
+    jobs = [cells[Path(j).name] for j in args.job_dirs]
+    curve = [cells[Path(j).name] for j in args.curve_job_dirs]
     return study_documents(args, jobs, curve)
 
 
