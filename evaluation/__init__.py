@@ -2,4 +2,4 @@
 junction test, the scripted reference drivers, the episode runner, metrics and reports.
 
 It drives a policy through the client (``sncm.clients``) or in process, and never imports training
-or export (DESIGN.md "Layout")."""
+or export (docs/architecture.md "Layout")."""

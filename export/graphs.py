@@ -178,7 +178,7 @@ def describe_graph(
 
 
 def perception_io(feature_dim: int, speed_output: bool = False) -> tuple[list[TensorSpec], list[TensorSpec]]:
-    """The contract's perception inputs and outputs (DESIGN.md "Bundle"), with the optional
+    """The contract's perception inputs and outputs (docs/architecture.md "Bundle"), with the optional
     ``predicted_speed`` output of a model that has CIL's speed head."""
     outputs = [TensorSpec(name=FEATURES, dtype="float32", shape=[BATCH, feature_dim])]
     if speed_output:

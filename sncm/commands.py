@@ -2,7 +2,7 @@
 
 Branch index = CIL code - 2, in the order follow_lane, left, right, straight, everywhere (model
 heads, graph names, metric labels). CIL's REACH_GOAL (0) maps to follow_lane explicitly; CARLA 0.9
-``RoadOption`` values map as DESIGN.md says. Anything else raises ``UnknownCommandError``.
+``RoadOption`` values map as docs/architecture.md says. Anything else raises ``UnknownCommandError``.
 """
 
 from __future__ import annotations

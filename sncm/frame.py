@@ -1,4 +1,4 @@
-"""Frame, speed and action conventions shared by every part (DESIGN.md "Shared contracts")."""
+"""Frame, speed and action conventions shared by every part (docs/architecture.md "Shared contracts")."""
 
 from __future__ import annotations
 

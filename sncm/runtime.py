@@ -25,7 +25,7 @@ file cannot change between the sha256 check and the load.
 
 One speed shape everywhere: ``speeds`` may be (B,) or (B, 1); it is fed as (B, 1) float32.
 Torch-free; onnxruntime and openvino are imported here only, and only when a runner is built, so
-``import sncm`` stays light (DESIGN.md: the runner may live in ``sncm/``).
+``import sncm`` stays light (docs/architecture.md: the runner may live in ``sncm/``).
 """
 
 from __future__ import annotations

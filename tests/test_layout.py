@@ -1,6 +1,6 @@
-"""DESIGN.md's import table, checked statically: every module's imports (AST, no subprocess).
+"""docs/architecture.md's import table, checked statically: every module's imports (AST, no subprocess).
 
-The table (DESIGN.md "Layout"; shared/ is not part of a clone, so it is restated here). Imports go
+The table (docs/architecture.md "Layout"; shared/ is not part of a clone, so it is restated here). Imports go
 one way: workflows -> evaluation -> clients -> sncm.
 
 | folder | never imports |
@@ -128,7 +128,7 @@ def test_parts_import_only_what_design_allows(folder):
                         id(node) not in eager and any(_matches(name, b) for b in lazy_ok)
                     ):
                         bad.append(f"{path.relative_to(ROOT)}:{node.lineno} imports {name}")
-    assert not bad, "imports DESIGN.md forbids:\n" + "\n".join(bad)
+    assert not bad, "imports docs/architecture.md forbids:\n" + "\n".join(bad)
 
 
 def test_the_checker_sees_a_forbidden_import(tmp_path):

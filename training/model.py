@@ -2,7 +2,7 @@
 
 Perception (backbone + speed) runs once per frame; four command branches map its features to
 bounded actions. Normalisation (uint8 HWC -> float CHW / 255, speed / 25 m/s) happens inside
-``Perception`` so the exported graph takes raw frames, as DESIGN.md's bundle contract says.
+``Perception`` so the exported graph takes raw frames, as docs/architecture.md's bundle contract says.
 
 Dropout is set per layer group and defaults to CIL's released network (Codevilla et al. 2018,
 ``imitation_learning_network.py``: keep-probabilities 1.0 for the convs, 0.7 for the two image FC

@@ -6,7 +6,7 @@ worker opens its own: HDF5 handles must not cross a fork). Targets (22 KB a file
 data) are read only when asked for: ``targets()`` for command-balanced sampling and quirk counts,
 ``read_steer_by_command`` for the priors.
 
-What the real set holds and how it is handled (DESIGN.md "CIL dataset"):
+What the real set holds and how it is handled (docs/architecture.md "CIL dataset"):
 - speeds (column 10, km/h) below 0 or above 90 km/h: clamped to [0, 25] m/s and counted;
 - command 0 (REACH_GOAL): mapped to follow_lane, counted;
 - noise-injection frames (column 25): kept, with the clean expert action (columns 0-2);

@@ -898,7 +898,8 @@ def _md_nocrash(res: dict) -> list[str]:
     L = [
         "## NoCrash success [%] (test routes; a collision or the time-out fails an episode)",
         "",
-        f"{nc['episodes']} episodes per run; seeds are the repetitions.",
+        f"{nc['episodes']} episodes per run, the same ones (route, weather, traffic seed) for every seed: "
+        "the spread is the seeds', not traffic repetitions'.",
         "",
         "| Method | " + " | ".join(t for t in tasks) + " |",
         "|" + "---|" * (1 + len(tasks)),
