@@ -26,27 +26,55 @@ def build_parser() -> argparse.ArgumentParser:
         "demo",
         help="collect -> train -> export -> serve -> drive -> report, in one run folder",
         description="End to end on this machine: record expert driving in the simulator, train SNCM "
-        "briefly with the default recipe and a DAgger round, export it, serve it, drive a reduced CoRL2017 "
-        "benchmark and the junction test through /act, print the tables and the service's drift verdicts. Every artefact stays in --out.",
+        "for a fixed number of steps with the default recipe, export it (the monitor's reference from the "
+        "training demonstrations), serve it, drive a reduced CoRL2017 benchmark, the junction test and "
+        "NoCrash-regular through /act; then serve the released best policy and drive the same junction "
+        "test; print both policies' tables and both monitors' verdicts. Every artefact stays in --out.",
     )
     d.add_argument("--out", type=Path, default=Path("runs/demo"), help="run folder")
     d.add_argument("--quick", action="store_true", help="a smoke run of about 2 minutes (toy amounts)")
     d.add_argument("--force", action="store_true", help="empty --out first if it holds an earlier run")
-    d.add_argument("--train-episodes", type=int, default=None, help="expert episodes recorded for training")
-    d.add_argument("--train-steps", type=int, default=None, help="optimizer steps at most")
+    from sncm.workflows.demo import DEFAULT, QUICK
+
+    def preset(field: str) -> str:  # none given: the demo's own value (read from its configs)
+        return f"(none given: {getattr(DEFAULT, field)}; with --quick {getattr(QUICK, field)})"
+
     d.add_argument(
-        "--train-minutes", type=float, default=None, help="training time budget in minutes (0 = none)"
+        "--train-episodes",
+        type=int,
+        default=None,
+        help=f"expert episodes recorded for training {preset('train_episodes')}",
+    )
+    d.add_argument("--train-steps", type=int, default=None, help=f"optimizer steps {preset('train_steps')}")
+    d.add_argument(
+        "--train-minutes",
+        type=float,
+        default=None,
+        help=f"a time budget that may stop training earlier, in minutes (0 = none) {preset('train_minutes')}",
     )
     d.add_argument("--bench-episodes", type=int, default=None, help="benchmark episodes per task and weather")
-    d.add_argument("--workers", type=int, default=None, help="worker processes for collecting and driving")
+    d.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help=f"worker processes for collecting and driving {preset('bench_workers')}",
+    )
     d.add_argument("--matching-weight", type=float, default=None, help="SNCM's w_a (0 = plain CIL)")
     d.add_argument(
         "--dagger-rounds",
         type=int,
         default=None,
-        help="DAgger rounds after the first training (0 = none; default 1)",
+        help=f"DAgger rounds after the first training (0 = none) {preset('dagger_rounds')}",
     )
     d.add_argument("--dagger-episodes", type=int, default=None, help="episodes the policy drives per round")
+    d.add_argument(
+        "--released",
+        type=Path,
+        default=None,
+        help="the bundle served beside the trained one (none given: the released best policy, "
+        "benchmarks/results/nocrash/policy_v3/bundle)",
+    )
+    d.add_argument("--no-released", action="store_true", help="serve and drive the trained policy only")
     d.add_argument("--no-progress", action="store_true", help="no progress bars while driving")
     from sncm.workflows.study import add_parser
 
@@ -106,6 +134,8 @@ def main(argv: list[str] | None = None) -> int:
             dagger_rounds=args.dagger_rounds,
             dagger_episodes=args.dagger_episodes,
         )
+        if args.no_released or args.released is not None:
+            cfg = replace(cfg, released=None if args.no_released else str(args.released))
         if args.bench_episodes is not None:
             cfg = replace(cfg, bench=replace(cfg.bench, episodes=args.bench_episodes))
         run_demo(args.out, cfg, force=args.force, progress=not args.no_progress)

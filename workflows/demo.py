@@ -1,18 +1,31 @@
 """``sncm demo``: the whole system end to end on one machine, every artefact in one run folder.
 
     collect (sncm-sim collect) -> train (sncm.training, the default recipe, SNCM loss, bf16 where the
-      CPU has it) -> DAgger rounds (export, the policy drives while the expert labels, training goes
-      on over both) -> export (sncm.export) -> serve (sncm-serve subprocess) -> drive a reduced
-      benchmark, the junction test and NoCrash-regular (small scale) through /act -> report
+      CPU has it) -> [DAgger rounds] -> export (sncm.export; the monitor's reference from the training
+      demonstrations) -> serve (sncm-serve subprocess) -> drive a reduced benchmark, the junction test
+      and NoCrash-regular (small scale) through /act -> serve the released policy and drive the same
+      junction test -> report: both policies' junction tables and both monitors' verdicts
 
-The training budget (``train_minutes``, ``train_steps``) is split evenly between the first training
-and the ``dagger_rounds`` that follow it. With DAgger the last round's final checkpoint is exported,
-not ``best.pt``: the validation loss is measured on expert frames and cannot see the states DAgger
-adds (decided before measuring, as for ``runs/dagger`` in benchmarks/results/recipe/).
+Two policies, so a newcomer sees what the product does: the one trained here in a few minutes, and
+the **released best policy** (``benchmarks/results/nocrash/policy_v3/bundle``, in the repository: no
+training needed), which drives the same junction test. The monitor should stay quiet on the
+released one and judge every command of the trained one.
+
+Training is a fixed number of steps (``train_steps``), not a time budget, so what the trained policy
+reaches is the same on every CPU up to its float kernels (bf16 where the CPU has it); only the time
+it takes differs (``train_minutes`` > 0 adds a budget that may stop it earlier, as before). The
+default is sized for the 15 minutes of the slowest class (AVX2 only, ~2.7 fp32 steps/s at batch 64).
+
+``dagger_rounds`` > 0 splits the steps evenly between the first training and the rounds that follow
+it; then the last round's final checkpoint is exported, not ``best.pt``: the validation loss is
+measured on expert frames and cannot see the states DAgger adds (decided before measuring, as for
+``runs/dagger`` in benchmarks/results/recipe/). The expert's recordings are kept apart
+(``data/train/expert``) so the monitor's reference is built from demonstrations only.
 
 The run folder (``--out``) ends up holding::
 
-    data/train/ data/val/     CIL HDF5 files recorded by the simulator's expert (with noise)
+    data/train/expert/        CIL HDF5 files recorded by the simulator's expert (with noise), which
+                              also build the monitor's reference; data/val/: validation episodes
     data/train/dagger_k/      round k's frames: the policy drove, the expert labelled (DAgger)
     dagger_k/bundle/          the bundle that drove round k
     train/                    the trainer's run: checkpoints/, config.json, priors.png, train.csv, ...
@@ -23,8 +36,10 @@ The run folder (``--out``) ends up holding::
     bench/junctions/          the junction test of the served policy: probes.jsonl, junctions.json/.md/.png
     bench/nocrash_policy/     NoCrash-regular at a small scale (5 routes, training town, weather 1), and
     bench/nocrash_expert/     the expert on the same episodes (sncm-bench nocrash's records and report)
+    bench/released/           the released policy's junction test (probes.jsonl, junctions.md, ...)
     compare.md                expert vs policy, cell by cell, and the NoCrash line
-    monitor.json              the service's /monitor after the drive (per-command drift verdicts)
+    monitor.json              the service's /monitor after the trained policy's drive (per command)
+    released_monitor.json     the same for the released policy after its junction test
     demo.json                 settings, stage timings, paths
 
 This is the one module of ``sncm.clients`` that imports torch (through ``sncm.training`` and
@@ -50,6 +65,8 @@ from sncm.evaluation.protocol import Protocol
 from sncm.evaluation.report import compare
 from sncm.evaluation.runner import DriverSpec
 
+# The released best policy (NoCrash v3, the converged study's SNCM seed 0), kept in the repository.
+RELEASED = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "nocrash" / "policy_v3" / "bundle"
 MIN_VAL_FRAMES = 60  # per command: the export's drift calibration needs a few windows of them
 MAX_VAL_PARTS = 6
 VAL_SEED_OFFSET = 10_000
@@ -64,12 +81,12 @@ class DemoConfig:
     val_episodes: int = 6  # recorded for validation, best.pt, drift calibration and int8
     weathers: tuple[int, ...] = (1, 3, 6, 8)  # CoRL2017's training weathers
     town: str = "town01"
-    train_steps: int = 3000  # upper bound; the time budget below usually ends training first
-    train_minutes: float = 8.0  # wall-clock budget of the training loop (~1700 bf16 steps of 64 on 2 cores)
+    train_steps: int = 800  # fixed: ~5 min of fp32 on an AVX2-only 2-core machine, ~3 min bf16 with AMX
+    train_minutes: float = 0.0  # 0 = no time budget (one may stop training earlier on a slow CPU)
     batch_size: int = 64  # the default recipe's (seed: 64)
     preset: str = "default"  # the trainer's recipe: seed + CIL (balanced batches, augmentations, dropout)
     matching_weight: float | None = None  # None: the trainer's default
-    dagger_rounds: int = 1  # rounds of DAgger collection after the first training (0 = plain imitation)
+    dagger_rounds: int = 0  # rounds of DAgger collection after the first training (0 = plain imitation)
     dagger_episodes: int = 48  # episodes the policy drives per round
     bench: Protocol = field(default_factory=lambda: Protocol(episodes=1))
     # NoCrash-regular at the demo's small scale: 5 test routes, training town, weather 1, one repetition
@@ -82,6 +99,7 @@ class DemoConfig:
     junction_weathers: tuple[int, ...] = (1,)
     junction_kinds: tuple[str, ...] = ("X", "T_stem", "T_side", "corner")
     bench_workers: int = 2
+    released: str | None = str(RELEASED)  # a bundle to serve beside the trained one (None: none)
     seed: int = 0
     threads: int = 2  # torch threads while training
 
@@ -107,6 +125,7 @@ class DemoConfig:
         d = asdict(self)
         d["bench"] = self.bench.to_dict()
         d["nocrash"] = self.nocrash.to_dict()
+        d["released"] = None if self.released is None else _released_name(self.released)  # no host path
         return d
 
 
@@ -118,6 +137,7 @@ QUICK = DemoConfig(
     train_steps=12,
     train_minutes=0.0,
     batch_size=8,
+    dagger_rounds=1,  # the DAgger path stays exercised by the smoke run
     dagger_episodes=1,
     preset="tiny",
     bench=Protocol(tasks=("straight",), conditions=("new_town_weather",), episodes=1),
@@ -186,7 +206,7 @@ def collect(run: Path, cfg: DemoConfig) -> tuple[Path, Path]:
         seed=cfg.seed,
         workers=cfg.bench_workers,
     )
-    record(base, train_dir)
+    record(base, train_dir / "expert")
     seed = cfg.seed + VAL_SEED_OFFSET  # other episodes than the training ones
     for part in range(MAX_VAL_PARTS):
         record(replace(base, episodes=cfg.val_episodes, seed=seed), val_dir / f"part_{part}")
@@ -292,7 +312,12 @@ def export(run: Path, checkpoint: Path, val_dir: Path, cfg: DemoConfig) -> Path:
 
     step = load_checkpoint(checkpoint).step
     ecfg = ExportConfig(
-        val_dir=val_dir, name="sncm-demo", version=f"demo-step{step}", progress=True, force=True
+        val_dir=val_dir,
+        reference_dir=run / "data" / "train" / "expert",  # every command's passages, demonstrations only
+        name="sncm-demo",
+        version=f"demo-step{step}",
+        progress=True,
+        force=True,
     )
     return export_bundle(checkpoint, run / "bundle", ecfg)
 
@@ -335,8 +360,6 @@ def drive(run: Path, cfg: DemoConfig, bundle: Path, progress: bool) -> tuple[dic
         policy = benchmark(
             cfg.bench, spec, bench / "policy", info=info, workers=cfg.bench_workers, progress=progress
         )
-        with ActClient(server.url) as client:
-            monitor = client.monitor()
         junctions = junction_test(
             spec,
             bench / "junctions",
@@ -355,6 +378,8 @@ def drive(run: Path, cfg: DemoConfig, bundle: Path, progress: bool) -> tuple[dic
             workers=cfg.bench_workers,
             progress=progress,
         )
+        with ActClient(server.url) as client:
+            monitor = client.monitor()  # after every drive: the junction test's passages judge the turns
     expert = benchmark(
         cfg.bench,
         DriverSpec("expert", "expert"),
@@ -370,6 +395,68 @@ def drive(run: Path, cfg: DemoConfig, bundle: Path, progress: bool) -> tuple[dic
         progress=progress,
     )
     return policy, expert, monitor, junctions, {"policy": nc_policy, "expert": nc_expert}
+
+
+def drive_released(run: Path, cfg: DemoConfig, progress: bool) -> tuple[dict, dict] | None:
+    """Serve the released bundle and drive the same junction test through /act; its /monitor after."""
+    from sncm.evaluation.junction_bench import junction_test
+
+    if cfg.released is None:
+        return None
+    bundle = Path(cfg.released)
+    if not (bundle / "manifest.json").exists():
+        raise RuntimeError(
+            f"the released bundle is not at {bundle} (a wheel install has no results tree): run from a "
+            "checkout, `sncm results fetch`, or pass --released PATH / --no-released"
+        )
+    out = run / "bench" / "released"
+    log = run / "bench" / "released_serve.log"
+    with ServeProcess(bundle, log_path=log, extra_args=BENCH_SERVE_ARGS) as server:
+        info = served_policy_info(server.url)
+        spec = DriverSpec("http", f"released ({info.get('model_version')})", url=server.url)
+        junctions = junction_test(
+            spec,
+            out,
+            conditions=cfg.junction_conditions,
+            weathers=cfg.junction_weathers,
+            kinds=cfg.junction_kinds,
+            info=info,
+            workers=cfg.bench_workers,
+            progress=progress,
+        )
+        with ActClient(server.url) as client:
+            monitor = client.monitor()
+    return junctions, monitor
+
+
+def verdicts(monitor: dict) -> dict[str, str]:
+    """Each command's verdict in a /monitor answer."""
+    return {name: str(monitor.get("commands", {}).get(name, {}).get("verdict")) for name in COMMAND_NAMES}
+
+
+def monitor_line(who: str, monitor: dict) -> str:
+    """One sentence on a monitor: which commands it judged, and which it flags."""
+    v = verdicts(monitor)
+    flagged = [c for c, x in v.items() if x == "not_followed"]
+    unjudged = [f"{c} ({x})" for c, x in v.items() if x not in ("following", "not_followed")]
+    judged = "every command judged" if not unjudged else "not judged: " + ", ".join(unjudged)
+    said = (
+        "quiet (every command followed)"
+        if not flagged and not unjudged
+        else ("flags " + ", ".join(flagged) + " as not followed" if flagged else "flags nothing")
+    )
+    return f"The monitor on the {who}: {said}; {judged}."
+
+
+def _released_name(path: str) -> str:
+    """The released bundle's path in the repository (no host path in the summary), else its name."""
+    p, root = Path(path).resolve(), RELEASED.parents[4]
+    return str(p.relative_to(root)) if p.is_relative_to(root) else p.name
+
+
+def _pct(junctions: dict) -> str:
+    t = junctions["summary"]["all"]["turns"]
+    return f"{100 * t['follow_rate']:.0f} % ({t['followed']}/{t['probes']})"
 
 
 def nocrash_line(nc: dict) -> str:
@@ -404,10 +491,10 @@ def run_demo(
 ) -> dict:
     """Every stage, in order; returns (and writes to ``demo.json``) what it did and where."""
     run = prepare(Path(out), force)
-    stages = Stages(["collect", "train", "export", "serve and drive", "report"])
+    stages = Stages(["collect", "train", "export", "serve and drive", "released policy", "report"])
     stages.begin("collect")
     train_dir, val_dir = collect(run, cfg)
-    n_train = len(list(train_dir.glob("*.h5")))  # the expert's (DAgger rounds add sub-folders later)
+    n_train = len(list((train_dir / "expert").glob("*.h5")))  # DAgger rounds add their own folders later
     stages.end("collect", f"{n_train} training files, {len(list(val_dir.rglob('*.h5')))} validation files")
     stages.begin("train")
     rounds: list[dict] = []
@@ -419,17 +506,34 @@ def run_demo(
     stages.begin("serve and drive")
     policy, expert, monitor, junctions, nc = drive(run, cfg, bundle, progress)
     stages.end("serve and drive", f"{policy['finished']} + {expert['finished']} episodes")
+    stages.begin("released policy")
+    released = drive_released(run, cfg, progress)
+    stages.end("released policy", "skipped" if released is None else f"{cfg.released}")
     stages.begin("report")
     trained = trained_as(bundle, monitor)
-    comparison = provenance_line(trained) + "\n\n" + compare(expert, policy) + "\n\n" + nocrash_line(nc)
+    lines = [monitor_line("policy trained here", monitor)]
+    if released is not None:
+        lines.append(monitor_line("released policy", released[1]))
+        lines.append(
+            "Junction test, turn commands followed: the released policy "
+            f"{_pct(released[0])}, the policy trained here {_pct(junctions)}."
+        )
+    comparison = "\n\n".join(
+        [provenance_line(trained), compare(expert, policy), nocrash_line(nc), "\n".join(lines)]
+    )
     (run / "compare.md").write_text(comparison)
     (run / "monitor.json").write_text(json.dumps(monitor, indent=1))
+    if released is not None:
+        (run / "released_monitor.json").write_text(json.dumps(released[1], indent=1))
     print(comparison)
     from sncm.evaluation.junction_bench import markdown as junction_markdown
 
     print(junction_markdown(junctions))
-    print("Drift verdicts of the service (/monitor) after the drive:")
+    print("Drift verdicts of the service (/monitor) after the trained policy's drive:")
     print("\n".join(drift_verdicts(monitor)))
+    if released is not None:
+        print("\nDrift verdicts after the released policy's junction test:")
+        print("\n".join(drift_verdicts(released[1])))
     stages.end("report")
     summary = {
         "machine": machine.describe(),
@@ -461,6 +565,18 @@ def run_demo(
         },
         "drifting": [n for n, c in monitor.get("commands", {}).items() if c.get("drifting")],
         "junction_follow_rate": junctions["summary"]["all"]["turns"]["follow_rate"],
+        "verdicts": verdicts(monitor),
+        "released": None
+        if released is None
+        else {
+            "bundle": _released_name(cfg.released),
+            "model_version": released[1].get("model", {}).get("model_version"),
+            "junction_follow_rate": released[0]["summary"]["all"]["turns"]["follow_rate"],
+            "junction_turns": released[0]["summary"]["all"]["turns"],
+            "verdicts": verdicts(released[1]),
+            "junctions": in_run(run, run / "bench" / "released" / "junctions.md"),
+            "monitor": in_run(run, run / "released_monitor.json"),
+        },
         "nocrash": {
             who: {k: nc[who]["summary"]["overall"][k] for k in ("episodes", "success", "endings")}
             for who in ("policy", "expert")

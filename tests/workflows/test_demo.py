@@ -28,17 +28,20 @@ def test_quick_demo_from_a_clean_folder(tmp_path):
     )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     text = proc.stdout
-    for stage in ("[1/5] collect", "[2/5] train", "[3/5] export", "[4/5] serve and drive", "[5/5] report"):
-        assert stage in text
+    stages = ("collect", "train", "export", "serve and drive", "released policy", "report")
+    for k, stage in enumerate(stages, 1):
+        assert f"[{k}/{len(stages)}] {stage}" in text
     assert "| Method | New town & weather T1 |" in text and "| expert | 100 |" in text
     assert "Drift verdicts" in text and "follow_lane" in text
 
-    assert list((out / "data" / "train").glob("data_*.h5")) and list(
+    assert list((out / "data" / "train" / "expert").glob("data_*.h5")) and list(
         (out / "data" / "val").rglob("data_*.h5")
     )
     assert list((out / "train" / "checkpoints").glob("*.pt")) and (out / "train" / "priors.png").exists()
     manifest = json.loads((out / "bundle" / "manifest.json").read_text())
     assert manifest["model_name"] == "sncm-demo"
+    # the monitor's reference comes from the expert's training recordings, not the few validation ones
+    assert manifest["monitor"]["source"]["folder"] == "expert", manifest["monitor"]["source"]
     for who in ("policy", "expert"):
         res = json.loads((out / "bench" / who / "results.json").read_text())
         assert res["finished"] == res["episodes_total"] == 2
@@ -61,7 +64,7 @@ def test_quick_demo_from_a_clean_folder(tmp_path):
     assert list((out / "data" / "train" / "dagger_1").glob("data_*.h5"))
     assert (out / "dagger_1" / "bundle" / "manifest.json").exists()
     assert manifest["training"]["step"] == 12 and "step_0000006" in round1["checkpoint"]
-    assert set(summary["stages_s"]) == {"collect", "train", "export", "serve and drive", "report"}
+    assert set(summary["stages_s"]) == set(stages)
     assert summary["success_pct"]["expert"] == 100.0 and (out / "compare.md").exists()
     # the figures name their machine, training precision and steps (summary and report)
     assert summary["machine"]["cpu_class"] in machine.CLASSES and summary["machine"]["cores"] >= 1
@@ -77,6 +80,17 @@ def test_quick_demo_from_a_clean_folder(tmp_path):
     for who in ("policy", "expert"):
         rows = (out / "bench" / f"nocrash_{who}" / "episodes.jsonl").read_text().splitlines()
         assert len(rows) == summary["nocrash"][who]["episodes"] == 1
+
+    # the released best policy, served beside it, drove the same junction test; its monitor was read
+    released = summary["released"]
+    assert (
+        released["bundle"] == summary["config"]["released"] == "benchmarks/results/nocrash/policy_v3/bundle"
+    )
+    assert released["junction_turns"]["probes"] >= 1 and set(released["verdicts"]) == set(summary["verdicts"])
+    assert (out / released["junctions"]).exists() and (out / released["monitor"]).exists()
+    assert (
+        "The monitor on the released policy" in report and "The monitor on the policy trained here" in report
+    )
 
     again = subprocess.run(
         [str(exe), "demo", "--quick", "--out", str(out)], env=env, capture_output=True, text=True
