@@ -9,12 +9,15 @@ site_dir: runs/site
 strict: true
 nav:
   - Overview: index.md
+  - Training and export: train-and-export.md
+  - Serving and deploying: serving.md
   - Connecting a simulator: connect.md
   - The monitor for operators: monitor-runbook.md
   - Commands: commands.md
   - Architecture: architecture.md
   - Installing and testing: install-and-test.md
   - Results index: results.md
+  - Reproducing a result: reproduce.md
   - What is not verified: limits.md
 validation:
   links:
