@@ -17,7 +17,9 @@ carla100``) defines it, and what the embedded towns change:
   reference's traffic *density* per town is kept, and with it the way the reference scaled between
   its towns (``nocrash_traffic`` gives the numbers; the report prints them).
 - **Conditions**: training (town01, weathers 1, 3, 6, 8), new weather (town01, 10 Wet Sunset and 14
-  Soft Rain Sunset), new town (town02, 1, 3, 6, 8), new town & weather (town02, 10, 14).
+  Soft Rain Sunset), new town (town02, 1, 3, 6, 8), new town & weather (town02, 10, 14); the same four
+  in the network towns as ``curves_*`` (curves01 and curves02, Town01's reference density per km of
+  road), asked for by name.
 - **Routes**: 25 start/goal pairs per town drawn once from the test seed (navigation routes: at
   least two turns and 150 m, as CoRL2017's T3), and a **validation** set of 25 more from another
   seed, disjoint from the test pairs: recipes are chosen on ``--routes validation``.
@@ -52,7 +54,15 @@ from pathlib import Path
 import numpy as np
 
 from sncm import machine, provenance
-from sncm.corl import KMH_PER_MS, TEST_TOWN, TRAIN_TOWN, TRAIN_WEATHERS, Condition
+from sncm.corl import (
+    KMH_PER_MS,
+    NETWORK_TEST_TOWN,
+    NETWORK_TRAIN_TOWN,
+    TEST_TOWN,
+    TRAIN_TOWN,
+    TRAIN_WEATHERS,
+    Condition,
+)
 from sncm.evaluation import records as record_files
 from sncm.evaluation.bench import run_key, workers_label
 from sncm.evaluation.harness import run_episode
@@ -79,7 +89,17 @@ CONDITIONS: tuple[Condition, ...] = (
     Condition("new_town_weather", TEST_TOWN, NEW_WEATHERS, "New town & weather"),
 )
 CONDITION_NAMES = tuple(c.name for c in CONDITIONS)
-_CONDITION = {c.name: c for c in CONDITIONS}
+# The same four in the network towns (curves01 trains, curves02 is held out), named apart as for
+# CoRL2017 and the junction test, so the default protocol (the grid's four) does not change.
+NETWORK_CONDITIONS: tuple[Condition, ...] = (
+    Condition("curves_training", NETWORK_TRAIN_TOWN, TRAIN_WEATHERS, "Curves: training"),
+    Condition("curves_new_weather", NETWORK_TRAIN_TOWN, NEW_WEATHERS, "Curves: new weather"),
+    Condition("curves_new_town", NETWORK_TEST_TOWN, TRAIN_WEATHERS, "Curves: new town"),
+    Condition("curves_new_town_weather", NETWORK_TEST_TOWN, NEW_WEATHERS, "Curves: new town & weather"),
+)
+ALL_CONDITIONS = CONDITIONS + NETWORK_CONDITIONS
+ALL_CONDITION_NAMES = tuple(c.name for c in ALL_CONDITIONS)
+_CONDITION = {c.name: c for c in ALL_CONDITIONS}
 
 # The reference's (vehicles, pedestrians) per CARLA town and task, and CARLA's drivable road [km].
 REFERENCE_TRAFFIC = {
@@ -167,7 +187,7 @@ class NoCrashProtocol:
         bad = [t for t in self.tasks if t not in TASKS] + [c for c in self.conditions if c not in _CONDITION]
         if bad or not self.tasks or not self.conditions:
             raise ValueError(
-                f"NoCrash tasks are {', '.join(TASKS)} and conditions {', '.join(CONDITION_NAMES)}; got {bad or 'none'}"
+                f"NoCrash tasks are {', '.join(TASKS)} and conditions {', '.join(ALL_CONDITION_NAMES)}; got {bad or 'none'}"
             )
         if self.split not in ROUTE_SEEDS:
             raise ValueError(f"unknown route set {self.split!r}: expected test or validation")
@@ -331,7 +351,7 @@ def _pm(cell: dict) -> str:
 def markdown(result: dict) -> str:
     proto = result["protocol"]
     cells, conds = result["summary"]["cells"], proto["conditions"]
-    labels = {c.name: c.label for c in CONDITIONS}
+    labels = {c.name: c.label for c in ALL_CONDITIONS}
     lines = [
         f"# NoCrash: {result['policy'].get('name')}",
         "",
@@ -404,7 +424,7 @@ def plot(result: dict, path: Path) -> Path:
 
     proto, cells = result["protocol"], result["summary"]["cells"]
     conds, tasks = proto["conditions"], proto["tasks"]
-    labels = {c.name: c.label for c in CONDITIONS}
+    labels = {c.name: c.label for c in ALL_CONDITIONS}
     fig, ax = plt.subplots(figsize=(1.6 + 1.7 * len(conds), 3.4))
     width = 0.8 / len(tasks)
     for k, t in enumerate(tasks):
@@ -538,7 +558,10 @@ def rebuild_result(folder: Path, expert_dir: Path | None = None) -> dict:
 
 
 __all__ = [
+    "ALL_CONDITIONS",
+    "ALL_CONDITION_NAMES",
     "CONDITIONS",
+    "NETWORK_CONDITIONS",
     "COLLISION_THRESHOLDS",
     "NoCrashProtocol",
     "NoCrashSpec",

@@ -23,6 +23,7 @@ from sncm.evaluation.bench import (
     workers_from,
 )
 from sncm.evaluation.nocrash import (
+    ALL_CONDITION_NAMES,
     CONDITION_NAMES,
     EPISODES_FILE,
     REPETITIONS,
@@ -81,9 +82,9 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--conditions",
-        type=_csv(CONDITION_NAMES),
+        type=_csv(ALL_CONDITION_NAMES),
         default=",".join(CONDITION_NAMES),
-        help=f"comma list of {', '.join(CONDITION_NAMES)}",
+        help=f"comma list of {', '.join(ALL_CONDITION_NAMES)}",
     )
     p.add_argument("--weathers", type=_ints, default=None, help="keep only these weather ids (a reduced run)")
     p.add_argument(

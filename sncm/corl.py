@@ -45,7 +45,7 @@ CONDITIONS: tuple[Condition, ...] = (
 )
 CONDITION_NAMES = tuple(c.name for c in CONDITIONS)
 # The same four conditions in the towns beyond the grid (curves01 trains, curves02 is held out): named
-# apart so no default run changes; CoRL2017 and the junction test take them (NoCrash not yet).
+# apart so no default run changes; CoRL2017, the junction test and NoCrash take them.
 NETWORK_TRAIN_TOWN, NETWORK_TEST_TOWN = "curves01", "curves02"
 NETWORK_CONDITIONS: tuple[Condition, ...] = (
     Condition("curves_training", NETWORK_TRAIN_TOWN, TRAIN_WEATHERS, "Curves: training conditions"),

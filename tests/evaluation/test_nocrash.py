@@ -207,3 +207,20 @@ def test_corl_bench_points_the_old_nocrash_flags_to_the_new_command(capsys):
     assert bench(["--policy", "expert", "--out", "/nonexistent/x", "--nocrash"]) == 2
     assert "sncm-bench nocrash" in capsys.readouterr().err
     assert bench(["--policy", "expert", "--out", "/nonexistent/x", "--traffic-scale=2"]) == 2
+
+
+def test_the_network_towns_are_nocrash_conditions_and_the_default_stays_the_grid(tmp_path):
+    """curves_* conditions drive the network towns at their own density; the default is unchanged."""
+    assert nc.NoCrashProtocol().conditions == ("training", "new_weather", "new_town", "new_town_weather")
+    proto = nc.NoCrashProtocol(
+        tasks=("regular",), conditions=("curves_new_town",), routes=2, repetitions=1, weathers=(1,)
+    )
+    specs = nc.build_episodes(proto)
+    assert {s.town for s in specs} == {"curves02"} and len(specs) == 2
+    assert nc.nocrash_traffic("curves02", "regular") != nc.nocrash_traffic("town01", "regular")
+    res = nc.nocrash(proto, DriverSpec("expert", "expert"), tmp_path / "e", workers=1, progress=False)
+    assert res["summary"]["cells"]["regular"]["curves_new_town"]["success"] == 2
+    assert "Curves: new town" in nc.markdown(res)
+    with pytest.raises(SystemExit) as bad:  # argparse's usage error names the conditions it knows
+        cli.main(["--policy", "expert", "--out", str(tmp_path / "x"), "--conditions", "curves_nowhere"])
+    assert bad.value.code == 2
