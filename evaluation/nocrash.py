@@ -91,11 +91,12 @@ CONDITIONS: tuple[Condition, ...] = (
 CONDITION_NAMES = tuple(c.name for c in CONDITIONS)
 # The same four in the network towns (curves01 trains, curves02 is held out), named apart as for
 # CoRL2017 and the junction test, so the default protocol (the grid's four) does not change.
-NETWORK_CONDITIONS: tuple[Condition, ...] = (
-    Condition("curves_training", NETWORK_TRAIN_TOWN, TRAIN_WEATHERS, "Curves: training"),
-    Condition("curves_new_weather", NETWORK_TRAIN_TOWN, NEW_WEATHERS, "Curves: new weather"),
-    Condition("curves_new_town", NETWORK_TEST_TOWN, TRAIN_WEATHERS, "Curves: new town"),
-    Condition("curves_new_town_weather", NETWORK_TEST_TOWN, NEW_WEATHERS, "Curves: new town & weather"),
+_NETWORK_TOWN = {TRAIN_TOWN: NETWORK_TRAIN_TOWN, TEST_TOWN: NETWORK_TEST_TOWN}
+NETWORK_CONDITIONS: tuple[Condition, ...] = tuple(
+    Condition(
+        f"curves_{c.name}", _NETWORK_TOWN[c.town], c.weathers, f"Curves: {c.label[0].lower()}{c.label[1:]}"
+    )
+    for c in CONDITIONS
 )
 ALL_CONDITIONS = CONDITIONS + NETWORK_CONDITIONS
 ALL_CONDITION_NAMES = tuple(c.name for c in ALL_CONDITIONS)

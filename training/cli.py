@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import logging
 import os
 import sys
@@ -220,11 +221,16 @@ OPTIONS: tuple[Option, ...] = (
 GROUPS = ("data", "run", "optimisation", "SNCM loss", "model")
 
 
+@functools.cache
+def _preset_configs() -> dict[str, object]:
+    """Each preset resolved once (the parser reads every option's default from them)."""
+    return {n: preset(n, data=DataConfig(train_dir=Path("DATA")), out_dir=Path("RUN")) for n in PRESET_NAMES}
+
+
 def preset_values(path: str | None) -> dict[str, object]:
     """What each preset sets the field at ``path`` to (the help's defaults)."""
     out = {}
-    for name in PRESET_NAMES:
-        cfg = preset(name, data=DataConfig(train_dir=Path("DATA")), out_dir=Path("RUN"))
+    for name, cfg in _preset_configs().items():
         if path is None:  # --dropout
             m = cfg.model
             out[name] = (m.dropout_image_fc, m.dropout_speed_fc, m.dropout_join, *m.dropout_branch)

@@ -349,7 +349,6 @@ def _num(v) -> str:
 def drive(run: Path, cfg: DemoConfig, bundle: Path, progress: bool) -> tuple[dict, dict, dict, dict, dict]:
     """Serve the bundle, drive the reduced benchmark, the junction test and NoCrash-regular through
     /act, read /monitor; the expert through the same benchmark and NoCrash episodes."""
-    from sncm.evaluation.junction_bench import junction_test
     from sncm.evaluation.nocrash import nocrash
 
     bench = run / "bench"
@@ -360,16 +359,7 @@ def drive(run: Path, cfg: DemoConfig, bundle: Path, progress: bool) -> tuple[dic
         policy = benchmark(
             cfg.bench, spec, bench / "policy", info=info, workers=cfg.bench_workers, progress=progress
         )
-        junctions = junction_test(
-            spec,
-            bench / "junctions",
-            conditions=cfg.junction_conditions,
-            weathers=cfg.junction_weathers,
-            kinds=cfg.junction_kinds,
-            info=info,
-            workers=cfg.bench_workers,
-            progress=progress,
-        )
+        junctions = _junction_test(cfg, spec, bench / "junctions", info, progress)
         nc_policy = nocrash(
             cfg.nocrash,
             spec,
@@ -397,33 +387,44 @@ def drive(run: Path, cfg: DemoConfig, bundle: Path, progress: bool) -> tuple[dic
     return policy, expert, monitor, junctions, {"policy": nc_policy, "expert": nc_expert}
 
 
-def drive_released(run: Path, cfg: DemoConfig, progress: bool) -> tuple[dict, dict] | None:
-    """Serve the released bundle and drive the same junction test through /act; its /monitor after."""
+def _junction_test(cfg: DemoConfig, spec: DriverSpec, out: Path, info: dict, progress: bool) -> dict:
+    """The demo's junction test (its conditions, weathers and kinds) of a served policy."""
     from sncm.evaluation.junction_bench import junction_test
 
-    if cfg.released is None:
-        return None
+    return junction_test(
+        spec,
+        out,
+        conditions=cfg.junction_conditions,
+        weathers=cfg.junction_weathers,
+        kinds=cfg.junction_kinds,
+        info=info,
+        workers=cfg.bench_workers,
+        progress=progress,
+    )
+
+
+def check_released(cfg: DemoConfig) -> Path:
+    """The released bundle's folder; a clear error, before any stage runs, when it is not there."""
     bundle = Path(cfg.released)
     if not (bundle / "manifest.json").exists():
         raise RuntimeError(
             f"the released bundle is not at {bundle} (a wheel install has no results tree): run from a "
             "checkout, `sncm results fetch`, or pass --released PATH / --no-released"
         )
+    return bundle
+
+
+def drive_released(run: Path, cfg: DemoConfig, progress: bool) -> tuple[dict, dict] | None:
+    """Serve the released bundle and drive the same junction test through /act; its /monitor after."""
+    if cfg.released is None:
+        return None
+    bundle = check_released(cfg)
     out = run / "bench" / "released"
     log = run / "bench" / "released_serve.log"
     with ServeProcess(bundle, log_path=log, extra_args=BENCH_SERVE_ARGS) as server:
         info = served_policy_info(server.url)
         spec = DriverSpec("http", f"released ({info.get('model_version')})", url=server.url)
-        junctions = junction_test(
-            spec,
-            out,
-            conditions=cfg.junction_conditions,
-            weathers=cfg.junction_weathers,
-            kinds=cfg.junction_kinds,
-            info=info,
-            workers=cfg.bench_workers,
-            progress=progress,
-        )
+        junctions = _junction_test(cfg, spec, out, info, progress)
         with ActClient(server.url) as client:
             monitor = client.monitor()
     return junctions, monitor
@@ -490,6 +491,8 @@ def run_demo(
     out: str | Path, cfg: DemoConfig = DEFAULT, *, force: bool = False, progress: bool = True
 ) -> dict:
     """Every stage, in order; returns (and writes to ``demo.json``) what it did and where."""
+    if cfg.released is not None:
+        check_released(cfg)  # before minutes of recording and training, not after them
     run = prepare(Path(out), force)
     stages = Stages(["collect", "train", "export", "serve and drive", "released policy", "report"])
     stages.begin("collect")

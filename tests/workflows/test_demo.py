@@ -96,3 +96,12 @@ def test_quick_demo_from_a_clean_folder(tmp_path):
         [str(exe), "demo", "--quick", "--out", str(out)], env=env, capture_output=True, text=True
     )
     assert again.returncode == 2 and "--force" in again.stderr  # an earlier run is never overwritten silently
+
+
+def test_a_missing_released_bundle_is_refused_before_any_stage(tmp_path, capsys):
+    from sncm.workflows.cli import main
+
+    out = tmp_path / "run"
+    assert main(["demo", "--quick", "--out", str(out), "--released", str(tmp_path / "nothing")]) == 2
+    assert "the released bundle is not at" in capsys.readouterr().err
+    assert not out.exists()  # nothing recorded, nothing trained
